@@ -1,0 +1,1 @@
+"""Co-simulation master for the IHMPC pendulum FMUs, and its command line ``cosim``."""
