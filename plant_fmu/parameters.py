@@ -137,7 +137,9 @@ class PendulumParameters:
         """A copy with physical parameters multiplied, e.g. ``scaled(Beq=1.5, mp=0.9)``."""
         unknown = set(scales) - set(PHYSICAL)
         if unknown:
-            raise ValueError(f"cannot scale unknown parameter(s) {sorted(unknown)}; known: {', '.join(PHYSICAL)}")
+            raise ValueError(
+                f"cannot scale unknown parameter(s) {sorted(unknown)}; known: {', '.join(PHYSICAL)}"
+            )
         for k, s in scales.items():
             _check_range(f"{k}_scale", s, (0.0, math.inf, False, False, "-", f"scale factor on {k}"))
         return self.replace(**{k: getattr(self, k) * float(s) for k, s in scales.items()})

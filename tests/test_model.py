@@ -3,8 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from plant_fmu import Mismatch, PendulumParameters, PendulumSimulator
-from plant_fmu import model
+from plant_fmu import Mismatch, PendulumParameters, PendulumSimulator, model
 
 P = PendulumParameters.preset()
 

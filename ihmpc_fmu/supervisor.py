@@ -1,0 +1,176 @@
+"""Swing-up and catch supervision: the energy-based swing-up and the switch to balance.
+
+The supervisor decides the mode each sample; the balancing itself is the IHMPC's.  Swing-up is
+Astrom and Furuta's energy law (Automatica 36, 2000) applied to seed Eq. 1: with the pendulum
+energy ``E = c alpha_dot^2 / 2 + d (cos(alpha) - 1)`` (0 upright at rest, -2d hanging),
+Eq. 1 gives ``dE/dt = b cos(alpha) alpha_dot theta_ddot``, so the arm acceleration
+
+    theta_ddot = sat_{acc_max}( mu (E_ref - E) / (2 d) sign(alpha_dot cos(alpha)) )
+                 - k_theta theta - k_theta_dot theta_dot
+
+pumps energy towards ``E_ref`` (the energy error is normalized by the hanging deficit 2d so
+that ``mu`` is in rad/s^2 for every rig); the last two terms keep the arm near its origin.
+The voltage that produces that arm acceleration is Eq. 1 solved for Vm
+(:func:`voltage_for_arm_acceleration`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from plant_fmu.parameters import PendulumParameters
+
+SWING_UP, BALANCE, FAULT = 0, 1, 2
+MODE_NAMES = {SWING_UP: "swing-up", BALANCE: "balance", FAULT: "fault"}
+
+
+def wrap_angle(angle: float) -> float:
+    """Angle in [-pi, pi): the pendulum's angle from upright however often it went round."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class SwingUpSettings:
+    """Gains and thresholds of swing-up, catch and fall detection (SI: rad, rad/s, V, J).
+
+    ``mu``: energy gain, rad/s^2 per hanging deficit.  ``acc_max``: its limit, rad/s^2.
+    ``k_theta``, ``k_theta_dot``: arm centering, 1/s^2 and 1/s.
+    ``v_max``: voltage limit while swinging, V.  ``E_ref``: target energy, J (0 = upright).
+    ``catch_angle``: |alpha| below which balance takes over, rad.  ``catch_rate``: and
+    |alpha_dot| below this, rad/s.  ``fall_angle``: |alpha| beyond which balance gives up and
+    swing-up resumes, rad.  ``velocity_cutoff``: bandwidth of the velocity estimate, rad/s.
+    ``max_bad_samples``: consecutive non-finite measurements tolerated (input held) before the
+    controller latches into fault and ramps the voltage to 0.
+    """
+
+    mu: float = 50.0
+    acc_max: float = 20.0
+    k_theta: float = 10.0
+    k_theta_dot: float = 2.0
+    v_max: float = 8.0
+    E_ref: float = 0.0
+    catch_angle: float = math.radians(20.0)
+    catch_rate: float = 8.0
+    fall_angle: float = math.radians(45.0)
+    velocity_cutoff: float = 2 * math.pi * 25.0
+    max_bad_samples: int = 5
+
+    def __post_init__(self):
+        positive = ("mu", "acc_max", "v_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"swing-up setting {name!r} = {v!r} must be a finite number > 0")
+        for name in ("k_theta", "k_theta_dot"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"swing-up setting {name!r} = {v!r} must be a finite number >= 0")
+        if not math.isfinite(self.E_ref):
+            raise ValueError(f"swing-up setting 'E_ref' = {self.E_ref!r} must be finite")
+        if self.fall_angle <= self.catch_angle:
+            raise ValueError(
+                f"swing-up setting 'fall_angle' ({self.fall_angle:g} rad) must exceed "
+                f"'catch_angle' ({self.catch_angle:g} rad)"
+            )
+        if self.catch_angle >= math.pi / 2:
+            raise ValueError(f"swing-up setting 'catch_angle' = {self.catch_angle:g} rad must be below pi/2")
+        if not (isinstance(self.max_bad_samples, int) and self.max_bad_samples >= 0):
+            raise ValueError(f"swing-up setting 'max_bad_samples' = {self.max_bad_samples!r} must be an integer >= 0")
+
+    @classmethod
+    def preset(cls, name: str = "srv02-rotpen") -> SwingUpSettings:
+        """Documented defaults per rig (tuned on the nonlinear model of :mod:`plant_fmu`)."""
+        if name == "srv02-rotpen":
+            return cls()
+        if name == "qube-servo2":
+            # Light, direct-drive pendulum: a faster, gentler pump and the QUBE's +-10 V.
+            return cls(mu=1000.0, acc_max=50.0, k_theta=20.0, k_theta_dot=3.0, v_max=6.0)
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PendulumParameters.PRESETS)}")
+
+    def replace(self, **changes) -> SwingUpSettings:
+        return dataclasses.replace(self, **changes)
+
+
+def pendulum_energy(alpha: float, alpha_dot: float, p: PendulumParameters) -> float:
+    """Pendulum energy about its pivot, J: 0 upright at rest, -2 d hanging at rest."""
+    return 0.5 * p.c * alpha_dot**2 + p.d * (math.cos(alpha) - 1.0)
+
+
+def voltage_for_arm_acceleration(acc: float, alpha: float, theta_dot: float, alpha_dot: float,
+                                 p: PendulumParameters) -> float:
+    """Vm (V) for which seed Eq. 1 gives theta_ddot = ``acc`` (rad/s^2) in the present state."""
+    sa, ca = math.sin(alpha), math.cos(alpha)
+    det = p.a * p.c - (p.b * ca) ** 2
+    # Eq. 1, first line, solved for Vm.
+    return (acc * det / p.c + p.e * theta_dot + p.b * sa * alpha_dot**2 - p.b * p.d * ca * sa / p.c) / p.f
+
+
+def swing_up_voltage(theta: float, alpha: float, theta_dot: float, alpha_dot: float,
+                     p: PendulumParameters, s: SwingUpSettings) -> float:
+    """Energy-based swing-up command, V (saturated to ``s.v_max``)."""
+    E = pendulum_energy(alpha, alpha_dot, p)
+    pump = alpha_dot * math.cos(alpha)
+    direction = 1.0 if pump >= 0.0 else -1.0  # sign(0) = +1 kicks a pendulum hanging at rest
+    acc = max(-s.acc_max, min(s.acc_max, s.mu * (s.E_ref - E) / (2.0 * p.d) * direction))
+    acc -= s.k_theta * theta + s.k_theta_dot * theta_dot
+    v = voltage_for_arm_acceleration(acc, alpha, theta_dot, alpha_dot, p)
+    return max(-s.v_max, min(s.v_max, v))
+
+
+class VelocityEstimator:
+    """Filtered backward difference of an angle: the derivative seen through a first-order
+    low-pass of bandwidth ``cutoff`` rad/s (Quanser's 50 s / (s + 50) in discrete form)."""
+
+    def __init__(self, dt: float, cutoff: float):
+        self.dt = dt
+        self.k = 1.0 - math.exp(-cutoff * dt)
+        self.reset()
+
+    def reset(self, angle: float | None = None, rate: float = 0.0):
+        self.last = angle
+        self.rate = rate
+
+    def update(self, angle: float) -> float:
+        if self.last is not None:
+            raw = (angle - self.last) / self.dt
+            self.rate += self.k * (raw - self.rate)
+        self.last = angle
+        return self.rate
+
+
+class Supervisor:
+    """Chooses the mode from the measurements: swing-up until the catch window, balance until
+    the pendulum falls past ``fall_angle``, fault after too many non-finite measurements."""
+
+    def __init__(self, settings: SwingUpSettings, start_mode: int = SWING_UP):
+        if start_mode not in (SWING_UP, BALANCE):
+            raise ValueError(f"start_mode must be {SWING_UP} (swing-up) or {BALANCE} (balance), got {start_mode!r}")
+        self.s = settings
+        self.start_mode = start_mode
+        self.reset()
+
+    def reset(self):
+        self.mode = self.start_mode
+        self.bad_samples = 0
+        self.catches = 0
+        self.falls = 0
+
+    def next_mode(self, alpha: float, alpha_dot: float, finite: bool) -> int:
+        """Mode for this sample; ``alpha`` wrapped about upright (rad)."""
+        if self.mode == FAULT:
+            return FAULT
+        if not finite:
+            self.bad_samples += 1
+            if self.bad_samples > self.s.max_bad_samples:
+                self.mode = FAULT
+            return self.mode
+        self.bad_samples = 0
+        if self.mode == SWING_UP and abs(alpha) < self.s.catch_angle and abs(alpha_dot) < self.s.catch_rate:
+            self.mode = BALANCE
+            self.catches += 1
+        elif self.mode == BALANCE and abs(alpha) > self.s.fall_angle:
+            self.mode = SWING_UP
+            self.falls += 1
+        return self.mode

@@ -1,0 +1,228 @@
+/* Rotary inverted pendulum, seed Eq. 1, written to match plant_fmu/model.py operation for
+ * operation (compile with -ffp-contract=off so no fused multiply-add changes a rounding).
+ * SPDX-License-Identifier: MIT
+ */
+#include "pendulum.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
+
+#define FIELD(m, off, T) (*(T *)((char *)(m) + (off)))
+#define CFIELD(m, off, T) (*(const T *)((const char *)(m) + (off)))
+
+void pendulum_reset(PendulumModel *m)
+{
+    memset(m, 0, sizeof *m);
+    for (unsigned i = 0; i < rp_n_variables; i++) {
+        const RPVariable *v = &rp_variables[i];
+        if (v->type == RP_REAL)
+            FIELD(m, v->offset, double) = v->start;
+        else
+            FIELD(m, v->offset, int) = (int)v->start;
+    }
+    m->mode = RP_MODE_INSTANTIATED;
+}
+
+static int in_range(double v, double lo, double hi, int lo_incl, int hi_incl)
+{
+    if (!isfinite(v)) return 0;
+    if (lo_incl ? v < lo : v <= lo) return 0;
+    if (hi_incl ? v > hi : v >= hi) return 0;
+    return 1;
+}
+
+static void range_text(char *buf, size_t n, double lo, double hi, int lo_incl, int hi_incl)
+{
+    if (isinf(hi))
+        snprintf(buf, n, "%s%g, inf)", lo_incl ? "[" : "(", lo);
+    else
+        snprintf(buf, n, "%s%g, %g%s", lo_incl ? "[" : "(", lo, hi, hi_incl ? "]" : ")");
+}
+
+int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
+{
+    char range[64];
+    for (unsigned i = 0; i < rp_n_variables; i++) {
+        const RPVariable *v = &rp_variables[i];
+        if (v->causality != RP_PARAMETER) continue;
+        double value = v->type == RP_REAL ? CFIELD(m, v->offset, double) : (double)CFIELD(m, v->offset, int);
+        if (!in_range(value, v->lo, v->hi, v->lo_incl, v->hi_incl)) {
+            range_text(range, sizeof range, v->lo, v->hi, v->lo_incl, v->hi_incl);
+            snprintf(msg, n, "parameter '%s' = %.17g %s is outside its allowed range %s", v->name, value,
+                     v->unit, range);
+            return -1;
+        }
+    }
+    for (unsigned i = 0; i < rp_n_physical; i++) {
+        const RPPhysical *p = &rp_physical[i];
+        double nominal = CFIELD(m, p->nominal, double), scale = CFIELD(m, p->scale, double);
+        double value = nominal * scale;
+        if (!in_range(value, p->lo, p->hi, p->lo_incl, p->hi_incl)) {
+            range_text(range, sizeof range, p->lo, p->hi, p->lo_incl, p->hi_incl);
+            snprintf(msg, n,
+                     "effective parameter '%s' = %s * %s_scale = %.17g * %.17g = %.17g %s is outside its "
+                     "allowed range %s", p->name, p->name, p->name, nominal, scale, value, p->unit, range);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+void pendulum_calculate(PendulumModel *m)
+{
+    /* effective parameters (plant_fmu.model.effective); x * 1.0 == x exactly */
+    double Rm = m->Rm * m->Rm_scale, kt = m->kt * m->kt_scale, km = m->km * m->km_scale;
+    double Kg = m->Kg * m->Kg_scale, eta_g = m->eta_g * m->eta_g_scale, eta_m = m->eta_m * m->eta_m_scale;
+    double Jeq = m->Jeq * m->Jeq_scale, Beq = m->Beq * m->Beq_scale, mp = m->mp * m->mp_scale;
+    double Lp = m->Lp * m->Lp_scale, r = m->r * m->r_scale, g = m->g * m->g_scale;
+    double L = Lp / 2.0;
+    m->a = Jeq + mp * pow(r, 2.0);
+    m->b = mp * L * r;
+    m->c = 4.0 / 3.0 * mp * pow(L, 2.0);
+    m->d = mp * g * L;
+    m->e = Beq + eta_m * eta_g * kt * km * pow(Kg, 2.0) / Rm;
+    m->f = eta_m * eta_g * kt * Kg / Rm;
+}
+
+static double dead_zone(double Vm, double width)
+{
+    if (fabs(Vm) <= width) return 0.0;
+    return Vm - copysign(width, Vm);
+}
+
+void pendulum_derivatives(const PendulumModel *m, const double x[4], double Vm, double tau_d, double dx[4])
+{
+    const double a = m->a, b = m->b, c = m->c, d = m->d, e = m->e, f = m->f;
+    const double theta_dot = x[2], alpha = x[1], alpha_dot = x[3];
+    const double tau_c = m->tau_coulomb;
+    double sa = sin(alpha), ca = cos(alpha);
+    double h1 = f * Vm - (e + m->B_arm) * theta_dot - b * sa * pow(alpha_dot, 2.0);
+    double h2 = d * sa + tau_d;
+    if (tau_c > 0.0) {
+        if (fabs(theta_dot) > PENDULUM_V_STICK) {
+            h1 -= copysign(tau_c, theta_dot);
+        } else {
+            /* Karnopp: friction takes whatever holds theta_ddot = 0, up to tau_c */
+            double need = h1 + b * ca * h2 / c;
+            double held = need < tau_c ? need : tau_c;
+            h1 -= (held > -tau_c ? held : -tau_c);
+        }
+    }
+    double det = a * c - pow(b * ca, 2.0);
+    dx[0] = theta_dot;
+    dx[1] = alpha_dot;
+    dx[2] = (c * h1 + b * ca * h2) / det;
+    dx[3] = (b * ca * h1 + a * h2) / det;
+}
+
+/* ---------------------------------------------------------------- measurement */
+static uint64_t splitmix64(uint64_t *s)
+{
+    uint64_t z = (*s += 0x9E3779B97F4A7C15ULL);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+    return z ^ (z >> 31);
+}
+
+static double standard_normal(PendulumModel *m)
+{
+    if (m->have_spare) {
+        m->have_spare = 0;
+        return m->spare;
+    }
+    double u1 = 1.0 - (double)(splitmix64(&m->rng) >> 11) * 0x1.0p-53; /* (0, 1] */
+    double u2 = (double)(splitmix64(&m->rng) >> 11) * 0x1.0p-53;       /* [0, 1) */
+    double rad = sqrt(-2.0 * log(u1));
+    m->spare = rad * sin(2.0 * M_PI * u2);
+    m->have_spare = 1;
+    return rad * cos(2.0 * M_PI * u2);
+}
+
+static double quantize(double angle, int counts)
+{
+    if (counts <= 0) return angle;
+    double q = 2.0 * M_PI / counts;
+    return nearbyint(angle / q) * q; /* ties to even, like Python's round() */
+}
+
+static void measure(PendulumModel *m, int with_noise)
+{
+    double theta = m->x[0], alpha = m->x[1];
+    m->theta_true = theta;
+    m->alpha_true = alpha;
+    m->theta_dot = m->x[2];
+    m->alpha_dot = m->x[3];
+    if (with_noise && m->noise_theta > 0) theta += m->noise_theta * standard_normal(m);
+    if (with_noise && m->noise_alpha > 0) alpha += m->noise_alpha * standard_normal(m);
+    m->theta = quantize(theta, m->counts_theta);
+    m->alpha = quantize(alpha, m->counts_alpha);
+}
+
+void pendulum_preview(PendulumModel *m)
+{
+    pendulum_calculate(m);
+    m->x[0] = m->theta0;
+    m->x[1] = m->alpha0;
+    m->x[2] = m->theta_dot0;
+    m->x[3] = m->alpha_dot0;
+    measure(m, 0);
+}
+
+void pendulum_initialize(PendulumModel *m, double start_time)
+{
+    pendulum_calculate(m);
+    m->time = start_time;
+    m->x[0] = m->theta0;
+    m->x[1] = m->alpha0;
+    m->x[2] = m->theta_dot0;
+    m->x[3] = m->alpha_dot0;
+    m->rng = (uint64_t)(uint32_t)m->noise_seed ^ 0x5DEECE66DULL;
+    m->have_spare = 0;
+    m->spare = 0.0;
+    measure(m, 1);
+}
+
+/* ---------------------------------------------------------------- integration */
+int pendulum_step(PendulumModel *m, double h, char *msg, size_t n)
+{
+    if (!isfinite(m->Vm)) {
+        snprintf(msg, n, "input 'Vm' = %g V is not finite; the state is kept at t = %.17g s", m->Vm, m->time);
+        return -1;
+    }
+    if (!isfinite(m->tau_d)) {
+        snprintf(msg, n, "input 'tau_d' = %g N.m is not finite; the state is kept at t = %.17g s", m->tau_d,
+                 m->time);
+        return -1;
+    }
+    const double Vm = dead_zone(m->Vm, m->V_deadzone), tau_d = m->tau_d;
+    const int ns = m->substeps;
+    const double hs = h / ns, half = 0.5 * hs, sixth = hs / 6.0;
+    double x[4], k1[4], k2[4], k3[4], k4[4], y[4];
+    memcpy(x, m->x, sizeof x);
+    for (int s = 0; s < ns; s++) {
+        pendulum_derivatives(m, x, Vm, tau_d, k1);
+        for (int i = 0; i < 4; i++) y[i] = x[i] + half * k1[i];
+        pendulum_derivatives(m, y, Vm, tau_d, k2);
+        for (int i = 0; i < 4; i++) y[i] = x[i] + half * k2[i];
+        pendulum_derivatives(m, y, Vm, tau_d, k3);
+        for (int i = 0; i < 4; i++) y[i] = x[i] + hs * k3[i];
+        pendulum_derivatives(m, y, Vm, tau_d, k4);
+        for (int i = 0; i < 4; i++) x[i] = x[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    for (int i = 0; i < 4; i++) {
+        if (!isfinite(x[i])) {
+            snprintf(msg, n,
+                     "the state became non-finite stepping from t = %.17g s by %g s (Vm = %g V, tau_d = %g N.m); "
+                     "the last finite state is kept", m->time, h, m->Vm, m->tau_d);
+            return -1;
+        }
+    }
+    memcpy(m->x, x, sizeof x);
+    measure(m, 1);
+    return 0;
+}
