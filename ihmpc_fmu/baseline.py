@@ -1,0 +1,67 @@
+"""The stock balance controller the chapter replaces: a discrete LQR on the 4-state linearization."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import scipy.signal
+
+__all__ = ["LQRBalance"]
+
+
+class LQRBalance:
+    """Quanser-style LQR balance controller, ``u = sat(-K (x - x_ref))``.
+
+    ``x = [theta, alpha, theta_dot, alpha_dot]`` (rad, rad/s); ``K`` (1, 4) is the discrete
+    LQR (``control.dlqr``) of ``p.linearization()`` discretized with a zero-order hold at
+    ``dt`` s; ``Q`` (4, 4, or its diagonal), ``R`` (1/V^2) its weights; ``v_max`` the
+    saturation, V (default ``p.v_max``).
+
+    Velocities are estimated as Quanser does, with the filtered derivative ``wc s / (s + wc)``
+    (``wc`` = 50 rad/s default) of each measured angle, discretized by backward Euler:
+    ``v(k) = (v(k-1) + wc (y(k) - y(k-1))) / (1 + wc dt)``.
+    """
+
+    def __init__(self, p, dt: float = 0.002, Q=(5.0, 1.0, 1.0, 1.0), R=1.0, v_max=None, wc: float = 50.0):
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt = {dt!r} s must be finite and > 0")
+        Q = np.asarray(Q, dtype=float)
+        Q = np.diag(Q) if Q.ndim == 1 else Q
+        if Q.shape != (4, 4) or not np.isfinite(Q).all() or np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < 0:
+            raise ValueError(f"Q must be a (4, 4) positive semi-definite matrix or 4 diagonal values, got {Q!r}")
+        R = np.atleast_2d(np.asarray(R, dtype=float))
+        if R.shape != (1, 1) or not (np.isfinite(R).all() and R[0, 0] > 0):
+            raise ValueError(f"R must be a positive number, got {R!r}")
+        self.v_max = float(p.v_max if v_max is None else v_max)
+        if not (self.v_max > 0):
+            raise ValueError(f"v_max = {v_max!r} V must be > 0")
+        if not (math.isfinite(wc) and wc > 0):
+            raise ValueError(f"wc = {wc!r} rad/s must be > 0")
+        self.dt, self.wc = float(dt), float(wc)
+        A, B, C, D = p.linearization()
+        Ad, Bd, *_ = scipy.signal.cont2discrete((A, B, C, D), dt, method="zoh")
+        K, _, _ = control.dlqr(Ad, Bd, Q, R)
+        self.K = np.asarray(K, dtype=float).reshape(1, 4)
+        self.Ad, self.Bd = Ad, Bd
+        self.reset()
+
+    def reset(self, theta: float | None = None, alpha: float | None = None) -> None:
+        """Forget the derivative filters (the next ``step`` starts them at rest)."""
+        self._prev = None if theta is None else (float(theta), float(alpha))
+        self._vel = np.zeros(2)
+
+    def step(self, theta: float, alpha: float, theta_ref: float = 0.0) -> float:
+        """Voltage (V) for measured ``theta``, ``alpha`` (rad) and arm set point ``theta_ref`` (rad)."""
+        if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_ref)):
+            raise ValueError(f"non-finite input theta={theta!r}, alpha={alpha!r}, theta_ref={theta_ref!r}")
+        y = np.array([theta, alpha], dtype=float)
+        if self._prev is None:
+            self._prev = (theta, alpha)
+        dy = y - np.asarray(self._prev)
+        self._vel = (self._vel + self.wc * dy) / (1.0 + self.wc * self.dt)
+        self._prev = (theta, alpha)
+        e = np.array([theta - theta_ref, alpha, self._vel[0], self._vel[1]])
+        u = -float(self.K[0] @ e)
+        return float(np.clip(u, -self.v_max, self.v_max))

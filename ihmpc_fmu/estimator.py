@@ -1,0 +1,81 @@
+"""Steady-state Kalman filter on the OPOM (the chapter's state estimator, section 4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from .opom import OPOM
+from .tuning import _matrix
+
+__all__ = ["KalmanFilter"]
+
+
+class KalmanFilter:
+    """Steady-state (current-estimate) Kalman filter for the incremental OPOM model.
+
+    Model ``x(k+1) = A x(k) + B du(k) + w``, ``y(k) = C x(k) + v`` with ``cov(w) = Qk``
+    (nx, nx) and ``cov(v) = Rk`` (ny, ny), rad^2.  The a-priori covariance ``P`` solves the
+    filter DARE (``scipy.linalg.solve_discrete_are(A', C', Qk, Rk)``) and the gain
+    ``K = P C' (C P C' + Rk)^-1`` (nx, ny) gives the measurement update.
+
+    Use per sample: ``x = kf.correct(y)`` (x(k|k)), then, once the move is applied,
+    ``kf.predict(du)`` (x(k+1|k)).  A scalar or 1-D diagonal is accepted for Qk, Rk.
+    """
+
+    def __init__(self, model: OPOM, Qk=None, Rk=None, x0=None):
+        if not isinstance(model, OPOM):
+            raise ValueError(f"model must be an OPOM, got {type(model).__name__}")
+        self.model = model
+        nx, ny = model.nx, model.ny
+        Qk = _matrix("Qk", np.eye(nx) if Qk is None else Qk, nx)
+        Rk = _matrix("Rk", 2.4e-6 * np.eye(ny) if Rk is None else Rk, ny)
+        if Qk.shape == (1, 1) and nx > 1:
+            Qk = Qk[0, 0] * np.eye(nx)
+        if Rk.shape == (1, 1) and ny > 1:
+            Rk = Rk[0, 0] * np.eye(ny)
+        if Qk.shape != (nx, nx):
+            raise ValueError(f"Qk has shape {Qk.shape}; the model needs ({nx}, {nx})")
+        if Rk.shape != (ny, ny):
+            raise ValueError(f"Rk has shape {Rk.shape}; the model needs ({ny}, {ny})")
+        self.Qk, self.Rk = Qk, Rk
+        A, C = model.A, model.C
+        P = scipy.linalg.solve_discrete_are(A.T, C.T, Qk, Rk)
+        self.P = 0.5 * (P + P.T)
+        S = C @ self.P @ C.T + Rk
+        self.gain = np.linalg.solve(S, C @ self.P).T  # (nx, ny)
+        self._IKC = np.eye(nx) - self.gain @ C
+        self.reset(x0)
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.gain
+
+    def reset(self, x0=None) -> None:
+        """Set the estimate to ``x0`` (nx,) or to zeros."""
+        nx = self.model.nx
+        if x0 is None:
+            self.x = np.zeros(nx)
+            return
+        x0 = np.asarray(x0, dtype=float).ravel()
+        if x0.shape != (nx,) or not np.isfinite(x0).all():
+            raise ValueError(f"x0 must be {nx} finite numbers, got {x0!r}")
+        self.x = x0.copy()
+
+    def correct(self, y) -> np.ndarray:
+        """Measurement update with ``y`` (ny,) rad: x(k|k) = x(k|k-1) + K (y - C x(k|k-1)); returns a copy."""
+        y = np.asarray(y, dtype=float).ravel()
+        ny = self.model.ny
+        if y.shape != (ny,) or not np.isfinite(y).all():
+            raise ValueError(f"y must be {ny} finite numbers, got {y!r}")
+        self.x = self.x + self.gain @ (y - self.model.C @ self.x)
+        return self.x.copy()
+
+    def predict(self, du) -> np.ndarray:
+        """Time update with the applied move ``du`` (nu,): x(k+1|k) = A x(k|k) + B du; returns a copy."""
+        du = np.asarray(du, dtype=float).ravel()
+        nu = self.model.nu
+        if du.shape != (nu,) or not np.isfinite(du).all():
+            raise ValueError(f"du must be {nu} finite numbers, got {du!r}")
+        self.x = self.model.A @ self.x + self.model.B @ du
+        return self.x.copy()

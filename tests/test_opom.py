@@ -1,0 +1,187 @@
+"""OPOM realization (seed Eqs. 4-5) and the terminal weight of Eq. 12."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.signal
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from ihmpc_fmu import OPOM
+from ihmpc_fmu.ihmpc import terminal_weight
+from plant_fmu import PendulumParameters
+
+PRESETS = ("srv02-rotpen", "qube-servo2")
+
+
+def sampled_step(num, den, dt, n):
+    """Sampled unit-step response of num/den at k dt, k = 0..n, from an independent route:
+    a state-space realization and the exact ZOH integral of expm (no partial fractions)."""
+    A, B, C, D = scipy.signal.tf2ss(num, den)
+    nx = A.shape[0]
+    M = np.zeros((nx + 1, nx + 1))
+    M[:nx, :nx] = A
+    M[:nx, nx:] = B
+    E = scipy.linalg.expm(M * dt)
+    Ad, Bd = E[:nx, :nx], E[:nx, nx:]
+    x = np.zeros((nx, 1))
+    out = np.zeros(n + 1)
+    out[0] = (C @ x + D).item() * 0.0  # u steps at t = 0+, y(0) = 0 for strictly proper G
+    for k in range(1, n + 1):
+        x = Ad @ x + Bd
+        out[k] = (C @ x + D).item()
+    return out
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_preset_structure(name):
+    p = PendulumParameters.preset(name)
+    o = OPOM.from_parameters(p, 0.002)
+    assert (o.ny, o.nu, o.nx) == (2, 1, 9)
+    assert (o.nst, o.nun, o.ni) == (4, 2, 1)
+    assert [o.blocks[k] for k in ("s", "st", "un", "i")] == [slice(0, 2), slice(2, 6), slice(6, 8), slice(8, 9)]
+    assert o.A.shape == (9, 9) and o.B.shape == (9, 1) and o.C.shape == (2, 9)
+    assert o.Psi_i.shape == (2, 1) and o.Psi_i[0, 0] == 1.0 and o.Psi_i[1, 0] == 0.0
+    assert o.Di[1, 0] == 0.0 and o.Di[0, 0] != 0.0
+    assert abs(o.D0[1, 0]) < 1e-12  # alpha has no d0 term, x_s keeps ny = 2 states anyway
+    np.testing.assert_allclose(np.sort(o.poles_un.real), np.full(2, p.poles()[-1]), rtol=1e-12)
+    # Eq. 4 structure
+    s, i = o.blocks["s"], o.blocks["i"]
+    np.testing.assert_array_equal(o.A[s, s], np.eye(2))
+    np.testing.assert_allclose(o.A[s, i], 0.002 * o.Psi_i)
+    np.testing.assert_allclose(o.B[s], o.D0 + 0.002 * o.Di)
+    np.testing.assert_allclose(o.B[o.blocks["st"]], o.F_st @ o.D_st)
+    np.testing.assert_allclose(o.B[o.blocks["un"]], o.F_un @ o.D_un)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_preset_step_response_matches_G(name):
+    p = PendulumParameters.preset(name)
+    dt, n = 0.002, 1500
+    o = OPOM.from_parameters(p, dt)
+    sr = o.step_response(n)
+    t = np.arange(n + 1) * dt
+    for i, (num, den) in enumerate(p.transfer_functions()):
+        ref = control.step_response(control.tf(num, den), T=t).outputs
+        scale = np.max(np.abs(ref))
+        assert np.max(np.abs(sr[:, i, 0] - ref)) <= 1e-9 * scale
+        ref2 = sampled_step(num, den, dt, n)
+        assert np.max(np.abs(sr[:, i, 0] - ref2)) <= 1e-9 * scale
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_terminal_weight_eq12(name):
+    o = OPOM.from_parameters(PendulumParameters.preset(name), 0.002)
+    Qy = np.diag([1.0, 600.0])
+    Qb = terminal_weight(o, Qy)
+    F, Psi = o.F_st, o.Psi_st
+    rhs = F.T @ Psi.T @ Qy @ Psi @ F + F.T @ Qb @ F
+    assert np.max(np.abs(Qb - rhs)) <= 1e-10 * np.max(np.abs(Qb))
+    np.testing.assert_allclose(Qb, Qb.T, rtol=0, atol=1e-12 * np.max(np.abs(Qb)))
+    # Eq. 11: the series of the stable modes equals the quadratic form
+    x = np.array([0.3, -0.2, 0.5, 0.1])
+    series = sum(float((Psi @ np.linalg.matrix_power(F, j) @ x) @ Qy @ (Psi @ np.linalg.matrix_power(F, j) @ x))
+                 for j in range(1, 20000))
+    assert series == pytest.approx(float(x @ Qb @ x), rel=1e-9)
+
+
+# ---------------------------------------------------------------- generated systems
+def _distinct(poles, sep=0.25):
+    pl = list(poles)
+    return all(abs(a - b) >= sep for k, a in enumerate(pl) for b in pl[:k])
+
+
+@st.composite
+def transfer_function(draw):
+    """A strictly proper G(s) with stable / unstable real poles, complex pairs, maybe an integrator."""
+    poles = []
+    poles += draw(st.lists(st.floats(-20.0, -0.5), max_size=2))
+    poles += draw(st.lists(st.floats(0.5, 5.0), max_size=3))
+    if draw(st.booleans()):
+        s, w = draw(st.floats(-8.0, -0.5)), draw(st.floats(0.5, 8.0))
+        poles += [complex(s, w), complex(s, -w)]
+    if draw(st.booleans()):
+        s, w = draw(st.floats(0.2, 3.0)), draw(st.floats(0.5, 6.0))
+        poles += [complex(s, w), complex(s, -w)]
+    integ = draw(st.booleans())
+    assume(len(poles) + integ >= 1)
+    assume(_distinct(poles))
+    den = np.real(np.poly(poles)) if poles else np.ones(1)
+    if integ:
+        den = np.append(den, 0.0)
+    nden = den.size - 1
+    nnum = draw(st.integers(0, nden - 1))
+    num = np.array(draw(st.lists(st.floats(-3.0, 3.0), min_size=nnum + 1, max_size=nnum + 1)))
+    assume(abs(num[0]) > 0.1)
+    return num, den
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much,
+                                                                 HealthCheck.too_slow])
+@given(st.lists(st.lists(transfer_function(), min_size=2, max_size=2), min_size=2, max_size=2),
+       st.sampled_from([0.005, 0.01, 0.02]))
+def test_generated_mimo_step_response(tfs, dt):
+    o = OPOM.from_transfer_functions(tfs, dt)
+    n = 80
+    sr = o.step_response(n)
+    for i in range(2):
+        for j in range(2):
+            ref = sampled_step(*tfs[i][j], dt, n)
+            # round-off: relative to the response, plus an absolute floor for responses that are
+            # tiny differences of O(1) partial-fraction terms (high relative degree)
+            scale = np.max(np.abs(ref))
+            assert np.max(np.abs(sr[:, i, j] - ref)) <= 1e-9 * scale + 1e-12
+    # stable block is Schur stable (also for rotation-scaling blocks), unstable block is not
+    if o.nst:
+        assert np.max(np.abs(np.linalg.eigvals(o.F_st))) < 1.0
+        Qb = terminal_weight(o, np.eye(2))
+        rhs = o.F_st.T @ o.Psi_st.T @ o.Psi_st @ o.F_st + o.F_st.T @ Qb @ o.F_st
+        assert np.max(np.abs(Qb - rhs)) <= 1e-9 * max(np.max(np.abs(Qb)), 1e-300)
+    if o.nun:
+        assert np.min(np.abs(np.linalg.eigvals(o.F_un))) > 1.0
+    assert o.nx == 2 + o.nst + o.nun + o.ni
+    np.testing.assert_allclose(o.A[o.blocks["st"], o.blocks["st"]], o.F_st)
+
+
+def test_complex_pair_is_real_block():
+    # G = 1 / ((s + 1)^2 + 4): one 2x2 rotation-scaling block
+    o = OPOM.from_transfer_functions([[([1.0], [1.0, 2.0, 5.0])]], 0.01)
+    assert o.nst == 2 and o.nun == 0 and o.ni == 0
+    lam = np.exp(complex(-1, 2) * 0.01)
+    np.testing.assert_allclose(o.F_st, [[lam.real, -lam.imag], [lam.imag, lam.real]], rtol=1e-14)
+    assert np.isrealobj(o.A) and np.isrealobj(o.B)
+
+
+@pytest.mark.parametrize(
+    "num,den,match",
+    [
+        ([1.0], [1.0, 2.0, 1.0], "repeated pole"),  # (s + 1)^2
+        ([1.0], [1.0, 0.0, 0.0], "poles at s = 0"),  # double integrator in G
+        ([1.0, 1.0], [1.0, 2.0], "strictly proper"),
+        ([1.0], [1.0, 0.0, 4.0], "imaginary axis"),
+        ([1.0], [0.0, 0.0], "identically zero"),
+        ([float("nan")], [1.0, 1.0], "finite"),
+    ],
+)
+def test_refused_systems(num, den, match):
+    with pytest.raises(ValueError, match=match):
+        OPOM.from_transfer_functions([[(num, den)]], 0.01)
+
+
+def test_bad_dt_and_shapes():
+    p = PendulumParameters.preset()
+    for dt in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="dt"):
+            OPOM.from_parameters(p, dt)
+    with pytest.raises(ValueError, match="rectangular"):
+        OPOM.from_transfer_functions([[([1.0], [1.0, 1.0])], []], 0.01)
+
+
+def test_zero_transfer_function_has_no_states():
+    o = OPOM.from_transfer_functions([[([1.0], [1.0, 1.0]), ([0.0], [1.0, 3.0])]], 0.01)
+    assert o.nst == 1 and o.nu == 2
+    sr = o.step_response(10)
+    np.testing.assert_array_equal(sr[:, 0, 1], 0.0)
