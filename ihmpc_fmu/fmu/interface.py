@@ -1,0 +1,170 @@
+"""The controller FMU's variables (DESIGN.md section 3) and their mapping onto the library.
+
+FMI-free: the slave script only copies values between FMI and these functions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from plant_fmu.parameters import PHYSICAL, PendulumParameters
+
+from ..controller import ControllerOutput, PendulumController
+from ..supervisor import BALANCE, SWING_UP, SwingUpSettings
+from ..tuning import Tuning
+
+# (name, unit, description)
+INPUTS = (
+    ("theta", "rad", "measured arm angle"),
+    ("alpha", "rad", "measured pendulum angle, 0 upright (any multiple of 2 pi)"),
+    ("theta_ref", "rad", "arm-angle set point"),
+)
+
+# (name, type, unit, description)
+OUTPUTS = (
+    ("Vm", "Real", "V", "motor voltage command, held until the next sample"),
+    ("mode", "Integer", "", "0 swing-up, 1 balance (IHMPC), 2 fault"),
+    ("delta_y_theta", "Real", "rad", "slack of Eq. 8, theta channel"),
+    ("delta_y_alpha", "Real", "rad", "slack of Eq. 8, alpha channel"),
+    ("delta_un_1", "Real", "", "slack of Eq. 9, unstable state of theta"),
+    ("delta_un_2", "Real", "", "slack of Eq. 9, unstable state of alpha"),
+    ("delta_i", "Real", "rad/s", "slack of Eq. 10, integrating state of theta"),
+    ("cost", "Real", "", "Problem 1 objective at the optimum"),
+    ("qp_status", "Integer", "", "0 solved, -1 no QP this sample, > 0 solver failure (fallback move)"),
+    ("qp_iterations", "Integer", "", "QP solver iterations"),
+    ("solve_time", "Real", "s", "QP solve wall time"),
+)
+
+_TUNING_SCALARS = {
+    # FMU name: (description, unit)
+    "m": ("control horizon (moves)", ""),
+    "Ts": ("sample time; each doStep must be one sample", "s"),
+    "Qy_theta": ("output weight on theta", "1/rad2"),
+    "Qy_alpha": ("output weight on alpha", "1/rad2"),
+    "R": ("move weight", "1/V2"),
+    "Sy_theta": ("weight of delta_y, theta", ""),
+    "Sy_alpha": ("weight of delta_y, alpha", ""),
+    "Sun_1": ("weight of delta_un, theta's copy", ""),
+    "Sun_2": ("weight of delta_un, alpha's copy", ""),
+    "Si": ("weight of delta_i", ""),
+    "u_min": ("lower voltage limit", "V"),
+    "u_max": ("upper voltage limit", "V"),
+    "du_max": ("move limit per sample", "V"),
+}
+N_STATES, N_OUTPUTS = 9, 2  # the pendulum's OPOM (seed Eqs. 4-5) and its measurements
+for _i in range(N_STATES):
+    _TUNING_SCALARS[f"Qk[{_i + 1}]"] = (f"Kalman process noise, diagonal entry {_i + 1} (order s st un i)", "")
+for _i in range(N_OUTPUTS):
+    _TUNING_SCALARS[f"Rk[{_i + 1}]"] = (f"Kalman measurement noise, diagonal entry {_i + 1} (theta, alpha)", "rad2")
+
+_SWING_SCALARS = {
+    "mu": ("swing-up energy gain", "rad/s2"),
+    "acc_max": ("swing-up arm acceleration limit", "rad/s2"),
+    "k_theta": ("swing-up arm centering, position", "1/s2"),
+    "k_theta_dot": ("swing-up arm centering, velocity", "1/s"),
+    "v_swing": ("voltage limit while swinging", "V"),
+    "E_ref": ("swing-up target energy (0 = upright)", "J"),
+    "catch_angle": ("|alpha| below which IHMPC takes over", "rad"),
+    "catch_rate": ("|alpha_dot| below which IHMPC takes over", "rad/s"),
+    "fall_angle": ("|alpha| beyond which swing-up resumes", "rad"),
+    "velocity_cutoff": ("bandwidth of the velocity estimates", "rad/s"),
+    "max_bad_samples": ("non-finite measurements tolerated before fault", ""),
+}
+
+INTEGER_PARAMETERS = {"m", "start_mode", "max_bad_samples"}
+STRING_PARAMETERS = {"preset": "srv02-rotpen", "tuning": "default", "terminal": "slacked"}
+
+
+def tuning_scalars(t: Tuning) -> dict[str, float]:
+    """The FMU's scalar tuning parameters of ``t`` (its weight matrices must be diagonal)."""
+    for name in ("Qy", "R", "Sy", "Sun", "Si", "Qk", "Rk"):
+        M = getattr(t, name)
+        if np.count_nonzero(M - np.diag(np.diag(M))):
+            raise ValueError(f"tuning field {name!r} is not diagonal: the FMU carries diagonal weights only")
+    v = {
+        "m": t.m, "Ts": t.dt, "Qy_theta": t.Qy[0, 0], "Qy_alpha": t.Qy[1, 1], "R": t.R[0, 0],
+        "Sy_theta": t.Sy[0, 0], "Sy_alpha": t.Sy[1, 1], "Sun_1": t.Sun[0, 0], "Sun_2": t.Sun[1, 1],
+        "Si": t.Si[0, 0], "u_min": t.u_min[0], "u_max": t.u_max[0], "du_max": t.du_max[0],
+    }
+    v.update({f"Qk[{i + 1}]": q for i, q in enumerate(np.diag(t.Qk))})
+    v.update({f"Rk[{i + 1}]": r for i, r in enumerate(np.diag(t.Rk))})
+    return v
+
+
+def swing_scalars(s: SwingUpSettings) -> dict[str, float]:
+    v = {k: getattr(s, k) for k in _SWING_SCALARS if k != "v_swing"}
+    v["v_swing"] = s.v_max
+    return v
+
+
+def parameter_table() -> list[tuple[str, str, object, str, str]]:
+    """(name, type, start, unit, description) of every parameter, starts = shipped defaults."""
+    rows: list[tuple[str, str, object, str, str]] = []
+    descriptions = {
+        "preset": "rig the model parameters default to: srv02-rotpen or qube-servo2",
+        "tuning": "tuning the tuning parameters default to: default (Tuning()) or paper (chapter section 4)",
+        "terminal": "terminal constraints: slacked (Problem 1) or hard",
+    }
+    for name, start in STRING_PARAMETERS.items():
+        rows.append((name, "String", start, "", descriptions[name]))
+    rows.append(("start_mode", "Integer", SWING_UP, "", "0 swing-up from hanging, 1 balance from near upright"))
+    for name, value in tuning_scalars(Tuning()).items():
+        desc, unit = _TUNING_SCALARS[name]
+        rows.append((name, "Integer" if name in INTEGER_PARAMETERS else "Real", value, unit, desc))
+    for name, value in swing_scalars(SwingUpSettings.preset()).items():
+        desc, unit = _SWING_SCALARS[name]
+        rows.append((name, "Integer" if name in INTEGER_PARAMETERS else "Real", value, unit, desc))
+    p = PendulumParameters.preset()
+    for name, (*_, unit, meaning) in PHYSICAL.items():
+        rows.append((name, "Real", getattr(p, name), unit.replace("^", ""), f"controller model: {meaning}"))
+    return rows
+
+
+def make_controller(values: dict, overridden: set[str]) -> PendulumController:
+    """The controller for FMU parameter ``values``; only names in ``overridden`` replace the
+    defaults of the chosen ``preset`` and ``tuning``.  Raises ValueError naming a bad one."""
+    preset = values["preset"]
+    params = PendulumParameters.preset(preset, **{k: values[k] for k in PHYSICAL if k in overridden})
+
+    base = {"default": Tuning, "paper": Tuning.paper}.get(values["tuning"])
+    if base is None:
+        raise ValueError(f"parameter 'tuning' = {values['tuning']!r} must be 'default' or 'paper'")
+    t = tuning_scalars(base())
+    t.update({k: values[k] for k in _TUNING_SCALARS if k in overridden})
+    for k, v in t.items():
+        if not math.isfinite(float(v)):
+            raise ValueError(f"parameter {k!r} = {v!r} must be finite")
+    tuning = Tuning(
+        m=int(t["m"]), dt=t["Ts"], Qy=np.diag([t["Qy_theta"], t["Qy_alpha"]]), R=t["R"],
+        Sy=np.diag([t["Sy_theta"], t["Sy_alpha"]]), Sun=np.diag([t["Sun_1"], t["Sun_2"]]), Si=t["Si"],
+        du_max=t["du_max"], u_min=t["u_min"], u_max=t["u_max"],
+        Qk=np.diag([t[f"Qk[{i + 1}]"] for i in range(N_STATES)]),
+        Rk=np.diag([t[f"Rk[{i + 1}]"] for i in range(N_OUTPUTS)]),
+    )
+
+    s = swing_scalars(SwingUpSettings.preset(preset))
+    s.update({k: values[k] for k in _SWING_SCALARS if k in overridden})
+    s["max_bad_samples"] = int(s["max_bad_samples"])
+    s["v_max"] = s.pop("v_swing")
+    swing = SwingUpSettings(**s)
+
+    start_mode = int(values["start_mode"])
+    if start_mode not in (SWING_UP, BALANCE):
+        raise ValueError(f"parameter 'start_mode' = {start_mode} must be 0 (swing-up) or 1 (balance)")
+    terminal = values["terminal"]
+    if terminal not in ("slacked", "hard"):
+        raise ValueError(f"parameter 'terminal' = {terminal!r} must be 'slacked' or 'hard'")
+    return PendulumController(params, tuning, swing, start_mode=start_mode, terminal=terminal)
+
+
+def output_values(out: ControllerOutput) -> dict[str, float | int]:
+    """FMU output name -> value for one controller sample."""
+    return {
+        "Vm": out.Vm, "mode": out.mode,
+        "delta_y_theta": float(out.delta_y[0]), "delta_y_alpha": float(out.delta_y[1]),
+        "delta_un_1": float(out.delta_un[0]), "delta_un_2": float(out.delta_un[1]),
+        "delta_i": float(out.delta_i[0]), "cost": out.cost, "qp_status": out.qp_status,
+        "qp_iterations": out.qp_iterations, "solve_time": out.solve_time,
+    }

@@ -1,0 +1,88 @@
+"""A small FMI 2.0 co-simulation host on fmpy's low-level API for tests: variables by name,
+the FMU's log captured (formatted through fmpy's logger proxy)."""
+
+from __future__ import annotations
+
+import ctypes
+import zipfile
+from pathlib import Path
+
+from fmpy import read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.logging import addLoggerProxy
+
+_libc = ctypes.CDLL(None)
+_libc.calloc.restype = ctypes.c_void_p
+_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+_libc.free.argtypes = [ctypes.c_void_p]
+
+
+def unzip(fmu: Path, into: Path) -> Path:
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(into)
+    return into
+
+
+class Instance:
+    """One FMU instance: ``init(**params)``, ``set(**inputs)``, ``get(*names)``, ``step(h)``."""
+
+    def __init__(self, unzipped: Path, name: str = "instance", logging_on: bool = True):
+        self.md = read_model_description(str(unzipped))
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.log: list[str] = []
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(self._logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(lambda n, size: _libc.calloc(n, size))
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(lambda p: _libc.free(p))
+        addLoggerProxy(ctypes.byref(cb))
+        self._cb = cb
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzipped),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        self.t = 0.0
+
+    def _logger(self, env, instance, status, category, message):
+        self.log.append(f"{(category or b'').decode()}: {(message or b'').decode()}")
+
+    def init(self, start_time: float = 0.0, **params):
+        self.fmu.setupExperiment(startTime=start_time)
+        self.fmu.enterInitializationMode()
+        self.set(**params)
+        self.fmu.exitInitializationMode()
+        self.t = start_time
+        return self
+
+    def set(self, **values):
+        for name, value in values.items():
+            v = self.vars[name]
+            if v.type == "Real":
+                self.fmu.setReal([v.valueReference], [float(value)])
+            elif v.type == "Integer":
+                self.fmu.setInteger([v.valueReference], [int(value)])
+            elif v.type == "String":
+                self.fmu.setString([v.valueReference], [str(value)])
+            else:
+                self.fmu.setBoolean([v.valueReference], [bool(value)])
+
+    def get(self, *names):
+        out = []
+        for name in names:
+            v = self.vars[name]
+            getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
+                      "String": self.fmu.getString, "Boolean": self.fmu.getBoolean}[v.type]
+            value = getter([v.valueReference])[0]
+            out.append(value.decode() if isinstance(value, bytes) else value)
+        return out
+
+    def step(self, h: float):
+        self.fmu.doStep(self.t, h)
+        self.t += h
+
+    def free(self):
+        self.fmu.freeInstance()

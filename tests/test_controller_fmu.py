@@ -1,0 +1,207 @@
+"""IHMPCController.fmu: the library behind FMI, loaded by fmpy in this process."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmi_host import Instance, unzip
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from ihmpc_fmu.closed_loop import simulate as library_loop
+from ihmpc_fmu.closed_loop import square_wave
+from ihmpc_fmu.fmu.build import build_fmu
+from plant_fmu import PendulumParameters
+
+H = 0.002
+SLACKS = ("delta_y_theta", "delta_y_alpha", "delta_un_1", "delta_un_2", "delta_i")
+
+
+@pytest.fixture(scope="module")
+def fmu(tmp_path_factory):
+    return build_fmu(tmp_path_factory.mktemp("controller_fmu"))
+
+
+@pytest.fixture(scope="module")
+def unzipped(fmu, tmp_path_factory):
+    return unzip(fmu, tmp_path_factory.mktemp("controller_unzipped"))
+
+
+@pytest.fixture(scope="module")
+def balance_run():
+    p = PendulumParameters.preset()
+    return library_loop(p, 3.0, x0=[0.0, math.radians(3), 0.0, 0.0],
+                        theta_ref=square_wave(math.radians(20), 2.0, start=0.5))
+
+
+def drive(inst, run, n=None):
+    """Feed the library run's measurements into the FMU; return its outputs per sample."""
+    n = len(run["time"]) if n is None else n
+    rows = []
+    for k in range(n):
+        inst.set(theta=run["theta"][k], alpha=run["alpha"][k], theta_ref=run["theta_ref"][k])
+        inst.step(H)
+        rows.append(inst.get("Vm", "mode", "qp_status", *SLACKS))
+    return np.array(rows, dtype=float)
+
+
+def test_validate_fmu_reports_no_problems(fmu):
+    assert validate_fmu(str(fmu)) == []
+
+
+def test_model_description_follows_the_contract(unzipped):
+    inst = Instance(unzipped)
+    try:
+        v = inst.vars
+        assert {n for n in v if v[n].causality == "input"} == {"theta", "alpha", "theta_ref"}
+        outputs = {n for n in v if v[n].causality == "output"}
+        assert {"Vm", "mode", "cost", "qp_status", "qp_iterations", "solve_time", *SLACKS} <= outputs
+        assert v["Vm"].unit == "V" and v["theta"].unit == "rad" and v["solve_time"].unit == "s"
+        for name in ("m", "Ts", "Qy_theta", "Qy_alpha", "R", "Sy_theta", "Sy_alpha", "Sun_1", "Sun_2", "Si",
+                     "u_min", "u_max", "du_max", "Qk[1]", "Qk[9]", "Rk[2]", "Rm", "mp", "Lp", "Beq"):
+            assert v[name].causality == "parameter", name
+        assert inst.md.defaultExperiment.stepSize == "0.002" or float(inst.md.defaultExperiment.stepSize) == H
+    finally:
+        inst.free()
+
+
+def test_code_is_loaded_from_the_fmus_own_resources(unzipped):
+    inst = Instance(unzipped).init(start_mode=1)
+    try:
+        (bundle,) = inst.get("bundle_path")
+        assert Path(bundle) == (Path(unzipped) / "resources").resolve()
+        assert any(str((Path(unzipped) / "resources").resolve()) in line for line in inst.log)
+    finally:
+        inst.free()
+    import ihmpc_fmu  # the test process's own copy is untouched
+
+    assert Path(ihmpc_fmu.__file__).resolve().parent != Path(bundle) / "ihmpc_fmu"
+
+
+def test_outputs_equal_the_library_on_the_same_inputs(unzipped, balance_run):
+    inst = Instance(unzipped).init(start_mode=1)
+    try:
+        got = drive(inst, balance_run)
+    finally:
+        inst.free()
+    want = np.column_stack([balance_run[k] for k in ("Vm", "mode", "qp_status", *SLACKS)])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.ptp(got[:, 0]) > 1.0  # the run really moved the voltage
+
+
+def test_swing_up_outputs_equal_the_library(unzipped):
+    p = PendulumParameters.preset()
+    run = library_loop(p, 3.0)  # from hanging: swing-up, then the catch
+    assert (run["mode"] == 1).any() and run["mode"][0] == 0
+    inst = Instance(unzipped).init()
+    try:
+        got = drive(inst, run)
+    finally:
+        inst.free()
+    np.testing.assert_allclose(got[:, 0], run["Vm"], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got[:, 1], run["mode"])
+
+
+def test_get_and_set_fmu_state_cover_the_controller(unzipped, balance_run):
+    inst = Instance(unzipped).init(start_mode=1)
+    try:
+        drive(inst, balance_run, 300)
+        state = inst.fmu.getFMUstate()
+        t_saved = inst.t
+        tail = {k: v[300:500] for k, v in balance_run.items()}
+        first = drive(inst, tail)
+        inst.fmu.setFMUstate(state)
+        inst.t = t_saved
+        second = drive(inst, tail)
+        inst.fmu.freeFMUstate(state)
+    finally:
+        inst.free()
+    # piqp keeps its proximal parameters between solves, outside the FMU state: a restored
+    # state reproduces the run to the solver's tolerance (measured: 9e-10), not bit for bit.
+    np.testing.assert_allclose(first, second, rtol=0, atol=1e-8)
+    np.testing.assert_array_equal(first[:, 1], second[:, 1])
+
+
+def test_reset_gives_a_fresh_controller(unzipped, balance_run):
+    inst = Instance(unzipped).init(start_mode=1)
+    try:
+        fresh = drive(inst, balance_run, 200)
+        inst.fmu.reset()
+        inst.init(start_mode=1)
+        again = drive(inst, balance_run, 200)
+    finally:
+        inst.free()
+    np.testing.assert_array_equal(fresh, again)
+
+
+def test_several_instances_in_one_process(unzipped, balance_run):
+    a = Instance(unzipped, "a").init(start_mode=1)
+    b = Instance(unzipped, "b").init(start_mode=1, Qy_alpha=300.0)
+    alone = Instance(unzipped, "alone").init(start_mode=1)
+    try:
+        rows_a, rows_b = [], []
+        for k in range(200):
+            for inst, rows in ((a, rows_a), (b, rows_b)):
+                inst.set(theta=balance_run["theta"][k], alpha=balance_run["alpha"][k],
+                         theta_ref=balance_run["theta_ref"][k])
+                inst.step(H)
+                rows.append(inst.get("Vm")[0])
+        ref = drive(alone, balance_run, 200)[:, 0]
+    finally:
+        for inst in (a, b, alone):
+            inst.free()
+    np.testing.assert_array_equal(rows_a, ref)
+    assert np.max(np.abs(np.array(rows_b) - ref)) > 1e-6  # b's own tuning
+
+
+@pytest.mark.parametrize(
+    "params, words",
+    [({"m": 0}, "'m'"), ({"u_min": 5.0, "u_max": -5.0}, "'u_min'"), ({"du_max": -1.0}, "'du_max'"),
+     ({"mp": -0.1}, "'mp'"), ({"preset": "segway"}, "unknown preset 'segway'"),
+     ({"tuning": "fast"}, "'tuning'"), ({"start_mode": 7}, "'start_mode'")],
+)
+def test_bad_parameter_is_an_fmi_error_with_the_cause_logged(unzipped, params, words):
+    inst = Instance(unzipped)
+    try:
+        inst.fmu.setupExperiment(startTime=0.0)
+        inst.fmu.enterInitializationMode()
+        inst.set(**params)
+        with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+            inst.fmu.exitInitializationMode()
+        assert any(words in line for line in inst.log), inst.log
+        with pytest.raises(FMICallException):
+            inst.step(H)  # no controller: doStep refuses instead of crashing
+    finally:
+        inst.free()
+
+
+@pytest.mark.parametrize("t, h, words", [(0.0, 0.01, "Ts = 0.002"), (0.5, H, "expected t = 0.0")])
+def test_wrong_step_size_and_time_are_refused(unzipped, t, h, words):
+    # a refused doStep leaves the instance unusable (the shim: pythonfmu has released its Python
+    # objects), so each case has its own instance
+    inst = Instance(unzipped).init(start_mode=1)
+    try:
+        with pytest.raises(FMICallException):
+            inst.fmu.doStep(t, h)
+        assert any(words in line for line in inst.log), inst.log
+    finally:
+        inst.free()
+
+
+def test_nan_measurement_holds_the_input_then_faults_to_zero(unzipped, balance_run):
+    inst = Instance(unzipped).init(start_mode=1)
+    try:
+        good = drive(inst, balance_run, 100)
+        held = []
+        for _ in range(30):
+            inst.set(theta=0.0, alpha=float("nan"), theta_ref=0.0)
+            inst.step(H)
+            held.append(inst.get("Vm", "mode"))
+        held = np.array(held)
+    finally:
+        inst.free()
+    assert np.all(np.isfinite(held))
+    np.testing.assert_array_equal(held[:5, 0], good[-1, 0])  # held for max_bad_samples samples
+    assert held[4, 1] == 1 and held[5, 1] == 2  # then the fault latches
+    assert held[-1, 0] == 0.0 and np.all(np.abs(np.diff(held[:, 0])) <= 1.0 + 1e-12)
