@@ -1,6 +1,8 @@
 """``cosim``: the command line.  Each subcommand maps onto one function of the package.
 
 Errors a user can cause (a bad path, a bad value) end in one line on stderr and exit code 2.
+A run whose FMU fails ends with a one-line message naming the FMU, the call and the time, the
+results recorded so far written, and exit code 1.
 """
 
 from __future__ import annotations
@@ -9,28 +11,129 @@ import argparse
 import sys
 from pathlib import Path
 
+from .errors import SimulationError, UserError
 
-class UserError(Exception):
-    """An error in what the user asked for: reported in one line, exit code 2."""
+__all__ = ["UserError", "main", "parser"]
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(line.strip() for line in str(e).splitlines() if line.strip())
 
 
 def _build(args) -> int:
-    from plant_fmu.build import BuildError, build_fmu
+    from . import fmus
 
-    try:
-        path = build_fmu(Path(args.out))
-    except BuildError as e:
-        raise UserError(str(e)) from None
+    out = Path(args.out)
+    built = []
+    for name in (fmus.PLANT_FMU, fmus.CONTROLLER_FMU):
+        if args.only and not name.lower().startswith({"plant": "rotary", "controller": "ihmpc"}[args.only]):
+            continue
+        if not fmus.builder_available(name):
+            print(f"cosim build: note: the builder of {name} ({fmus.BUILDERS[name][2]}) is not available yet; "
+                  "skipped", file=sys.stderr)
+            continue
+        path = fmus.build(name, out)
+        built.append(path)
+        print(f"wrote {path}")
+    if not built:
+        raise UserError("nothing was built")
+    return 0
+
+
+def _run(args) -> int:
+    from . import scenario as scenario_mod
+    from .runner import run_scenario
+
+    scn = scenario_mod.load(args.scenario, args.set)
+    out = Path(args.out) if args.out else Path("results") / scn.name
+    res, summary = run_scenario(scn, out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
+                                progress=not args.quiet, figures=not args.no_figures, realtime=args.realtime,
+                                fmu_log=args.fmu_log)
+    tm = summary.get("timing", {})
+    ctl = tm.get("controller", {})
+    if not args.quiet:
+        parts = [f"{res.n_rows} rows ({res.sim_time:g} s) in {tm.get('wall_time_s') or 0:.2f} s wall"]
+        if tm.get("real_time_factor"):
+            parts.append(f"real-time factor {tm['real_time_factor']:.2f}")
+        if ctl:
+            parts.append(f"controller doStep p50 {ctl['doStep_p50_ms']:.3f} ms, p99 {ctl['doStep_p99_ms']:.3f} ms")
+        if summary.get("catch_time") is not None:
+            parts.append(f"catch at {summary['catch_time']:.3f} s")
+        print(f"cosim run: {scn.name}: " + "; ".join(parts), file=sys.stderr)
+        print(f"wrote {out}/result.csv, summary.json, figures")
+    if res.error is not None:
+        print(f"cosim run: error: {res.error} (rows up to the failure are in {out}/result.csv)", file=sys.stderr)
+        return 1
+    if res.interrupted:
+        print(f"cosim run: interrupted at t = {res.sim_time:g} s; partial results in {out}/", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _ssp(args) -> int:
+    from . import scenario as scenario_mod
+    from .runner import resolve_fmus
+    from .ssp import export_ssp
+
+    scn = scenario_mod.load(args.scenario, args.set)
+    paths = resolve_fmus(scn, args.fmu_dir, auto_build=not args.no_build)
+    path, notes = export_ssp(scn, paths, args.out)
     print(f"wrote {path}")
+    for n in notes:
+        print(f"cosim ssp: note: {n}", file=sys.stderr)
+    return 0
+
+
+def _scenarios(args) -> int:
+    from . import scenario as scenario_mod
+
+    for name in scenario_mod.shipped_scenarios():
+        scn = scenario_mod.load(name)
+        print(f"{name:12s} {scn.duration:6g} s  {scn.description}")
     return 0
 
 
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("build", help="build the FMUs (RotaryPendulum.fmu) into a folder")
+
+    b = sub.add_parser("build", help="build the FMUs (RotaryPendulum.fmu, IHMPCController.fmu) into a folder")
     b.add_argument("--out", default="build", help="output folder (default: build/)")
+    b.add_argument("--only", choices=("plant", "controller"), help="build only one of the FMUs")
     b.set_defaults(func=_build)
+
+    def common(p):
+        p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                       help="override a parameter (controller.m=12, plant.Beq_scale=1.5), a scenario key "
+                            "(scenario.duration=10) or a signal field (signal.theta_ref.amplitude=0.2); repeatable")
+        p.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default: build/); missing project "
+                                                          "FMUs are built there")
+        p.add_argument("--no-build", action="store_true", help="do not build missing FMUs: fail instead")
+
+    r = sub.add_parser("run", help="run a scenario: result.csv, summary.json, figures")
+    r.add_argument("scenario", nargs="?", default="paper",
+                   help="a shipped scenario (paper, balance, ...; see `cosim scenarios`) or a .toml file "
+                        "(default: paper)")
+    r.add_argument("--out", help="output folder (default: results/<scenario>/)")
+    r.add_argument("--order", choices=("gauss-seidel", "jacobi"),
+                   help="stepping order (default: the scenario's, gauss-seidel in the shipped ones)")
+    common(r)
+    r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing line")
+    r.add_argument("--realtime", type=float, metavar="SPEED",
+                   help="pace the loop on the wall clock (1 = real time)")
+    r.add_argument("--fmu-log", action="store_true", help="print the FMUs' log messages to stderr")
+    r.set_defaults(func=_run)
+
+    s = sub.add_parser("ssp", help="export the two FMUs, connections and parameters as an SSP 1.0 archive")
+    s.add_argument("--scenario", default="paper", help="scenario whose parameters are exported (default: paper)")
+    s.add_argument("--out", required=True, help="the .ssp file to write")
+    common(s)
+    s.set_defaults(func=_ssp)
+
+    ls = sub.add_parser("scenarios", help="list the shipped scenarios")
+    ls.set_defaults(func=_scenarios)
+
     return ap
 
 
@@ -39,8 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except UserError as e:
-        print(f"cosim {args.command}: error: {e}", file=sys.stderr)
+        print(f"cosim {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
+    except SimulationError as e:  # outside a run (e.g. while exporting); runs report it themselves
+        print(f"cosim {args.command}: error: {_one_line(e)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"cosim {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,101 @@
+"""Where the project's FMUs come from: their builders, run in a subprocess.
+
+The controller FMU is a pythonfmu FMU: building it imports its slave script, and loading it
+later in the same process would bind to that already-imported module.  So every build runs in
+a fresh ``python`` subprocess, and the master process never imports a slave script.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from .errors import UserError
+
+PLANT_FMU = "RotaryPendulum.fmu"
+CONTROLLER_FMU = "IHMPCController.fmu"
+# FMU file name -> (package, module path relative to the package, module to run)
+BUILDERS = {
+    PLANT_FMU: ("plant_fmu", "build.py", "plant_fmu.build"),
+    CONTROLLER_FMU: ("ihmpc_fmu", "fmu/build.py", "ihmpc_fmu.fmu.build"),
+}
+_BUILD_CODE = "import sys\nfrom {module} import build_fmu\nprint(build_fmu(sys.argv[1]))\n"
+
+
+def builder_available(fmu_name: str) -> bool:
+    """True if the builder of ``fmu_name`` exists (checked by file, without importing it)."""
+    if fmu_name not in BUILDERS:
+        return False
+    package, rel, _module = BUILDERS[fmu_name]
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    return any((Path(loc) / rel).is_file() for loc in spec.submodule_search_locations)
+
+
+def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0) -> Path:
+    """Build ``fmu_name`` into ``out_dir`` in a subprocess; returns the FMU's path."""
+    if fmu_name not in BUILDERS:
+        raise UserError(f"no builder for {fmu_name!r} (buildable: {', '.join(BUILDERS)})")
+    if not builder_available(fmu_name):
+        raise UserError(f"cannot build {fmu_name}: its builder ({BUILDERS[fmu_name][2]}) is not available yet")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    code = _BUILD_CODE.format(module=BUILDERS[fmu_name][2])
+    env = dict(os.environ)
+    try:
+        r = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True,
+                           timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        raise UserError(f"building {fmu_name} took longer than {timeout:g} s") from None
+    if r.returncode != 0:
+        lines = [ln for ln in (r.stderr or r.stdout).strip().splitlines() if ln.strip()]
+        last = lines[-1] if lines else f"exit code {r.returncode}"
+        raise UserError(f"building {fmu_name} failed: {last}")
+    path = out / fmu_name
+    printed = r.stdout.strip().splitlines()
+    if printed and Path(printed[-1]).is_file():
+        path = Path(printed[-1])
+    if not path.is_file():
+        raise UserError(f"building {fmu_name}: the builder did not write {path}")
+    return path
+
+
+def _warn_if_stale(fmu_name: str, path: Path) -> None:
+    """A note on stderr when the project's sources of ``fmu_name`` are newer than ``path``."""
+    if fmu_name not in BUILDERS:
+        return
+    spec = importlib.util.find_spec(BUILDERS[fmu_name][0])
+    if spec is None or not spec.submodule_search_locations:
+        return
+    try:
+        newest = max((f.stat().st_mtime for loc in spec.submodule_search_locations
+                      for f in Path(loc).rglob("*") if f.suffix in (".py", ".c", ".h")), default=0.0)
+        if newest > path.stat().st_mtime:
+            print(f"cosim: note: {path} is older than the sources of {BUILDERS[fmu_name][0]}/; "
+                  f"`cosim build --out {path.parent}` rebuilds it", file=sys.stderr)
+    except OSError:
+        pass
+
+
+def resolve(fmu: str, fmu_dir: str | Path, auto_build: bool = True) -> Path:
+    """The file of a scenario's ``fmu = "..."``: a path as given, else in ``fmu_dir``; a missing
+    project FMU is built there (in a subprocess) when ``auto_build``."""
+    p = Path(fmu).expanduser()
+    if p.is_absolute() or len(p.parts) > 1:
+        if not p.is_file():
+            raise UserError(f"FMU not found: {p}")
+        return p
+    path = Path(fmu_dir) / p
+    if path.is_file():
+        _warn_if_stale(fmu, path)
+        return path
+    if auto_build and fmu in BUILDERS:
+        if not builder_available(fmu):
+            raise UserError(f"FMU not found: {path}, and its builder ({BUILDERS[fmu][2]}) is not available yet")
+        print(f"cosim: building {fmu} into {fmu_dir}/ ...", file=sys.stderr)
+        return build(fmu, fmu_dir)
+    raise UserError(f"FMU not found: {path}")

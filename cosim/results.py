@@ -1,0 +1,344 @@
+"""Result files of a run: ``result.csv``, ``summary.json`` and the figures (chapter Figures 4-6).
+
+The summary and the figures use the column names of the shipped scenarios (``theta alpha
+theta_ref Vm mode qp_status delta_* tau_d``); columns that a run did not record are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .master import Result
+
+SLACKS = ("delta_y_theta", "delta_y_alpha", "delta_un_1", "delta_un_2", "delta_i")
+INTEGER_COLUMNS = {"mode", "qp_status", "qp_iterations"}
+BALANCE, SWING_UP = 1, 0
+ANGLE_COLUMNS = ("alpha", "alpha_true")  # pendulum angles: wrapped to (-pi, pi] for the summary and figures
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angle(s) wrapped to [-pi, pi): the pendulum's encoder counts whole turns, upright is any 2 pi k."""
+    return np.mod(np.asarray(a) + np.pi, 2 * np.pi) - np.pi
+
+
+# ---------------------------------------------------------------- CSV
+def write_csv(res: Result, path: str | Path) -> Path:
+    """All recorded rows (up to a failure), header ``time,<columns>``, SI units, full precision."""
+    path = Path(path)
+    n = res.n_rows
+    cols = ["time", *res.columns]
+    table = np.column_stack([res.time[:n], res.data[:n]]) if n else np.zeros((0, len(cols)))
+    fmts = ["%.17g" if c not in INTEGER_COLUMNS else "%d" for c in cols]
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "w") as f:
+        f.write(",".join(cols) + "\n")
+        if n:
+            if any(c in INTEGER_COLUMNS for c in cols):
+                # integer columns may hold NaN only if the FMU never wrote them: print as float then
+                for j, c in enumerate(cols):
+                    if c in INTEGER_COLUMNS and not np.all(np.isfinite(table[:, j])):
+                        fmts[j] = "%.17g"
+            np.savetxt(f, table, fmt=fmts, delimiter=",")
+    os.replace(tmp, path)
+    return path
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """``result.csv`` as a dict of columns."""
+    with open(path) as f:
+        header = f.readline().strip().split(",")
+        if not f.readline().strip():
+            return {c: np.zeros(0) for c in header}
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {c: data[:, j] for j, c in enumerate(header)}
+
+
+# ---------------------------------------------------------------- summary
+def _f(x) -> float | None:
+    """JSON-safe float."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _extremes(x: np.ndarray, deg: bool = False) -> dict:
+    if x.size == 0:
+        return {"min": None, "max": None, "abs_max": None}
+    out = {"min": _f(np.min(x)), "max": _f(np.max(x)), "abs_max": _f(np.max(np.abs(x)))}
+    if deg:
+        out.update({k + "_deg": _f(math.degrees(v)) if v is not None else None for k, v in list(out.items())})
+    return out
+
+
+def _pct(x: np.ndarray, q: float) -> float | None:
+    return _f(np.percentile(x, q)) if x.size else None
+
+
+def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
+    """summary.json contents; see the README section for the meaning of each entry."""
+    cfg = dict(scn.summary) if scn is not None else {}
+    from .scenario import SUMMARY_DEFAULTS
+
+    cfg = {**SUMMARY_DEFAULTS, **cfg}
+    n, h = res.n_rows, res.step
+    t = res["time"]
+    col = {c: (wrap(res[c]) if c in ANGLE_COLUMNS else res[c]) for c in res.columns}
+    out: dict = {
+        "scenario": scn.name if scn is not None else None,
+        "order": res.order,
+        "step": h,
+        "duration_requested": scn.duration if scn is not None else None,
+        "simulated_time": res.sim_time,
+        "rows": n,
+        "completed": res.error is None and not res.interrupted,
+        "error": str(res.error) if res.error is not None else ("interrupted" if res.interrupted else None),
+    }
+    mode = col.get("mode")
+    balance = mode == BALANCE if mode is not None else np.ones(n, dtype=bool)
+    # catch: first sample in balance mode after a swing-up sample (or the first balance sample)
+    catch_time = None
+    if mode is not None and np.any(balance):
+        catch_time = float(t[np.argmax(balance)])
+    out["catch_time"] = catch_time
+    out["balance_fraction"] = _f(np.mean(balance)) if n else None
+    if mode is not None and catch_time is not None:
+        after = t >= catch_time
+        out["falls"] = int(np.sum(np.diff(balance[after].astype(int)) < 0))
+    after_catch = (t >= catch_time) if catch_time is not None else np.zeros(n, dtype=bool)
+
+    # events: set-point changes and disturbance pulses
+    t_end = t[-1] + h if n else 0.0
+    ref_sig = scn.signals.get(cfg["reference"]) if scn is not None else None
+    dist_sig = scn.signals.get(cfg["disturbance"]) if scn is not None else None
+    ref_events = ref_sig.events(t_end) if ref_sig is not None else []
+    dist_events = dist_sig.events(t_end) if dist_sig is not None else []
+    in_dist = np.zeros(n, dtype=bool)
+    for t0 in dist_events:
+        in_dist |= (t >= t0) & (t < t0 + cfg["disturbance_window"])
+    settled = after_catch & (t >= (catch_time or 0.0) + cfg["catch_settle"]) & balance
+    track = settled & ~in_dist
+    if ref_sig is not None and ref_sig.active_window(t_end) is not None and ref_sig.type == "square":
+        a, b = ref_sig.active_window(t_end)
+        out["tracking_window"] = [a, b]
+
+    for name in ("alpha", "alpha_true"):
+        if name in col:
+            out[f"{name}_after_catch"] = _extremes(col[name][after_catch], deg=True)
+            out[f"{name}_tracking"] = _extremes(col[name][track], deg=True)
+            out[f"{name}_disturbed"] = _extremes(col[name][in_dist & balance], deg=True)
+    if "theta" in col and "theta_ref" in col:
+        err = col["theta"] - col["theta_ref"]
+        m = after_catch & balance
+        out["theta_iae"] = _f(np.sum(np.abs(err[m])) * h)  # rad.s, over balance samples after the catch
+        out["theta_iae_deg_s"] = _f(math.degrees(out["theta_iae"])) if out["theta_iae"] is not None else None
+        # set points: one entry per level of the reference after the catch
+        levels = []
+        bounds = sorted({*(e for e in ref_events if catch_time is not None and e > catch_time), t_end})
+        starts = [catch_time] + bounds[:-1] if catch_time is not None else []
+        for a, b in zip(starts, bounds, strict=False):
+            seg = (t >= b - cfg["settle_window"]) & (t < b) & ~in_dist
+            if b - a < cfg["settle_window"] or not np.any(seg):
+                continue
+            e = err[seg]
+            levels.append({"start": _f(a), "end": _f(b), "theta_ref": _f(np.mean(col["theta_ref"][seg])),
+                           "theta_ref_deg": _f(math.degrees(np.mean(col["theta_ref"][seg]))),
+                           "final_error_deg": _f(math.degrees(np.mean(np.abs(e)))),
+                           "balanced": bool(np.all(balance[(t >= a) & (t < b)]))})
+        out["setpoints"] = levels
+    if "Vm" in col:
+        u = col["Vm"]
+        out["u_all"] = _extremes(u)
+        out["u_balance"] = _extremes(u[balance])
+        du = np.diff(u)
+        bal_pairs = balance[1:] & balance[:-1]
+        out["du_balance"] = _extremes(du[bal_pairs])
+    if "qp_status" in col and mode is not None:
+        qs = col["qp_status"]
+        stepped = np.ones(n, dtype=bool)
+        if res.order == "jacobi" and n:
+            stepped[0] = False  # row 0 shows the controller's initial outputs: no sample computed yet
+        out["qp_failures"] = int(np.sum((qs != 0) & balance & stepped))
+        out["qp_solved"] = int(np.sum((qs == 0) & balance & stepped))
+        vals, counts = np.unique(qs[balance & stepped], return_counts=True)
+        out["qp_status_counts_balance"] = {str(int(v)): int(c) for v, c in zip(vals, counts, strict=True)}
+    if "qp_iterations" in col:
+        out["qp_iterations_max"] = _f(np.max(col["qp_iterations"][balance])) if np.any(balance) else None
+    thr = float(cfg["slack_threshold"])
+    slack = {}
+    for s in SLACKS:
+        if s in col:
+            x = col[s][balance]
+            slack[s] = {"max_abs": _f(np.max(np.abs(x))) if x.size else None,
+                        "active_fraction": _f(np.mean(np.abs(x) > thr)) if x.size else None}
+    if slack:
+        allx = np.column_stack([col[s] for s in slack])
+        act = np.any(np.abs(allx) > thr, axis=1)
+        slack["any"] = {"max_abs": _f(np.max(np.abs(allx[balance]))) if np.any(balance) else None,
+                        "active_fraction": _f(np.mean(act[balance])) if np.any(balance) else None,
+                        "threshold": thr}
+        out["slack"] = slack
+        # slack activity around each event: peak within event_window, level before the next event
+        events = sorted([("setpoint", e) for e in ref_events] + [("disturbance", e) for e in dist_events],
+                        key=lambda x: x[1])
+        ev_out = []
+        mag = np.max(np.abs(allx), axis=1)
+        for i, (kind, e) in enumerate(events):
+            if catch_time is None or e < catch_time:
+                continue
+            nxt = events[i + 1][1] if i + 1 < len(events) else t_end
+            w = (t >= e) & (t < e + cfg["event_window"]) & balance
+            tail = (t >= nxt - cfg["settle_window"]) & (t < nxt) & balance
+            before = (t >= e - cfg["settle_window"]) & (t < e) & balance
+            ev_out.append({"kind": kind, "time": _f(e),
+                           "slack_before": _f(np.max(mag[before])) if np.any(before) else None,
+                           "slack_peak": _f(np.max(mag[w])) if np.any(w) else None,
+                           "slack_after": _f(np.max(mag[tail])) if np.any(tail) else None})
+        out["events"] = ev_out
+    # timing
+    timing = {}
+    for name, st in res.step_times.items():
+        if st.size:
+            timing[name] = {"doStep_p50_ms": _f(np.percentile(st, 50) * 1e3),
+                            "doStep_p99_ms": _f(np.percentile(st, 99) * 1e3),
+                            "doStep_max_ms": _f(np.max(st) * 1e3),
+                            "doStep_mean_ms": _f(np.mean(st) * 1e3)}
+    if "solve_time" in col and np.any(balance):
+        timing["qp_solve_time_p50_ms"] = _pct(col["solve_time"][balance] * 1e3, 50)
+        timing["qp_solve_time_p99_ms"] = _pct(col["solve_time"][balance] * 1e3, 99)
+    wall = res.wall_time if wall_time is None else wall_time
+    timing["setup_time_s"] = _f(res.setup_time)
+    timing["loop_time_s"] = _f(res.loop_time)
+    timing["wall_time_s"] = _f(wall)
+    timing["real_time_factor"] = _f(res.sim_time / res.loop_time) if res.loop_time > 0 else None
+    timing["real_time_factor_total"] = _f(res.sim_time / wall) if wall > 0 else None
+    if res.clock is not None:
+        timing["overruns"] = res.clock.overruns
+        timing["max_late_s"] = _f(res.clock.max_late)
+    out["timing"] = timing
+    return out
+
+
+def write_summary(summary: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+# ---------------------------------------------------------------- figures
+def _phases(ax, t, mode, dist_events, catch_time):
+    if mode is not None and len(t):
+        sw = mode == SWING_UP
+        if np.any(sw):
+            edges = np.flatnonzero(np.diff(np.r_[0, sw.astype(int), 0]))
+            for a, b in zip(edges[::2], edges[1::2], strict=True):
+                ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.9", zorder=0, lw=0)
+        fault = mode == 2
+        if np.any(fault):
+            edges = np.flatnonzero(np.diff(np.r_[0, fault.astype(int), 0]))
+            for a, b in zip(edges[::2], edges[1::2], strict=True):
+                ax.axvspan(t[a], t[min(b, len(t) - 1)], color="#f4cccc", zorder=0, lw=0)
+    if catch_time is not None:
+        ax.axvline(catch_time, color="tab:green", ls="--", lw=0.8)
+    for e in dist_events:
+        ax.axvline(e, color="tab:red", ls=":", lw=0.8)
+
+
+def write_figures(res: Result, out_dir: str | Path, scn=None, summary: dict | None = None) -> list[Path]:
+    """Figures like the chapter's 4 (theta and its reference, alpha; degrees), 5 (voltage) and 6
+    (slacks), with the swing-up phase shaded, the catch (green dashed) and the disturbance pulses
+    (red dotted) marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    t = res["time"]
+    if not len(t):
+        return []
+    col = {c: res[c] for c in res.columns}
+    mode = col.get("mode")
+    catch = (summary or {}).get("catch_time")
+    for c in ANGLE_COLUMNS:  # continuous curve, with the upright position of the catch at 0
+        if c in col:
+            a = col[c]
+            i = int(np.searchsorted(t, catch)) if catch is not None else len(a) - 1
+            col[c] = a - 2 * np.pi * np.round(a[min(i, len(a) - 1)] / (2 * np.pi))
+    dist_events = []
+    if scn is not None:
+        d = scn.signals.get(scn.summary.get("disturbance", "tau_d"))
+        if d is not None:
+            dist_events = d.events(t[-1] + res.step)
+    title = f"{scn.name if scn else 'run'} ({res.order})"
+    files = []
+
+    if "theta" in col or "alpha" in col:
+        fig, axs = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
+        if "theta" in col:
+            axs[0].plot(t, np.degrees(col["theta"]), lw=0.8, label=r"$\theta$")
+        if "theta_ref" in col:
+            axs[0].plot(t, np.degrees(col["theta_ref"]), "k--", lw=0.8, label=r"$\theta_{ref}$")
+        axs[0].set_ylabel(r"arm angle $\theta$ (deg)")
+        axs[0].legend(loc="upper right", fontsize=8)
+        if "alpha" in col:
+            a = np.degrees(col["alpha"])
+            axs[1].plot(t, a, lw=0.8, color="tab:orange", label=r"$\alpha$")
+            if catch is not None:
+                after = t >= catch + 0.5
+                if np.any(after) and np.max(np.abs(a[after])) < 90:
+                    lim = max(5.0, float(np.max(np.abs(a[after]))) * 1.15)
+                    axs[1].set_ylim(-lim, lim)
+                    if np.any(np.abs(a) > lim):
+                        axs[1].text(0.01, 0.03, "swing-up (shaded) and catch off scale", fontsize=7,
+                                    transform=axs[1].transAxes, color="0.4")
+        axs[1].set_ylabel(r"pendulum angle $\alpha$ (deg)")
+        axs[1].set_xlabel("time (s)")
+        for ax in axs:
+            _phases(ax, t, mode, dist_events, catch)
+            ax.grid(True, lw=0.3)
+        axs[0].set_title(f"Figure 4: controlled variables - {title}")
+        fig.tight_layout()
+        files.append(out_dir / "figure4_angles.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+
+    if "Vm" in col:
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        ax.plot(t, col["Vm"], lw=0.7, color="tab:purple")
+        ax.set_ylabel(r"$V_m$ (V)")
+        ax.set_xlabel("time (s)")
+        _phases(ax, t, mode, dist_events, catch)
+        ax.grid(True, lw=0.3)
+        ax.set_title(f"Figure 5: control signal - {title}")
+        fig.tight_layout()
+        files.append(out_dir / "figure5_voltage.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+
+    present = [s for s in SLACKS if s in col]
+    if present:
+        groups = [("delta_y", [s for s in present if s.startswith("delta_y")]),
+                  ("delta_un", [s for s in present if s.startswith("delta_un")]),
+                  ("delta_i", [s for s in present if s == "delta_i"])]
+        groups = [g for g in groups if g[1]]
+        fig, axs = plt.subplots(len(groups), 1, sharex=True, figsize=(9, 2.3 * len(groups) + 0.6), squeeze=False)
+        for ax, (label, names) in zip(axs[:, 0], groups, strict=True):
+            for s in names:
+                ax.plot(t, col[s], lw=0.7, label=s)
+            ax.set_ylabel(label)
+            ax.legend(loc="upper right", fontsize=8)
+            _phases(ax, t, mode, dist_events, catch)
+            ax.grid(True, lw=0.3)
+        axs[-1, 0].set_xlabel("time (s)")
+        axs[0, 0].set_title(f"Figure 6: slack variables - {title}")
+        fig.tight_layout()
+        files.append(out_dir / "figure6_slacks.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    return files

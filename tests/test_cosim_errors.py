@@ -1,0 +1,182 @@
+"""Bad input ends in one line on stderr and exit code 2; an FMU failing during a run ends in a
+message naming the FMU, the call and the time, with the rows recorded so far in result.csv."""
+
+from __future__ import annotations
+
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+from test_cosim_support import built_fmus, mock_scenario
+
+from cosim.cli import main
+from cosim.results import read_csv
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return built_fmus(tmp_path_factory)
+
+
+def run_cli(capsys, *argv):
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_one_line_error(rc, err, *needles, code=2):
+    assert rc == code, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert lines[0].startswith("cosim ")
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+
+
+# ---------------------------------------------------------------- bad input: exit 2
+def test_missing_fmu(fmus, tmp_path, capsys):
+    rc, _, err = run_cli(capsys, "run", "balance", "--fmu-dir", tmp_path / "empty", "--no-build", "-q",
+                         "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "FMU not found", "IHMPCController.fmu")
+
+
+def test_missing_fmu_path_in_scenario(fmus, tmp_path, capsys):
+    p = mock_scenario(tmp_path, fmus)
+    p.write_text(p.read_text().replace(str(fmus["mock"]), str(tmp_path / "nowhere" / "X.fmu")))
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "FMU not found", "X.fmu")
+
+
+def test_connection_to_unknown_variable(fmus, tmp_path, capsys):
+    p = mock_scenario(tmp_path, fmus)
+    p.write_text(p.read_text().replace('to = "plant.Vm"', 'to = "plant.Vmotor"'))
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "controller.Vm -> plant.Vmotor", "no variable 'Vmotor'", "did you mean 'Vm'")
+
+
+def test_connection_from_an_input(fmus, tmp_path, capsys):
+    p = mock_scenario(tmp_path, fmus)
+    p.write_text(p.read_text().replace('from = "plant.theta"', 'from = "plant.tau_d"'))
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "'tau_d' is an input, not an output")
+
+
+@pytest.mark.parametrize("setting, needles", [
+    ("foo.m=3", ["--set foo.m=3", "unknown instance 'foo'"]),
+    ("plant.Bqe=1", ["--set plant.Bqe=1", "no variable 'Bqe'", "did you mean 'Beq'"]),
+    ("plant.Beq=abc", ["--set plant.Beq=abc", "'abc' is not a valid Real value for 'Beq'"]),
+    ("plant.counts_theta=1.5", ["--set plant.counts_theta=1.5", "Integer", "whole number"]),
+    ("plant.theta=0.1", ["--set plant.theta=0.1", "'theta' is an output, not a parameter"]),
+    ("controller.theta_ref=0.1", ["controller.theta_ref is an input driven by signal 'theta_ref'"]),
+    ("scenario.duration=-1", ["scenario.duration must be > 0"]),
+])
+def test_bad_set(fmus, tmp_path, capsys, setting, needles):
+    p = mock_scenario(tmp_path, fmus)
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", tmp_path / "o", "--set", setting)
+    assert_one_line_error(rc, err, *needles)
+
+
+def test_bad_set_on_the_controller_fmu(fmus, tmp_path, capsys):
+    if "controller" not in fmus:
+        pytest.skip("IHMPCController.fmu not available yet")
+    rc, _, err = run_cli(capsys, "run", "balance", "-q", "--fmu-dir", fmus["dir"], "--out", tmp_path / "o",
+                         "--set", "controller.mm=3")
+    assert_one_line_error(rc, err, "--set controller.mm=3", "IHMPCController.fmu", "no variable 'mm'")
+    rc, _, err = run_cli(capsys, "run", "balance", "-q", "--fmu-dir", fmus["dir"], "--out", tmp_path / "o",
+                         "--set", "controller.m=nine")
+    assert_one_line_error(rc, err, "--set controller.m=nine", "not a valid Integer value")
+
+
+def test_unknown_scenario(capsys, tmp_path):
+    rc, _, err = run_cli(capsys, "run", "papr", "-q", "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "unknown scenario 'papr'", "paper")
+    rc, _, err = run_cli(capsys, "run", tmp_path / "missing.toml", "-q")
+    assert_one_line_error(rc, err, "scenario file not found")
+
+
+def test_invalid_toml(capsys, tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("[scenario\nduration = 1\n")
+    rc, _, err = run_cli(capsys, "run", p, "-q")
+    assert_one_line_error(rc, err, "invalid TOML")
+
+
+@pytest.mark.parametrize("kind", ["garbage", "zip-garbage", "no-binary"])
+def test_corrupt_fmu(fmus, tmp_path, capsys, kind):
+    bad = tmp_path / "fmus"
+    bad.mkdir()
+    shutil.copy(fmus["mock"], bad / fmus["mock"].name)
+    target = bad / "RotaryPendulum.fmu"
+    if kind == "garbage":
+        target.write_bytes(b"this is not an FMU\x00\x01" * 100)
+    elif kind == "zip-garbage":
+        with zipfile.ZipFile(target, "w") as z:
+            z.writestr("modelDescription.xml", "<fmiModelDescription garbage")
+            z.writestr("binaries/linux64/RotaryPendulum.so", b"\x7fELF garbage")
+    else:
+        with zipfile.ZipFile(fmus["plant"]) as src, zipfile.ZipFile(target, "w") as z:
+            for n in src.namelist():
+                if not n.startswith("binaries/"):
+                    z.writestr(n, src.read(n))
+    p = mock_scenario(tmp_path, fmus)
+    p.write_text(p.read_text().replace(str(fmus["plant"]), str(target)))
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "plant", "RotaryPendulum.fmu")
+
+
+def test_bad_order_and_ssp_name(capsys, tmp_path, fmus):
+    with pytest.raises(SystemExit) as e:  # argparse's own usage error
+        main(["run", "balance", "--order", "random"])
+    assert e.value.code == 2
+    capsys.readouterr()
+    rc, _, err = run_cli(capsys, "ssp", "--scenario", "balance", "--fmu-dir", fmus["dir"], "--out",
+                         tmp_path / "x.zip")
+    if "controller" in fmus:
+        assert_one_line_error(rc, err, "must end in .ssp")
+
+
+# ---------------------------------------------------------------- failures during a run: exit 1
+def test_plant_error_at_initialization(fmus, tmp_path, capsys):
+    p = mock_scenario(tmp_path, fmus)
+    out = tmp_path / "o"
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", out, "--set", "plant.Rm=-1")
+    assert_one_line_error(rc, err, "plant: fmi2ExitInitializationMode failed at t = 0 s", "Rm", code=1)
+    d = read_csv(out / "result.csv")
+    assert "theta" in d and d["time"].size == 0  # header, no rows
+    assert (out / "summary.json").is_file()
+
+
+def test_nan_input_stops_the_run(fmus, tmp_path, capsys):
+    p = mock_scenario(tmp_path, fmus, duration=1.0, nan_time=0.5)
+    out = tmp_path / "o"
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", out)
+    assert_one_line_error(rc, err, "plant: fmi2DoStep failed at t = 0.5 s", "Vm", "nan", code=1)
+    d = read_csv(out / "result.csv")
+    # every row up to the failing step, the last one holding the NaN voltage that caused it
+    assert d["time"].size == 251 and d["time"][-1] == pytest.approx(0.5)
+    assert np.isnan(d["Vm"][-1]) and np.all(np.isfinite(d["Vm"][:-1]))
+    assert (out / "figure4_angles.png").is_file()
+
+
+def test_controller_exception_stops_the_run(fmus, tmp_path, capsys):
+    p = mock_scenario(tmp_path, fmus, duration=1.0, fail_time=0.3)
+    out = tmp_path / "o"
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", out)
+    assert_one_line_error(rc, err, "controller: fmi2DoStep failed at t = 0.3 s", code=1)
+    d = read_csv(out / "result.csv")
+    assert d["time"].size == 150 and d["time"][-1] == pytest.approx(0.298)
+
+
+def test_controller_error_at_initialization_names_the_controller(fmus, tmp_path, capsys):
+    if "controller" not in fmus:
+        pytest.skip("IHMPCController.fmu not available yet")
+    out = tmp_path / "o"
+    rc, _, err = run_cli(capsys, "run", "balance", "-q", "--fmu-dir", fmus["dir"], "--out", out,
+                         "--set", "controller.m=0")
+    # the controller's own log message is routed to it (fmpy's logger proxy is one per process)
+    assert_one_line_error(rc, err, "controller: fmi2ExitInitializationMode failed at t = 0 s", "IHMPCController",
+                          code=1)
+    assert "plant:" not in err
+    assert read_csv(out / "result.csv")["time"].size == 0

@@ -1,0 +1,151 @@
+"""Shared helpers of the cosim tests: FMUs built once per session (in subprocesses).
+
+Not a test module by content (it defines no tests); named test_cosim_* to stay in the cosim
+test files.  ``built_fmus(tmp_path_factory)`` caches in this module, so every test module's
+session fixture shares one build.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from cosim import fmus
+
+_CACHE: dict[str, Path] = {}
+
+# A trivial controller FMU for plumbing and error tests: Vm = kp (theta_ref - theta), mode 1;
+# outputs NaN from t >= nan_time; raises in doStep from t >= fail_time.  The script gets a
+# unique file name and is built in a subprocess: it is never imported by the test process.
+MOCK_SCRIPT = textwrap.dedent('''
+    import math
+    from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+
+
+    class CosimTestMock(Fmi2Slave):
+        author = "cosim tests"
+        description = "test controller: P on theta, NaN / failure injection"
+
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.theta = 0.0
+            self.alpha = 0.0
+            self.theta_ref = 0.0
+            self.Vm = 0.0
+            self.mode = 1
+            self.kp = 2.0
+            self.nan_time = 1e9
+            self.fail_time = 1e9
+            self.samples = 0
+            for name in ("theta", "alpha", "theta_ref"):
+                self.register_variable(Real(name, causality=Fmi2Causality.input))
+            self.register_variable(Real("Vm", causality=Fmi2Causality.output))
+            self.register_variable(Integer("mode", causality=Fmi2Causality.output,
+                                           variability=Fmi2Variability.discrete))
+            self.register_variable(Integer("samples", causality=Fmi2Causality.output,
+                                           variability=Fmi2Variability.discrete))
+            for name in ("kp", "nan_time", "fail_time"):
+                self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                            variability=Fmi2Variability.tunable))
+
+        def do_step(self, current_time, step_size):
+            if current_time >= self.fail_time - 1e-9:
+                raise RuntimeError(f"injected failure at t = {current_time}")
+            self.samples += 1
+            if current_time >= self.nan_time - 1e-9:
+                self.Vm = math.nan
+            else:
+                self.Vm = max(-12.0, min(12.0, self.kp * (self.theta_ref - self.theta)))
+            return True
+''')
+
+
+def _build_mock(out: Path) -> Path:
+    src = out / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    script = src / "cosim_test_mock_slave_v2.py"
+    script.write_text(MOCK_SCRIPT)
+    r = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    if r.returncode != 0:
+        raise RuntimeError(f"building the mock FMU failed: {r.stderr[-2000:]}")
+    return out / "CosimTestMock.fmu"
+
+
+def built_fmus(tmp_path_factory) -> dict[str, Path]:
+    """{"dir": folder, "plant": ..., "controller": ... (if its builder exists), "mock": ...}."""
+    if not _CACHE:
+        d = tmp_path_factory.mktemp("cosim_fmus")
+        _CACHE["dir"] = d
+        _CACHE["plant"] = fmus.build(fmus.PLANT_FMU, d)
+        if fmus.builder_available(fmus.CONTROLLER_FMU):
+            _CACHE["controller"] = fmus.build(fmus.CONTROLLER_FMU, d)
+        _CACHE["mock"] = _build_mock(tmp_path_factory.mktemp("cosim_mock"))
+    return _CACHE
+
+
+def need_controller(f: dict) -> Path:
+    if "controller" not in f:
+        pytest.skip("IHMPCController.fmu: its builder (ihmpc_fmu/fmu/build.py) is not available yet")
+    return f["controller"]
+
+
+MOCK_SCENARIO = textwrap.dedent('''
+    [scenario]
+    description = "mock controller P-loop on the plant"
+    duration = {duration}
+    step = 0.002
+    order = "{order}"
+    sequence = ["controller", "plant"]
+
+    [instances.controller]
+    fmu = "{mock}"
+    [instances.controller.parameters]
+    kp = 2.0
+    nan_time = {nan_time}
+    fail_time = {fail_time}
+
+    [instances.plant]
+    fmu = "{plant}"
+    [instances.plant.parameters]
+    alpha0 = 3.141592653589793
+
+    [[connection]]
+    from = "controller.Vm"
+    to = "plant.Vm"
+    [[connection]]
+    from = "plant.theta"
+    to = "controller.theta"
+    [[connection]]
+    from = "plant.alpha"
+    to = "controller.alpha"
+
+    [signals.theta_ref]
+    target = "controller.theta_ref"
+    type = "steps"
+    times = [0.1]
+    values = [0.2]
+
+    [record]
+    theta = "plant.theta"
+    alpha = "plant.alpha"
+    theta_ref = "controller.theta_ref"
+    Vm = "controller.Vm"
+    plant_Vm = "plant.Vm"
+    mode = "controller.mode"
+    samples = "controller.samples"
+    theta_true = "plant.theta_true"
+''')
+
+
+def mock_scenario(tmp_path: Path, f: dict, *, duration=1.0, order="gauss-seidel", nan_time=1e9, fail_time=1e9,
+                  extra: str = "", name: str = "mock.toml") -> Path:
+    text = MOCK_SCENARIO.format(duration=duration, order=order, mock=f["mock"], plant=f["plant"],
+                                nan_time=nan_time, fail_time=fail_time) + extra
+    p = tmp_path / name
+    p.write_text(text)
+    return p
