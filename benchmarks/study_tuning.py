@@ -5,8 +5,10 @@ dt = 2 ms.  Each sample: measure (theta, alpha), Kalman-correct, solve Problem 1
 Vm = u_prev + du[0] for one step, Kalman-predict with the applied du.
 
 Run ``python benchmarks/study_tuning.py`` to print the sweep over m for ``Tuning.paper()``
-and for the shipped ``Tuning()`` (nominal plant and rig-like mismatch), and
-``--slack-sweep`` for the paper weights with S_un, S_i scaled by 10^k.
+and for the shipped ``Tuning()`` (nominal plant and rig-like mismatch),
+``--slack-sweep`` for the paper weights with S_un, S_i scaled by 10^k, and
+``--mismatch-study`` for the mean arm error under full mismatch: its decomposition by
+mismatch component, friction scaling, the Kalman Qk sweep and the long-half-period run.
 
 Measured here (SRV02 + ROTPEN preset, alpha0 = 3 deg, +-20 deg square wave, period 10 s, 20 s;
 "mismatch" = Mismatch.rig_like + 5e-3 N.m Coulomb + 0.1 V dead zone + 1.5 x Beq):
@@ -21,6 +23,28 @@ Measured here (SRV02 + ROTPEN preset, alpha0 = 3 deg, +-20 deg square wave, peri
   With mismatch, m = 9: stable, limit cycle of about 3 Hz (alpha std 1.16 deg over the last
   2 s, alpha max 2.44 deg), mean arm error <= 1.5 deg over the last 2 s of each half period.
   With Q_Kalman = I_9 instead, the same loop has alpha std 2.0 deg and mean error 3.8 deg.
+
+``--mismatch-study`` (m = 9; "mean err" = mean theta - ref over the last 2 s of each 5 s half
+period, i.e. 3-5 s after each 40 deg step, worst half; alpha std over the last 2 s; the limit
+cycle is chaotic, so the last digit moves with round-off and the noise seed):
+
+* Components (default tuning), mean err / alpha std in deg: nominal 0.00 / 0.00; quantization
+  + noise 0.01 / 0.07; + Coulomb 0.38 / 0.47; + dead zone 0.62 / 0.24; Coulomb + dead zone
+  without quantization or noise 2.87 / 1.50; full 1.74 / 1.18 (the encoder noise dithers the
+  friction).
+* Friction (Coulomb and dead zone together) x 0.25 / 0.5 / 1 / 2: mean err 0.24 / 0.58 / 1.74 /
+  8.25 deg, alpha std 0.10 / 0.29 / 1.18 / 2.53 deg: set by the friction band.
+* Hardly by the estimator's disturbance model: Qk on x_s(theta) 1e-5 / 1e-1: 1.57 / 1.94; on
+  x_st 1e-5 / 1e-1: 1.54 / 1.77; nor by Qy_theta 10 (1.58) or R 0.03 (1.36, alpha std 0.82).
+* It is a slow, overshooting approach, not an offset: with 20 s half periods the arm overshoots
+  by about 4 deg 2.5-3.5 s after the step, and from 4 s after each step on the mean over every
+  2 s window is within +-0.19 deg (limit cycle: alpha std 1.1-1.2 deg, theta std 1.3 deg).
+* The ratio Qk(x_i) / Qk(x_un) trades the speed of that approach against the limit-cycle
+  amplitude (mean err / alpha std, deg): default (1, 1) 1.74 / 1.18; x_un 0.3: 0.71 / 1.25;
+  0.2: 0.48 / 1.49; 0.1: 0.35 / 1.64 (3 noise seeds: <= 0.35 / 1.60-1.64); 0.01: 0.10 / 1.88;
+  x_un 100: 4.73 / 0.33; x_i 0.01: 4.77 / 0.62; x_un and x_i both 0.1: 1.60 / 1.17.  No Qk is
+  better on both, so ``Tuning()`` keeps Qk(x_un) = 1; nominal is unchanged by x_un 0.1 (alpha
+  max 1.63 vs 1.71 deg, zero final error).
 """
 
 from __future__ import annotations
@@ -105,6 +129,55 @@ def summarize(res, period=10.0, settle=1.0, dt=0.002):
                 slack_un_max_tail=float(np.max(np.abs(res["delta_un"][tail]))) if len(t) else float("nan"))
 
 
+def mean_errors(res, period=10.0, window=2.0):
+    """Mean theta - ref (deg, true angles) over the last ``window`` s of each half period."""
+    t, e = res["t"], np.degrees(res["theta_true"] - res["theta_ref"])
+    out = []
+    for h in range(int(round(t[-1] / (period / 2)))):
+        w = (t >= (h + 1) * period / 2 - window) & (t < (h + 1) * period / 2)
+        out.append(float(np.mean(e[w])))
+    return out
+
+
+def _qk(xs_theta=1e-3, xs_alpha=1e-6, st=1e-3, un=1.0, i=1.0):
+    """Diagonal Kalman Qk in the OPOM order [x_s (2), x_st (4), x_un (2), x_i (1)]."""
+    return np.diag([xs_theta, xs_alpha, st, st, st, st, un, un, i])
+
+
+def mismatch_study(p, x0, full):
+    ref, dur = square_wave(), 20.0
+
+    def line(label, tun, mm):
+        res = run_balance(p, tun, x0, ref, dur, mismatch=mm)
+        s = summarize(res)
+        errs = ", ".join(f"{e:+.2f}" for e in mean_errors(res))
+        print(f"{label:34s} fell={s['fell']!s:5s} mean err/half [deg]=[{errs}]  alpha std={s['alpha_std_tail_deg']:.2f}"
+              f"  |alpha|max={s['alpha_max_deg']:.2f}", flush=True)
+
+    rig = Mismatch.rig_like(p)
+    for label, mm in (("nominal", None), ("quantization + noise", rig),
+                      ("+ Coulomb", rig.replace(tau_coulomb=5e-3)), ("+ dead zone", rig.replace(V_deadzone=0.1)),
+                      ("Coulomb + dead zone, no quantization", Mismatch(tau_coulomb=5e-3, V_deadzone=0.1)),
+                      ("full", full)):
+        line(label, Tuning(), mm)
+    for k in (0.25, 0.5, 2.0):
+        line(f"full, friction x {k:g}", Tuning(), full.replace(tau_coulomb=5e-3 * k, V_deadzone=0.1 * k))
+    for label, kw in (("Qk x_s(theta) 1e-5", dict(xs_theta=1e-5)), ("Qk x_s(theta) 1e-1", dict(xs_theta=1e-1)),
+                      ("Qk x_st 1e-5", dict(st=1e-5)), ("Qk x_st 1e-1", dict(st=1e-1)),
+                      ("Qk x_un 0.3", dict(un=0.3)), ("Qk x_un 0.2", dict(un=0.2)), ("Qk x_un 0.1", dict(un=0.1)),
+                      ("Qk x_un 0.01", dict(un=0.01)), ("Qk x_un 100", dict(un=100.0)), ("Qk x_i 0.01", dict(i=0.01)),
+                      ("Qk x_un 0.1, x_i 0.1", dict(un=0.1, i=0.1))):
+        line(f"full, {label}", Tuning(Qk=_qk(**kw)), full)
+    line("full, Qy_theta 10", Tuning(Qy=np.diag([10.0, 600.0])), full)
+    line("full, R 0.03", Tuning(R=0.03), full)
+    line("nominal, Qk x_un 0.1", Tuning(Qk=_qk(un=0.1)), None)
+    res = run_balance(p, Tuning(), x0, square_wave(period=40.0), 40.0, mismatch=full)
+    t, e = res["t"], np.degrees(res["theta_true"] - res["theta_ref"])
+    means = [float(np.mean(e[(t >= a) & (t < a + 2.0)])) for a in range(0, 40, 2)]
+    print("full, 20 s half periods, mean err per 2 s window [deg]: " + ", ".join(f"{m:+.2f}" for m in means))
+    return 0
+
+
 def main(argv=None):
     argv = list(argv or [])
     p = PendulumParameters.preset("srv02-rotpen")
@@ -120,6 +193,8 @@ def main(argv=None):
                   f"|alpha|max={s['alpha_max_deg']:6.2f} deg", flush=True)
         return 0
     mism = Mismatch.rig_like(p).replace(tau_coulomb=5e-3, V_deadzone=0.1, scales={"Beq": 1.5})
+    if "--mismatch-study" in argv:
+        return mismatch_study(p, x0, mism)
     for label, tun in (("paper", Tuning.paper()), ("default", Tuning())):
         for m in (3, 5, 7, 9, 11, 13, 15):
             for mm_label, mm in (("nominal", None), ("mismatch", mism)):

@@ -44,7 +44,10 @@ class KalmanFilter:
         self.P = 0.5 * (P + P.T)
         S = C @ self.P @ C.T + Rk
         self.gain = np.linalg.solve(S, C @ self.P).T  # (nx, ny)
-        self._IKC = np.eye(nx) - self.gain @ C
+        self._IKC = np.ascontiguousarray(np.eye(nx) - self.gain @ C)  # x(k|k) = IKC x(k|k-1) + K y
+        self._K = np.ascontiguousarray(self.gain)
+        self._A = np.ascontiguousarray(A)
+        self._B = np.ascontiguousarray(model.B)
         self.reset(x0)
 
     @property
@@ -64,18 +67,24 @@ class KalmanFilter:
 
     def correct(self, y) -> np.ndarray:
         """Measurement update with ``y`` (ny,) rad: x(k|k) = x(k|k-1) + K (y - C x(k|k-1)); returns a copy."""
-        y = np.asarray(y, dtype=float).ravel()
+        if type(y) is not np.ndarray or y.ndim != 1:
+            y = np.asarray(y, dtype=float).ravel()
         ny = self.model.ny
         if y.shape != (ny,) or not np.isfinite(y).all():
             raise ValueError(f"y must be {ny} finite numbers, got {y!r}")
-        self.x = self.x + self.gain @ (y - self.model.C @ self.x)
-        return self.x.copy()
+        x = self._IKC @ self.x
+        x += self._K @ y
+        self.x = x
+        return x.copy()
 
     def predict(self, du) -> np.ndarray:
         """Time update with the applied move ``du`` (nu,): x(k+1|k) = A x(k|k) + B du; returns a copy."""
-        du = np.asarray(du, dtype=float).ravel()
+        if type(du) is not np.ndarray or du.ndim != 1:
+            du = np.asarray(du, dtype=float).ravel()
         nu = self.model.nu
         if du.shape != (nu,) or not np.isfinite(du).all():
             raise ValueError(f"du must be {nu} finite numbers, got {du!r}")
-        self.x = self.model.A @ self.x + self.model.B @ du
-        return self.x.copy()
+        x = self._A @ self.x
+        x += self._B @ du
+        self.x = x
+        return x.copy()

@@ -10,8 +10,10 @@ so they are eliminated and the QP is in the ``m nu`` moves only (the same proble
 ``terminal="hard"`` there are no slacks: (8)-(10) with delta = 0 are equality constraints.
 
 Everything that does not depend on ``(x, u_prev, y_sp)`` is built in ``__init__``; a solve
-forms a few matrix-vector products, tries the unconstrained optimum (exact when it meets
-every constraint: the problem is convex) and otherwise calls a piqp dense solver set up once.
+forms two matrix-vector products, tries the unconstrained optimum (exact when it meets every
+constraint: the problem is convex), then a warm-started dual active-set method (Goldfarb-Idnani)
+with cached working-set factors and a KKT certificate, and only when that fails a piqp dense
+solver set up once (its answer polished by the same certified active-set method).
 """
 
 from __future__ import annotations
@@ -138,10 +140,10 @@ class IHMPC:
         ``"slacked"``: Problem 1 (always feasible).  ``"hard"``: (8)-(10) with zero slacks.
     fast_path : bool
         Slacked variant only.  Before calling piqp, (1) return the unconstrained optimum if it
-        satisfies every constraint, else (2) run a few iterations of a primal-dual active-set
-        method warm-started with the previous sample's active set, returning its point only
-        if it satisfies the KKT conditions of the QP (primal feasible to 1e-10, multipliers of
-        the right sign): the same optimum as piqp (the QP is strictly convex), faster.
+        satisfies every constraint, else (2) run the dual active-set method warm-started with
+        the previous sample's active set, returning its point only if it satisfies the KKT
+        conditions of the QP (primal feasible to 1e-10 V, multipliers >= 0): the same optimum
+        as piqp + polish (the QP is strictly convex; bit-identical in the tests), faster.
 
     Attributes: ``Qbar`` (nst, nst) terminal weight of Eq. 12, ``m``, ``model``, ``tuning``.
     """
@@ -241,20 +243,57 @@ class IHMPC:
         umax = np.where(np.isfinite(self.u_max), self.u_max, _BIG)
         self._umin_t, self._umax_t = np.tile(umin, m), np.tile(umax, m)
 
-        # stacked maps for the hot path: z = [x; y_sp]
-        self._KZ = np.hstack([self._Kxw, self._Kyw])  # residual constant = KZ @ z
-        self._GZ = np.hstack([self._Gx, self._Gy])  # unconstrained optimum = GZ @ z
-        self._LwT2 = 2.0 * self._Lw.T
+        # ---- constant data of the hot path (contiguous arrays, built once) ----
+        # All inequalities (14) as one two-sided stack G2 = [I; T without its first block row]
+        # (the first block row of T is the identity: the bounds on u(k) = u_prev + du(k) are folded
+        # into the box of du(k), so no constraint is duplicated), written one-sided as
+        # N du >= b with N = [G2; -G2] and b = [h_l; -h_u] affine in u_prev:
+        #   h_l = [max(-du_max, u_min - u_prev), -du_max ..; u_min - u_prev ..], h_u likewise.
+        self._G2 = np.vstack([np.eye(nv), self._T[nu:]])
+        nc = self._nc = self._G2.shape[0]
+        self._N = np.ascontiguousarray(np.vstack([self._G2, -self._G2]))
+        # P^-1 from the triangular factor of Lw (P = 2 R'R): better conditioned than inv(P)
+        Rl = np.linalg.qr(self._Lw, mode="r")
+        Rinv = scipy.linalg.solve_triangular(Rl, np.eye(nv))
+        self._Pinv = 0.5 * (Rinv @ Rinv.T)
+        self._PN = np.ascontiguousarray(self._Pinv @ self._N.T)  # P^-1 N'   (nv, 2 nc)
+        NPN = self._N @ self._PN
+        self._NPN = np.ascontiguousarray(0.5 * (NPN + NPN.T))  # N P^-1 N'  (2 nc, 2 nc)
         ns = ny + nun + ni
         self._ns = (ny, ny + nun, ns)
         self._SD = np.vstack([self._Es[0], self._Eun[0], self._Ei[0]])  # slacks = SD du + SZ z
         self._SZ = np.vstack([np.hstack([self._Es[1], -np.eye(ny)]),
                               np.hstack([self._Eun[1], np.zeros((nun, ny))]),
                               np.hstack([self._Ei[1], np.zeros((ni, ny))])])
-        self._uidx = np.tile(np.arange(nu), m)
-        self._Ibox = np.eye(nv)
-        self._ws = np.zeros(2 * nv - nu, dtype=np.int8)  # active-set warm start: -1 lower, +1 upper
-        self._ws_cache = {}
+        KZ = np.hstack([self._Kxw, self._Kyw])  # residual constant = KZ z, z = [x; y_sp]
+        GZ = np.hstack([self._Gx, self._Gy])  # unconstrained optimum = GZ z
+        nr = KZ.shape[0]
+        # one product M1 @ [x; y_sp; u_prev] + c1 gives: unconstrained optimum d (nv), residual
+        # constant kz (nr), slack constant sz (ns), b (2 nc) and the folded u(k) bounds (2 nu)
+        nz = nx + ny
+        Bu = np.zeros((2 * nc, nu))
+        Bu[nv:nc] = -np.kron(np.ones((m - 1, 1)), np.eye(nu))
+        Bu[nc + nv:] = np.kron(np.ones((m - 1, 1)), np.eye(nu))
+        b0 = np.concatenate([self._xl, self._umin_t[nu:], -self._xu, -self._umax_t[nu:]])
+        M1 = np.zeros((nv + nr + ns + 2 * nc + 2 * nu, nz + nu))
+        M1[:nv, :nz] = GZ
+        M1[nv:nv + nr, :nz] = KZ
+        M1[nv + nr:nv + nr + ns, :nz] = self._SZ
+        M1[nv + nr + ns:nv + nr + ns + 2 * nc, nz:] = Bu
+        M1[nv + nr + ns + 2 * nc:, nz:] = np.vstack([-np.eye(nu), np.eye(nu)])
+        self._M1 = np.ascontiguousarray(M1)
+        self._c1 = np.concatenate([np.zeros(nv + nr + ns), b0, umin, -umax])
+        o = nv + nr + ns
+        self._sl = (slice(0, nv), slice(nv, nv + nr), slice(nv + nr, o), slice(o, o + 2 * nc),
+                    slice(o + 2 * nc, o + 2 * nc + 2 * nu))
+        self._LwT2 = np.ascontiguousarray(2.0 * self._Lw.T)
+        self._M2 = np.ascontiguousarray(np.vstack([self._SD, self._Lw]))  # [slacks; residual] = M2 du + ..
+        self._nz = nz
+        self._mask = np.zeros(2 * nc, dtype=bool)  # active set of the last solve (warm start)
+        self._sets = {}  # factors of working sets, by mask bytes
+        self._tol_p = 1e-10  # primal feasibility tolerance of the certificate, V
+        self._max_adds = 3 * nv + 3
+
         self._solver = piqp.DenseSolver()
         s = self._solver.settings
         s.max_iter = 200
@@ -263,26 +302,19 @@ class IHMPC:
         s.compute_timings = False
         c0 = np.zeros(nv)
         P = np.asfortranarray(self._P)
-        # all inequalities (14) as one stack G2 = [I; T without its first block row] (the first
-        # block row of T is the identity: u(k) = u_prev + du(k) bounds are folded into the box
-        # of du(k), so no constraint is duplicated):
-        #   h_l = [max(-du_max, u_min - u_prev), -du_max ..; u_min - u_prev ..], h_u likewise
-        self._G2 = np.vstack([np.eye(nv), self._T[nu:]])
-        self._Pinv = np.linalg.inv(self._P)
         G = np.asfortranarray(self._G2)
         hl0 = np.concatenate([self._xl, self._umin_t[nu:]])
         hu0 = np.concatenate([self._xu, self._umax_t[nu:]])
         if terminal == "hard":
-            E = np.vstack([self._Es[0], self._Eun[0], self._Ei[0]])
-            self._Eeq = np.asfortranarray(E)
-            self._solver.setup(P, c0, self._Eeq, np.zeros(E.shape[0]), G, hl0, hu0)
+            self._Eeq = np.asfortranarray(self._SD)
+            self._solver.setup(P, c0, self._Eeq, np.zeros(self._SD.shape[0]), G, hl0, hu0)
         else:
             self._solver.setup(P, c0, None, None, G, hl0, hu0)
 
     # ------------------------------------------------------------------ solve
     def reset(self) -> None:
         """Forget the active-set warm start (e.g. when the controller is re-engaged)."""
-        self._ws[:] = 0
+        self._mask[:] = False
 
     def _check(self, name, v, n):
         a = np.asarray(v, dtype=float)
@@ -295,6 +327,19 @@ class IHMPC:
         if not np.isfinite(a).all():
             raise ValueError(f"{name} must be finite, got {a}")
         return a
+
+    def _args(self, x, u_prev, y_sp):
+        """[x; y_sp; u_prev] as one float vector; cheap when the arguments are right."""
+        md = self.model
+        if (type(x) is np.ndarray and type(u_prev) is np.ndarray and type(y_sp) is np.ndarray
+                and x.shape == (md.nx,) and u_prev.shape == (md.nu,) and y_sp.shape == (md.ny,)):
+            w = np.concatenate((x, y_sp, u_prev))
+            if w.dtype != np.float64:
+                w = w.astype(float)
+            if np.isfinite(w).all():
+                return w
+        return np.concatenate((self._check("x", x, md.nx), self._check("y_sp", y_sp, md.ny),
+                               self._check("u_prev", u_prev, md.nu)))
 
     def slacks(self, du_vec, x, y_sp):
         """(delta_y, delta_un, delta_i) implied by Eqs. 8-10 for the stacked moves ``du_vec``."""
@@ -317,108 +362,174 @@ class IHMPC:
             u = u + du[j]
         return du
 
-    def _polish(self, dv, x0, c, hl, hu, res):
-        """Active-set polish of an interior-point solution ``dv``: solve the equality-constrained
-        QP with the constraints piqp reports active (dual > slack), from the unconstrained
-        optimum ``x0`` by a Schur complement; keep it only if feasible and no worse.  Makes
-        bound-touching moves exact instead of about 1e-7 inside."""
-        lo_act = res.z_l > res.s_l
-        mask = lo_act | (res.z_u > res.s_u)
-        na = np.count_nonzero(mask)
-        if na > dv.size:
-            return dv
-        if na == 0:
-            xp = x0
-        else:
-            Aa = self._G2[mask]
-            rhs = np.where(lo_act, hl, hu)[mask]
-            AP = Aa @ self._Pinv
-            S = AP @ Aa.T
-            try:
-                xp = x0 + AP.T @ np.linalg.solve(S, rhs - Aa @ x0)
-                xp += AP.T @ np.linalg.solve(S, rhs - Aa @ xp)  # one refinement step (P is ill-conditioned)
-            except np.linalg.LinAlgError:
-                return dv
-        g = self._G2 @ xp
-        tol = 1e-10
-        if (g < hl - tol).any() or (g > hu + tol).any():
-            return dv
-        P = self._P
-        qp = 0.5 * (xp @ P @ xp) + c @ xp
-        qd = 0.5 * (dv @ P @ dv) + c @ dv
-        return xp if qp <= qd + 1e-12 * (1.0 + abs(qd)) else dv
-
-    def _working_set(self, state):
-        """Cached factors of a working set: (idx, sign, rows into [hl; hu], Aa, AP, S^-1)."""
-        key = state.tobytes()
-        ent = self._ws_cache.get(key)
+    def _set(self, mask):
+        """Cached factors of the working set ``mask`` (rows of N held as equalities):
+        (idx, N_A, K = P^-1 N_A' S^-1, S^-1, N_A P^-1 N', {p: GI step data}) with
+        S = N_A P^-1 N_A', or False if its rows are (numerically) dependent."""
+        key = mask.tobytes()
+        ent = self._sets.get(key)
         if ent is None:
-            idx = np.flatnonzero(state)
-            sg = state[idx].astype(float)
-            sel = idx + (sg > 0) * self._G2.shape[0]
-            Aa = self._G2[idx]
-            AP = Aa @ self._Pinv
-            S = AP @ Aa.T
+            idx = np.flatnonzero(mask)
+            S = self._NPN[idx][:, idx]
             try:
                 Lc = np.linalg.cholesky(S)
-                dg = np.diag(Lc)
-                ok = dg.min() ** 2 > 1e-12 * np.diag(S).max()
+                ok = np.diag(Lc).min() ** 2 > 1e-12 * np.diag(S).max()
             except np.linalg.LinAlgError:
                 ok = False
-            ent = (idx, sg, sel, Aa, AP, np.linalg.inv(S)) if ok else False  # False: dependent rows
-            if len(self._ws_cache) > 256:
-                self._ws_cache.clear()
-            self._ws_cache[key] = ent
+            if ok:
+                Li = np.linalg.inv(Lc)
+                Si = Li.T @ Li
+                ent = (idx, np.ascontiguousarray(self._N[idx]), np.ascontiguousarray(self._PN[:, idx] @ Si),
+                       np.ascontiguousarray(Si), np.ascontiguousarray(self._NPN[idx].T), {})
+            else:
+                ent = False
+            if len(self._sets) >= 4096:
+                self._sets.clear()
+            self._sets[key] = ent
         return ent
 
-    def _active_set(self, x0, hl, hu, max_iter=6):
-        """Warm-started active-set solve of the slacked QP from the unconstrained optimum ``x0``.
+    @staticmethod
+    def _eqp(ent, x0, b):
+        """Minimizer of the QP with the working set ``ent`` held as equalities, from the
+        unconstrained optimum ``x0`` (range-space / Schur complement, one refinement step:
+        P is ill-conditioned).  Returns (x, multipliers; >= 0 at a KKT point)."""
+        idx, NA, K, Si = ent[0], ent[1], ent[2], ent[3]
+        bA = b[idx]
+        r = bA - NA @ x0
+        x = x0 + K @ r
+        r2 = bA - NA @ x
+        x += K @ r2
+        r += r2
+        return x, Si @ r
 
-        Each iteration solves the equality QP of the working set (Schur complement with one
-        refinement step), then adds the most violated constraint or drops the multiplier of
-        the wrong sign.  Returns (x, iterations) only when x satisfies the KKT conditions,
-        else None (the caller then uses piqp)."""
-        state = self._ws
-        G2 = self._G2
-        h = np.concatenate((hl, hu))
-        tol_p = 1e-10
-        for it in range(1, max_iter + 1):
-            if state.any():
-                ent = self._working_set(state)
+    def _try(self, mask, x0, b):
+        """(ok, x, u, ent, s): the equality-constrained optimum on the working set ``mask``, its
+        constraint slacks ``s = N x - b`` and whether it is optimal (KKT certificate)."""
+        ent = self._set(mask)
+        if ent is False:
+            return False, None, None, False, None
+        x, u = self._eqp(ent, x0, b)
+        s = self._N @ x - b
+        return u.min() >= 0.0 and s.min() >= -self._tol_p, x, u, ent, s
+
+    def _dual_active_set(self, x0, b, mask=None):
+        """Optimal active set of ``min 1/2 du'P du + c'du, N du >= b`` from the unconstrained optimum ``x0``.
+
+        First the previous sample's active set is tried (one equality-constrained solve,
+        accepted with a KKT certificate: about 60 % of the constrained samples).  Otherwise the
+        Goldfarb-Idnani dual active-set method runs, started from the previous set without its
+        multipliers of the wrong sign: every iterate is dual feasible and the most violated
+        constraint is added until the point is primal feasible.  The result is recomputed on
+        the final active set (the same :meth:`_eqp` as the piqp polish) and returned only with a
+        KKT certificate (primal feasible to 1e-10 V, multipliers >= 0), else None.
+        Returns (x, mask, iterations)."""
+        N, PN, NPN = self._N, self._PN, self._NPN
+        if mask is None:
+            mask = self._mask
+        it = 0
+        if mask.any():
+            ok, x, u, ent, s = self._try(mask, x0, b)
+            it = 1
+            if ok:
+                return x, mask, it
+            mask = mask.copy()
+            # dual-feasible start: drop the wrong-sign multipliers of the previous set
+            while ent is not False and u.min() < 0.0:
+                mask[ent[0][u < 0.0]] = False
+                if not mask.any():
+                    break
+                ent = self._set(mask)
+                if ent is not False:
+                    x, u = self._eqp(ent, x0, b)
+                    s = None
+                    it += 1
+            if ent is False or not mask.any():
+                mask[:] = False
+        else:
+            mask = mask.copy()
+        if not mask.any():
+            s = None
+        if mask.any():
+            U = np.zeros(mask.size)
+            U[ent[0]] = u
+        else:
+            x, ent, U = x0, None, np.zeros(mask.size)
+        tol = self._tol_p
+        adds = 0
+        inf = np.inf
+        while True:
+            if s is None:
+                s = N @ x - b
+            p = int(s.argmin())
+            sp = s[p]
+            if sp >= -tol:
+                break
+            if adds >= self._max_adds:
+                return None
+            adds += 1
+            up = 0.0
+            npp = NPN[p, p]
+            while True:
+                t1, l = inf, -1
+                if ent is not None:
+                    idx, steps = ent[0], ent[5]
+                    stp = steps.get(p)
+                    if stp is None:  # constant for (working set, p): cached with the set
+                        v = ent[4][p]
+                        wv = ent[3] @ v  # dual step direction r = N_A* n_p
+                        pos = wv > 1e-10
+                        stp = steps[p] = (wv, npp - v @ wv, idx[pos], wv[pos], PN[:, p] - ent[2] @ v)
+                    wv, zn, ipos, wpos, z = stp
+                    if ipos.size:
+                        ratio = U[ipos] / wpos
+                        k = int(ratio.argmin())
+                        t1, l = max(ratio[k], 0.0), int(ipos[k])
+                else:
+                    zn, z = npp, PN[:, p]
+                full = zn > 1e-11 * npp
+                t2 = -sp / zn if full else inf
+                if t2 == inf and t1 == inf:
+                    return None  # infeasible (or numerically so): piqp decides
+                t = min(t1, t2)
+                if full:
+                    x = x + t * z  # primal step direction z = H n_p
+                if ent is not None:
+                    U[idx] -= t * wv
+                up += t
+                if full and t2 <= t1:  # full step: p joins the active set
+                    U[p] = up
+                    mask[p] = True
+                    ent = self._set(mask)
+                    if ent is False:
+                        return None
+                    break
+                U[l] = 0.0  # partial step: l leaves the active set
+                mask[l] = False
+                ent = self._set(mask) if mask.any() else None
                 if ent is False:
                     return None
-                idx, sg, sel, Aa, AP, Si = ent
-                rhs = h[sel]
-                lam = Si @ (rhs - Aa @ x0)
-                x = x0 + AP.T @ lam
-                r = rhs - Aa @ x
-                dl = Si @ r  # one refinement step (P is ill-conditioned)
-                lam += dl
-                x += AP.T @ dl
-                if np.abs(rhs - Aa @ x).max() > 1e-9:
-                    return None
-                bad = lam * sg  # > 0: multiplier of the wrong sign
-                worst = int(bad.argmax())
-                dual_ok = bad[worst] <= 1e-9 * (1.0 + np.abs(lam).max())
-            else:
-                x, dual_ok = x0, True
-            g = G2 @ x
-            vl, vu = hl - g, g - hu
-            il, iu = int(vl.argmax()), int(vu.argmax())
-            if vl[il] > tol_p or vu[iu] > tol_p:
-                if vl[il] >= vu[iu]:
-                    if state[il] != 0:
-                        return None
-                    state[il] = -1
-                else:
-                    if state[iu] != 0:
-                        return None
-                    state[iu] = 1
-                continue
-            if dual_ok:
-                return x, it
-            state[idx[worst]] = 0
-        return None
+                sp = N[p] @ x - b[p]
+            s = None
+        it += adds
+        if ent is None:
+            return x0, mask, it
+        if adds:  # recompute on the final set (round-off of the updates; P is ill-conditioned)
+            x, u = self._eqp(ent, x0, b)
+            if u.min() < -1e-9 * (1.0 + np.abs(u).max()) or (N @ x - b).min() < -tol:
+                return None
+        return x, mask, it
+
+    def _polish(self, dv, x0, b, res):
+        """Exact optimum from an interior-point solution ``dv``: the dual active-set method
+        warm-started with the constraints piqp reports active (dual > slack).  piqp stops at
+        1e-9 residuals, which along the flat directions of the ill-conditioned P leaves the
+        moves up to about 0.1 V off the optimum; the polished point carries the KKT certificate.
+        Returns (x, mask); (dv, None) if the polish fails."""
+        mask = np.concatenate((res.z_l > res.s_l, res.z_u > res.s_u))
+        r = self._dual_active_set(x0, b, mask)
+        if r is None:
+            return dv, None
+        return r[0], r[1]
 
     def solve(self, x, u_prev, y_sp) -> Solution:
         """Solve Problem 1 at OPOM state ``x`` (nx,), last input ``u_prev`` (nu,) V, set point ``y_sp`` (ny,).
@@ -427,43 +538,37 @@ class IHMPC:
         ``ValueError`` naming the argument.
         """
         t0 = time.perf_counter()
-        md = self.model
-        x = self._check("x", x, md.nx)
-        u_prev = self._check("u_prev", u_prev, md.nu)
-        y_sp = self._check("y_sp", y_sp, md.ny)
-        z = np.concatenate((x, y_sp))
-        kz = self._KZ @ z
-        up = u_prev[self._uidx]
-        nu = md.nu
-        hl = np.concatenate((self._xl, self._umin_t[nu:] - up[nu:]))
-        hu = np.concatenate((self._xu, self._umax_t[nu:] - up[nu:]))
-        hl[:nu] = np.maximum(hl[:nu], self._umin_t[:nu] - u_prev)
-        hu[:nu] = np.minimum(hu[:nu], self._umax_t[:nu] - u_prev)
+        nu, nc = self.model.nu, self._nc
+        w = self._args(x, u_prev, y_sp)
+        o = self._M1 @ w
+        o += self._c1
+        sd, skz, ssz, sb, salt = self._sl
+        d, kz, sz, b, alt = o[sd], o[skz], o[ssz], o[sb], o[salt]
+        # fold the bounds on u(k) into the box of du(k)
+        for j in range(nu):
+            if alt[j] > b[j]:
+                b[j] = alt[j]
+            if alt[nu + j] > b[nc + j]:
+                b[nc + j] = alt[nu + j]
         status, iters, fast, method = SOLVED, 0, False, "piqp"
         dv = None
         slacked = self.terminal == "slacked"
-        if slacked:
-            d = self._GZ @ z  # unconstrained optimum
-            if self.fast_path:
-                g = self._G2 @ d
-                if (g >= hl).all() and (g <= hu).all():
-                    dv, fast, method = d, True, "unconstrained"
-                    self._ws[:] = 0
-                else:
-                    ws_prev = self._ws.copy()
-                    r = self._active_set(d, hl, hu)
-                    if r is not None:
-                        dv, iters = r
-                        fast, method = True, "active-set"
-                    else:
-                        self._ws = ws_prev
+        if slacked and self.fast_path:
+            if (self._N @ d - b).min() >= 0.0:  # unconstrained optimum is feasible: optimal
+                dv, fast, method = d.copy(), True, "unconstrained"
+                self._mask[:] = False
+            else:
+                r = self._dual_active_set(d, b)
+                if r is not None:
+                    dv, self._mask, iters = r
+                    fast, method = True, "active-set"
         if dv is None:
-            method = "piqp"
+            hl, hu = b[:nc], -b[nc:]
             c = self._LwT2 @ kz
             if slacked:
                 self._solver.update(c=c, h_l=hl, h_u=hu)
             else:
-                self._solver.update(c=c, b=-(self._SZ @ z), h_l=hl, h_u=hu)
+                self._solver.update(c=c, b=-sz, h_l=hl, h_u=hu)
             st = self._solver.solve()
             res = self._solver.result
             iters = int(res.info.iter)
@@ -471,22 +576,24 @@ class IHMPC:
             dv = res.x
             if status == SOLVED and np.isfinite(dv).all():
                 if slacked:
-                    dv = self._polish(dv, d, c, hl, hu, res)
+                    dv, mask = self._polish(dv, d, b, res)
                     # warm start of the next active-set solve: what piqp found active
-                    self._ws = np.where(res.z_l > res.s_l, -1, np.where(res.z_u > res.s_u, 1, 0)).astype(np.int8)
-                # clip round-off outside the move box; the sum constraints hold to solver tolerance
-                dv = np.clip(dv, hl[:dv.size], hu[:dv.size])
+                    self._mask = mask if mask is not None else np.zeros(2 * nc, dtype=bool)
+                dv = dv.copy()
             else:
                 if status == SOLVED:
                     status = NUMERICS
-                dv = self.fallback(u_prev).ravel()
+                dv = self.fallback(w[self._nz:]).ravel()
                 status |= FALLBACK
                 method = "fallback"
-        sl = self._SD @ dv + self._SZ @ z
-        a, b, _ = self._ns
-        dy, dun, di = sl[:a], sl[a:b], sl[b:]
-        r = self._Lw @ dv + kz
-        cost = float(r @ r)
-        return Solution(du=dv.reshape(self.m, md.nu), delta_y=dy, delta_un=dun, delta_i=di, cost=cost,
-                        status=int(status), iterations=iters, solve_time=time.perf_counter() - t0,
-                        u_prev=u_prev, fast_path=fast, method=method)
+        if status == SOLVED and method != "unconstrained":
+            # clip round-off outside the move box; the sum constraints hold to 1e-10
+            np.clip(dv, b[:dv.size], -b[nc:nc + dv.size], out=dv)
+        q = self._M2 @ dv
+        a, bb, ns = self._ns
+        sl = q[:ns] + sz
+        r = q[ns:] + kz
+        return Solution(du=dv.reshape(self.m, nu), delta_y=sl[:a], delta_un=sl[a:bb], delta_i=sl[bb:],
+                        cost=float(r @ r), status=int(status), iterations=iters,
+                        solve_time=time.perf_counter() - t0, u_prev=w[self._nz:], fast_path=fast,
+                        method=method)

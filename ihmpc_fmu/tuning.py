@@ -21,7 +21,11 @@ __all__ = ["Tuning"]
 #  - a Kalman process noise that is small on x_s (output-disturbance integrators; alpha has no
 #    physical offset) and on x_st: with Q_Kalman = I_9 the loop limit-cycles (alpha std 2 deg,
 #    mean arm error 3.8 deg) on the rig-like mismatch, with this one alpha std 1.1 deg and
-#    mean arm error <= 1.5 deg.  Nominal behaviour is the same (see benchmarks/study_tuning.py).
+#    mean arm error <= 1.7 deg 3-5 s after each 40 deg step, within +-0.2 deg from 4-5 s on (the
+#    friction slows the approach: no offset, a stick-slip limit cycle).  Lowering Qk(x_un) to
+#    0.1-0.2 makes the approach faster (0.35-0.48 deg 3-5 s after the step) but the limit cycle
+#    larger (alpha std 1.5-1.6 deg): a trade-off, not an improvement, so x_un stays at 1.
+#    Nominal behaviour is the same (see benchmarks/study_tuning.py --mismatch-study).
 _DEFAULT_SUN = (1e6, 1e8)
 _DEFAULT_SI = 1e6
 _DEFAULT_QK = (1e-3, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0)

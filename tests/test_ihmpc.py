@@ -173,10 +173,36 @@ def test_fast_path_returns_same_optimum(model):
         active_set += a.method == "active-set"
         assert a.cost == pytest.approx(b.cost, rel=1e-7, abs=1e-10)
         assert a.cost <= b.cost * (1 + 1e-9) + 1e-12  # the fast path is never worse than piqp
-        # P is ill-conditioned (slack weights 1e8): moves agree to 1e-4 V along flat directions
-        np.testing.assert_allclose(a.du, b.du, atol=1e-4)
+        # both end on the certified active-set solution (piqp's is polished from its active set)
+        np.testing.assert_allclose(a.du, b.du, rtol=0, atol=1e-9 * tun.du_max[0])
     assert used >= 10
     assert active_set >= 5
+
+
+def test_fast_path_matches_piqp_on_long_closed_loop(model):
+    """6 s of the rig-like mismatch loop (limit cycle, both +-du_max saturated phases, a 40 deg
+    step at 5 s): at every sample the fast path (warm-started dual active set) and piqp alone
+    (interior point, then the certified active-set polish from piqp's active set) return the same
+    moves to 1e-9 du_max, and the fast path serves every sample without piqp."""
+    tun = Tuning()
+    fast, slow = IHMPC(model, tun), IHMPC(model, tun, fast_path=False)
+    kf = KalmanFilter(model, tun.Qk, tun.Rk)
+    sim = PendulumSimulator(P_DEFAULT, x0=[0, math.radians(3.0), 0, 0], dt=DT, mismatch=RIG_MISMATCH)
+    u_prev, y = np.zeros(1), sim.measure()
+    worst, methods = 0.0, {}
+    ref = square_wave()
+    for k in range(3000):
+        x, y_sp = kf.correct(y), np.array([ref(k * DT), 0.0])
+        a, b = fast.solve(x, u_prev, y_sp), slow.solve(x, u_prev, y_sp)
+        assert a.status == SOLVED and b.status == SOLVED and b.method == "piqp"
+        worst = max(worst, float(np.max(np.abs(a.du - b.du))))
+        assert a.cost == pytest.approx(b.cost, rel=1e-12, abs=1e-12)
+        methods[a.method] = methods.get(a.method, 0) + 1
+        u_prev = u_prev + a.du[0]
+        y = sim.step(float(u_prev[0]))
+        kf.predict(a.du[0])
+    assert worst <= 1e-9 * tun.du_max[0]
+    assert methods.get("piqp", 0) == 0 and methods.get("active-set", 0) > 1000
 
 
 def test_solution_unpacks_and_u(model):
@@ -386,7 +412,8 @@ def test_closed_loop_default_with_rig_mismatch_stays_stable():
     """Quantization + half-count noise + 5e-3 N.m Coulomb + 0.1 V dead zone + 1.5 x Beq.
 
     Looser tolerance, measured: the loop limit-cycles (about 3 Hz, alpha std about 1.1 deg), the
-    mean arm error over the last 2 s of each half period stays below 2.5 deg (measured <= 1.5)."""
+    mean arm error over the last 2 s of each half period stays below 2.5 deg (measured 1.3-1.8
+    over noise seeds: the friction-slowed approach, not an offset; see the next test)."""
     log, fell = run_balance(P_DEFAULT, Tuning(), [0, math.radians(3.0), 0, 0], square_wave(), 20.0,
                             mismatch=RIG_MISMATCH)
     assert fell is None
@@ -395,6 +422,21 @@ def test_closed_loop_default_with_rig_mismatch_stays_stable():
     assert np.max(np.abs(np.degrees(log["alpha"][after]))) < 4.0
     assert max(abs(e) for e in mean_errors(log)) < 2.5
     assert np.max(np.abs(log["du"])) <= 1.0 + 1e-9 and np.max(np.abs(log["u"])) <= 12.0 + 1e-9
+
+
+def test_closed_loop_default_with_rig_mismatch_is_offset_free_on_average():
+    """Same full mismatch, +-20 deg steps 12 s apart.  Measured: the 40 deg step overshoots by
+    about 4 deg at 2.5-3.5 s (friction slows the approach) and settles into the stick-slip limit
+    cycle (alpha std about 1.1 deg, theta std about 1.3 deg) by about 4 s; from 5 s after each step
+    on, the mean arm error over every 2 s window is within +-0.2 deg: no offset, a limit cycle."""
+    log, fell = run_balance(P_DEFAULT, Tuning(), [0, math.radians(3.0), 0, 0], square_wave(period=24.0), 24.0,
+                            mismatch=RIG_MISMATCH)
+    assert fell is None
+    t, e = log["t"], np.degrees(log["theta"] - log["ref"])
+    for h in range(2):
+        for a in (5.0, 7.0, 9.0):
+            w = (t >= 12.0 * h + a) & (t < 12.0 * h + a + 2.0)
+            assert abs(np.mean(e[w])) < 0.5
 
 
 def test_closed_loop_default_offset_free_with_parameter_mismatch():
