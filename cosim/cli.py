@@ -134,6 +134,9 @@ def parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("scenarios", help="list the shipped scenarios")
     ls.set_defaults(func=_scenarios)
 
+    from .bridge.cli import register as _reg_bridge
+
+    _reg_bridge(sub)
     return ap
 
 

@@ -1,0 +1,220 @@
+"""``run_bridge``: the controller FMU drives a rig in real time through the co-simulation master.
+
+Same master, same controller FMU as ``cosim run``: the plant FMU is replaced by a
+:class:`~cosim.bridge.hardware.HardwareUnit` and the loop is paced by a
+:class:`~cosim.bridge.realtime.RealtimeClock` whose deadline hook reads the encoders.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import SimulationError, UserError
+from ..master import build_master
+from ..scenario import from_dict
+from .backends import BackendError, EncoderMap, open_backend, rig_preset_for
+from .hardware import CSV_COLUMNS, LOG_INPUTS, HardwareFault, HardwareUnit, SafetyTrip, StopRequested
+from .realtime import (
+    RealtimeClock,
+    apply_priority,
+    deadline_stats,
+    format_stats,
+    limit_blas_threads,
+    restore_priority,
+)
+from .safety import SafetyLimits
+
+EXIT_OK, EXIT_CONTROLLER, EXIT_FAULT, EXIT_HARDWARE, EXIT_INTERRUPTED = 0, 1, 3, 4, 130
+
+
+@dataclass
+class BridgeOutcome:
+    code: int
+    reason: str  # one line
+    stats: dict = field(default_factory=dict)
+    rows: int = 0
+    log_path: Path | None = None
+    notes: list[str] = field(default_factory=list)
+    backend_stats: dict = field(default_factory=dict)
+
+
+def bridge_scenario(fmu_path: Path, duration: float, step: float, overrides: list[str], preset: str,
+                    theta_ref: float = 0.0):
+    raw = {
+        "scenario": {"name": "bridge", "description": "controller FMU on a rig", "duration": duration,
+                     "step": step, "order": "gauss-seidel", "sequence": ["controller", "plant"]},
+        "instances": {"controller": {"fmu": str(fmu_path), "parameters": {"preset": preset}},
+                      "plant": {"fmu": "hardware"}},
+        "connection": [{"from": "controller.Vm", "to": "plant.Vm"},
+                       {"from": "plant.theta", "to": "controller.theta"},
+                       {"from": "plant.alpha", "to": "controller.alpha"}]
+                      + [{"from": f"controller.{v}", "to": f"plant.{v}"} for v in LOG_INPUTS],
+        "signals": {"theta_ref": {"target": "controller.theta_ref", "type": "constant", "value": theta_ref}},
+        "record": {"theta": "plant.theta", "alpha": "plant.alpha", "Vm": "controller.Vm",
+                   "mode": "controller.mode"},
+    }
+    for ov in overrides:
+        head = ov.split("=", 1)[0].split(".", 1)[0].strip()
+        if head != "controller":
+            raise UserError(f"--set {ov}: bridge mode sets controller parameters only (controller.NAME=VALUE); "
+                            "plant parameters belong to the rig or the emulator")
+    return from_dict(raw, None, overrides)
+
+
+def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, out_dir: str | Path = "results/bridge",
+               overrides: list[str] | None = None, rig: str | None = None, v_max: float | None = None,
+               theta_limit_deg: float = 90.0, alpha_limit_deg: float = 40.0, timeout: float = 0.02,
+               watchdog: float = 0.05, step: float = 0.002, spin: float = 6e-4, priority: int | None = None,
+               cpus: list[int] | None = None, theta_ref: float = 0.0, flush_rows: int = 50) -> BridgeOutcome:
+    """Run the controller FMU at ``fmu_path`` against ``hardware`` for ``duration`` s; write
+    ``out_dir/bridge.csv`` (as it goes) and ``bridge_summary.json``.  Never leaves the rig powered:
+    0 V and amplifier off on every path.  Bad input raises :class:`UserError`; everything else is
+    the returned outcome's exit code and one-line reason."""
+    from plant_fmu.parameters import PendulumParameters
+
+    fmu_path = Path(fmu_path)
+    if not fmu_path.is_file():
+        raise UserError(f"controller FMU not found: {fmu_path}")
+    if not (math.isfinite(duration) and duration > 0):
+        raise UserError(f"--duration must be > 0, got {duration!r}")
+    n = int(round(duration / step))
+    duration = n * step
+    for name, v in (("timeout", timeout), ("watchdog", watchdog)):
+        if not (math.isfinite(v) and v > 0):
+            raise UserError(f"--{name} must be > 0 s, got {v!r}")
+    preset = rig or rig_preset_for(hardware)
+    try:
+        rigp = PendulumParameters.preset(preset)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    try:
+        limits = SafetyLimits(v_max=float(v_max or rigp.v_max), theta_limit=math.radians(theta_limit_deg),
+                              alpha_limit=math.radians(alpha_limit_deg))
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
+    log_path = out / "bridge.csv"
+    scn = bridge_scenario(fmu_path, duration, step, overrides or [], preset, theta_ref)
+    backend = open_backend(hardware, EncoderMap.from_rig(rigp), timeout=timeout, watchdog=watchdog)
+    hw = HardwareUnit(backend, limits, n=n, step=step, log_path=log_path, flush_rows=flush_rows)
+
+    state = {"master": None, "bus": None, "sl": None}
+
+    def on_deadline(k: int) -> None:
+        if state["bus"] is None:  # the master's bus exists once it has laid out the run
+            m = state["master"]
+            state["bus"], state["sl"] = m.bus, m._out_slices["plant"]
+        state["bus"][state["sl"]] = hw.sample(k, k * step)
+
+    def stop_check() -> None:
+        if hw.stop_signal is not None:
+            hw._zero()
+            raise StopRequested(hw.stop_signal)
+
+    notes: list[str] = []
+
+    def on_start() -> None:
+        blas = limit_blas_threads(1)
+        if blas:
+            notes.append(blas)
+        notes.extend(apply_priority(priority, cpus))
+
+    clock = RealtimeClock(step, n, spin=spin, on_deadline=on_deadline, stop_check=stop_check, on_start=on_start)
+    hw.clock = clock
+    master = build_master(scn, {"controller": fmu_path}, clock=clock, plant=hw)
+    state["master"] = master
+
+    def on_signal(signum, _frame):
+        hw.stop_signal = signal.Signals(signum).name
+        # no I/O here: the loop writes 0 V at its next safe point (within one sample)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    res = None
+    err: BaseException | None = None
+    try:
+        res = master.run(duration)
+    except BaseException as e:  # noqa: BLE001 - reported below; 0 V is guaranteed by the unit's close()
+        err = e
+    finally:
+        clock.restore()
+        restore_priority()
+        for s, h in old.items():
+            signal.signal(s, h)
+        if hw.opened:  # master.run closes its units; this covers a failure before that
+            hw.close()
+    cycles = hw.cycles
+    stats = deadline_stats(step, clock.woke, clock.deadline, hw.read_start[:cycles], hw.read_lat[:cycles],
+                           hw.ctrl[:cycles], hw.done[:cycles])
+    # classify the outcome (a stop request wins: SIGINT may surface inside the controller's doStep)
+    e = err if err is not None else (res.error if res is not None else None)
+    t_end = cycles * step
+    if hw.stop_signal is not None or isinstance(e, StopRequested | KeyboardInterrupt) or (res and res.interrupted):
+        code, reason = EXIT_INTERRUPTED, f"stopped by {hw.stop_signal or 'SIGINT'} at t = {t_end:.3f} s; 0 V written"
+    elif isinstance(e, SafetyTrip):
+        code, reason = EXIT_FAULT, f"safety trip at t = {e.time:.3f} s: {e.reason}; 0 V written, amplifier disabled"
+    elif isinstance(e, HardwareFault | BackendError):
+        r = getattr(e, "reason", str(e))
+        code, reason = EXIT_HARDWARE, f"hardware fault at t = {t_end:.3f} s: {r}; 0 V written, amplifier disabled"
+    elif isinstance(e, SimulationError):
+        code, reason = EXIT_CONTROLLER, f"controller failed: {e}; 0 V written, amplifier disabled"
+    elif isinstance(e, UserError):
+        raise e
+    elif e is not None:
+        code, reason = EXIT_CONTROLLER, f"unexpected error {type(e).__name__}: {e}; 0 V written"
+    else:
+        code, reason = EXIT_OK, f"completed {duration:g} s"
+    problems = getattr(hw, "close_problems", [])
+    if problems and backend.uri.startswith("quanser:"):
+        notes.append("while stopping: " + "; ".join(problems))
+    outcome = BridgeOutcome(code, reason, stats, hw.rows_written, log_path, notes, backend.stats())
+    summary = {"hardware": hardware, "fmu": str(fmu_path), "duration": duration, "step": step, "exit_code": code,
+               "reason": reason, "rows": hw.rows_written, "columns": list(CSV_COLUMNS), "deadline": stats,
+               "backend": outcome.backend_stats, "realtime_notes": notes,
+               "limits": {"v_max": limits.v_max, "theta_limit_deg": theta_limit_deg,
+                          "alpha_limit_deg": alpha_limit_deg}}
+    try:
+        (out / "bridge_summary.json").write_text(json.dumps(summary, indent=1))
+    except OSError:
+        pass
+    return outcome
+
+
+def main_bridge(args, fast_exit: bool = True) -> int:
+    t0 = time.perf_counter()
+    fmu = args.fmu
+    if fmu is None:
+        from .. import fmus
+
+        fmu = fmus.resolve(fmus.CONTROLLER_FMU, args.fmu_dir, auto_build=not args.no_build)
+    cpus = [int(c) for c in args.cpu.split(",")] if args.cpu else None
+    o = run_bridge(args.hardware, fmu, duration=args.duration, out_dir=args.out, overrides=args.set, rig=args.rig,
+                   v_max=args.v_max, theta_limit_deg=args.theta_limit, alpha_limit_deg=args.alpha_limit,
+                   timeout=args.timeout, watchdog=args.watchdog, spin=args.spin * 1e-6, priority=args.priority,
+                   cpus=cpus, theta_ref=args.theta_ref)
+    for note in o.notes:
+        print(f"cosim bridge: note: {note}", file=sys.stderr)
+    print(format_stats(o.stats), flush=True)
+    rej = {k: v for k, v in o.backend_stats.items() if v}
+    if rej:
+        print("cosim bridge: rejected datagrams: " + ", ".join(f"{k} {v}" for k, v in rej.items()), flush=True)
+    print(f"cosim bridge: wrote {o.log_path} ({o.rows} rows) in {time.perf_counter() - t0:.1f} s", flush=True)
+    line = f"cosim bridge: {'done' if o.code == 0 else 'fault' if o.code in (EXIT_FAULT, EXIT_HARDWARE) else 'stopped' if o.code == EXIT_INTERRUPTED else 'error'}: {o.reason}"  # noqa: E501
+    print(line, file=sys.stderr, flush=True)
+    if fast_exit:
+        # Everything is written and closed.  Skip the interpreter's teardown of numpy, scipy, piqp and the
+        # controller FMU's Python (about 0.7 s here): a bridge that has stopped should be gone at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(o.code)
+    return o.code

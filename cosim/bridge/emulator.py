@@ -1,0 +1,323 @@
+"""``cosim emulate``: the plant FMU behind the bridge's UDP protocol, on the wall clock.
+
+The emulated rig behaves like a real one seen from the bridge: encoder counts (arm: 0 at the
+initial arm angle's zero; pendulum: 0 hanging down), a voltage held between commands, an
+amplifier that must be enabled, and a watchdog, armed by the first WRITE of a session: no valid
+WRITE within ``watchdog`` s sets 0 V.
+
+Timing: the plant (RotaryPendulum.fmu, fmpy) is frozen in its initial state until the first
+WRITE of a session (a bridge takes a while to load its controller); from then on plant time follows
+the monotonic wall clock.  The plant steps at most ``step`` (2 ms) at a time, and each step is cut
+at the arrival of a datagram: a READ is answered with the counts of the state at its arrival, a
+WRITE's voltage acts from its arrival (held, zero-order, until the next one), as on a real rig.
+Request/response: the bridge's clock is the only sample clock.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+from ..errors import UserError
+from . import protocol as P
+from .backends import EncoderMap
+
+DEFAULTS = {"step": 0.002, "watchdog": 0.05, "max_age": 0.010, "v_max": 12.0}
+
+
+class Emulator:
+    """One emulated rig on a UDP socket.  ``plant``: a :class:`cosim.fmu.FMUComponent` path.
+
+    ``parameters``: plant FMU start values (``alpha0``, ``Beq``, noise, ...).
+    """
+
+    def __init__(self, fmu_path: str | Path, host: str = "127.0.0.1", port: int = 0, *,
+                 parameters: dict | None = None, encoder: EncoderMap | None = None, step: float = 0.002,
+                 watchdog: float = 0.05, max_age: float = 0.010, v_max: float = 12.0,
+                 status_path: str | Path | None = None, log=None):
+        from ..fmu import FMUComponent
+
+        self.step, self.watchdog_default, self.max_age, self.v_max = float(step), float(watchdog), max_age, v_max
+        self.enc = encoder or EncoderMap()
+        self.status_path = Path(status_path) if status_path else None
+        self.log = log
+        self.comp = FMUComponent(fmu_path, "emulated_plant")
+        self.parameters = dict(parameters or {})
+        for name in self.parameters:
+            self.comp.check(name, ("parameter", "input"), "a parameter of the plant")
+        try:
+            self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.comp.close()
+            raise UserError(f"cannot listen on udp://{host}:{port}: {e.strerror}") from None
+        self.sock.setblocking(False)
+        self.host, self.port = self.sock.getsockname()[:2]
+        self._init_plant()
+        # session state
+        self.session: int | None = None
+        self.peer = None
+        self.enabled = False
+        self.watchdog = self.watchdog_default
+        self.seq_filter = P.SeqFilter()
+        self.out_seq = 0
+        self.voltage = 0.0  # applied
+        self.last_received: float | None = None  # value of the last accepted WRITE
+        self.last_write = 0.0
+        self.last_read_seq = None
+        self.last_read_time = 0.0
+        self.watchdog_expired = False
+        self.running = False
+        self.t_start = 0.0
+        self.next_step = 0.0
+        self.stats = {"datagrams": 0, "reads": 0, "writes": 0, "enables": 0, "disables": 0, "rejected_garbage": 0,
+                      "rejected_duplicate": 0, "rejected_out_of_order": 0, "rejected_late": 0,
+                      "rejected_foreign": 0, "rejected_disabled": 0, "rejected_invalid": 0, "watchdog_trips": 0,
+                      "steps": 0, "step_late": 0}
+        self._stop = False
+
+    # ---------------------------------------------------------------- plant
+    def _init_plant(self):
+        c = self.comp
+        c.instantiate()
+        c.setup_experiment(0.0)
+        for k, v in self.parameters.items():
+            c.set_value(k, v, f"--set {k}")
+        self._vin = c.port(["Vm"], "set")
+        self._out = c.port(["theta", "alpha"], "get")
+        self._stepper = c.make_stepper()
+        c.enter_initialization_mode()
+        c.exit_initialization_mode()
+        self.t_plant = 0.0
+        self._refresh_counts()
+
+    def _refresh_counts(self):
+        theta, alpha = self._out.get()
+        self.counts = self.enc.counts(float(theta), float(alpha))
+
+    def advance(self, now: float) -> None:
+        """Step the plant up to wall time ``now`` (steps of at most ``step``) at the held voltage."""
+        if not self.running:
+            return
+        target = now - self.t_start
+        if target - self.t_plant < 1e-7:
+            return
+        self._vin.values[0] = self.voltage
+        self._vin.set()
+        while self.t_plant < target - 1e-7:
+            h = min(self.step, target - self.t_plant)
+            self._stepper(self.t_plant, h)
+            self.t_plant = self.t_plant + h  # as the FMU adds it: currentCommunicationPoint + h
+            self.stats["steps"] += 1
+        self._refresh_counts()
+        self.next_step = now + self.step
+
+    # ---------------------------------------------------------------- protocol
+    def _flags(self) -> int:
+        f = 0
+        if self.enabled:
+            f |= P.Flag.ENABLED
+        if self.watchdog_expired:
+            f |= P.Flag.WATCHDOG
+        if self.running:
+            f |= P.Flag.RUNNING
+        return int(f)
+
+    def _reply(self, ack: int, addr) -> None:
+        self.out_seq = (self.out_seq + 1) & 0xFFFFFFFF
+        c0, c1 = self.counts
+        data = P.pack(P.Msg.STATE, self.session or 0, self.out_seq, ack, c0, c1, self.voltage, self._flags())
+        try:
+            self.sock.sendto(data, addr)
+        except OSError:
+            pass
+
+    def handle(self, data: bytes, addr, now: float) -> None:
+        st = self.stats
+        st["datagrams"] += 1
+        try:
+            m = P.decode(data)
+        except P.ProtocolError:
+            st["rejected_garbage"] += 1
+            return
+        if m.type == P.Msg.ENABLE:
+            if m.session == self.session and not self.seq_filter.accept(m.seq):
+                st["rejected_duplicate" if m.seq == self.seq_filter.last else "rejected_out_of_order"] += 1
+                return
+            st["enables"] += 1
+            self.session, self.peer, self.enabled = m.session, addr, True
+            self.seq_filter.reset(m.seq)
+            self.watchdog = m.value if (math.isfinite(m.value) and m.value > 0) else self.watchdog_default
+            self.voltage, self.last_write, self.watchdog_expired = 0.0, now, False
+            self.last_read_seq = None
+            self._reply(m.seq, addr)
+            return
+        if m.type == P.Msg.STATE or self.session is None or m.session != self.session:
+            st["rejected_foreign"] += 1
+            return
+        f = self.seq_filter
+        dup, ooo = f.duplicate, f.out_of_order
+        if not f.accept(m.seq):
+            st["rejected_duplicate"] += f.duplicate - dup
+            st["rejected_out_of_order"] += f.out_of_order - ooo
+            return
+        if m.type == P.Msg.READ:
+            st["reads"] += 1
+            self.advance(now)
+            self.last_read_seq, self.last_read_time = m.seq, now
+            self._reply(m.seq, addr)
+        elif m.type == P.Msg.WRITE:
+            if not self.enabled:
+                st["rejected_disabled"] += 1
+                return
+            if m.ack != self.last_read_seq or now - self.last_read_time > self.max_age:
+                st["rejected_late"] += 1  # computed from an older measurement than the last one served
+                return
+            if not math.isfinite(m.value):
+                st["rejected_invalid"] += 1
+                return
+            st["writes"] += 1
+            self.advance(now)  # the previous voltage acted until now
+            self.last_received = m.value
+            self.voltage = max(-self.v_max, min(self.v_max, m.value))
+            self.last_write = now
+            self.watchdog_expired = False
+            if not self.running:
+                self.running, self.t_start = True, now
+                self.next_step = now + self.step
+        elif m.type == P.Msg.DISABLE:
+            st["disables"] += 1
+            self.advance(now)
+            self.voltage, self.enabled = 0.0, False
+            self._reply(m.seq, addr)
+
+    # ---------------------------------------------------------------- loop
+    def request_stop(self, *_args) -> None:
+        self._stop = True
+
+    def status(self) -> dict:
+        return {"listen": f"udp://{self.host}:{self.port}", "enabled": self.enabled, "running": self.running,
+                "plant_time": self.t_plant, "voltage_applied": self.voltage,
+                "last_received_voltage": self.last_received, "watchdog_expired": self.watchdog_expired,
+                "counts": list(self.counts), **self.stats}
+
+    def write_status(self) -> None:
+        if self.status_path is not None:
+            tmp = self.status_path.with_suffix(self.status_path.suffix + ".tmp")
+            tmp.write_text(json.dumps(self.status(), indent=1))
+            os.replace(tmp, self.status_path)
+
+    def serve(self, duration: float | None = None) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self.sock, selectors.EVENT_READ)
+        sock = self.sock
+        t_end = None if duration is None else time.perf_counter() + duration
+        next_status = time.perf_counter() + 0.5
+        try:
+            while not self._stop:
+                now = time.perf_counter()
+                if t_end is not None and now >= t_end:
+                    break
+                armed = self.running and self.enabled and not self.watchdog_expired
+                if armed and now - self.last_write > self.watchdog:
+                    self.advance(self.last_write + self.watchdog)
+                    self.voltage, self.watchdog_expired = 0.0, True
+                    self.stats["watchdog_trips"] += 1
+                    if self.log:
+                        print(f"cosim emulate: watchdog: no command for {self.watchdog * 1e3:.0f} ms; 0 V",
+                              file=self.log, flush=True)
+                if self.running and now >= self.next_step:  # no datagram for a step: advance anyway
+                    if now - self.next_step > 1e-3:
+                        self.stats["step_late"] += 1
+                    self.advance(now)
+                    continue
+                if now >= next_status:
+                    self.write_status()
+                    next_status = now + 0.5
+                wait = 0.05
+                if self.running:
+                    wait = min(wait, self.next_step - now)
+                if self.running and self.enabled and not self.watchdog_expired:
+                    wait = min(wait, self.last_write + self.watchdog - now + 1e-4)
+                if sel.select(max(0.0, wait)):
+                    while True:
+                        try:
+                            data, addr = sock.recvfrom(512)
+                        except (BlockingIOError, InterruptedError):
+                            break
+                        except OSError:
+                            break
+                        self.handle(data, addr, time.perf_counter())
+        finally:
+            sel.close()
+
+    def close(self) -> None:
+        try:
+            self.write_status()
+        finally:
+            self.sock.close()
+            self.comp.close()
+
+
+def run_emulator(args) -> int:
+    from plant_fmu.parameters import PendulumParameters
+
+    from .. import fmus
+    from ..scenario import parse_value
+
+    try:
+        host, port = P.parse_udp_uri(args.listen)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if host not in ("127.0.0.1", "localhost", "::1") and not args.allow_remote:
+        raise UserError(f"--listen {args.listen}: the emulator binds to loopback only unless --allow-remote is given")
+    params = {}
+    for ov in args.set:
+        if "=" not in ov:
+            raise UserError(f"--set {ov}: expected NAME=VALUE (a plant FMU parameter, e.g. alpha0=0.05)")
+        k, v = ov.split("=", 1)
+        k = k.strip()
+        if k.startswith("plant."):
+            k = k[len("plant."):]
+        params[k] = parse_value(v)
+    try:
+        rig = PendulumParameters.preset(args.rig)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    enc = EncoderMap(args.encoder_theta or rig.encoder_theta, args.encoder_alpha or rig.encoder_alpha,
+                     rig.alpha_sign if args.alpha_sign is None else args.alpha_sign)
+    fmu = Path(args.fmu) if args.fmu else fmus.resolve(fmus.PLANT_FMU, args.fmu_dir, auto_build=not args.no_build)
+    if not fmu.is_file():
+        raise UserError(f"FMU not found: {fmu}")
+    if rig.name != "srv02-rotpen":  # the plant FMU's physical parameters default to the SRV02 rig
+        for k, v in rig.physical().items():
+            params.setdefault(k, v)
+    emu = Emulator(fmu, host, port, parameters=params, encoder=enc, step=args.step, watchdog=args.watchdog,
+                   max_age=args.max_age, v_max=args.v_max or rig.v_max, status_path=args.status, log=sys.stderr)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, emu.request_stop)
+    if args.priority:
+        from .realtime import apply_priority
+
+        for note in apply_priority(args.priority):
+            print(f"cosim emulate: note: {note}", file=sys.stderr, flush=True)
+    print(f"cosim emulate: listening on udp://{emu.host}:{emu.port}", flush=True)
+    try:
+        emu.serve(args.duration)
+    finally:
+        emu.close()
+    s = emu.status()
+    last = s["last_received_voltage"]
+    rejected = {k: v for k, v in s.items() if k.startswith("rejected_") and v}
+    print(f"cosim emulate: stopped at plant time {s['plant_time']:.3f} s; last received voltage "
+          f"{'none' if last is None else f'{last:.6g}'} V; applied {s['voltage_applied']:.6g} V; "
+          f"{s['reads']} reads, {s['writes']} writes, {s['watchdog_trips']} watchdog trips; rejected "
+          + (", ".join(f"{k[9:]} {v}" for k, v in rejected.items()) or "none"), flush=True)
+    return 0

@@ -1,0 +1,207 @@
+"""Bridge mode end to end: `cosim emulate` and `cosim bridge` as separate processes on loopback UDP.
+
+Balance and swing-up runs (20 s, concurrently), the emulator killed mid-run, SIGINT to the bridge, and
+an angle-limit trip."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def build_fmus(out: Path) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    if not ((out / "RotaryPendulum.fmu").is_file() and (out / "IHMPCController.fmu").is_file()):
+        for _attempt in range(3):  # the controller FMU's build may be briefly broken while it is being worked on
+            r = subprocess.run([sys.executable, "-m", "cosim", "build", "--out", str(out)], cwd=ROOT,
+                               capture_output=True, text=True, timeout=300)
+            if r.returncode == 0:
+                break
+            time.sleep(20)
+        assert r.returncode == 0, r.stderr
+    return out
+
+
+class Emulator:
+    def __init__(self, fmu_dir: Path, sets: list[str], status: Path | None = None, extra: list[str] | None = None):
+        cmd = [sys.executable, "-m", "cosim", "emulate", "--listen", "udp://127.0.0.1:0",
+               "--fmu", str(fmu_dir / "RotaryPendulum.fmu")]
+        for s in sets:
+            cmd += ["--set", s]
+        if status is not None:
+            cmd += ["--status", str(status)]
+        cmd += extra if extra is not None else ["--priority", "60"]  # the "rig" answers before the bridge runs
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()  # "cosim emulate: listening on udp://127.0.0.1:PORT"
+        assert "listening on udp://" in line, (line, self.proc.stderr.read() if self.proc.poll() is not None else "")
+        self.uri = line.strip().rsplit(" ", 1)[-1]
+        self.port = int(self.uri.rsplit(":", 1)[1])
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> tuple[int, str, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        out, err = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out, err
+
+
+def start_bridge(fmu_dir: Path, uri: str, out: Path, duration: float, sets: list[str],
+                 extra: list[str] | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "cosim", "bridge", "--hardware", uri, "--fmu", str(fmu_dir / "IHMPCController.fmu"),
+           "--duration", str(duration), "--out", str(out)]
+    for s in sets:
+        cmd += ["--set", s]
+    cmd += extra or []
+    env = dict(os.environ)
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def read_log(path: Path) -> tuple[list[str], list[list[float]]]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    return header, [[float(x) for x in r] for r in body]
+
+
+def wait_rows(path: Path, n: int, timeout: float) -> int:
+    """Wait until the bridge's log holds at least ``n`` data rows; returns the count seen."""
+    t_end = time.monotonic() + timeout
+    seen = 0
+    while time.monotonic() < t_end:
+        if path.is_file():
+            with open(path) as f:
+                seen = max(0, sum(1 for _ in f) - 1)
+            if seen >= n:
+                return seen
+        time.sleep(0.05)
+    return seen
+
+
+# ---------------------------------------------------------------- tests
+STEP = 0.002
+# Long runs on a shared 2-core VM: tolerate host stalls, and take SCHED_FIFO where permitted (never required).
+RT = ["--priority", "50"]
+ROBUST = ["--timeout", "0.1", "--watchdog", "0.2", *RT]
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    return build_fmus(tmp_path_factory.mktemp("bridge_fmus"))
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _check_log(path: Path, duration: float):
+    header, rows = read_log(path)
+    col = {c: i for i, c in enumerate(header)}
+    n = len(rows)
+    assert abs(n - duration / STEP) <= 2, n
+    t = [r[col["time"]] for r in rows]
+    assert t[0] == 0.0
+    gaps = [b - a for a, b in zip(t, t[1:], strict=False)]
+    assert min(gaps) > 0 and max(gaps) < 1.5 * STEP, (min(gaps), max(gaps))  # every sample, in order
+    wall = [r[col["wall_time"]] for r in rows]
+    assert all(b >= a for a, b in zip(wall, wall[1:], strict=False))
+    return col, rows
+
+
+def test_balance_and_swing_up_on_the_emulator(fmu_dir, tmp_path):
+    """Two emulators and two bridges at once (20 s each): balance from near upright, and swing-up from
+    hanging then balance."""
+    duration = 20.0
+    emu_b = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu_b.json")
+    emu_s = Emulator(fmu_dir, ["alpha0=3.141592653589793"], tmp_path / "emu_s.json")
+    try:
+        br_b = start_bridge(fmu_dir, emu_b.uri, tmp_path / "b", duration, ["controller.start_mode=1"], ROBUST)
+        br_s = start_bridge(fmu_dir, emu_s.uri, tmp_path / "s", duration, ["controller.start_mode=0"], ROBUST)
+        out_b, err_b = br_b.communicate(timeout=90)
+        out_s, err_s = br_s.communicate(timeout=90)
+    finally:
+        emu_b.stop()
+        emu_s.stop()
+    for rc, out, err in ((br_b.returncode, out_b, err_b), (br_s.returncode, out_s, err_s)):
+        assert rc == 0, err
+        assert "deadline statistics:" in out and "misses" in out and "jitter p99" in out, out
+        assert "cosim bridge: done" in err
+    # balance: mode 1 throughout, pendulum close to upright
+    col, rows = _check_log(tmp_path / "b" / "bridge.csv", duration)
+    assert {r[col["mode"]] for r in rows} == {1.0}
+    last = rows[-int(10.0 / STEP):]
+    assert max(abs(_wrap(r[col["alpha"]])) for r in last) < math.radians(5)
+    assert max(abs(r[col["theta"]]) for r in last) < math.radians(20)
+    # swing-up: starts hanging in swing-up mode, ends balancing upright
+    col, rows = _check_log(tmp_path / "s" / "bridge.csv", duration)
+    assert rows[0][col["mode"]] == 0.0 and abs(_wrap(rows[0][col["alpha"]])) > 3.0
+    last = rows[-int(3.0 / STEP):]
+    assert {r[col["mode"]] for r in last} == {1.0}
+    assert max(abs(_wrap(r[col["alpha"]])) for r in last) < math.radians(10)
+    summary = json.loads((tmp_path / "s" / "bridge_summary.json").read_text())
+    assert summary["deadline"]["cycles"] == len(rows)
+
+
+def test_emulator_killed_stops_the_bridge(fmu_dir, tmp_path):
+    emu = Emulator(fmu_dir, ["alpha0=0.05"])
+    br = start_bridge(fmu_dir, emu.uri, tmp_path, 30.0, ["controller.start_mode=1"], ["--timeout", "0.02", *RT])
+    try:
+        seen = wait_rows(tmp_path / "bridge.csv", 500, 30)
+        assert seen >= 500
+        t_kill = time.monotonic()
+        emu.proc.kill()
+        _out, err = br.communicate(timeout=10)
+        elapsed = time.monotonic() - t_kill
+    finally:
+        emu.stop()
+        if br.poll() is None:
+            br.kill()
+    assert br.returncode == 4, err
+    assert "cosim bridge: fault: hardware fault" in err and "0 V written" in err
+    assert elapsed < 0.02 + 0.05 + 0.05, elapsed  # timeout + 50 ms (+ 50 ms for process start-up of the probe)
+    header, rows = read_log(tmp_path / "bridge.csv")
+    assert len(rows) >= seen
+    t = [r[0] for r in rows]
+    assert all(abs(b - a - STEP) < 1e-9 for a, b in zip(t, t[1:], strict=False))
+    print(f"kill -> exit {elapsed * 1e3:.0f} ms, {len(rows)} rows")
+
+
+def test_sigint_leaves_zero_volts_and_angle_limit_trips(fmu_dir, tmp_path):
+    # SIGINT to the bridge: the last voltage the emulator received is 0
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    # angle-limit trip: the arm starts beyond a tight limit
+    emu_t = Emulator(fmu_dir, ["alpha0=0.05", "theta0=0.5"], tmp_path / "emu_t.json")
+    try:
+        br = start_bridge(fmu_dir, emu.uri, tmp_path / "int", 30.0, ["controller.start_mode=1"], ROBUST)
+        br_t = start_bridge(fmu_dir, emu_t.uri, tmp_path / "trip", 30.0, ["controller.start_mode=1"],
+                            ROBUST + ["--theta-limit", "20"])
+        assert wait_rows(tmp_path / "int" / "bridge.csv", 500, 30) >= 500
+        br.send_signal(signal.SIGINT)
+        _out, err = br.communicate(timeout=10)
+        _out_t, err_t = br_t.communicate(timeout=30)
+    finally:
+        _rc, emu_out, _e = emu.stop()
+        _rc, emu_t_out, _e = emu_t.stop()
+    assert br.returncode == 130, err
+    assert "stopped by SIGINT" in err
+    status = json.loads((tmp_path / "emu.json").read_text())
+    assert status["last_received_voltage"] == 0.0 and status["voltage_applied"] == 0.0
+    assert "last received voltage 0 V" in emu_out
+    # trip
+    assert br_t.returncode == 3, err_t
+    assert "safety trip" in err_t and "theta" in err_t
+    header, rows = read_log(tmp_path / "trip" / "bridge.csv")
+    col = {c: i for i, c in enumerate(header)}
+    assert rows[-1][col["fault"]] == 1 and rows[-1][col["mode"]] == 2 and rows[-1][col["Vm"]] == 0.0
+    status_t = json.loads((tmp_path / "emu_t.json").read_text())
+    assert status_t["voltage_applied"] == 0.0 and status_t["last_received_voltage"] in (0.0, None)
+    assert "last received voltage" in emu_t_out

@@ -1,0 +1,287 @@
+"""The bridge's UDP protocol: encoding, and rejection of garbage, duplicate, late and out-of-order
+datagrams by the emulator (raw socket against an in-process emulator) and by the UDP backend
+(against a raw-socket fake rig)."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import struct
+import threading
+import time
+import zlib
+from pathlib import Path
+
+import pytest
+
+from cosim.bridge import protocol as P
+from cosim.bridge.backends import BackendError, BackendTimeout, EncoderMap, UDPBackend
+from cosim.bridge.emulator import Emulator
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def plant_fmu(tmp_path_factory):
+    from plant_fmu.build import build_fmu
+
+    return Path(build_fmu(tmp_path_factory.mktemp("plant")))
+
+
+# ---------------------------------------------------------------- encoding
+def test_roundtrip_and_layout():
+    m = P.Message(P.Msg.STATE, 0xDEADBEEF, 7, 6, -123, 4567, 1.25, int(P.Flag.ENABLED | P.Flag.RUNNING))
+    data = P.encode(m)
+    assert len(data) == P.SIZE == 40
+    assert data[:4] == b"RPND" and data[4] == 1 and data[5] == P.Msg.STATE
+    assert P.decode(data) == m
+    assert P.pack(P.Msg.STATE, 0xDEADBEEF, 7, 6, -123, 4567, 1.25, m.flags) == data
+    (crc,) = struct.unpack("!I", data[36:])
+    assert crc == zlib.crc32(data[:36])
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda d: d[:-1], "size"),
+    (lambda d: d + b"\0", "size"),
+    (lambda d: b"XXXX" + d[4:36] + struct.pack("!I", zlib.crc32(b"XXXX" + d[4:36])), "magic"),
+    (lambda d: d[:4] + b"\x02" + d[5:36] + struct.pack("!I", zlib.crc32(d[:4] + b"\x02" + d[5:36])), "version"),
+    (lambda d: d[:5] + b"\x63" + d[6:36] + struct.pack("!I", zlib.crc32(d[:5] + b"\x63" + d[6:36])), "type"),
+    (lambda d: d[:20] + bytes([d[20] ^ 1]) + d[21:], "CRC"),
+])
+def test_garbage_is_rejected(mutate, reason):
+    good = P.pack(P.Msg.WRITE, 1, 2, value=3.0)
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode(mutate(good))
+    assert reason in str(e.value)
+
+
+def test_seq_filter():
+    f = P.SeqFilter()
+    assert f.accept(5) and f.accept(6)
+    assert not f.accept(6) and f.duplicate == 1
+    assert not f.accept(4) and f.out_of_order == 1
+    assert f.accept(10)
+
+
+def test_encoder_map():
+    e = EncoderMap(4096, 4096, 1)
+    assert e.angles(1024, 0) == (pytest.approx(math.pi / 2), pytest.approx(-math.pi))  # hanging = -pi
+    assert e.angles(0, 2048)[1] == pytest.approx(0.0)  # upright
+    for theta, alpha in ((0.3, 0.05), (-1.0, math.pi), (0.0, -0.2)):
+        c0, c1 = e.counts(theta, alpha)
+        t2, a2 = e.angles(c0, c1)
+        assert abs(t2 - theta) <= math.pi / 4096 and abs((a2 - alpha + math.pi) % (2 * math.pi) - math.pi) <= 1e-3
+    q = EncoderMap(2048, 2048, -1)
+    assert q.counts(0.0, math.pi) == (0, 0)
+    assert (q.angles(*q.counts(0.0, 0.1))[1] - 0.1 + math.pi) % (2 * math.pi) - math.pi == pytest.approx(0, abs=4e-3)
+
+
+# ---------------------------------------------------------------- emulator with a raw socket
+class Raw:
+    def __init__(self, port):
+        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.s.connect(("127.0.0.1", port))
+        self.s.settimeout(0.5)
+        self.session, self.seq = int.from_bytes(os.urandom(4), "big"), 0
+
+    def send(self, type_, seq=None, **kw):
+        if seq is None:
+            self.seq += 1
+            seq = self.seq
+        kw.setdefault("session", self.session)
+        self.s.send(P.pack(type_, kw.pop("session"), seq, **kw))
+        return seq
+
+    def recv(self, timeout=0.5):
+        self.s.settimeout(timeout)
+        try:
+            return P.decode(self.s.recv(100))
+        except TimeoutError:
+            return None
+
+
+@pytest.fixture
+def emulator(plant_fmu):
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, max_age=0.01)
+    th = threading.Thread(target=emu.serve, daemon=True)
+    th.start()
+    yield emu
+    emu.request_stop()
+    th.join(2)
+    emu.close()
+
+
+def _enable(raw, watchdog=0.3):
+    seq = raw.send(P.Msg.ENABLE, value=watchdog)
+    st = raw.recv()
+    assert st is not None and st.type == P.Msg.STATE and st.ack == seq and st.flags & P.Flag.ENABLED
+    return st
+
+
+def test_emulator_rejects_and_counts(emulator):
+    raw = Raw(emulator.port)
+    st0 = _enable(raw)
+    assert st0.counts1 == EncoderMap().counts(0.0, 0.05)[1]  # pendulum counts: 0 hanging, here near upright
+    # garbage: never answered, never applied
+    raw.s.send(b"hello")
+    raw.s.send(os.urandom(40))
+    bad = bytearray(P.pack(P.Msg.WRITE, raw.session, 99, value=5.0))
+    bad[30] ^= 0xFF
+    raw.s.send(bytes(bad))
+    assert raw.recv(0.1) is None
+    # a READ gets its STATE
+    r1 = raw.send(P.Msg.READ)
+    st = raw.recv()
+    assert st.ack == r1
+    # a WRITE answering that READ is applied
+    raw.send(P.Msg.WRITE, ack=r1, value=1.5)
+    # duplicate (same seq) and out-of-order (older seq) WRITEs are rejected
+    raw.send(P.Msg.WRITE, seq=raw.seq, ack=r1, value=9.0)
+    raw.send(P.Msg.WRITE, seq=raw.seq - 1, ack=r1, value=-9.0)
+    # late: a WRITE computed from an older READ than the last one answered
+    r2 = raw.send(P.Msg.READ)
+    assert raw.recv().ack == r2
+    raw.send(P.Msg.WRITE, ack=r1, value=7.0)
+    # late: the right READ, but too long after it (max_age 10 ms)
+    r3 = raw.send(P.Msg.READ)
+    assert raw.recv().ack == r3
+    time.sleep(0.02)
+    raw.send(P.Msg.WRITE, ack=r3, value=-7.0)
+    # another session's datagrams
+    raw.send(P.Msg.WRITE, session=raw.session ^ 1, ack=r3, value=8.0)
+    time.sleep(0.05)
+    r4 = raw.send(P.Msg.READ)
+    st = raw.recv()
+    assert st.ack == r4
+    assert st.value == 1.5  # the only voltage applied is the valid one
+    s = emulator.stats
+    assert s["rejected_garbage"] == 3
+    assert s["rejected_duplicate"] == 1 and s["rejected_out_of_order"] == 1
+    assert s["rejected_late"] == 2 and s["rejected_foreign"] == 1
+    assert s["writes"] == 1 and emulator.last_received == 1.5
+    # watchdog (0.3 s requested at ENABLE): no valid WRITE for that long -> 0 V, flagged
+    assert s["watchdog_trips"] == 0
+    time.sleep(0.35)
+    r5 = raw.send(P.Msg.READ)
+    st = raw.recv()
+    assert st.ack == r5 and st.value == 0.0 and st.flags & P.Flag.WATCHDOG and s["watchdog_trips"] == 1
+    # DISABLE: 0 V, amplifier off; later WRITEs are refused
+    d = raw.send(P.Msg.DISABLE)
+    st = raw.recv()
+    assert st.ack == d and not st.flags & P.Flag.ENABLED
+    r6 = raw.send(P.Msg.READ)
+    assert raw.recv().ack == r6
+    raw.send(P.Msg.WRITE, ack=r6, value=3.0)
+    time.sleep(0.02)
+    assert emulator.voltage == 0.0 and s["rejected_disabled"] == 1
+
+
+def test_plant_frozen_until_first_write_then_runs(emulator):
+    raw = Raw(emulator.port)
+    _enable(raw)
+    time.sleep(0.1)
+    assert emulator.t_plant == 0.0 and not emulator.running
+    r = raw.send(P.Msg.READ)
+    raw.recv()
+    raw.send(P.Msg.WRITE, ack=r, value=0.0)
+    time.sleep(0.2)
+    r = raw.send(P.Msg.READ)
+    st = raw.recv()
+    assert st.flags & P.Flag.RUNNING and 0.15 < emulator.t_plant < 0.35
+    c1 = st.counts1
+    assert c1 != EncoderMap().counts(0.0, 0.05)[1]  # the pendulum falls from 0.05 rad at 0 V
+
+
+# ---------------------------------------------------------------- UDP backend against a fake rig
+class FakeRig:
+    """Answers each READ with a scripted list of datagrams (garbage, stale, duplicate, then good)."""
+
+    def __init__(self):
+        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.s.bind(("127.0.0.1", 0))
+        self.port = self.s.getsockname()[1]
+        self.script = None  # callable(msg, addr) -> list of bytes
+        self.received = []
+        self.out_seq = 100
+        self._stop = False
+        self.th = threading.Thread(target=self.loop, daemon=True)
+        self.th.start()
+
+    def state(self, m, ack=None, seq=None, session=None, c0=10, c1=20):
+        if seq is None:
+            self.out_seq += 1
+            seq = self.out_seq
+        return P.pack(P.Msg.STATE, m.session if session is None else session, seq,
+                      m.seq if ack is None else ack, c0, c1, 0.0, int(P.Flag.ENABLED))
+
+    def loop(self):
+        self.s.settimeout(0.05)
+        while not self._stop:
+            try:
+                data, addr = self.s.recvfrom(100)
+            except TimeoutError:
+                continue
+            m = P.decode(data)
+            self.received.append(m)
+            replies = self.script(m) if self.script else [self.state(m)]
+            for r in replies:
+                self.s.sendto(r, addr)
+
+    def close(self):
+        self._stop = True
+        self.th.join(1)
+        self.s.close()
+
+
+def test_udp_backend_rejects_bad_answers():
+    rig = FakeRig()
+    b = UDPBackend("127.0.0.1", rig.port, EncoderMap(4096, 4096, 1), timeout=0.2)
+    try:
+        b.open()
+        b.enable()
+        last_state_seq = rig.out_seq
+
+        def script(m):
+            late = rig.state(m, ack=m.seq - 1, c0=999)  # late: answers an earlier request
+            late_seq = rig.out_seq
+            return [b"garbage!",  # garbage
+                    late,
+                    rig.state(m, session=m.session ^ 5, c0=998),  # another session
+                    rig.state(m, seq=late_seq, c0=997),  # duplicate of the rig's seq
+                    rig.state(m, seq=last_state_seq, c0=996),  # out of order
+                    rig.state(m, c0=1024, c1=2048)]  # the good one
+
+        rig.script = script
+        theta, alpha = b.read()
+        assert theta == pytest.approx(math.pi / 2) and alpha == pytest.approx(0.0)
+        assert b.counts == (1024, 2048)
+        st = b.stats()
+        assert st == {"rejected_garbage": 1, "rejected_late": 1, "rejected_duplicate": 1,
+                      "rejected_out_of_order": 1, "rejected_foreign": 1}
+        # the WRITE carries the READ it answers
+        b.write(2.5)
+        time.sleep(0.05)
+        w = rig.received[-1]
+        assert w.type == P.Msg.WRITE and w.value == 2.5 and w.ack == rig.received[-2].seq
+        # a rig that stops answering: a timeout, quickly
+        rig.script = lambda m: []
+        t = time.perf_counter()
+        with pytest.raises(BackendTimeout):
+            b.read()
+        assert time.perf_counter() - t < 0.3
+    finally:
+        b.close()
+        rig.close()
+
+
+def test_udp_backend_refused_is_an_error():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nothing listens there
+    b = UDPBackend("127.0.0.1", port, EncoderMap(), timeout=0.05, connect_timeout=0.3)
+    b.open()
+    with pytest.raises(BackendError, match="did not answer ENABLE"):
+        b.enable()
+    b.close()
