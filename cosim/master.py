@@ -79,6 +79,13 @@ class Unit:
     def write_inputs(self) -> None:
         raise NotImplementedError
 
+    def sample(self, k: int, t: float) -> np.ndarray:
+        """Outputs measured at communication point ``k`` (time ``t``), for a unit that samples a
+        real process (the bridge's hardware): the master calls it at the top of each step, right
+        after the clock releases it.  Units that compute their outputs in ``step`` (FMUs) do not
+        override it and are not called."""
+        raise NotImplementedError
+
     def step(self, t: float, h: float) -> None:
         raise NotImplementedError
 
@@ -399,11 +406,15 @@ class Master:
                 last = len(units) - 1
                 seq = list(zip(units, ins, outs, steps, strict=True))
                 gauss = self.order == "gauss-seidel"
+                samplers = [(u, sl) for u, sl in zip(units, outs, strict=True)
+                            if getattr(type(u), "sample", Unit.sample) is not Unit.sample]
                 tk, hk = self._times.tolist(), self._steps.tolist()
                 for k in range(n):
                     t, h = tk[k], hk[k]
                     if clock is not None:
                         clock.wait(t - t0)
+                    for u, sl in samplers:
+                        bus[sl] = u.sample(k, t)
                     bus[sig_slice] = sig_values[k]
                     if gauss:
                         for j, (u, src, sl, st) in enumerate(seq):

@@ -127,8 +127,7 @@ def test_realtime_clock_paces_and_restores_gc():
     import gc
 
     was = gc.isenabled()
-    woke = []
-    c = RealtimeClock(0.002, 50, on_deadline=woke.append)
+    c = RealtimeClock(0.002, 50)
     c.start()
     assert not gc.isenabled()
     for k in range(50):
@@ -136,7 +135,7 @@ def test_realtime_clock_paces_and_restores_gc():
     elapsed = time.perf_counter() - c.t0
     c.restore()
     assert gc.isenabled() == was
-    assert woke == list(range(50))
+    assert c.k == 49
     assert elapsed >= 0.098
     assert np.all(c.woke[:50] >= c.deadline[:50] - 1e-9)  # never early: sleep, then spin to the deadline
     s = deadline_stats(0.002, c.woke, c.deadline, c.woke[:50], np.zeros(50), np.zeros(50), c.woke[:50] + 1e-4)

@@ -109,14 +109,6 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     backend = open_backend(hardware, EncoderMap.from_rig(rigp), timeout=timeout, watchdog=watchdog)
     hw = HardwareUnit(backend, limits, n=n, step=step, log_path=log_path, flush_rows=flush_rows)
 
-    state = {"master": None, "bus": None, "sl": None}
-
-    def on_deadline(k: int) -> None:
-        if state["bus"] is None:  # the master's bus exists once it has laid out the run
-            m = state["master"]
-            state["bus"], state["sl"] = m.bus, m._out_slices["plant"]
-        state["bus"][state["sl"]] = hw.sample(k, k * step)
-
     def stop_check() -> None:
         if hw.stop_signal is not None:
             hw._zero()
@@ -130,10 +122,9 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
             notes.append(blas)
         notes.extend(apply_priority(priority, cpus))
 
-    clock = RealtimeClock(step, n, spin=spin, on_deadline=on_deadline, stop_check=stop_check, on_start=on_start)
+    clock = RealtimeClock(step, n, spin=spin, stop_check=stop_check, on_start=on_start)
     hw.clock = clock
     master = build_master(scn, {"controller": fmu_path}, clock=clock, plant=hw)
-    state["master"] = master
 
     def on_signal(signum, _frame):
         hw.stop_signal = signal.Signals(signum).name

@@ -136,7 +136,7 @@ class HardwareUnit(Unit):
         return self.out_values
 
     def sample(self, k: int, t: float) -> np.ndarray:
-        """Read the encoders at the deadline of cycle ``k`` (called by the clock)."""
+        """Read the encoders at the deadline of cycle ``k`` (the master calls it as the clock releases the step)."""
         clock = self.clock
         a = time.perf_counter()
         self._read(t)

@@ -4,8 +4,8 @@ deadline statistics.
 
 :class:`RealtimeClock` is a :class:`cosim.master.WallClock`: the master calls ``wait(t_k - t0)``
 at the top of every step.  It sleeps until ``spin`` seconds before the deadline, spins on the
-monotonic ``perf_counter`` until the deadline, records when it woke, then calls ``on_deadline``
-(the bridge reads the encoders there, so the sample is taken at the deadline).
+monotonic ``perf_counter`` until the deadline and records when it woke; the master then calls
+the hardware unit's ``sample`` (the encoders are read at the deadline).
 """
 
 from __future__ import annotations
@@ -23,16 +23,15 @@ class RealtimeClock(WallClock):
     """Paces the master at real time (speed 1) on ``time.perf_counter`` (CLOCK_MONOTONIC).
 
     ``n``: number of steps (sizes the timing arrays).  ``spin``: seconds spun before each deadline.
-    ``on_deadline(k)``: called right after waking for step ``k``; ``on_start()``: as the loop starts.
-    ``stop_check()``: called before
-    sleeping; it may raise (the bridge raises KeyboardInterrupt there after SIGINT/SIGTERM).
+    ``on_start()``: called as the loop starts.  ``stop_check()``: called before sleeping; it may
+    raise (the bridge raises KeyboardInterrupt there after SIGINT/SIGTERM).
     """
 
-    def __init__(self, step: float, n: int, spin: float = 3e-4, on_deadline=None, stop_check=None,
+    def __init__(self, step: float, n: int, spin: float = 3e-4, stop_check=None,
                  freeze_gc: bool = True, on_start=None):
         super().__init__(1.0)
         self.step, self.n, self.spin = float(step), int(n), float(spin)
-        self.on_deadline, self.stop_check, self.freeze_gc = on_deadline, stop_check, freeze_gc
+        self.stop_check, self.freeze_gc = stop_check, freeze_gc
         self.on_start = on_start
         self.deadline = np.zeros(self.n)  # s after t0
         self.woke = np.zeros(self.n)  # s after t0
@@ -73,8 +72,6 @@ class RealtimeClock(WallClock):
         if k < self.n:
             self.deadline[k] = t_rel
             self.woke[k] = now - self._t0
-        if self.on_deadline is not None:
-            self.on_deadline(k)
 
     def restore(self) -> None:
         """Undo :meth:`start`'s garbage-collector changes (call once the loop is over)."""
