@@ -2,5 +2,5 @@
 
 ``cosim bridge --hardware URI --fmu PATH`` runs the co-simulation master on a wall clock with a
 hardware backend in place of the plant FMU; ``cosim emulate`` serves the plant FMU as a rig on
-the UDP protocol of :mod:`cosim.bridge.protocol`.  See ``README_bridge.md``.
+the UDP protocol of :mod:`cosim.bridge.protocol`.  See ``docs/bridge.md``.
 """
