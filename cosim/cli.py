@@ -134,6 +134,11 @@ def parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("scenarios", help="list the shipped scenarios")
     ls.set_defaults(func=_scenarios)
 
+    from .bench import register as _reg_bench
+    from .sweep import register as _reg_sweep
+
+    _reg_sweep(sub)
+    _reg_bench(sub)
     from .bridge.cli import register as _reg_bridge
 
     _reg_bridge(sub)

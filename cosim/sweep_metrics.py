@@ -1,0 +1,147 @@
+"""The metrics of one sweep point: a run's recorded columns -> one row of ``sweep.csv``.
+
+All angles in rad, with a ``_deg`` twin; times in s.  Windows (see :func:`point_metrics`):
+
+``after catch``
+    balance-mode samples (``mode == 1``) from the catch (the first balance sample) on, up to the
+    fall if the pendulum fell.
+``settled``
+    the samples "after catch" that are at least ``catch_settle`` s after the catch (the
+    scenario's ``summary.catch_settle``), and not within ``transient`` s after a set-point change
+    (the scenario's reference signal) or within ``summary.disturbance_window`` s after a
+    disturbance pulse: the steady state, where oscillation is measured.
+
+Metric columns (:data:`METRICS`):
+
+``completed``        the run reached its end without an FMU error (1/0)
+``caught``           the controller was in balance mode at some sample (1/0)
+``catch_time``       time of the first balance sample (s; empty if never caught)
+``fell``             1 if the run errored, or after the catch |alpha| exceeded the fall angle or the
+                     controller left balance mode (back to swing-up, or fault); else 0
+``fall_time``        when it fell (s; empty if it did not)
+``alpha_rms``        RMS of the (wrapped) pendulum angle over the settled windows
+``alpha_p2p``        peak-to-peak of alpha over the settled windows
+``alpha_max``        max |alpha| over the settled windows
+``alpha_max_all``    max |alpha| after catch + catch_settle, transients included (until a fall)
+``theta_err_rms``    RMS of theta - theta_ref over the settled windows (after removing nothing:
+                     a steady offset counts)
+``theta_err_p2p``    peak-to-peak of theta - theta_ref over the settled windows
+``theta_iae``        sum |theta - theta_ref| dt over the "after catch" samples (rad.s; ``_deg_s``)
+``energy``           control energy sum Vm^2 dt over the "after catch" samples (V^2.s)
+``du2``              sum of the squared input moves (Vm(k) - Vm(k-1))^2 over them (V^2)
+``u_max``            max |Vm| over them (V)
+``qp_failures``      balance samples whose qp_status != 0 (the whole run)
+``settled_time``     length of the settled windows (s); 0 means the oscillation columns are empty
+``sim_time``         simulated seconds completed
+``wall_time``, ``rtf``  the point's wall time (s, load + run) and sim_time / wall_time; these two
+                     depend on the machine and are not part of the reproducible result
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .results import wrap
+
+BALANCE = 1
+REQUIRED = ("theta", "alpha", "theta_ref", "Vm", "mode")
+
+ANGLE_METRICS = ("alpha_rms", "alpha_p2p", "alpha_max", "alpha_max_all", "theta_err_rms", "theta_err_p2p")
+METRICS = (
+    "completed", "caught", "catch_time", "fell", "fall_time",
+    *[c for a in ANGLE_METRICS for c in (a, a + "_deg")],
+    "theta_iae", "theta_iae_deg_s", "energy", "du2", "u_max", "qp_failures", "settled_time", "sim_time",
+)
+TIMING = ("wall_time", "rtf")  # machine dependent: excluded when comparing runs
+INTEGER_METRICS = {"completed", "caught", "fell", "qp_failures"}
+
+
+def _f(x) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def event_times(scn, t_end: float) -> tuple[list[float], list[float]]:
+    """(set-point change times, disturbance pulse times) of the scenario's signals."""
+    cfg = scn.summary
+    ref = scn.signals.get(cfg.get("reference", "theta_ref"))
+    dist = scn.signals.get(cfg.get("disturbance", "tau_d"))
+    return (list(ref.events(t_end)) if ref is not None else [],
+            list(dist.events(t_end)) if dist is not None else [])
+
+
+def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str | None = None,
+                  transient: float = 1.5, fall_angle: float = math.radians(45.0)) -> dict:
+    """Metrics of one run from its recorded columns (``time`` and :data:`REQUIRED`, optionally
+    ``qp_status``); ``scn`` gives the events and ``summary`` settings.  ``error``: the run's
+    error message (the run then counts as fallen)."""
+    t = np.asarray(cols["time"], dtype=float)
+    n = t.size
+    h = float(step)
+    out: dict = {k: None for k in METRICS}
+    out["completed"] = int(error is None)
+    out["sim_time"] = n * h
+    mode = np.asarray(cols["mode"]) if n else np.zeros(0)
+    bal = mode == BALANCE
+    alpha = wrap(np.asarray(cols["alpha"], dtype=float))
+    err = np.asarray(cols["theta"], dtype=float) - np.asarray(cols["theta_ref"], dtype=float)
+    u = np.asarray(cols["Vm"], dtype=float)
+    if "qp_status" in cols:
+        qs = np.asarray(cols["qp_status"])
+        out["qp_failures"] = int(np.sum((qs != 0) & bal))
+    else:
+        out["qp_failures"] = 0
+    out["caught"] = int(bool(np.any(bal)))
+    fell = error is not None
+    fall_time = (t[-1] + h if n else 0.0) if error is not None else None
+    window = np.zeros(n, dtype=bool)
+    if np.any(bal):
+        i0 = int(np.argmax(bal))
+        catch = float(t[i0])
+        out["catch_time"] = catch
+        after = np.arange(n) >= i0
+        lost = after & ((~bal) | (np.abs(alpha) > fall_angle))
+        if np.any(lost):
+            i1 = int(np.argmax(lost))
+            fell, fall_time = True, float(t[i1])
+            after &= np.arange(n) < i1
+        elif error is not None:
+            fall_time = float(t[-1] + h)
+        window = after & bal
+        cfg = scn.summary
+        settle = float(cfg.get("catch_settle", 1.0))
+        t_end = float(t[-1] + h)
+        ref_ev, dist_ev = event_times(scn, t_end)
+        settled = window & (t >= catch + settle)
+        out["alpha_max_all"] = float(np.max(np.abs(alpha[settled]))) if np.any(settled) else None
+        for e in ref_ev:
+            settled &= ~((t >= e) & (t < e + transient))
+        for e in dist_ev:
+            settled &= ~((t >= e) & (t < e + float(cfg.get("disturbance_window", 3.0))))
+        out["settled_time"] = float(np.sum(settled) * h)
+        if np.any(settled):
+            a, e = alpha[settled], err[settled]
+            out["alpha_rms"] = float(np.sqrt(np.mean(a * a)))
+            out["alpha_p2p"] = float(np.ptp(a))
+            out["alpha_max"] = float(np.max(np.abs(a)))
+            out["theta_err_rms"] = float(np.sqrt(np.mean(e * e)))
+            out["theta_err_p2p"] = float(np.ptp(e))
+        if np.any(window):
+            out["theta_iae"] = float(np.sum(np.abs(err[window])) * h)
+            out["energy"] = float(np.sum(u[window] ** 2) * h)
+            pairs = window[1:] & window[:-1]
+            du = np.diff(u)[pairs]
+            out["du2"] = float(np.sum(du * du))
+            out["u_max"] = float(np.max(np.abs(u[window])))
+    else:
+        out["settled_time"] = 0.0
+    out["fell"] = int(fell)
+    out["fall_time"] = fall_time
+    for k in ANGLE_METRICS:
+        out[k + "_deg"] = math.degrees(out[k]) if out[k] is not None else None
+    out["theta_iae_deg_s"] = math.degrees(out["theta_iae"]) if out["theta_iae"] is not None else None
+    return {k: (_f(v) if k not in INTEGER_METRICS and v is not None else v) for k, v in out.items()}

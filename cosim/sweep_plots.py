@@ -1,0 +1,154 @@
+"""Figures of ``cosim sweep``: the chapter's Figure 7 and a mismatch-robustness plot.
+
+``figure7.png``
+    Like the chapter's Figure 7 (sensitivity analysis on the control horizon): the steady-state
+    oscillation of the pendulum (RMS of alpha over the settled windows, and max |alpha| after the
+    catch, transients included), of the arm (RMS of theta - theta_ref) and the control energy
+    (sum Vm^2 dt) against ``controller.m`` (or the first numeric grid parameter); one line per
+    value of the other grid parameters (e.g. ``controller.tuning``), mean over the random samples.
+    A point where every sample fell has no steady state: it is a red x at the bottom, labelled
+    with the time of the fall.
+``robustness.png``
+    For each ``--random`` parameter: the pendulum oscillation of each sample against the drawn
+    value (fallen samples as red x at the top), and a histogram of the oscillation of the samples
+    that stayed up, with the fell fraction in the title.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _num(v) -> float:
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) and v is not None else math.nan
+
+
+def _groups(rows, others):
+    keys = []
+    for r in rows:
+        k = tuple(r.get(o) for o in others)
+        if k not in keys:
+            keys.append(k)
+    return keys
+
+
+def _label(others, key) -> str:
+    return ", ".join(f"{o.split('.')[-1]}={v}" for o, v in zip(others, key, strict=True)) or "all"
+
+
+def write_sweep_figures(rows: list[dict], names: list[str], random: list[str], out_dir: str | Path,
+                        title: str = "") -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    files: list[Path] = []
+    if not rows:
+        return files
+    numeric = [n for n in names if all(isinstance(r.get(n), int | float) and not isinstance(r.get(n), bool)
+                                       for r in rows)]
+    xname = "controller.m" if "controller.m" in numeric else (numeric[0] if numeric else None)
+    if xname is not None:
+        others = [n for n in names if n != xname]
+        panels = [("alpha_max_all_deg", None, r"max $|\alpha|$ (deg)",
+                   "pendulum: max |alpha| after catch + settle, transients included"),
+                  ("alpha_rms_deg", None, r"$\alpha$ RMS (deg)", "pendulum: RMS over the settled windows"),
+                  ("theta_err_rms_deg", None, r"$\theta-\theta_{ref}$ RMS (deg)", "arm: RMS over the settled windows"),
+                  ("energy", None, r"$\sum V_m^2\,\Delta t$ (V$^2$ s)", "control energy after the catch")]
+        fig, axs = plt.subplots(len(panels), 1, sharex=True, figsize=(7.5, 10))
+        for gi, key in enumerate(_groups(rows, others)):
+            color = f"C{gi % 10}"
+            sel = [r for r in rows if tuple(r.get(o) for o in others) == key]
+            xs = sorted({_num(r[xname]) for r in sel})
+            for ax, (main, second, _ylabel, _note) in zip(axs, panels, strict=True):
+                for metric, style in ((main, "-o"), (second, "--s")):
+                    if metric is None:
+                        continue
+                    ys, es, fell_x, fell_t = [], [], [], []
+                    for x in xs:
+                        at = [r for r in sel if _num(r[xname]) == x]
+                        up = [_num(r.get(metric)) for r in at if not r.get("fell")]
+                        up = [v for v in up if math.isfinite(v)]
+                        ys.append(np.mean(up) if up else math.nan)
+                        es.append(np.std(up) if len(up) > 1 else 0.0)
+                        if all(r.get("fell") for r in at):
+                            fell_x.append(x)
+                            ft = [_num(r.get("fall_time")) for r in at]
+                            fell_t.append(np.nanmedian(ft) if np.any(np.isfinite(ft)) else math.nan)
+                    lab = _label(others, key) if metric == main else None
+                    if any(e > 0 for e in es):
+                        ax.errorbar(xs, ys, yerr=es, fmt=style, color=color, ms=4, lw=1, capsize=2, label=lab)
+                    else:
+                        ax.plot(xs, ys, style, color=color, ms=4, lw=1, label=lab)
+                    if fell_x and metric == main:
+                        ax.plot(fell_x, [0.80 - 0.08 * gi] * len(fell_x), "x", color="tab:red", ms=7, mew=2,
+                                transform=ax.get_xaxis_transform(),
+                                label=f"fell ({_label(others, key)})" if ax is axs[0] else None)
+                        if ax is axs[0]:
+                            for x, ft in zip(fell_x, fell_t, strict=True):
+                                if math.isfinite(ft):
+                                    ax.annotate(f"{ft:.2f} s", (x, 0.80 - 0.08 * gi),
+                                                xycoords=("data", "axes fraction"), textcoords="offset points",
+                                                xytext=(4, 2), fontsize=6, color="tab:red")
+        for ax, (_m, _s, ylabel, note) in zip(axs, panels, strict=True):
+            ax.set_ylabel(ylabel)
+            ax.grid(True, lw=0.3)
+            ax.text(0.99, 0.97, note, transform=ax.transAxes, ha="right", va="top", fontsize=7, color="0.35")
+        handles, labels = axs[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="upper center", ncol=min(4, max(1, len(labels))), fontsize=7,
+                   bbox_to_anchor=(0.5, 0.965), frameon=False)
+        axs[-1].set_xlabel(xname + (" (control horizon)" if xname == "controller.m" else ""))
+        fig.suptitle(f"Figure 7: sensitivity analysis on {xname} - {title}", fontsize=10, y=0.995)
+        fig.tight_layout(rect=(0, 0, 1, 0.95))
+        files.append(out_dir / "figure7.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+
+    if random:
+        metric = "alpha_rms_deg"
+        npan = len(random) + 1
+        ncol = min(3, npan)
+        nrow = -(-npan // ncol)
+        fig, grid_axs = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 3.4 * nrow), squeeze=False)
+        flat = list(grid_axs.ravel())
+        for ax in flat[npan:]:
+            ax.set_visible(False)
+        axs = flat[:npan]
+        keys = _groups(rows, names)
+        for gi, key in enumerate(keys):
+            sel = [r for r in rows if tuple(r.get(o) for o in names) == key]
+            color = f"C{gi % 10}"
+            for ax, rn in zip(axs, random, strict=False):
+                up = [r for r in sel if not r.get("fell")]
+                down = [r for r in sel if r.get("fell")]
+                ax.plot([_num(r[rn]) for r in up], [_num(r.get(metric)) for r in up], "o", ms=3, color=color,
+                        alpha=0.7, label=_label(names, key) if len(keys) > 1 else None)
+                if down:
+                    ax.plot([_num(r[rn]) for r in down], [0.95] * len(down), "x", color="tab:red", ms=6,
+                            transform=ax.get_xaxis_transform(), label="fell" if gi == 0 else None)
+            vals = [_num(r.get(metric)) for r in sel if not r.get("fell")]
+            vals = [v for v in vals if math.isfinite(v)]
+            if vals:
+                axs[-1].hist(vals, bins=min(30, max(5, len(vals) // 3)), color=color, alpha=0.6,
+                             label=_label(names, key) if len(keys) > 1 else None)
+        for ax, rn in zip(axs, random, strict=False):
+            ax.set_xlabel(rn)
+            ax.set_ylabel(r"$\alpha$ RMS, settled (deg)")
+            ax.grid(True, lw=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+        fell = sum(1 for r in rows if r.get("fell"))
+        axs[-1].set_xlabel(r"$\alpha$ RMS, settled (deg)")
+        axs[-1].set_ylabel("samples")
+        axs[-1].set_title(f"fell: {fell}/{len(rows)} ({100.0 * fell / len(rows):.0f} %)", fontsize=9)
+        fig.suptitle(f"mismatch robustness - {title}", fontsize=10)
+        fig.tight_layout()
+        files.append(out_dir / "robustness.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    return files

@@ -1,0 +1,252 @@
+"""``cosim sweep``: syntax, points and draws, failing points, resume, and a Dask cluster on
+loopback giving the same results as the local process pool."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from test_cosim_support import built_fmus, need_controller
+
+from cosim.cli import main
+from cosim.errors import UserError
+from cosim.sweep import make_points, parse_grid, parse_random, read_sweep_csv, run_sweep
+from cosim.sweep_metrics import METRICS
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return built_fmus(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(fmus):
+    need_controller(fmus)
+    return fmus["dir"]
+
+
+# ---------------------------------------------------------------- syntax (no FMU needed)
+def test_parse_grid_lists_ranges_and_strings():
+    assert parse_grid("controller.m=3,5,7") == ("controller.m", [3, 5, 7])
+    assert parse_grid("controller.m=3:15:2") == ("controller.m", [3, 5, 7, 9, 11, 13, 15])
+    assert parse_grid("plant.Beq_scale=0.5:1.0:0.25") == ("plant.Beq_scale", [0.5, 0.75, 1.0])
+    assert parse_grid("controller.tuning=default,paper") == ("controller.tuning", ["default", "paper"])
+    assert parse_grid("plant.Beq_scale=1.5e-3") == ("plant.Beq_scale", [1.5e-3])
+
+
+@pytest.mark.parametrize("text", ["controller.m", "m=3,5", "controller.m=", "controller.m=3,,5", "controller.m=3,3",
+                                  "controller.m=9:3", "controller.m=1:2:0"])
+def test_bad_grid_is_a_user_error(text):
+    with pytest.raises(UserError):
+        parse_grid(text)
+
+
+def test_parse_random_and_draws():
+    name, d = parse_random("plant.Beq_scale=uniform(0.8,1.2)")
+    assert name == "plant.Beq_scale" and d.kind == "uniform" and d.args == (0.8, 1.2)
+    for text in ("normal(1,0.05)", "lognormal(0,0.1)", "loguniform(1e-3,1e-1)", "randint(1,1000)", "choice(1,2,x)"):
+        parse_random(f"plant.x={text}")
+    seeds = parse_random("plant.noise_seed=randint(1,9)")
+    pts = make_points([("controller.m", [5, 9])], [("plant.Beq_scale", d), seeds], samples=3, seed=7)
+    assert len(pts) == 6 and [p.sample for p in pts] == [0, 1, 2, 0, 1, 2]
+    # common random numbers: the same draws at every grid point; independent of the option order
+    assert [p.params["plant.Beq_scale"] for p in pts[:3]] == [p.params["plant.Beq_scale"] for p in pts[3:]]
+    swapped = make_points([("controller.m", [5, 9])], [parse_random("plant.noise_seed=randint(1,9)"),
+                                                        ("plant.Beq_scale", d)], samples=3, seed=7)
+    assert [p.params for p in swapped] == [{k: p.params[k] for k in swapped[0].params} for p in pts]
+    assert all(0.8 <= p.params["plant.Beq_scale"] <= 1.2 and isinstance(p.params["plant.noise_seed"], int)
+               for p in pts)
+    other = make_points([], [("plant.Beq_scale", d)], samples=3, seed=8)
+    assert [p.params for p in other] != [{"plant.Beq_scale": p.params["plant.Beq_scale"]} for p in pts[:3]]
+    assert len({p.id for p in pts}) == 6
+
+
+@pytest.mark.parametrize("text", ["plant.x", "plant.x=gauss(1,2)", "plant.x=uniform(2,1)", "plant.x=uniform(1)",
+                                  "plant.x=normal(1,-1)", "plant.x=randint(1.5,3)", "plant.x=loguniform(0,1)",
+                                  "plant.x=uniform(a,b)", "plant.x=choice()", "plant.x=uniform 1 2"])
+def test_bad_random_is_a_user_error(text):
+    with pytest.raises(UserError):
+        parse_random(text)
+
+
+@pytest.mark.parametrize("argv", [
+    ["--grid", "controller.m"],
+    ["--grid", "controller.m=3,,5"],
+    ["--random", "plant.Beq_scale=gauss(1,0.1)"],
+    ["--random", "plant.Beq_scale=uniform(1.2,0.8)"],
+    ["--grid", "controller.m=3,5", "--samples", "3"],
+    ["--grid", "controller.m=3", "--grid", "controller.m=5"],
+    [],
+])
+def test_cli_bad_syntax_one_line_exit_2(argv, capsys, tmp_path):
+    rc = main(["sweep", "balance", "--out", str(tmp_path / "s"), "--no-build", "--fmu-dir", str(tmp_path), *argv])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert err.startswith("cosim sweep: error: ") and len(err.splitlines()) == 1, err
+
+
+def test_cli_unknown_parameter_exit_2(fmu_dir, capsys, tmp_path):
+    rc = main(["sweep", "balance", "--out", str(tmp_path / "s"), "--fmu-dir", str(fmu_dir),
+               "--grid", "controller.horizon=3,5"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "horizon" in err and len(err.splitlines()) == 1, err
+    rc = main(["sweep", "balance", "--out", str(tmp_path / "s"), "--fmu-dir", str(fmu_dir),
+               "--random", "controller.m=uniform(3,9)"])  # m is an Integer: uniform draws do not fit
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "controller.m" in err and len(err.splitlines()) == 1, err
+
+
+# ---------------------------------------------------------------- running
+def test_failing_point_recorded_and_rerun_skips(fmu_dir, tmp_path):
+    out = tmp_path / "sweep"
+    kw = dict(duration=0.4, out=out, fmu_dir=fmu_dir, workers=2, progress=False)
+    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0")], **kw)
+    assert (r.ran, r.skipped, r.failed) == (2, 0, 1)
+    rows = read_sweep_csv(out / "sweep.csv")
+    assert [row["controller.m"] for row in rows] == [9, 0]
+    ok, bad = rows
+    assert ok["error"] is None and ok["completed"] == 1 and ok["fell"] == 0 and ok["sim_time"] == pytest.approx(0.4)
+    assert bad["error"] and "controller" in bad["error"] and bad["completed"] == 0 and bad["fell"] == 1
+    assert len(list((out / "points").glob("*.json"))) == 2
+    assert (out / "figure7.png").is_file()
+    before = (out / "sweep.csv").read_text()
+    # rerun: nothing runs; extended grid: only the new point runs
+    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0")], **kw)
+    assert (r.ran, r.skipped) == (0, 2)
+    assert (out / "sweep.csv").read_text() == before
+    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0,5")], **kw)
+    assert (r.ran, r.skipped) == (1, 2)
+    rows = read_sweep_csv(out / "sweep.csv")
+    assert [row["controller.m"] for row in rows] == [9, 0, 5]
+    # --retry-failed reruns the failed point only
+    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0,5")], retry_failed=True, **kw)
+    assert (r.ran, r.skipped) == (1, 2)
+    # other settings in the same folder: refused
+    with pytest.raises(UserError, match="other settings"):
+        run_sweep("balance", grid=[parse_grid("controller.m=9")], overrides=["plant.Beq_scale=2.0"], **kw)
+    manifest = json.loads((out / "sweep.json").read_text())
+    assert manifest["columns"][:2] == ["point", "controller.m"] and "error" in manifest["columns"]
+
+
+# ---------------------------------------------------------------- Dask on loopback
+def _start(cmd, log):
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(procs):
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)  # its own session: the nanny and the worker it started
+            except ProcessLookupError:
+                pass
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    pytest.importorskip("distributed")
+    d = tmp_path_factory.mktemp("dask")
+    sched_file = d / "scheduler.json"
+    log = open(d / "cluster.log", "w")
+    procs = [_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                     "--scheduler-file", str(sched_file), "--no-dashboard"], log)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert sched_file.is_file(), (d / "cluster.log").read_text()
+        for i in range(2):
+            procs.append(_start([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
+                                 str(sched_file), "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
+                                 "--local-directory", str(d / f"w{i}")], log))
+        address = json.loads(sched_file.read_text())["address"]
+        from distributed import Client
+
+        with Client(address, timeout="30s") as c:
+            c.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        _stop(procs[::-1])
+        log.close()
+
+
+def test_dask_cluster_equals_local_pool(fmu_dir, dask_cluster, tmp_path):
+    assert dask_cluster.startswith("tcp://127.0.0.1:")
+    kw = dict(grid=[parse_grid("controller.m=5,9,13")], random=[parse_random("plant.noise_seed=randint(1,100000)")],
+              samples=2, seed=3, duration=3.0, fmu_dir=fmu_dir, progress=False)
+    local = run_sweep("balance", out=tmp_path / "local", workers=2, **kw)
+    dist = run_sweep("balance", out=tmp_path / "dask", scheduler=dask_cluster, **kw)
+    assert local.ran == dist.ran == 6 and local.failed == dist.failed == 0
+    a, b = read_sweep_csv(tmp_path / "local" / "sweep.csv"), read_sweep_csv(tmp_path / "dask" / "sweep.csv")
+    assert [r["controller.m"] for r in a] == [5, 5, 9, 9, 13, 13]
+    assert len({r["plant.noise_seed"] for r in a}) == 2
+    for ra, rb in zip(a, b, strict=True):
+        assert ra["plant.noise_seed"] == rb["plant.noise_seed"]
+        for c in METRICS:
+            assert ra[c] == rb[c], (c, ra[c], rb[c])  # exactly: each point is deterministic
+    assert all(r["completed"] == 1 and r["fell"] == 0 and r["alpha_rms_deg"] > 0 for r in a)
+    # both cluster workers ran points (each a separate process)
+    workers = {json.loads(f.read_text())["worker"] for f in (tmp_path / "dask" / "points").glob("*.json")}
+    assert len(workers) == 2, workers
+    assert all(Path(p).is_file() for p in (tmp_path / "dask" / "sweep.csv", tmp_path / "dask" / "figure7.png"))
+    assert (tmp_path / "dask" / "robustness.png").is_file()
+
+
+# ---------------------------------------------------------------- metrics on synthetic runs
+def _synthetic(n=5000, h=0.002):
+    import numpy as np
+
+    t = np.arange(n) * h
+    return {"time": t, "theta": np.zeros(n), "alpha": np.zeros(n), "theta_ref": np.zeros(n), "Vm": np.ones(n),
+            "mode": np.ones(n), "qp_status": np.zeros(n)}
+
+
+def test_metrics_windows_and_falls():
+    import math
+
+    import numpy as np
+
+    from cosim import scenario as scenario_mod
+    from cosim.sweep_metrics import point_metrics
+
+    scn = scenario_mod.load("balance", ["scenario.duration=10.0"])  # set-point changes at 2, 5, 8 s
+    cols = _synthetic()
+    t = cols["time"]
+    cols["alpha"] = 0.01 * np.sin(2 * np.pi * 3 * t) + 2 * np.pi  # whole turns are upright too
+    cols["alpha"][(t >= 2.0) & (t < 3.5)] = 0.2  # a transient after the step at 2 s: left out of "settled"
+    m = point_metrics(cols, 0.002, scn, transient=1.5)
+    assert m["fell"] == 0 and m["caught"] == 1 and m["catch_time"] == 0.0 and m["completed"] == 1
+    # settled: [1, 2) + [3.5, 5) + [6.5, 8) + [9.5, 10) = 4.5 s (catch_settle = 1 s in balance.toml)
+    assert m["settled_time"] == pytest.approx(4.5)
+    assert m["alpha_max"] == pytest.approx(0.01, rel=1e-3) and m["alpha_rms"] == pytest.approx(0.01 / math.sqrt(2),
+                                                                                                 rel=2e-2)
+    assert m["alpha_max_all"] == pytest.approx(0.2)  # transients included
+    assert m["alpha_max_deg"] == pytest.approx(math.degrees(m["alpha_max"]))
+    assert m["energy"] == pytest.approx(10.0) and m["du2"] == 0.0 and m["qp_failures"] == 0
+    # a fall past 45 deg at 6 s ends the windows there
+    cols2 = _synthetic()
+    cols2["alpha"][t >= 6.0] = math.radians(50)
+    m2 = point_metrics(cols2, 0.002, scn)
+    assert m2["fell"] == 1 and m2["fall_time"] == pytest.approx(6.0) and m2["energy"] == pytest.approx(6.0)
+    # back to swing-up (mode 0) counts as a fall; QP failures are counted in balance only
+    cols3 = _synthetic()
+    cols3["mode"][t >= 4.0] = 0
+    cols3["qp_status"][(t >= 1.0) & (t < 1.01)] = 3
+    cols3["qp_status"][t >= 4.5] = 3
+    m3 = point_metrics(cols3, 0.002, scn)
+    assert m3["fell"] == 1 and m3["fall_time"] == pytest.approx(4.0) and m3["qp_failures"] == 5
+    # an error makes it fallen; a run with no balance sample is not caught
+    m4 = point_metrics({**_synthetic(), "mode": np.zeros(5000)}, 0.002, scn, error="boom")
+    assert m4["completed"] == 0 and m4["fell"] == 1 and m4["caught"] == 0 and m4["alpha_rms"] is None
