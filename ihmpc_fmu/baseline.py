@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
-import scipy.signal
 
 __all__ = ["LQRBalance"]
 
@@ -41,6 +39,9 @@ class LQRBalance:
             raise ValueError(f"wc = {wc!r} rad/s must be > 0")
         self.dt, self.wc = float(dt), float(wc)
         A, B, C, D = p.linearization()
+        import control  # python-control and scipy.signal are slow to import: only the baseline needs them
+        import scipy.signal
+
         Ad, Bd, *_ = scipy.signal.cont2discrete((A, B, C, D), dt, method="zoh")
         K, _, _ = control.dlqr(Ad, Bd, Q, R)
         self.K = np.asarray(K, dtype=float).reshape(1, 4)
