@@ -89,10 +89,13 @@ def coerce(var, value, origin: str):
     raise UserError(f"{where}{var.name!r} has the unsupported type {t}")
 
 
-# fmpy's logger proxy (which formats the variadic message) keeps one Python logger per process,
-# so all instances share one callback structure whose logger routes by instance name.
+# fmpy's logger proxy (which formats the variadic message) keeps ONE Python logger per process:
+# the last one registered with addLoggerProxy.  Our logger routes by instance name and lives for
+# the whole process; it is registered again at every instantiation, so that another fmpy user in
+# the same process (whose logger may since have been freed) can never leave the proxy pointing at
+# a dead callback.
 _ROUTES: dict[str, FMUComponent] = {}
-_CALLBACKS: list = []
+_CALLBACKS: list = []  # every structure handed to an FMU stays alive as long as the process
 
 
 def _dispatch(env, instance, status, category, message) -> None:
@@ -107,28 +110,31 @@ def _dispatch(env, instance, status, category, message) -> None:
     comp._log(int(status), cat, text)
 
 
+_PY_LOGGER: list = []
+
+
 def _shared_callbacks():
-    if not _CALLBACKS:
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
 
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(_dispatch)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy
+    if not _PY_LOGGER:
+        _PY_LOGGER.extend([fmi2CallbackLoggerTYPE(_dispatch), fmi2CallbackAllocateMemoryTYPE(calloc),
+                           fmi2CallbackFreeMemoryTYPE(free)])
+    cb = fmi2CallbackFunctions()
+    cb.logger, cb.allocateMemory, cb.freeMemory = _PY_LOGGER
+    try:
+        from fmpy.logging import addLoggerProxy
 
-            addLoggerProxy(ctypes.byref(cb))
-        except Exception:  # noqa: BLE001 - without the proxy, messages arrive unformatted
-            pass
-        _CALLBACKS.append(cb)
-    return _CALLBACKS[0]
+        addLoggerProxy(ctypes.byref(cb))  # points the proxy at _dispatch again, formats messages
+    except Exception:  # noqa: BLE001 - without the proxy, messages arrive unformatted
+        pass
+    _CALLBACKS.append(cb)
+    return cb
 
 
 class Port:

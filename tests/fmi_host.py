@@ -17,6 +17,10 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
+# fmpy's logger proxy calls the last logger registered in the process, so every callback
+# structure (and the logger in it) is kept for the life of the process: a freed one would leave
+# the proxy pointing at a dead function.
+_KEEP: list = []
 _libc = ctypes.CDLL(None)
 _libc.calloc.restype = ctypes.c_void_p
 _libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
@@ -41,6 +45,7 @@ class Instance:
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(lambda n, size: _libc.calloc(n, size))
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(lambda p: _libc.free(p))
         addLoggerProxy(ctypes.byref(cb))
+        _KEEP.append(cb)
         self._cb = cb
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzipped),
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)

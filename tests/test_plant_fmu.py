@@ -13,7 +13,6 @@ Tolerances (mismatch off unless said):
 
 from __future__ import annotations
 
-import ctypes
 import math
 import os
 import pathlib
@@ -22,15 +21,9 @@ import zipfile
 
 import numpy as np
 import pytest
+from fmi_host import Instance
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 from scipy.integrate import solve_ivp
 
 from plant_fmu import Mismatch, PendulumParameters, PendulumSimulator
@@ -62,44 +55,12 @@ def guid(fmu_path) -> str:
     return read_model_description(str(fmu_path)).guid
 
 
-class Plant:
-    """An instance of RotaryPendulum.fmu through fmpy, with the log captured."""
+class Plant(Instance):
+    """An instance of RotaryPendulum.fmu through fmpy (tests/fmi_host.py), with the log captured."""
 
     def __init__(self, unzipped, guid, name="plant"):
-        self.log: list[str] = []
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(self._logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
-        try:
-            from fmpy.logging import addLoggerProxy
-
-            addLoggerProxy(ctypes.byref(cb))
-        except ImportError:  # pragma: no cover - older fmpy: messages arrive unformatted
-            pass
-        self.callbacks = cb
-        self.fmu = FMU2Slave(guid=guid, unzipDirectory=str(unzipped), modelIdentifier="RotaryPendulum",
-                             instanceName=name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=False)
-        self.t = 0.0
-
-    def _logger(self, component, instance, status, category, message):
-        self.log.append(f"{category.decode()}: {message.decode()}")
-
-    def init(self, **params):
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        self.set(**params)
-        self.fmu.exitInitializationMode()
-        self.t = 0.0
-        return self
-
-    def set(self, **values):
-        for name, value in values.items():
-            if TYPES[name] == "Integer":
-                self.fmu.setInteger([VR[name]], [int(value)])
-            else:
-                self.fmu.setReal([VR[name]], [float(value)])
+        super().__init__(unzipped, name, logging_on=False)
+        assert self.md.guid == guid
 
     def get(self, *names):
         return self.fmu.getReal([VR[n] for n in names])
@@ -114,23 +75,6 @@ class Plant:
         Vm = np.asarray(Vm, dtype=float)
         tau = np.zeros_like(Vm) if tau_d is None else np.asarray(tau_d, dtype=float)
         return np.array([self.step(v, w) for v, w in zip(Vm, tau, strict=True)])
-
-    def free(self):
-        self.fmu.freeInstance()
-
-
-_libc = ctypes.CDLL(None)
-_libc.calloc.restype = ctypes.c_void_p
-_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-_libc.free.argtypes = [ctypes.c_void_p]
-
-
-def _calloc(n, size):
-    return _libc.calloc(n, size)
-
-
-def _free(ptr):
-    _libc.free(ptr)
 
 
 @pytest.fixture
