@@ -734,14 +734,13 @@ def _cli(args) -> int:
 
 def register(sub) -> None:
     """Add ``cosim bench`` to the CLI's subparsers."""
+    from .cli import add_fmu_options
+
     b = sub.add_parser("bench", help="time our master against libcosim and fmpy.ssp; controller step breakdown")
     b.add_argument("--out", default="results/bench", help="output folder for bench.json (default results/bench/)")
     b.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's, 45 s for paper)")
     b.add_argument("--scenario", default="paper", help="scenario to time (default paper)")
-    b.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
-                   help="override, as in cosim run")
-    b.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default build/); missing ones are built")
-    b.add_argument("--no-build", action="store_true", help="do not build missing FMUs: fail instead")
+    add_fmu_options(b, "override, as in cosim run")
     b.add_argument("--cpu", type=int, help="CPU to pin every timed process to (default: the last one available)")
     b.add_argument("--repeat", type=int, default=3, help="runs of each engine; the fastest is reported (default 3)")
     b.add_argument("--qp-samples", type=int, default=3000, help="QPs in the solver comparison (default 3000)")

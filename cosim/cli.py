@@ -93,6 +93,17 @@ def _scenarios(args) -> int:
     return 0
 
 
+def add_fmu_options(p: argparse.ArgumentParser, set_help: str | None = None) -> None:
+    """``--set``, ``--fmu-dir`` and ``--no-build``: the options of every command that runs the FMUs."""
+    p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                   help=set_help or "override a parameter (controller.m=12, plant.Beq_scale=1.5), a scenario key "
+                                    "(scenario.duration=10) or a signal field (signal.theta_ref.amplitude=0.2); "
+                                    "repeatable")
+    p.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default: build/); missing project "
+                                                      "FMUs are built there")
+    p.add_argument("--no-build", action="store_true", help="do not build missing FMUs: fail instead")
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -102,14 +113,6 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--only", choices=("plant", "controller"), help="build only one of the FMUs")
     b.set_defaults(func=_build)
 
-    def common(p):
-        p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
-                       help="override a parameter (controller.m=12, plant.Beq_scale=1.5), a scenario key "
-                            "(scenario.duration=10) or a signal field (signal.theta_ref.amplitude=0.2); repeatable")
-        p.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default: build/); missing project "
-                                                          "FMUs are built there")
-        p.add_argument("--no-build", action="store_true", help="do not build missing FMUs: fail instead")
-
     r = sub.add_parser("run", help="run a scenario: result.csv, summary.json, figures")
     r.add_argument("scenario", nargs="?", default="paper",
                    help="a shipped scenario (paper, balance, ...; see `cosim scenarios`) or a .toml file "
@@ -117,7 +120,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default: results/<scenario>/)")
     r.add_argument("--order", choices=("gauss-seidel", "jacobi"),
                    help="stepping order (default: the scenario's, gauss-seidel in the shipped ones)")
-    common(r)
+    add_fmu_options(r)
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing line")
     r.add_argument("--realtime", type=float, metavar="SPEED",
@@ -128,7 +131,7 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("ssp", help="export the two FMUs, connections and parameters as an SSP 1.0 archive")
     s.add_argument("--scenario", default="paper", help="scenario whose parameters are exported (default: paper)")
     s.add_argument("--out", required=True, help="the .ssp file to write")
-    common(s)
+    add_fmu_options(s)
     s.set_defaults(func=_ssp)
 
     ls = sub.add_parser("scenarios", help="list the shipped scenarios")

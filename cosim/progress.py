@@ -25,8 +25,11 @@ class ProgressBar:
         elapsed = time.perf_counter() - self._first[0]
         done = k - self._first[1]
         rtf = (done * self.step / elapsed) if elapsed > 0 and done > 0 else 0.0
-        text = (f"{self.label} [{'#' * int(frac * self.width):<{self.width}}] {frac * 100:5.1f}% "
-                f"{k * self.step:7.2f}/{n * self.step:.2f} s  rtf {rtf:5.2f}")
+        self.show(frac, f"{k * self.step:7.2f}/{n * self.step:.2f} s  rtf {rtf:5.2f}")
+
+    def show(self, frac: float, detail: str) -> None:
+        """Draw the bar at fraction ``frac`` followed by ``detail``."""
+        text = f"{self.label} [{'#' * int(frac * self.width):<{self.width}}] {frac * 100:5.1f}% {detail}"
         if self.tty:
             self.stream.write("\r" + text)
             self.stream.flush()

@@ -323,17 +323,7 @@ class SweepProgress(ProgressBar):
         frac = k / n if n else 1.0
         elapsed = time.perf_counter() - self._t0
         eta = elapsed / k * (n - k) if k else float("nan")
-        text = (f"{self.label} [{'#' * int(frac * self.width):<{self.width}}] {frac * 100:5.1f}% "
-                f"{k}/{n} points  {self.failed} failed  ETA {eta:5.0f} s")
-        if self.tty:
-            self.stream.write("\r" + text)
-            self.stream.flush()
-        else:
-            decile = int(frac * 10)
-            if decile != self._last_decile:
-                self._last_decile = decile
-                self.stream.write(text + "\n")
-                self.stream.flush()
+        self.show(frac, f"{k}/{n} points  {self.failed} failed  ETA {eta:5.0f} s")
 
 
 # ---------------------------------------------------------------- files
@@ -506,12 +496,17 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     result.csv_path = csv_path
     by_id = {p.id: p for p in points}
     header = columns(names, has_sample)
-    with open(csv_path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        for p in points:
-            if p.id in records:
-                w.writerow(_row(p, records[p.id], names, has_sample))
+
+    def write_all(path: Path) -> None:
+        """Every recorded point, in point order."""
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(header)
+            for p in points:
+                if p.id in records:
+                    w.writerow(_row(p, records[p.id], names, has_sample))
+
+    write_all(csv_path)
 
     tasks = []
     for p in todo:
@@ -549,14 +544,8 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     finally:
         if bar is not None:
             bar.close()
-        # final sweep.csv: every recorded point, in point order
-        part = csv_path.with_name("sweep.csv.part")
-        with open(part, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(header)
-            for p in points:
-                if p.id in records:
-                    w.writerow(_row(p, records[p.id], names, has_sample))
+        part = csv_path.with_name("sweep.csv.part")  # the final sweep.csv replaces the appended one at once
+        write_all(part)
         os.replace(part, csv_path)
     if interrupted:
         raise KeyboardInterrupt
@@ -675,6 +664,8 @@ def _cli(args) -> int:
 
 def register(sub) -> None:
     """Add ``cosim sweep`` to the CLI's subparsers."""
+    from .cli import add_fmu_options
+
     s = sub.add_parser("sweep", help="run a scenario many times: parameter grid x Monte Carlo, local pool or Dask",
                        description="Each point is one full co-simulation with --set-style overrides. "
                                    "DIST: uniform(a,b), normal(mu,sigma), lognormal(mu,sigma), loguniform(a,b), "
@@ -690,10 +681,7 @@ def register(sub) -> None:
     s.add_argument("--out", help="output folder (default results/sweep-<scenario>/); rerun to resume")
     s.add_argument("--workers", type=int, help="local worker processes (default: the CPUs available)")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed scheduler")
-    s.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
-                   help="override for every point, as in cosim run (e.g. controller.tuning=paper)")
-    s.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default build/); missing ones are built")
-    s.add_argument("--no-build", action="store_true", help="do not build missing FMUs: fail instead")
+    add_fmu_options(s, "override for every point, as in cosim run (e.g. controller.tuning=paper)")
     s.add_argument("--transient", type=float, default=DEFAULT_TRANSIENT,
                    help=f"s after each set-point change left out of the steady state (default {DEFAULT_TRANSIENT})")
     s.add_argument("--fall-angle", type=float, default=DEFAULT_FALL_DEG, metavar="DEG",
