@@ -5,27 +5,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmi_host import Instance, unzip
+from fmi_host import Instance
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from ihmpc_fmu.closed_loop import simulate as library_loop
 from ihmpc_fmu.closed_loop import square_wave
-from ihmpc_fmu.fmu.build import build_fmu
 from plant_fmu import PendulumParameters
 
 H = 0.002
 SLACKS = ("delta_y_theta", "delta_y_alpha", "delta_un_1", "delta_un_2", "delta_i")
-
-
-@pytest.fixture(scope="module")
-def fmu(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("controller_fmu"))
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmu, tmp_path_factory):
-    return unzip(fmu, tmp_path_factory.mktemp("controller_unzipped"))
 
 
 @pytest.fixture(scope="module")
@@ -46,12 +35,12 @@ def drive(inst, run, n=None):
     return np.array(rows, dtype=float)
 
 
-def test_validate_fmu_reports_no_problems(fmu):
-    assert validate_fmu(str(fmu)) == []
+def test_validate_fmu_reports_no_problems(controller_fmu):
+    assert validate_fmu(str(controller_fmu)) == []
 
 
-def test_model_description_follows_the_contract(unzipped):
-    inst = Instance(unzipped)
+def test_model_description_follows_the_contract(controller_unzipped):
+    inst = Instance(controller_unzipped)
     try:
         v = inst.vars
         assert {n for n in v if v[n].causality == "input"} == {"theta", "alpha", "theta_ref"}
@@ -66,12 +55,12 @@ def test_model_description_follows_the_contract(unzipped):
         inst.free()
 
 
-def test_code_is_loaded_from_the_fmus_own_resources(unzipped):
-    inst = Instance(unzipped).init(start_mode=1)
+def test_code_is_loaded_from_the_fmus_own_resources(controller_unzipped):
+    inst = Instance(controller_unzipped).init(start_mode=1)
     try:
         (bundle,) = inst.get("bundle_path")
-        assert Path(bundle) == (Path(unzipped) / "resources").resolve()
-        assert any(str((Path(unzipped) / "resources").resolve()) in line for line in inst.log)
+        assert Path(bundle) == (Path(controller_unzipped) / "resources").resolve()
+        assert any(str((Path(controller_unzipped) / "resources").resolve()) in line for line in inst.log)
     finally:
         inst.free()
     import ihmpc_fmu  # the test process's own copy is untouched
@@ -79,8 +68,8 @@ def test_code_is_loaded_from_the_fmus_own_resources(unzipped):
     assert Path(ihmpc_fmu.__file__).resolve().parent != Path(bundle) / "ihmpc_fmu"
 
 
-def test_outputs_equal_the_library_on_the_same_inputs(unzipped, balance_run):
-    inst = Instance(unzipped).init(start_mode=1)
+def test_outputs_equal_the_library_on_the_same_inputs(controller_unzipped, balance_run):
+    inst = Instance(controller_unzipped).init(start_mode=1)
     try:
         got = drive(inst, balance_run)
     finally:
@@ -90,11 +79,11 @@ def test_outputs_equal_the_library_on_the_same_inputs(unzipped, balance_run):
     assert np.ptp(got[:, 0]) > 1.0  # the run really moved the voltage
 
 
-def test_swing_up_outputs_equal_the_library(unzipped):
+def test_swing_up_outputs_equal_the_library(controller_unzipped):
     p = PendulumParameters.preset()
     run = library_loop(p, 3.0)  # from hanging: swing-up, then the catch
     assert (run["mode"] == 1).any() and run["mode"][0] == 0
-    inst = Instance(unzipped).init()
+    inst = Instance(controller_unzipped).init()
     try:
         got = drive(inst, run)
     finally:
@@ -103,8 +92,8 @@ def test_swing_up_outputs_equal_the_library(unzipped):
     np.testing.assert_array_equal(got[:, 1], run["mode"])
 
 
-def test_get_and_set_fmu_state_cover_the_controller(unzipped, balance_run):
-    inst = Instance(unzipped).init(start_mode=1)
+def test_get_and_set_fmu_state_cover_the_controller(controller_unzipped, balance_run):
+    inst = Instance(controller_unzipped).init(start_mode=1)
     try:
         drive(inst, balance_run, 300)
         state = inst.fmu.getFMUstate()
@@ -123,8 +112,8 @@ def test_get_and_set_fmu_state_cover_the_controller(unzipped, balance_run):
     np.testing.assert_array_equal(first[:, 1], second[:, 1])
 
 
-def test_reset_gives_a_fresh_controller(unzipped, balance_run):
-    inst = Instance(unzipped).init(start_mode=1)
+def test_reset_gives_a_fresh_controller(controller_unzipped, balance_run):
+    inst = Instance(controller_unzipped).init(start_mode=1)
     try:
         fresh = drive(inst, balance_run, 200)
         inst.fmu.reset()
@@ -135,10 +124,10 @@ def test_reset_gives_a_fresh_controller(unzipped, balance_run):
     np.testing.assert_array_equal(fresh, again)
 
 
-def test_several_instances_in_one_process(unzipped, balance_run):
-    a = Instance(unzipped, "a").init(start_mode=1)
-    b = Instance(unzipped, "b").init(start_mode=1, Qy_alpha=300.0)
-    alone = Instance(unzipped, "alone").init(start_mode=1)
+def test_several_instances_in_one_process(controller_unzipped, balance_run):
+    a = Instance(controller_unzipped, "a").init(start_mode=1)
+    b = Instance(controller_unzipped, "b").init(start_mode=1, Qy_alpha=300.0)
+    alone = Instance(controller_unzipped, "alone").init(start_mode=1)
     try:
         rows_a, rows_b = [], []
         for k in range(200):
@@ -161,8 +150,8 @@ def test_several_instances_in_one_process(unzipped, balance_run):
      ({"mp": -0.1}, "'mp'"), ({"preset": "segway"}, "unknown preset 'segway'"),
      ({"tuning": "fast"}, "'tuning'"), ({"start_mode": 7}, "'start_mode'")],
 )
-def test_bad_parameter_is_an_fmi_error_with_the_cause_logged(unzipped, params, words):
-    inst = Instance(unzipped)
+def test_bad_parameter_is_an_fmi_error_with_the_cause_logged(controller_unzipped, params, words):
+    inst = Instance(controller_unzipped)
     try:
         inst.fmu.setupExperiment(startTime=0.0)
         inst.fmu.enterInitializationMode()
@@ -177,10 +166,10 @@ def test_bad_parameter_is_an_fmi_error_with_the_cause_logged(unzipped, params, w
 
 
 @pytest.mark.parametrize("t, h, words", [(0.0, 0.01, "Ts = 0.002"), (0.5, H, "expected t = 0.0")])
-def test_wrong_step_size_and_time_are_refused(unzipped, t, h, words):
+def test_wrong_step_size_and_time_are_refused(controller_unzipped, t, h, words):
     # a refused doStep leaves the instance unusable (the shim: pythonfmu has released its Python
     # objects), so each case has its own instance
-    inst = Instance(unzipped).init(start_mode=1)
+    inst = Instance(controller_unzipped).init(start_mode=1)
     try:
         with pytest.raises(FMICallException):
             inst.fmu.doStep(t, h)
@@ -189,8 +178,8 @@ def test_wrong_step_size_and_time_are_refused(unzipped, t, h, words):
         inst.free()
 
 
-def test_nan_measurement_holds_the_input_then_faults_to_zero(unzipped, balance_run):
-    inst = Instance(unzipped).init(start_mode=1)
+def test_nan_measurement_holds_the_input_then_faults_to_zero(controller_unzipped, balance_run):
+    inst = Instance(controller_unzipped).init(start_mode=1)
     try:
         good = drive(inst, balance_run, 100)
         held = []

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmi_host import Instance, unzip
+from fmi_host import Instance
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
-from ihmpc_fmu.fmu.build import INNER_LIBRARY, build_fmu
+from ihmpc_fmu.fmu.build import INNER_LIBRARY
 
 H = 0.002
 N_HOST = 500
@@ -31,18 +31,8 @@ FMI_ERROR = 3
 
 
 @pytest.fixture(scope="module")
-def fmu(tmp_path_factory):
-    return build_fmu(tmp_path_factory.mktemp("shim_fmu"))
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmu, tmp_path_factory):
-    return unzip(fmu, tmp_path_factory.mktemp("shim_unzipped"))
-
-
-@pytest.fixture(scope="module")
-def md(unzipped):
-    return read_model_description(str(unzipped))
+def md(controller_unzipped):
+    return read_model_description(str(controller_unzipped))
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +40,8 @@ def vr(md):
     return {v.name: v.valueReference for v in md.modelVariables}
 
 
-def _fresh_instance_steps(unzipped, n=20, name="good"):
-    inst = Instance(unzipped, name).init(start_mode=1)
+def _fresh_instance_steps(controller_unzipped, n=20, name="good"):
+    inst = Instance(controller_unzipped, name).init(start_mode=1)
     try:
         vm = []
         for _ in range(n):
@@ -64,8 +54,8 @@ def _fresh_instance_steps(unzipped, n=20, name="good"):
 
 
 # ------------------------------------------------------------------ packaging
-def test_fmu_layout(fmu):
-    with zipfile.ZipFile(fmu) as z:
+def test_fmu_layout(controller_fmu):
+    with zipfile.ZipFile(controller_fmu) as z:
         names = set(z.namelist())
         runtime = dict(line.split("=", 1) for line in z.read("resources/python_runtime.txt").decode().splitlines())
     assert {"binaries/linux64/IHMPCController.so", f"binaries/linux64/{INNER_LIBRARY}",
@@ -80,10 +70,10 @@ def test_fmu_layout(fmu):
         assert Path(runtime["libpython"]).is_file()
 
 
-def test_shim_exports_every_fmi2_function(unzipped):
+def test_shim_exports_every_fmi2_function(controller_unzipped):
     import ctypes
 
-    lib = ctypes.CDLL(str(unzipped / "binaries" / "linux64" / "IHMPCController.so"))
+    lib = ctypes.CDLL(str(controller_unzipped / "binaries" / "linux64" / "IHMPCController.so"))
     names = """GetTypesPlatform GetVersion SetDebugLogging Instantiate FreeInstance SetupExperiment
         EnterInitializationMode ExitInitializationMode Terminate Reset GetReal GetInteger GetBoolean GetString
         SetReal SetInteger SetBoolean SetString GetFMUstate SetFMUstate FreeFMUstate SerializedFMUstateSize
@@ -101,8 +91,8 @@ def test_shim_exports_every_fmi2_function(unzipped):
 
 # ------------------------------------------------------------------ errors through fmpy
 @pytest.mark.parametrize("params, words", [({"m": 0}, "'m'"), ({"mp": -0.1}, "'mp'")])
-def test_bad_parameter_is_an_error_and_the_instance_frees(unzipped, params, words):
-    inst = Instance(unzipped, "bad")
+def test_bad_parameter_is_an_error_and_the_instance_frees(controller_unzipped, params, words):
+    inst = Instance(controller_unzipped, "bad")
     try:
         inst.fmu.setupExperiment(startTime=0.0)
         inst.fmu.enterInitializationMode()
@@ -120,12 +110,12 @@ def test_bad_parameter_is_an_error_and_the_instance_frees(unzipped, params, word
         assert any("fmi2Reset refused" in line for line in inst.log), inst.log
     finally:
         inst.free()  # pythonfmu's own free segfaults here
-    vm = _fresh_instance_steps(unzipped)  # the process and the FMU are still fine
+    vm = _fresh_instance_steps(controller_unzipped)  # the process and the FMU are still fine
     assert np.all(np.isfinite(vm)) and np.any(vm != 0.0)
 
 
-def test_wrong_step_size_is_an_error_and_the_instance_frees(unzipped):
-    inst = Instance(unzipped, "step").init(start_mode=1)
+def test_wrong_step_size_is_an_error_and_the_instance_frees(controller_unzipped):
+    inst = Instance(controller_unzipped, "step").init(start_mode=1)
     try:
         with pytest.raises(FMICallException, match="fmi2DoStep") as e:
             inst.fmu.doStep(0.0, 0.01)
@@ -138,21 +128,21 @@ def test_wrong_step_size_is_an_error_and_the_instance_frees(unzipped):
         inst.free()
 
 
-def test_many_failed_instances_in_one_process(unzipped):
+def test_many_failed_instances_in_one_process(controller_unzipped):
     # forwarding fmi2FreeInstance after a fatal doStep corrupts the heap: a crash within a few rounds
     for k in range(8):
-        inst = Instance(unzipped, f"fail{k}").init(start_mode=1)
+        inst = Instance(controller_unzipped, f"fail{k}").init(start_mode=1)
         with pytest.raises(FMICallException):
             inst.fmu.doStep(0.0, 0.01)
         inst.free()
         import gc
 
         gc.collect()
-    assert np.all(np.isfinite(_fresh_instance_steps(unzipped, 5)))
+    assert np.all(np.isfinite(_fresh_instance_steps(controller_unzipped, 5)))
 
 
-def test_errors_reach_the_host_with_debug_logging_off(unzipped):
-    inst = Instance(unzipped, "quiet", logging_on=False)
+def test_errors_reach_the_host_with_debug_logging_off(controller_unzipped):
+    inst = Instance(controller_unzipped, "quiet", logging_on=False)
     try:
         inst.fmu.setupExperiment(startTime=0.0)
         inst.fmu.enterInitializationMode()
@@ -162,13 +152,13 @@ def test_errors_reach_the_host_with_debug_logging_off(unzipped):
     finally:
         inst.free()
     assert any("'m'" in line for line in inst.log), inst.log
-    good = Instance(unzipped, "quiet-good", logging_on=False).init(start_mode=1)
+    good = Instance(controller_unzipped, "quiet-good", logging_on=False).init(start_mode=1)
     good.free()
     assert not any("controller code loaded" in line for line in good.log), good.log  # ok messages filtered
 
 
-def test_percent_in_a_message_is_literal(unzipped):
-    inst = Instance(unzipped, "pct")
+def test_percent_in_a_message_is_literal(controller_unzipped):
+    inst = Instance(controller_unzipped, "pct")
     try:
         inst.fmu.setupExperiment(startTime=0.0)
         inst.fmu.enterInitializationMode()
@@ -197,9 +187,9 @@ def _bare_env():
     return {k: v for k, v in os.environ.items() if k != "LD_PRELOAD" and not k.startswith("PYTHON")}
 
 
-def _host_args(host, unzipped, md, vr, *params):
-    lib = unzipped / "binaries" / "linux64" / "IHMPCController.so"
-    return [str(host), str(lib), md.guid, (unzipped / "resources").resolve().as_uri(),
+def _host_args(host, controller_unzipped, md, vr, *params):
+    lib = controller_unzipped / "binaries" / "linux64" / "IHMPCController.so"
+    return [str(host), str(lib), md.guid, (controller_unzipped / "resources").resolve().as_uri(),
             f"{vr['theta']},{vr['alpha']},{vr['theta_ref']}", str(vr["Vm"]), *params]
 
 
@@ -207,21 +197,22 @@ def _host_input(n):
     return "".join(f"0 {0.02!r} 0\n" for _ in range(n))
 
 
-def test_c_host_without_python_environment_equals_fmpy(host, unzipped, md, vr):
-    res = subprocess.run(_host_args(host, unzipped, md, vr, f"I:{vr['start_mode']}=1"), input=_host_input(N_HOST),
-                         capture_output=True, text=True, env=_bare_env(), timeout=120)
+def test_c_host_without_python_environment_equals_fmpy(host, controller_unzipped, md, vr):
+    args = _host_args(host, controller_unzipped, md, vr, f"I:{vr['start_mode']}=1")
+    res = subprocess.run(args, input=_host_input(N_HOST), capture_output=True, text=True, env=_bare_env(),
+                         timeout=120)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert lines[-1] == "freed" and not any(line.startswith("FAILED") for line in lines), res.stdout[-2000:]
     got = np.array([float(s) for s in lines[:-1]])
-    want = _fresh_instance_steps(unzipped, N_HOST, "fmpy")
+    want = _fresh_instance_steps(controller_unzipped, N_HOST, "fmpy")
     assert got.shape == (N_HOST,)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert np.any(got != 0.0) and np.ptp(got) > 0.1
 
 
-def test_c_host_bad_parameter_is_an_error_and_frees(host, unzipped, md, vr):
-    res = subprocess.run(_host_args(host, unzipped, md, vr, f"I:{vr['start_mode']}=1", f"I:{vr['m']}=0"),
+def test_c_host_bad_parameter_is_an_error_and_frees(host, controller_unzipped, md, vr):
+    res = subprocess.run(_host_args(host, controller_unzipped, md, vr, f"I:{vr['start_mode']}=1", f"I:{vr['m']}=0"),
                          input=_host_input(5), capture_output=True, text=True, env=_bare_env(), timeout=120)
     assert res.returncode == 0, res.stderr
     assert res.stdout.splitlines() == ["FAILED fmi2ExitInitializationMode(c) 3", "freed"], res.stdout
@@ -229,10 +220,11 @@ def test_c_host_bad_parameter_is_an_error_and_frees(host, unzipped, md, vr):
     assert "'m'" in res.stderr and "instance unusable, free it" in res.stderr, res.stderr
 
 
-def test_c_host_exits_cleanly_every_time(host, unzipped, md, vr):
+def test_c_host_exits_cleanly_every_time(host, controller_unzipped, md, vr):
     # pythonfmu finalizes the Python it started at exit and crashed ~1 run in 5: the shim starts it
-    procs = [subprocess.Popen(_host_args(host, unzipped, md, vr, f"I:{vr['start_mode']}=1"), stdin=subprocess.PIPE,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_bare_env())
+    args = _host_args(host, controller_unzipped, md, vr, f"I:{vr['start_mode']}=1")
+    procs = [subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env=_bare_env())
              for _ in range(4)]
     for p in procs:
         out, err = p.communicate(_host_input(3), timeout=120)
@@ -240,7 +232,7 @@ def test_c_host_exits_cleanly_every_time(host, unzipped, md, vr):
 
 
 # ------------------------------------------------------------------ libcosim
-def test_libcosim_closed_loop_balances(fmu, tmp_path_factory, vr):
+def test_libcosim_closed_loop_balances(controller_fmu, tmp_path_factory, vr):
     pytest.importorskip("libcosimpy")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -253,7 +245,7 @@ def test_libcosim_closed_loop_balances(fmu, tmp_path_factory, vr):
     plant_fmu = build_plant(tmp_path_factory.mktemp("shim_plant"))
     log_output_level(CosimLogLevel.WARNING)
     ex = CosimExecution.from_step_size(step_size=int(round(H * 1e9)))
-    c = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmu), instance_name="controller"))
+    c = ex.add_local_slave(CosimLocalSlave(fmu_path=str(controller_fmu), instance_name="controller"))
     p = ex.add_local_slave(CosimLocalSlave(fmu_path=str(plant_fmu), instance_name="plant"))
     assert ex.real_initial_value(p, PVR["alpha0"], 0.05)
     assert ex.integer_initial_value(c, vr["start_mode"], 1)
