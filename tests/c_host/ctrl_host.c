@@ -9,32 +9,7 @@
  *   the instance (which must stay freeable after any error), prints "freed" and exits 0: exit
  *   status 0 means the host ran to the end without crashing.  Usage or loading errors: 1 or 2.
  */
-#include <dlfcn.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-
-#include "fmi2Functions.h"
-
-static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
-                   fmi2String message, ...)
-{
-    (void)env;
-    va_list ap;
-    va_start(ap, message);
-    fprintf(stderr, "[%s] %s (status %d): ", category, name, (int)status);
-    vfprintf(stderr, message, ap);
-    fputc('\n', stderr);
-    va_end(ap);
-}
-
-#define LOAD(name)                                                                                           \
-    name##TYPE *name = (name##TYPE *)dlsym(lib, #name);                                                      \
-    if (!name) {                                                                                             \
-        fprintf(stderr, "missing symbol %s\n", #name);                                                       \
-        return 2;                                                                                            \
-    }
+#include "host_common.h"
 
 #define CHECK(call)                                                                                          \
     do {                                                                                                     \

@@ -5,32 +5,7 @@
  *   initialization mode, then for each line of stdin (a voltage) sets Vm, calls fmi2DoStep
  *   at 2 ms, and prints "time out1 out2 ..." with %.17g.  Exit status 0 on success.
  */
-#include <dlfcn.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-
-#include "fmi2Functions.h"
-
-static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
-                   fmi2String message, ...)
-{
-    (void)env;
-    va_list ap;
-    va_start(ap, message);
-    fprintf(stderr, "[%s] %s (status %d): ", category, name, (int)status);
-    vfprintf(stderr, message, ap);
-    fputc('\n', stderr);
-    va_end(ap);
-}
-
-#define LOAD(name)                                                                                           \
-    name##TYPE *name = (name##TYPE *)dlsym(lib, #name);                                                      \
-    if (!name) {                                                                                             \
-        fprintf(stderr, "missing symbol %s\n", #name);                                                       \
-        return 2;                                                                                            \
-    }
+#include "host_common.h"
 
 /* on failure: report, free the instance (it must stay freeable after any error), exit 3 */
 #define CHECK(call)                                                                                          \
