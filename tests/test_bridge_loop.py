@@ -134,7 +134,7 @@ def test_balance_and_swing_up_on_the_emulator(fmu_dir, tmp_path):
     for rc, out, err in ((br_b.returncode, out_b, err_b), (br_s.returncode, out_s, err_s)):
         assert rc == 0, err
         assert "deadline statistics:" in out and "misses" in out and "jitter p99" in out, out
-        assert "cosim bridge: done" in err
+        assert "cosim bridge: done" in err and "0 V confirmed by the rig" in err
     # balance: mode 1 throughout, pendulum close to upright
     col, rows = _check_log(tmp_path / "b" / "bridge.csv", duration)
     assert {r[col["mode"]] for r in rows} == {1.0}
@@ -149,6 +149,8 @@ def test_balance_and_swing_up_on_the_emulator(fmu_dir, tmp_path):
     assert max(abs(_wrap(r[col["alpha"]])) for r in last) < math.radians(10)
     summary = json.loads((tmp_path / "s" / "bridge_summary.json").read_text())
     assert summary["deadline"]["cycles"] == len(rows)
+    for status in (tmp_path / "emu_b.json", tmp_path / "emu_s.json"):
+        assert _status(status)["voltage_at_disable"] == 0.0
 
 
 def test_emulator_killed_stops_the_bridge(fmu_dir, tmp_path):
@@ -166,7 +168,7 @@ def test_emulator_killed_stops_the_bridge(fmu_dir, tmp_path):
         if br.poll() is None:
             br.kill()
     assert br.returncode == 4, err
-    assert "cosim bridge: fault: hardware fault" in err and "0 V written" in err
+    assert "cosim bridge: fault: hardware fault" in err and "0 V sent but NOT confirmed" in err
     assert elapsed < 0.02 + 0.05 + 0.05, elapsed  # timeout + 50 ms (+ 50 ms for process start-up of the probe)
     header, rows = read_log(tmp_path / "bridge.csv")
     assert len(rows) >= seen
@@ -195,6 +197,7 @@ def test_sigint_leaves_zero_volts_and_angle_limit_trips(fmu_dir, tmp_path):
     assert "stopped by SIGINT" in err
     status = json.loads((tmp_path / "emu.json").read_text())
     assert status["last_received_voltage"] == 0.0 and status["voltage_applied"] == 0.0
+    assert status["voltage_at_disable"] == 0.0 and "0 V confirmed by the rig" in err
     assert "last received voltage 0 V" in emu_out
     # trip
     assert br_t.returncode == 3, err_t
@@ -204,4 +207,146 @@ def test_sigint_leaves_zero_volts_and_angle_limit_trips(fmu_dir, tmp_path):
     assert rows[-1][col["fault"]] == 1 and rows[-1][col["mode"]] == 2 and rows[-1][col["Vm"]] == 0.0
     status_t = json.loads((tmp_path / "emu_t.json").read_text())
     assert status_t["voltage_applied"] == 0.0 and status_t["last_received_voltage"] in (0.0, None)
+    assert status_t["voltage_at_disable"] == 0.0 and "0 V confirmed by the rig" in err_t
     assert "last received voltage" in emu_t_out
+
+
+# ---------------------------------------------------------------- faults: every exit path ends at 0 V *applied*
+def _status(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def _after_gap(path: Path, gap: float) -> tuple[list[float], dict]:
+    """Wall times of the rows after the first wall-clock gap longer than ``gap`` s."""
+    header, rows = read_log(path)
+    col = {c: i for i, c in enumerate(header)}
+    wall = [r[col["wall_time"]] for r in rows]
+    i = next((i for i in range(1, len(wall)) if wall[i] - wall[i - 1] > gap), len(wall))
+    return wall[i:], col
+
+
+def test_a_stall_is_cut_by_the_rig_watchdog_and_never_replayed(fmu_dir, tmp_path):
+    """SIGSTOP the bridge for 300 ms: the rig's 50 ms watchdog cuts to 0 V, the bridge sees the
+    watchdog flag at its next read and ends (exit 4) without replaying the missed samples."""
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 30.0, ["controller.start_mode=1"],
+                      ["--watchdog", "0.05", "--timeout", "0.1", *RT])
+    try:
+        assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
+        br.send_signal(signal.SIGSTOP)
+        time.sleep(0.3)
+        br.send_signal(signal.SIGCONT)
+        _out, err = br.communicate(timeout=20)
+    finally:
+        emu.stop()
+        if br.poll() is None:
+            br.kill()
+    assert br.returncode == 4, err
+    assert "hardware fault" in err and "watchdog expired" in err
+    after, _col = _after_gap(tmp_path / "b" / "bridge.csv", 0.2)
+    assert len(after) <= 2, (after, err)  # no catch-up burst
+    print(err)
+    status = _status(tmp_path / "emu.json")
+    assert status["watchdog_trips"] == 1 and status["voltage_at_disable"] == 0.0 and status["voltage_applied"] == 0.0
+
+
+def test_missed_deadlines_are_skipped_not_replayed(fmu_dir, tmp_path):
+    """SIGSTOP the bridge for 100 ms under a 1 s watchdog: the loop resumes at the next deadline of
+    the wall clock with a fresh sample; the skipped deadlines are counted."""
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 4.0, ["controller.start_mode=1"],
+                      ["--watchdog", "1.0", "--timeout", "0.1", *RT])
+    try:
+        assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
+        br.send_signal(signal.SIGSTOP)
+        time.sleep(0.1)
+        br.send_signal(signal.SIGCONT)
+        _out, err = br.communicate(timeout=30)
+    finally:
+        emu.stop()
+        if br.poll() is None:
+            br.kill()
+    assert br.returncode == 0, err
+    after, _col = _after_gap(tmp_path / "b" / "bridge.csv", 0.05)
+    spacing = [b - a for a, b in zip(after[:30], after[1:31], strict=False)]
+    assert min(spacing) > 0.001, spacing  # one sample per deadline after the stall, no burst
+    summary = _status(tmp_path / "b" / "bridge_summary.json")
+    assert summary["deadline"]["skipped_deadlines"] >= 40 and summary["deadline"]["skip_events"] >= 1
+    assert summary["zero_volts_confirmed"] is True
+    assert _status(tmp_path / "emu.json")["voltage_at_disable"] == 0.0
+
+
+def test_a_second_bridge_is_refused_and_the_first_ends_at_zero(fmu_dir, tmp_path):
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    first = start_bridge(fmu_dir, emu.uri, tmp_path / "first", 8.0, ["controller.start_mode=1"], ROBUST)
+    try:
+        assert wait_rows(tmp_path / "first" / "bridge.csv", 200, 30) >= 200
+        second = start_bridge(fmu_dir, emu.uri, tmp_path / "second", 2.0, ["controller.start_mode=1"], ROBUST)
+        _out2, err2 = second.communicate(timeout=60)
+        _out1, err1 = first.communicate(timeout=60)
+    finally:
+        emu.stop()
+        for p in (first,):
+            if p.poll() is None:
+                p.kill()
+    assert second.returncode == 4, err2
+    assert "in use by another session" in err2
+    assert first.returncode == 0, err1
+    assert "cosim bridge: done" in err1 and "0 V confirmed by the rig" in err1
+    status = _status(tmp_path / "emu.json")
+    assert status["refused_busy"] >= 1 and status["voltage_at_disable"] == 0.0 and status["last_received_voltage"] == 0
+
+
+def test_hardware_timeout_still_gets_zero_applied(fmu_dir, tmp_path):
+    """The rig freezes for 200 ms (SIGSTOP): the bridge times out (exit 4); its 0 V, sent long after
+    the last READ, is applied by the rig when it resumes (before DISABLE), and the bridge does not
+    claim a confirmation it did not get."""
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 30.0, ["controller.start_mode=1"],
+                      ["--watchdog", "1.0", "--timeout", "0.02", *RT])
+    try:
+        assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
+        emu.proc.send_signal(signal.SIGSTOP)
+        _out, err = br.communicate(timeout=20)
+        emu.proc.send_signal(signal.SIGCONT)
+        time.sleep(0.3)
+    finally:
+        emu.proc.send_signal(signal.SIGCONT)
+        emu.stop()
+        if br.poll() is None:
+            br.kill()
+    assert br.returncode == 4, err
+    assert "no answer from the rig" in err and "0 V sent but NOT confirmed" in err
+    status = _status(tmp_path / "emu.json")
+    assert status["watchdog_trips"] == 0  # 0 V came from the bridge's command, not from the watchdog
+    assert status["last_received_voltage"] == 0.0 and status["voltage_at_disable"] == 0.0
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 48 KiB tmpfs (needs root, as CI has): a disk that fills up mid-run."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.strip()}")
+    yield mnt
+    subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_disk_full_stops_at_zero_and_keeps_whole_rows(fmu_dir, tmp_path, small_disk):
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    br = start_bridge(fmu_dir, emu.uri, small_disk, 30.0, ["controller.start_mode=1"], ROBUST)
+    try:
+        _out, err = br.communicate(timeout=60)
+    finally:
+        emu.stop()
+    assert br.returncode == 1, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("cosim bridge: error: log failure") and "No space left on device" in last
+    assert "0 V confirmed by the rig" in last
+    header, rows = read_log(small_disk / "bridge.csv")  # every row whole and readable
+    assert len(rows) >= 50 and all(len(r) == len(header) for r in rows)
+    summary = _status(small_disk / "bridge_summary.json")
+    assert summary["exit_code"] == 1 and summary["rows"] == len(rows)
+    assert _status(tmp_path / "emu.json")["voltage_at_disable"] == 0.0

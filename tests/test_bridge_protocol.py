@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from cosim.bridge import protocol as P
-from cosim.bridge.backends import BackendError, BackendTimeout, EncoderMap, UDPBackend
+from cosim.bridge.backends import BackendError, BackendTimeout, BackendWatchdog, EncoderMap, UDPBackend
 from cosim.bridge.emulator import Emulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -285,3 +285,123 @@ def test_udp_backend_refused_is_an_error():
     with pytest.raises(BackendError, match="did not answer ENABLE"):
         b.enable()
     b.close()
+
+
+# ---------------------------------------------------------------- sessions, watchdog, the last 0 V
+def test_emulator_refuses_a_second_session_and_says_so(plant_fmu):
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, session_timeout=0.3)
+    th = threading.Thread(target=emu.serve, daemon=True)
+    th.start()
+    try:
+        owner, intruder = Raw(emu.port), Raw(emu.port)
+        _enable(owner)
+        r = owner.send(P.Msg.READ)
+        assert owner.recv().ack == r
+        owner.send(P.Msg.WRITE, ack=r, value=2.0)
+        seq = intruder.send(P.Msg.ENABLE, value=0.05)
+        st = intruder.recv()
+        assert st.ack == seq and st.session == intruder.session
+        assert st.flags & P.Flag.BUSY and not st.flags & P.Flag.ENABLED
+        # the intruder cannot command the rig: its WRITE is foreign
+        intruder.send(P.Msg.WRITE, ack=seq, value=-9.0)
+        r = owner.send(P.Msg.READ)
+        st = owner.recv()
+        assert st.ack == r and st.value == 2.0 and st.flags & P.Flag.ENABLED
+        assert emu.session == owner.session and emu.stats["refused_busy"] == 1
+        # a session that went silent (its bridge died) lapses after the session timeout
+        time.sleep(0.45)
+        _enable(intruder)
+        assert emu.session == intruder.session
+    finally:
+        emu.request_stop()
+        th.join(2)
+        emu.close()
+
+
+@pytest.mark.parametrize("watchdog", [100.0, 1e-4, -1.0, math.inf, math.nan])
+def test_emulator_bounds_the_requested_watchdog(emulator, watchdog):
+    raw = Raw(emulator.port)
+    seq = raw.send(P.Msg.ENABLE, value=watchdog)
+    st = raw.recv()
+    assert st.ack == seq and st.flags & P.Flag.BAD_REQUEST and not st.flags & P.Flag.ENABLED
+    assert not emulator.enabled and emulator.stats["refused_bad_request"] == 1
+
+
+def test_a_zero_command_is_always_applied(emulator):
+    raw = Raw(emulator.port)
+    _enable(raw)
+    r1 = raw.send(P.Msg.READ)
+    raw.recv()
+    raw.send(P.Msg.WRITE, ack=r1, value=1.5)
+    r2 = raw.send(P.Msg.READ)
+    raw.recv()
+    time.sleep(0.03)  # beyond the 10 ms max age, and computed from an older READ
+    raw.send(P.Msg.WRITE, ack=r1, value=0.0)
+    r3 = raw.send(P.Msg.READ)
+    st = raw.recv()
+    assert st.ack == r3 and st.value == 0.0 and emulator.last_received == 0.0
+    raw.send(P.Msg.WRITE, ack=r2, value=3.0)  # a late non-zero command stays rejected
+    d = raw.send(P.Msg.DISABLE)
+    assert raw.recv().ack == d
+    assert emulator.voltage_at_disable == 0.0 and emulator.stats["rejected_late"] == 1
+
+
+def test_udp_backend_ends_on_the_watchdog_flag_and_confirms_zero():
+    rig = FakeRig()
+    b = UDPBackend("127.0.0.1", rig.port, EncoderMap(4096, 4096, 1), timeout=0.2)
+    try:
+        b.open()
+        b.enable()
+        applied = {"v": 4.0}
+
+        def script(m):
+            if m.type == P.Msg.WRITE:
+                applied["v"] = m.value
+                return []
+            flags = int(P.Flag.ENABLED | P.Flag.RUNNING | P.Flag.WATCHDOG)
+            return [P.pack(P.Msg.STATE, m.session, rig.out_seq + 1, m.seq, 1, 2, applied["v"], flags)]
+
+        rig.script = script
+        rig.out_seq += 1
+        with pytest.raises(BackendWatchdog, match="watchdog expired"):
+            b.read()
+        rig.out_seq += 1
+        report = b.safe_stop()
+        assert report.zero_confirmed and applied["v"] == 0.0 and report.describe() == "0 V confirmed by the rig"
+    finally:
+        b.close()
+        rig.close()
+
+
+def test_udp_backend_reports_an_unconfirmed_zero():
+    rig = FakeRig()
+    b = UDPBackend("127.0.0.1", rig.port, EncoderMap(), timeout=0.05, watchdog=0.05)
+    try:
+        b.open()
+        b.enable()
+        rig.script = lambda m: []  # the rig stops answering
+        report = b.safe_stop()
+        assert not report.zero_confirmed
+        assert "NOT confirmed" in report.describe() and "watchdog sets 0 V within 50 ms" in report.describe()
+    finally:
+        rig.close()
+
+
+def test_udp_backend_refused_by_a_busy_rig():
+    rig = FakeRig()
+    rig.script = lambda m: [P.pack(P.Msg.STATE, m.session, 7, m.seq, 0, 0, 0.0, int(P.Flag.BUSY))]
+    b = UDPBackend("127.0.0.1", rig.port, EncoderMap(), timeout=0.05)
+    try:
+        b.open()
+        with pytest.raises(BackendError, match="in use by another session"):
+            b.enable()
+    finally:
+        b.close()
+        rig.close()
+
+
+@pytest.mark.parametrize("uri, message", [("udp://127.0.0.1", "no port"), ("udp://[::1]", "no port"),
+                                          ("udp://host:x", "is not a number")])
+def test_udp_uri_errors(uri, message):
+    with pytest.raises(ValueError, match=message):
+        P.parse_udp_uri(uri)

@@ -118,7 +118,8 @@ def test_q8_usb_srv02_rotpen(fake_quanser):
     with pytest.raises(BackendError, match="watchdog expired"):
         b.read()
     # stop: 0 V, watchdog stopped, board closed
-    assert b.safe_stop() == []
+    report = b.safe_stop()
+    assert report.zero_confirmed and report.problems == []
     names = card.names()
     assert ("write_analog", [0], 1, [0.0]) in card.calls[-5:]
     assert names[-2:] == ["watchdog_stop", "close"]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import csv
 import math
+import os
+import tempfile
 import time
 
 import numpy as np
@@ -155,3 +157,134 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "controller parameters only" in capsys.readouterr().err
     assert main(["emulate", "--listen", "udp://10.0.0.1:5000"]) == 2
     assert "loopback" in capsys.readouterr().err
+
+
+def test_realtime_clock_skips_missed_deadlines_after_a_stall():
+    c = RealtimeClock(0.002, 20, freeze_gc=False)
+    c.start()
+    c.wait(0.0)
+    c.wait(0.002)
+    time.sleep(0.05)  # a 50 ms stall: about 25 deadlines pass
+    c.wait(0.004)
+    c.wait(0.006)
+    assert c.skipped >= 20 and c.skip_events == 1
+    # the cycle after the stall runs at a future deadline of the same grid, one step before the next cycle
+    assert c.deadline[2] >= 0.05 and c.woke[2] >= c.deadline[2] - 1e-9
+    assert abs(c.deadline[2] / 0.002 - round(c.deadline[2] / 0.002)) < 1e-6
+    assert c.deadline[3] - c.deadline[2] == pytest.approx(0.002)
+    s = deadline_stats(0.002, c.woke, c.deadline, c.woke[:4], np.zeros(4), np.zeros(4), c.woke[:4] + 1e-4,
+                       c.skipped, c.skip_events)
+    assert s["skipped_deadlines"] == c.skipped and s["jitter_max_us"] < 1000  # the skip is not jitter
+    assert f"{c.skipped} deadlines skipped in 1 stalls" in format_stats(s)
+
+
+def test_unit_stops_at_zero_volts_when_the_log_cannot_be_written(tmp_path):
+    from cosim.bridge.hardware import LogWriteError
+
+    full = tmp_path / "full.csv"
+    full.symlink_to("/dev/full")  # every write: ENOSPC, as on a full disk
+    b = FakeBackend()
+    u = HardwareUnit(b, SafetyLimits(), n=10, log_path=full, flush_rows=2)
+    u.bind(["Vm", "mode"], ["theta", "alpha"])
+    with pytest.raises(LogWriteError, match="No space left on device"):  # before the rig is touched
+        u.setup(0.0, 1.0, {})
+    assert b.log == []
+    # the disk fills up mid-run
+    u, b, clock = _unit(tmp_path)
+    u._log = open("/dev/full", "w")  # noqa: SIM115
+    with pytest.raises(LogWriteError, match="No space left on device"):
+        for k in range(4):
+            clock.wait(k * 0.002)
+            u.sample(k, k * 0.002)
+            u.in_values[:] = [3.0, 1]
+            u.step(k * 0.002, 0.002)
+    assert b.log[-1] == ("write", 0.0)
+    u.close()
+    assert u.stop_report.zero_confirmed and b.log[-3:] == [("write", 0.0), "disable", "close"]
+
+
+BAD_OPTIONS = [
+    (["--v-max", "0"], "--v-max must be in (0, 12] V"),
+    (["--v-max", "-5"], "--v-max must be in (0, 12] V"),
+    (["--v-max", "nan"], "--v-max must be in"),
+    (["--v-max", "11", "--rig", "qube-servo2"], "above the qube-servo2 rig's amplifier limit of 10 V"),
+    (["--watchdog", "-1"], "--watchdog must be in [0.005, 1] s"),
+    (["--watchdog", "100"], "--watchdog must be in [0.005, 1] s"),
+    (["--timeout", "0"], "--timeout must be in"),
+    (["--spin", "-3"], "--spin must be in [0, 2000] us"),
+    (["--spin", "inf"], "--spin must be in"),
+    (["--duration", "-1"], "--duration must be in (0, 3600] s"),
+    (["--duration", "nan"], "--duration must be in"),
+    (["--duration", "1e-9"], "shorter than one sample (2 ms)"),
+    (["--theta-limit", "-10"], "--theta-limit must be in [0, 360] deg"),
+    (["--theta-ref", "2", "--theta-limit", "90"], "beyond the arm limit"),
+    (["--priority", "0"], "--priority must be in [1, 99]"),
+    (["--cpu", "abc"], "--cpu 'abc': expected CPU numbers"),
+    (["--cpu", "99"], "no CPU 99 here"),
+]
+
+
+@pytest.mark.parametrize("extra, message", BAD_OPTIONS)
+def test_bridge_options_out_of_range_are_one_line(tmp_path, capsys, extra, message):
+    fmu = tmp_path / "fake.fmu"
+    fmu.write_bytes(b"not an fmu")
+    argv = ["bridge", "--hardware", "udp://127.0.0.1:1", "--fmu", str(fmu), "--out", str(tmp_path / "o"), *extra]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--v-max", "-5"], "--v-max must be in (0, 12] V"),
+    (["--v-max", "0"], "--v-max must be in (0, 12] V"),
+    (["--watchdog", "0"], "--watchdog must be in"),
+    (["--watchdog", "nan"], "--watchdog must be in"),
+    (["--step", "0"], "--step must be in [0.0001, 0.01] s"),
+    (["--step", "-0.002"], "--step must be in"),
+    (["--max-age", "inf"], "--max-age must be in"),
+    (["--duration", "0"], "--duration must be in (0, 604800] s"),
+    (["--encoder-theta", "0"], "--encoder-theta must be in [4, 4.1943e+06] counts/rev"),
+    (["--encoder-alpha", "-4096"], "--encoder-alpha must be in"),
+    (["--session-timeout", "0"], "--session-timeout must be in"),
+    (["--listen", "udp://127.0.0.1"], "no port"),
+])
+def test_emulator_options_out_of_range_are_one_line(tmp_path, capsys, extra, message):
+    from plant_fmu.build import build_fmu
+
+    fmu = tmp_path / "plant" / "RotaryPendulum.fmu"
+    if not fmu.is_file():
+        fmu = build_fmu(tmp_path / "plant")
+    before = set(os.listdir(tempfile.gettempdir()))
+    assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0", *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+    assert set(os.listdir(tempfile.gettempdir())) <= before  # nothing extracted is left behind
+
+
+def test_emulator_bad_set_and_status_leave_nothing_behind(tmp_path, capsys):
+    from plant_fmu.build import build_fmu
+
+    fmu = build_fmu(tmp_path / "plant")
+    before = set(os.listdir(tempfile.gettempdir()))
+    assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0", "--set", "no_such=1"]) == 2
+    assert "no_such" in capsys.readouterr().err
+    assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0",
+                 "--status", str(tmp_path / "missing" / "status.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--status" in err and "cannot write" in err
+    assert set(os.listdir(tempfile.gettempdir())) <= before
+
+
+@pytest.mark.parametrize("uri, message", [
+    ("quanser:q8_usb:0?watchdog=abc", "watchdog='abc' is not a number of seconds"),
+    ("quanser:q8_usb:0?watchdog=50", "watchdog must be in [0.005, 1] s"),
+    ("quanser:q8_usb:0?enable_do=x", "enable_do='x' is not a digital channel number"),
+    ("quanser:q8_usb:0?ao=-1", "ao='-1' is not a channel number"),
+])
+def test_quanser_uri_options_are_checked(uri, message):
+    from cosim.bridge.backends import EncoderMap, open_backend
+    from cosim.errors import UserError
+
+    with pytest.raises(UserError) as e:
+        open_backend(uri, EncoderMap())
+    assert message in str(e.value)

@@ -21,6 +21,7 @@ from urllib.parse import parse_qsl
 import numpy as np
 
 from ..errors import UserError
+from . import bounds
 from . import protocol as P
 
 TWO_PI = 2.0 * math.pi
@@ -32,6 +33,27 @@ class BackendError(RuntimeError):
 
 class BackendTimeout(BackendError):
     pass
+
+
+class BackendWatchdog(BackendError):
+    """The rig's watchdog expired: it cut the voltage because no valid command arrived in time."""
+
+
+@dataclass
+class StopReport:
+    """What :meth:`Backend.safe_stop` achieved: ``zero_confirmed`` when the rig itself reported 0 V
+    applied (UDP: the voltage in its reply) or the call that sets the output succeeded (HIL)."""
+
+    zero_confirmed: bool
+    problems: list[str]
+    watchdog: float = 0.0  # s, the rig-side watchdog that sets 0 V if nothing else did
+
+    def describe(self) -> str:
+        if self.zero_confirmed:
+            return "0 V confirmed by the rig"
+        why = "; ".join(self.problems) or "no confirmation"
+        wd = f"; the rig's watchdog sets 0 V within {self.watchdog * 1e3:.0f} ms" if self.watchdog else ""
+        return f"0 V sent but NOT confirmed ({why}){wd}"
 
 
 @dataclass(frozen=True)
@@ -64,6 +86,7 @@ class Backend:
 
     uri: str = ""
     has_watchdog: bool = False
+    watchdog: float = 0.0
     counts: tuple[int, int] = (0, 0)
 
     def open(self) -> None:
@@ -87,15 +110,28 @@ class Backend:
     def stats(self) -> dict:
         return {}
 
-    def safe_stop(self) -> list[str]:
-        """0 V, amplifier off, close; never raises.  Returns the problems met (for the report)."""
-        problems = []
-        for what, fn in (("write 0 V", lambda: self.write(0.0)), ("disable", self.disable), ("close", self.close)):
+    def confirm_zero(self) -> bool:
+        """After ``write(0.0)``: does the rig apply 0 V?  A backend whose write call sets the
+        output (HIL) returns True; one that can ask the rig (UDP) asks."""
+        return True
+
+    def safe_stop(self) -> StopReport:
+        """0 V, confirmed where the rig can say so, amplifier off, close; never raises."""
+        problems: list[str] = []
+        confirmed = False
+        try:
+            self.write(0.0)
+            confirmed = self.confirm_zero()
+            if not confirmed:
+                problems.append("the rig did not report 0 V applied")
+        except Exception as e:  # noqa: BLE001 - every exit path must get through this
+            problems.append(f"write 0 V: {e}")
+        for what, fn in (("disable", self.disable), ("close", self.close)):
             try:
                 fn()
-            except Exception as e:  # noqa: BLE001 - every exit path must get through this
+            except Exception as e:  # noqa: BLE001
                 problems.append(f"{what}: {e}")
-        return problems
+        return StopReport(confirmed, problems, self.watchdog if self.has_watchdog else 0.0)
 
 
 # ---------------------------------------------------------------- UDP
@@ -111,7 +147,9 @@ class UDPBackend(Backend):
     def __init__(self, host: str, port: int, encoder: EncoderMap, timeout: float = 0.02, watchdog: float = 0.05,
                  connect_timeout: float = 2.0):
         self.host, self.port, self.enc = host, int(port), encoder
-        self.timeout, self.watchdog, self.connect_timeout = float(timeout), float(watchdog), float(connect_timeout)
+        self.timeout = bounds.check("--timeout", timeout)
+        self.watchdog = bounds.check("--watchdog", watchdog)
+        self.connect_timeout = float(connect_timeout)
         self.uri = f"udp://{host}:{port}"
         self.sock: socket.socket | None = None
         self.session = int.from_bytes(os.urandom(4), "big") or 1
@@ -203,6 +241,11 @@ class UDPBackend(Backend):
                 last = e
                 time.sleep(0.05)
                 continue
+            if m.flags & P.Flag.BUSY:
+                raise BackendError(f"{self.uri}: the rig is in use by another session (it refused ENABLE); "
+                                   "stop that bridge first")
+            if m.flags & P.Flag.BAD_REQUEST:
+                raise BackendError(f"{self.uri}: the rig refused the watchdog timeout of {self.watchdog:g} s")
             self.n_timeouts = 0
             self.failed = False
             self.enabled = True
@@ -215,10 +258,29 @@ class UDPBackend(Backend):
         seq = self._next_seq()
         self._send(P.pack(P.Msg.READ, self.session, seq))
         m = self._await_state(seq, self.timeout)
+        if m.flags & P.Flag.WATCHDOG:
+            self.failed = True
+            raise BackendWatchdog(f"{self.uri}: the rig's watchdog expired (no valid command for "
+                                  f"{self.watchdog * 1e3:.0f} ms); the rig is at 0 V")
+        if not m.flags & P.Flag.ENABLED:
+            self.failed = True
+            raise BackendError(f"{self.uri}: the rig no longer holds this session (amplifier not enabled)")
         self._last_read_seq = seq
         c0, c1 = m.counts0, m.counts1
         self.counts = (c0, c1)
         return self.enc.angles(c0, c1)
+
+    def confirm_zero(self) -> bool:
+        """Ask the rig (a READ) which voltage it applies; True if 0 V."""
+        if self.sock is None:
+            return False
+        seq = self._next_seq()
+        self._send(P.pack(P.Msg.READ, self.session, seq))
+        try:
+            m = self._await_state(seq, self.timeout)
+        except BackendError:
+            return False
+        return m.value == 0.0
 
     def write(self, volts: float) -> None:
         if self.sock is None:
@@ -288,7 +350,7 @@ class QuanserBackend(Backend):
     def __init__(self, board: str, ident: str, encoder: EncoderMap, watchdog: float = 0.05, ao: int = 0,
                  enc_arm: int = 0, enc_pend: int = 1, enable_do: int | None = None, reset: bool = True):
         self.board, self.ident, self.enc = board, ident, encoder
-        self.watchdog = float(watchdog)
+        self.watchdog = bounds.check("--watchdog", watchdog)
         self.ao, self.enc_arm, self.enc_pend, self.enable_do, self.reset = ao, enc_arm, enc_pend, enable_do, reset
         self.uri = f"quanser:{board}:{ident}"
         self.card = None
@@ -433,12 +495,27 @@ def open_backend(uri: str, encoder: EncoderMap, *, timeout: float = 0.02, watchd
                     cfg[key] = int(value)
                 except ValueError:
                     raise UserError(f"{uri}: {key}={value!r} is not a channel number") from None
+                if cfg[key] < 0:
+                    raise UserError(f"{uri}: {key}={value!r} is not a channel number (>= 0)")
             elif key == "enable_do":
-                cfg[key] = None if value.lower() in ("", "none", "-1") else int(value)
+                if value.lower() in ("", "none", "-1"):
+                    cfg[key] = None
+                else:
+                    try:
+                        cfg[key] = int(value)
+                        if cfg[key] < 0:
+                            raise ValueError
+                    except ValueError:
+                        raise UserError(f"{uri}: enable_do={value!r} is not a digital channel number "
+                                        "(>= 0, or none)") from None
             elif key == "reset":
                 reset = _bool(value, key, uri)
             elif key == "watchdog":
-                watchdog = float(value)
+                try:
+                    watchdog = float(value)
+                except ValueError:
+                    raise UserError(f"{uri}: watchdog={value!r} is not a number of seconds") from None
+                bounds.check(f"{uri}: watchdog", watchdog, "watchdog")
             else:
                 raise UserError(f"{uri}: unknown option {key!r} (ao, enc_arm, enc_pend, enable_do, reset, watchdog)")
         return QuanserBackend(board, ident, encoder, watchdog=watchdog, reset=reset, **cfg)

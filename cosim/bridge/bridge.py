@@ -19,8 +19,17 @@ from pathlib import Path
 from ..errors import SimulationError, UserError
 from ..master import build_master
 from ..scenario import from_dict
+from . import bounds
 from .backends import BackendError, EncoderMap, open_backend, rig_preset_for
-from .hardware import CSV_COLUMNS, LOG_INPUTS, HardwareFault, HardwareUnit, SafetyTrip, StopRequested
+from .hardware import (
+    CSV_COLUMNS,
+    LOG_INPUTS,
+    HardwareFault,
+    HardwareUnit,
+    LogWriteError,
+    SafetyTrip,
+    StopRequested,
+)
 from .realtime import (
     RealtimeClock,
     apply_priority,
@@ -68,6 +77,50 @@ def bridge_scenario(fmu_path: Path, duration: float, step: float, overrides: lis
     return from_dict(raw, None, overrides)
 
 
+class ReservedJSON:
+    """A JSON file whose disk space is taken before the run (a placeholder of ``size`` bytes), so the
+    final summary can still be written in place when the run filled the disk."""
+
+    def __init__(self, path: Path, size: int = 16384):
+        self.path, self.size = Path(path), size
+        placeholder = json.dumps({"status": "running"})
+        self.path.write_text(placeholder + " " * (size - len(placeholder) - 1) + "\n")
+
+    def write(self, data: dict) -> None:
+        text = json.dumps(data, indent=1)
+        if len(text) < self.size:
+            with open(self.path, "r+") as f:  # within the reserved blocks: needs no new space
+                f.write(text + " " * (self.size - len(text) - 1) + "\n")
+            return
+        tmp = self.path.with_suffix(".json.part")
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, self.path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+def check_options(*, duration: float, step: float, timeout: float, watchdog: float, spin: float,
+                  theta_limit_deg: float, alpha_limit_deg: float, theta_ref: float, priority: int | None) -> int:
+    """Check the loop's settings against :mod:`.bounds` (UserError naming the option); returns the
+    number of samples."""
+    bounds.check("--duration", duration)
+    n = int(round(duration / step))
+    if n < 1:
+        raise UserError(f"--duration {duration!r} s is shorter than one sample ({step * 1e3:g} ms)")
+    bounds.check("--timeout", timeout)
+    bounds.check("--watchdog", watchdog)
+    bounds.check("--spin", round(spin * 1e6, 6) if isinstance(spin, float) else spin)
+    bounds.check("--theta-limit", theta_limit_deg)
+    bounds.check("--alpha-limit", alpha_limit_deg)
+    bounds.check("--theta-ref", theta_ref)
+    if theta_limit_deg and abs(theta_ref) >= math.radians(theta_limit_deg):
+        raise UserError(f"--theta-ref {theta_ref:g} rad is beyond the arm limit --theta-limit {theta_limit_deg:g} deg")
+    if priority is not None:
+        bounds.check("--priority", priority, integer=True)
+    return n
+
+
 def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, out_dir: str | Path = "results/bridge",
                overrides: list[str] | None = None, rig: str | None = None, v_max: float | None = None,
                theta_limit_deg: float = 90.0, alpha_limit_deg: float = 40.0, timeout: float = 0.02,
@@ -82,20 +135,22 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     fmu_path = Path(fmu_path)
     if not fmu_path.is_file():
         raise UserError(f"controller FMU not found: {fmu_path}")
-    if not (math.isfinite(duration) and duration > 0):
-        raise UserError(f"--duration must be > 0, got {duration!r}")
-    n = int(round(duration / step))
+    n = check_options(duration=duration, step=step, timeout=timeout, watchdog=watchdog, spin=spin,
+                      theta_limit_deg=theta_limit_deg, alpha_limit_deg=alpha_limit_deg, theta_ref=theta_ref,
+                      priority=priority)
     duration = n * step
-    for name, v in (("timeout", timeout), ("watchdog", watchdog)):
-        if not (math.isfinite(v) and v > 0):
-            raise UserError(f"--{name} must be > 0 s, got {v!r}")
     preset = rig or rig_preset_for(hardware)
     try:
         rigp = PendulumParameters.preset(preset)
     except ValueError as e:
         raise UserError(str(e)) from None
+    if v_max is None:
+        v_max = rigp.v_max
+    bounds.check("--v-max", v_max)
+    if v_max > rigp.v_max:
+        raise UserError(f"--v-max {v_max:g} V is above the {preset} rig's amplifier limit of {rigp.v_max:g} V")
     try:
-        limits = SafetyLimits(v_max=float(v_max or rigp.v_max), theta_limit=math.radians(theta_limit_deg),
+        limits = SafetyLimits(v_max=float(v_max), theta_limit=math.radians(theta_limit_deg),
                               alpha_limit=math.radians(alpha_limit_deg))
     except ValueError as e:
         raise UserError(str(e)) from None
@@ -105,6 +160,11 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     except OSError as e:
         raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
     log_path = out / "bridge.csv"
+    try:
+        log_path.open("w").close()
+        summary_file = ReservedJSON(out / "bridge_summary.json")
+    except OSError as e:
+        raise UserError(f"cannot write in {out}: {e.strerror}") from None
     scn = bridge_scenario(fmu_path, duration, step, overrides or [], preset, theta_ref)
     backend = open_backend(hardware, EncoderMap.from_rig(rigp), timeout=timeout, watchdog=watchdog)
     hw = HardwareUnit(backend, limits, n=n, step=step, log_path=log_path, flush_rows=flush_rows)
@@ -146,52 +206,75 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
             hw.close()
     cycles = hw.cycles
     stats = deadline_stats(step, clock.woke, clock.deadline, hw.read_start[:cycles], hw.read_lat[:cycles],
-                           hw.ctrl[:cycles], hw.done[:cycles])
+                           hw.ctrl[:cycles], hw.done[:cycles], clock.skipped, clock.skip_events)
+    stop = hw.stop_report
+    zero = stop.describe() if stop is not None else "the rig was never enabled"
     # classify the outcome (a stop request wins: SIGINT may surface inside the controller's doStep)
     e = err if err is not None else (res.error if res is not None else None)
+    if e is None and hw.log_error is not None:
+        e = hw.log_error
     t_end = cycles * step
     if hw.stop_signal is not None or isinstance(e, StopRequested | KeyboardInterrupt) or (res and res.interrupted):
-        code, reason = EXIT_INTERRUPTED, f"stopped by {hw.stop_signal or 'SIGINT'} at t = {t_end:.3f} s; 0 V written"
+        code, reason = EXIT_INTERRUPTED, f"stopped by {hw.stop_signal or 'SIGINT'} at t = {t_end:.3f} s; {zero}"
     elif isinstance(e, SafetyTrip):
-        code, reason = EXIT_FAULT, f"safety trip at t = {e.time:.3f} s: {e.reason}; 0 V written, amplifier disabled"
+        code, reason = EXIT_FAULT, f"safety trip at t = {e.time:.3f} s: {e.reason}; {zero}, amplifier disabled"
+    elif isinstance(e, LogWriteError):
+        code, reason = EXIT_CONTROLLER, f"log failure at t = {t_end:.3f} s: {e.reason}; {zero}, amplifier disabled"
     elif isinstance(e, HardwareFault | BackendError):
         r = getattr(e, "reason", str(e))
-        code, reason = EXIT_HARDWARE, f"hardware fault at t = {t_end:.3f} s: {r}; 0 V written, amplifier disabled"
+        code, reason = EXIT_HARDWARE, f"hardware fault at t = {t_end:.3f} s: {r}; {zero}, amplifier disabled"
     elif isinstance(e, SimulationError):
-        code, reason = EXIT_CONTROLLER, f"controller failed: {e}; 0 V written, amplifier disabled"
+        code, reason = EXIT_CONTROLLER, f"controller failed: {e}; {zero}, amplifier disabled"
     elif isinstance(e, UserError):
         raise e
     elif e is not None:
-        code, reason = EXIT_CONTROLLER, f"unexpected error {type(e).__name__}: {e}; 0 V written"
+        code, reason = EXIT_CONTROLLER, f"unexpected error {type(e).__name__}: {e}; {zero}"
     else:
-        code, reason = EXIT_OK, f"completed {duration:g} s"
-    problems = getattr(hw, "close_problems", [])
-    if problems and backend.uri.startswith("quanser:"):
-        notes.append("while stopping: " + "; ".join(problems))
+        code, reason = EXIT_OK, f"completed {duration:g} s; {zero}"
+    if stop is not None and stop.problems and backend.uri.startswith("quanser:"):
+        notes.append("while stopping: " + "; ".join(stop.problems))
     outcome = BridgeOutcome(code, reason, stats, hw.rows_written, log_path, notes, backend.stats())
     summary = {"hardware": hardware, "fmu": str(fmu_path), "duration": duration, "step": step, "exit_code": code,
-               "reason": reason, "rows": hw.rows_written, "columns": list(CSV_COLUMNS), "deadline": stats,
-               "backend": outcome.backend_stats, "realtime_notes": notes,
+               "reason": reason, "zero_volts_confirmed": bool(stop and stop.zero_confirmed), "rows": hw.rows_written,
+               "columns": list(CSV_COLUMNS), "deadline": stats, "backend": outcome.backend_stats,
+               "realtime_notes": notes,
                "limits": {"v_max": limits.v_max, "theta_limit_deg": theta_limit_deg,
                           "alpha_limit_deg": alpha_limit_deg}}
     try:
-        (out / "bridge_summary.json").write_text(json.dumps(summary, indent=1))
-    except OSError:
-        pass
+        summary_file.write(summary)
+    except OSError as e:
+        notes.append(f"cannot write {summary_file.path}: {e.strerror}")
     return outcome
+
+
+def parse_cpus(text: str) -> list[int]:
+    """``--cpu`` "1" or "0,1" -> [CPU numbers], each one this process may run on."""
+    try:
+        cpus = [int(c) for c in text.split(",")]
+    except ValueError:
+        raise UserError(f"--cpu {text!r}: expected CPU numbers separated by commas (e.g. 1 or 0,1)") from None
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else list(range(os.cpu_count() or 1))
+    bad = [c for c in cpus if c not in allowed]
+    if bad:
+        raise UserError(f"--cpu {text!r}: no CPU {bad[0]} here (available: {','.join(map(str, allowed))})")
+    return cpus
 
 
 def main_bridge(args, fast_exit: bool = True) -> int:
     t0 = time.perf_counter()
+    cpus = parse_cpus(args.cpu) if args.cpu else None
+    spin = args.spin * 1e-6
+    check_options(duration=args.duration, step=0.002, timeout=args.timeout, watchdog=args.watchdog, spin=spin,
+                  theta_limit_deg=args.theta_limit, alpha_limit_deg=args.alpha_limit, theta_ref=args.theta_ref,
+                  priority=args.priority)
     fmu = args.fmu
     if fmu is None:
         from .. import fmus
 
         fmu = fmus.resolve(fmus.CONTROLLER_FMU, args.fmu_dir, auto_build=not args.no_build)
-    cpus = [int(c) for c in args.cpu.split(",")] if args.cpu else None
     o = run_bridge(args.hardware, fmu, duration=args.duration, out_dir=args.out, overrides=args.set, rig=args.rig,
                    v_max=args.v_max, theta_limit_deg=args.theta_limit, alpha_limit_deg=args.alpha_limit,
-                   timeout=args.timeout, watchdog=args.watchdog, spin=args.spin * 1e-6, priority=args.priority,
+                   timeout=args.timeout, watchdog=args.watchdog, spin=spin, priority=args.priority,
                    cpus=cpus, theta_ref=args.theta_ref)
     for note in o.notes:
         print(f"cosim bridge: note: {note}", file=sys.stderr)

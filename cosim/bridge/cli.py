@@ -74,7 +74,9 @@ def register(sub) -> None:
                    help="default watchdog timeout (s, default 0.05; a bridge may request another at ENABLE)")
     e.add_argument("--max-age", type=float, default=0.010, metavar="S",
                    help="reject a WRITE arriving later than this after the READ it answers (s, default 0.01)")
-    e.add_argument("--v-max", type=float, metavar="V", help="amplifier limit (default: the rig's)")
+    e.add_argument("--v-max", type=float, metavar="V", help="amplifier limit, in (0, 12] (V, default: the rig's)")
+    e.add_argument("--session-timeout", type=float, default=5.0, metavar="S",
+                   help="a session with no datagram for this long is over and another may ENABLE (s, default 5)")
     e.add_argument("--duration", type=float, metavar="S", help="exit after this many seconds (default: run until "
                                                                "SIGINT/SIGTERM)")
     e.add_argument("--status", metavar="FILE", help="write a JSON status (counters, last voltage) here, "

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from ..errors import UserError
+from . import bounds
 from . import protocol as P
 from .backends import EncoderMap
 
@@ -41,26 +42,45 @@ class Emulator:
     def __init__(self, fmu_path: str | Path, host: str = "127.0.0.1", port: int = 0, *,
                  parameters: dict | None = None, encoder: EncoderMap | None = None, step: float = 0.002,
                  watchdog: float = 0.05, max_age: float = 0.010, v_max: float = 12.0,
-                 status_path: str | Path | None = None, log=None):
+                 session_timeout: float = 5.0, status_path: str | Path | None = None, log=None):
         from ..fmu import FMUComponent
 
-        self.step, self.watchdog_default, self.max_age, self.v_max = float(step), float(watchdog), max_age, v_max
+        self.step = bounds.check("--step", step)
+        self.watchdog_default = bounds.check("--watchdog", watchdog)
+        self.max_age = bounds.check("--max-age", max_age)
+        self.v_max = bounds.check("--v-max", v_max)
+        self.session_timeout = bounds.check("--session-timeout", session_timeout)
         self.enc = encoder or EncoderMap()
+        for option, n in (("--encoder-theta", self.enc.counts_theta), ("--encoder-alpha", self.enc.counts_alpha)):
+            bounds.check(option, n, "encoder", integer=True)
         self.status_path = Path(status_path) if status_path else None
+        if self.status_path is not None:
+            try:  # an unwritable status file is bad input now, not a crash half a second into the run
+                self.status_path.write_text("{}")
+            except OSError as e:
+                raise UserError(f"--status {self.status_path}: cannot write: {e.strerror}") from None
         self.log = log
         self.comp = FMUComponent(fmu_path, "emulated_plant")
-        self.parameters = dict(parameters or {})
-        for name in self.parameters:
-            self.comp.check(name, ("parameter", "input"), "a parameter of the plant")
         try:
+            self.parameters = dict(parameters or {})
+            for name in self.parameters:
+                self.comp.check(name, ("parameter", "input"), "a parameter of the plant")
             self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.bind((host, port))
-        except OSError as e:
-            self.comp.close()
-            raise UserError(f"cannot listen on udp://{host}:{port}: {e.strerror}") from None
-        self.sock.setblocking(False)
-        self.host, self.port = self.sock.getsockname()[:2]
-        self._init_plant()
+            try:
+                self.sock.bind((host, port))
+            except OSError as e:
+                self.sock.close()
+                raise UserError(f"cannot listen on udp://{host}:{port}: {e.strerror}") from None
+            self.sock.setblocking(False)
+            self.host, self.port = self.sock.getsockname()[:2]
+            try:
+                self._init_plant()
+            except BaseException:
+                self.sock.close()
+                raise
+        except BaseException:
+            self.comp.close()  # removes the extracted FMU
+            raise
         # session state
         self.session: int | None = None
         self.peer = None
@@ -70,7 +90,9 @@ class Emulator:
         self.out_seq = 0
         self.voltage = 0.0  # applied
         self.last_received: float | None = None  # value of the last accepted WRITE
+        self.voltage_at_disable: float | None = None  # applied voltage when the last DISABLE arrived
         self.last_write = 0.0
+        self.last_heard = 0.0  # arrival of the session's last valid datagram
         self.last_read_seq = None
         self.last_read_time = 0.0
         self.watchdog_expired = False
@@ -79,8 +101,9 @@ class Emulator:
         self.next_step = 0.0
         self.stats = {"datagrams": 0, "reads": 0, "writes": 0, "enables": 0, "disables": 0, "rejected_garbage": 0,
                       "rejected_duplicate": 0, "rejected_out_of_order": 0, "rejected_late": 0,
-                      "rejected_foreign": 0, "rejected_disabled": 0, "rejected_invalid": 0, "watchdog_trips": 0,
-                      "steps": 0, "step_late": 0}
+                      "rejected_foreign": 0, "rejected_disabled": 0, "rejected_invalid": 0, "refused_busy": 0,
+                      "refused_bad_request": 0, "watchdog_trips": 0, "status_write_failures": 0, "steps": 0,
+                      "step_late": 0}
         self._stop = False
 
     # ---------------------------------------------------------------- plant
@@ -130,14 +153,42 @@ class Emulator:
             f |= P.Flag.RUNNING
         return int(f)
 
-    def _reply(self, ack: int, addr) -> None:
+    def _reply(self, ack: int, addr, session: int | None = None, flags: int | None = None) -> None:
         self.out_seq = (self.out_seq + 1) & 0xFFFFFFFF
         c0, c1 = self.counts
-        data = P.pack(P.Msg.STATE, self.session or 0, self.out_seq, ack, c0, c1, self.voltage, self._flags())
+        session = (self.session or 0) if session is None else session
+        data = P.pack(P.Msg.STATE, session, self.out_seq, ack, c0, c1, self.voltage,
+                      self._flags() if flags is None else flags)
         try:
             self.sock.sendto(data, addr)
         except OSError:
             pass
+
+    def session_active(self, now: float) -> bool:
+        """A session holds the rig from its ENABLE until its DISABLE, or until none of its datagrams
+        has arrived for ``session_timeout`` s (a controller side that died)."""
+        return self.enabled and now - self.last_heard <= self.session_timeout
+
+    def _enable(self, m: P.Message, addr, now: float) -> None:
+        st = self.stats
+        if m.session != self.session and self.session_active(now):
+            st["refused_busy"] += 1  # the rig belongs to the running session
+            self._reply(m.seq, addr, session=m.session, flags=int(P.Flag.BUSY))
+            return
+        wd = m.value
+        lo, hi = P.WATCHDOG_RANGE
+        if not (wd == 0.0 or (math.isfinite(wd) and lo <= wd <= hi)):
+            st["refused_bad_request"] += 1
+            self._reply(m.seq, addr, session=m.session, flags=int(P.Flag.BAD_REQUEST))
+            return
+        st["enables"] += 1
+        self.advance(now)
+        self.session, self.peer, self.enabled = m.session, addr, True
+        self.seq_filter.reset(m.seq)
+        self.watchdog = wd or self.watchdog_default
+        self.voltage, self.last_write, self.last_heard, self.watchdog_expired = 0.0, now, now, False
+        self.last_read_seq = None
+        self._reply(m.seq, addr)
 
     def handle(self, data: bytes, addr, now: float) -> None:
         st = self.stats
@@ -151,13 +202,7 @@ class Emulator:
             if m.session == self.session and not self.seq_filter.accept(m.seq):
                 st["rejected_duplicate" if m.seq == self.seq_filter.last else "rejected_out_of_order"] += 1
                 return
-            st["enables"] += 1
-            self.session, self.peer, self.enabled = m.session, addr, True
-            self.seq_filter.reset(m.seq)
-            self.watchdog = m.value if (math.isfinite(m.value) and m.value > 0) else self.watchdog_default
-            self.voltage, self.last_write, self.watchdog_expired = 0.0, now, False
-            self.last_read_seq = None
-            self._reply(m.seq, addr)
+            self._enable(m, addr, now)
             return
         if m.type == P.Msg.STATE or self.session is None or m.session != self.session:
             st["rejected_foreign"] += 1
@@ -168,6 +213,7 @@ class Emulator:
             st["rejected_duplicate"] += f.duplicate - dup
             st["rejected_out_of_order"] += f.out_of_order - ooo
             return
+        self.last_heard = now
         if m.type == P.Msg.READ:
             st["reads"] += 1
             self.advance(now)
@@ -177,11 +223,12 @@ class Emulator:
             if not self.enabled:
                 st["rejected_disabled"] += 1
                 return
-            if m.ack != self.last_read_seq or now - self.last_read_time > self.max_age:
-                st["rejected_late"] += 1  # computed from an older measurement than the last one served
-                return
             if not math.isfinite(m.value):
                 st["rejected_invalid"] += 1
+                return
+            stale = m.ack != self.last_read_seq or now - self.last_read_time > self.max_age
+            if stale and m.value != 0.0:  # 0 V is always safe to apply, however late
+                st["rejected_late"] += 1  # computed from an older measurement than the last one served
                 return
             st["writes"] += 1
             self.advance(now)  # the previous voltage acted until now
@@ -195,6 +242,7 @@ class Emulator:
         elif m.type == P.Msg.DISABLE:
             st["disables"] += 1
             self.advance(now)
+            self.voltage_at_disable = self.voltage
             self.voltage, self.enabled = 0.0, False
             self._reply(m.seq, addr)
 
@@ -205,14 +253,23 @@ class Emulator:
     def status(self) -> dict:
         return {"listen": f"udp://{self.host}:{self.port}", "enabled": self.enabled, "running": self.running,
                 "plant_time": self.t_plant, "voltage_applied": self.voltage,
-                "last_received_voltage": self.last_received, "watchdog_expired": self.watchdog_expired,
+                "last_received_voltage": self.last_received, "voltage_at_disable": self.voltage_at_disable,
+                "watchdog_expired": self.watchdog_expired,
                 "counts": list(self.counts), **self.stats}
 
     def write_status(self) -> None:
-        if self.status_path is not None:
-            tmp = self.status_path.with_suffix(self.status_path.suffix + ".tmp")
+        """Write the status file; a failure is counted and reported, never fatal (the rig keeps serving)."""
+        if self.status_path is None:
+            return
+        tmp = self.status_path.with_suffix(self.status_path.suffix + ".tmp")
+        try:
             tmp.write_text(json.dumps(self.status(), indent=1))
             os.replace(tmp, self.status_path)
+        except OSError as e:
+            self.stats["status_write_failures"] += 1
+            if self.log and self.stats["status_write_failures"] == 1:
+                print(f"cosim emulate: note: cannot write the status file {self.status_path}: {e.strerror}",
+                      file=self.log, flush=True)
 
     def serve(self, duration: float | None = None) -> None:
         sel = selectors.DefaultSelector()
@@ -291,8 +348,13 @@ def run_emulator(args) -> int:
         rig = PendulumParameters.preset(args.rig)
     except ValueError as e:
         raise UserError(str(e)) from None
-    enc = EncoderMap(args.encoder_theta or rig.encoder_theta, args.encoder_alpha or rig.encoder_alpha,
+    enc = EncoderMap(rig.encoder_theta if args.encoder_theta is None else args.encoder_theta,
+                     rig.encoder_alpha if args.encoder_alpha is None else args.encoder_alpha,
                      rig.alpha_sign if args.alpha_sign is None else args.alpha_sign)
+    if args.duration is not None:
+        bounds.check("--duration", args.duration, "emulate_duration")
+    if args.priority is not None:
+        bounds.check("--priority", args.priority)
     fmu = Path(args.fmu) if args.fmu else fmus.resolve(fmus.PLANT_FMU, args.fmu_dir, auto_build=not args.no_build)
     if not fmu.is_file():
         raise UserError(f"FMU not found: {fmu}")
@@ -300,7 +362,8 @@ def run_emulator(args) -> int:
         for k, v in rig.physical().items():
             params.setdefault(k, v)
     emu = Emulator(fmu, host, port, parameters=params, encoder=enc, step=args.step, watchdog=args.watchdog,
-                   max_age=args.max_age, v_max=args.v_max or rig.v_max, status_path=args.status, log=sys.stderr)
+                   max_age=args.max_age, v_max=rig.v_max if args.v_max is None else args.v_max,
+                   session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, emu.request_stop)
     if args.priority:

@@ -16,6 +16,7 @@ Inputs it accepts: ``Vm`` and, for logging and the balance-mode pendulum limit, 
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -41,6 +42,14 @@ class SafetyTrip(SimulationError):
     def __init__(self, time_: float, reason: str):
         super().__init__("plant", "safety supervisor", time_, reason)
         self.reason = reason
+
+
+class LogWriteError(SimulationError):
+    """The sample log could not be written (disk full, I/O error): the run stops at 0 V."""
+
+    def __init__(self, time_: float, path, strerror: str):
+        super().__init__("plant", "log", time_, f"cannot write {path}: {strerror}")
+        self.reason = f"cannot write {path}: {strerror}"
 
 
 class HardwareFault(SimulationError):
@@ -75,6 +84,9 @@ class HardwareUnit(Unit):
         self._log = None
         self._rows: list[str] = []
         self.rows_written = 0
+        self._good_size = 0  # bytes of the log that hold whole rows
+        self.stop_report = None  # backends.StopReport, set by close()
+        self.log_error: LogWriteError | None = None  # a failure to write the last rows, found in close()
 
     # ---- validation
     def describe(self) -> str:
@@ -107,9 +119,19 @@ class HardwareUnit(Unit):
     # ---- life cycle
     def setup(self, start: float, stop: float, parameters: dict[str, object]) -> None:
         if self.log_path is not None:
-            self._log = open(self.log_path, "w", buffering=1 << 16)  # noqa: SIM115 - closed in close()
-            self._log.write(",".join(CSV_COLUMNS) + "\n")
-            self._log.flush()
+            try:  # before the rig is enabled: a log that cannot be written stops the run here
+                self._log = open(self.log_path, "w", buffering=1 << 16)  # noqa: SIM115 - closed in close()
+                self._log.write(",".join(CSV_COLUMNS) + "\n")
+                self._log.flush()
+                self._good_size = self._log.tell()
+            except OSError as e:
+                if self._log is not None:
+                    try:
+                        self._log.close()
+                    except OSError:
+                        pass
+                    self._log = None
+                raise LogWriteError(start, self.log_path, e.strerror or str(e)) from None
         b = self.backend
         try:
             b.open()
@@ -185,21 +207,43 @@ class HardwareUnit(Unit):
                 c0, c1, 1 if reason else 0, done - clock.t0 if clock else 0.0, self.read_lat[k] * 1e6 if k >= 0 else 0,
                 self.ctrl[k] * 1e6 if k >= 0 else 0, lateness * 1e6, latency * 1e6))
             if len(self._rows) >= self.flush_rows or reason is not None:
-                self.flush()
+                self.flush(t)
         if reason is not None:
             self.fault = reason
             self._zero()
             raise SafetyTrip(t, reason)
         if self.stop_signal is not None:
-            self.flush()
+            self.flush(t)
             raise StopRequested(self.stop_signal)
 
-    def flush(self) -> None:
+    def flush(self, t: float = math.nan) -> None:
+        """Write the pending rows; a write failure zeroes the rig and raises :class:`LogWriteError`."""
         if self._log is not None and self._rows:
-            self._log.write("".join(self._rows))
-            self._log.flush()
+            try:
+                self._log.write("".join(self._rows))
+                self._log.flush()
+            except OSError as e:
+                self._zero()
+                self._rows.clear()
+                self._abandon_log()
+                self.fault = f"cannot write {self.log_path}: {e.strerror}"
+                raise LogWriteError(t, self.log_path, e.strerror or str(e)) from None
             self.rows_written += len(self._rows)
             self._rows.clear()
+            self._good_size = self._log.tell()
+
+    def _abandon_log(self) -> None:
+        """Close the log after a failed write, cut back to its last whole row (a reader never sees a
+        half-written line)."""
+        log, self._log = self._log, None
+        try:
+            log.close()
+        except OSError:
+            pass
+        try:
+            os.truncate(self.log_path, self._good_size)
+        except OSError:
+            pass
 
     def _zero(self) -> None:
         try:
@@ -208,15 +252,22 @@ class HardwareUnit(Unit):
             pass
 
     def close(self) -> None:
-        problems = self.backend.safe_stop() if self.opened else []
+        """0 V (confirmed where the rig can say so), amplifier off, the log flushed and closed."""
+        if self.opened:
+            self.stop_report = self.backend.safe_stop()
         self.opened = False
-        self.close_problems = problems
         try:
             self.flush()
+        except LogWriteError as e:
+            self.log_error = e
         finally:
             if self._log is not None:
-                self._log.close()
-                self._log = None
+                try:
+                    self._log.close()
+                    self._log = None
+                except OSError as e:
+                    self._abandon_log()
+                    self.log_error = LogWriteError(math.nan, self.log_path, e.strerror or str(e))
 
 
 def _int(x: float) -> int:

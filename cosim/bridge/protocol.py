@@ -20,17 +20,21 @@ offset  size  type     field
 
 Exchange (request/response: the controller side's clock is the only sample clock):
 
-* ENABLE -> STATE: starts a session (amplifier on).  The rig accepts an ENABLE with any
-  session; datagrams of other sessions are then rejected.
+* ENABLE -> STATE: starts a session (amplifier on), ``value`` = the watchdog timeout requested
+  (0 = the rig's default, else within [5 ms, 1 s]).  While a session is active (until its DISABLE,
+  or until none of its datagrams has arrived for the rig's session timeout), an ENABLE of another
+  session is refused: the STATE answering it has flag BUSY and not ENABLED.  A watchdog value out
+  of range is refused the same way with flag BAD_REQUEST.  Datagrams of other sessions are rejected.
 * READ -> STATE: the rig answers with its current encoder counts (``ack`` = READ's seq).
 * WRITE (no answer): the voltage to hold until the next WRITE.  No valid WRITE within the
-  watchdog timeout sets 0 V (flag WATCHDOG in later STATEs).
+  watchdog timeout sets 0 V (flag WATCHDOG in later STATEs; the controller side ends its run when
+  it sees it).  A WRITE of exactly 0 V from the session is always applied, whatever its age.
 * DISABLE -> STATE: 0 V, amplifier off, session over.
 
 Validation (both sides): wrong size, magic, version, type or CRC is *garbage*; a seq equal to the
 last accepted one is a *duplicate*; a lower seq is *out of order*; a STATE whose ``ack`` is not the
 request being waited for, or a WRITE whose ``ack`` is not the last READ answered or that arrives
-more than the rig's maximum age after that answer, is *late*.  Rejected datagrams are counted,
+more than the rig's maximum age after that answer, is *late* (except a WRITE of 0 V).  Rejected datagrams are counted,
 never applied.
 """
 
@@ -61,6 +65,10 @@ class Flag(IntFlag):
     ENABLED = 1  # amplifier enabled (a session is open)
     WATCHDOG = 2  # the watchdog expired in this session: 0 V until the next valid WRITE
     RUNNING = 4  # the emulated plant is running (after the first WRITE)
+    BUSY = 8  # ENABLE refused: another session is active
+    BAD_REQUEST = 16  # ENABLE refused: the requested watchdog timeout is out of range
+
+WATCHDOG_RANGE = (5e-3, 1.0)  # s: the watchdog timeouts a rig accepts at ENABLE (0 = its default)
 
 
 class ProtocolError(ValueError):
@@ -145,9 +153,11 @@ def parse_udp_uri(uri: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
         raise ValueError(f"{uri!r} is not a udp://HOST:PORT address")
     rest = uri[len("udp://"):].rstrip("/")
     if rest.startswith("["):  # [IPv6]:port
-        host, _, port = rest[1:].partition("]:")
+        host, sep, port = rest[1:].partition("]:")
     else:
-        host, _, port = rest.rpartition(":")
+        host, sep, port = rest.rpartition(":")
+    if not sep or not port:
+        raise ValueError(f"{uri!r}: no port; give the address as udp://HOST:PORT")
     host = host or default_host
     try:
         p = int(port)

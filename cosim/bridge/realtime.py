@@ -36,6 +36,8 @@ class RealtimeClock(WallClock):
         self.deadline = np.zeros(self.n)  # s after t0
         self.woke = np.zeros(self.n)  # s after t0
         self.k = -1
+        self.skipped = 0  # deadlines at which no cycle started (after stalls)
+        self.skip_events = 0
         self._gc_was_enabled = gc.isenabled()
         self._gc_frozen = False
 
@@ -54,10 +56,23 @@ class RealtimeClock(WallClock):
         return self._t0
 
     def wait(self, t_rel: float) -> None:
+        """Release cycle ``k`` (``t_rel`` = its sample time after the start) at its deadline.
+
+        A cycle that cannot start before the deadline after its own (a stall: the process was
+        preempted, the controller or the rig was slow) is never replayed in a burst: every deadline
+        that has passed is skipped and counted (``skipped``), and the cycle runs at the next
+        deadline of the wall clock, with a fresh measurement.  Sample times seen by the controller
+        stay k * step; the deadlines move on by the skipped periods."""
         if self.stop_check is not None:
             self.stop_check()
-        target = self._t0 + t_rel
+        step = self.step
+        target = self._t0 + t_rel + self.skipped * step
         now = time.perf_counter()
+        if now >= target + step:
+            missed = int((now - target) // step) + 1
+            self.skipped += missed
+            self.skip_events += 1
+            target += missed * step
         if now < target - self.spin:
             time.sleep(target - self.spin - now)
         now = time.perf_counter()
@@ -70,7 +85,7 @@ class RealtimeClock(WallClock):
             self.max_late = late
         k = self.k = self.k + 1
         if k < self.n:
-            self.deadline[k] = t_rel
+            self.deadline[k] = target - self._t0
             self.woke[k] = now - self._t0
 
     def restore(self) -> None:
@@ -150,24 +165,29 @@ def percentile(x: np.ndarray, q: float) -> float:
 
 
 def deadline_stats(step: float, woke: np.ndarray, deadline: np.ndarray, read_start: np.ndarray,
-                   read_lat: np.ndarray, ctrl: np.ndarray, done: np.ndarray) -> dict:
+                   read_lat: np.ndarray, ctrl: np.ndarray, done: np.ndarray, skipped: int = 0,
+                   skip_events: int = 0) -> dict:
     """Statistics of ``n`` completed cycles (all arrays in s; ``woke``, ``deadline``,
     ``read_start``, ``done`` relative to t0).
 
     * latency: deadline -> voltage written (``done - deadline``);
     * miss: the voltage of cycle k was written after the deadline of cycle k+1 (latency > step);
     * late start: woke more than 100 us after the deadline;
-    * sampling jitter: |(s_k - s_{k-1}) - step|, s_k = the time the encoder read of cycle k began.
+    * skipped: deadlines passed during stalls, at which no cycle ran (``skip_events`` stalls);
+    * sampling jitter: |(s_k - s_{k-1}) - (d_k - d_{k-1})|, s_k = the time the encoder read of cycle
+      k began, d_k its deadline (one step apart, or more across skipped deadlines).
     """
     n = len(done)
     lat = done - deadline[:n]
     late = woke[:n] - deadline[:n]
     period = np.diff(read_start[:n])
-    jit = np.abs(period - step) if n > 1 else np.zeros(0)
+    jit = np.abs(period - np.diff(deadline[:n])) if n > 1 else np.zeros(0)
     us = 1e6
     return {
         "cycles": int(n),
         "misses": int(np.count_nonzero(lat > step)),
+        "skipped_deadlines": int(skipped),
+        "skip_events": int(skip_events),
         "late_starts": int(np.count_nonzero(late > 1e-4)),
         "latency_p50_us": percentile(lat, 50) * us,
         "latency_p99_us": percentile(lat, 99) * us,
@@ -191,7 +211,8 @@ def format_stats(s: dict) -> str:
         return "deadline statistics: no cycles completed"
     rate = s["misses"] / s["cycles"]
     return (f"deadline statistics: {s['cycles']} cycles, {s['misses']} misses ({rate:.2e}; latency > one step), "
-            f"{s['late_starts']} late starts (> 100 us); "
+            f"{s['late_starts']} late starts (> 100 us), {s.get('skipped_deadlines', 0)} deadlines skipped in "
+            f"{s.get('skip_events', 0)} stalls; "
             f"latency (deadline -> voltage written) p50 {s['latency_p50_us']:.0f} us, "
             f"p99 {s['latency_p99_us']:.0f} us, max {s['latency_max_us']:.0f} us; "
             f"read p50 {s['read_p50_us']:.0f} us, p99 {s['read_p99_us']:.0f} us; "
