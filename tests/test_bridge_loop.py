@@ -350,3 +350,31 @@ def test_disk_full_stops_at_zero_and_keeps_whole_rows(fmu_dir, tmp_path, small_d
     summary = _status(small_disk / "bridge_summary.json")
     assert summary["exit_code"] == 1 and summary["rows"] == len(rows)
     assert _status(tmp_path / "emu.json")["voltage_at_disable"] == 0.0
+
+
+def test_sigterm_while_loading_leaves_no_temporary_folders(fmu_dir, tmp_path):
+    """SIGTERM as soon as the controller FMU is being extracted: exit 130, the rig never driven,
+    nothing left in TMPDIR."""
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    tmp = tmp_path / "tmpdir"
+    tmp.mkdir()
+    cmd = [sys.executable, "-m", "cosim", "bridge", "--hardware", emu.uri, "--fmu",
+           str(fmu_dir / "IHMPCController.fmu"), "--duration", "5", "--out", str(tmp_path / "b")]
+    br = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          env={**os.environ, "TMPDIR": str(tmp)})
+    try:
+        t_end = time.monotonic() + 30
+        while not any(tmp.iterdir()) and time.monotonic() < t_end and br.poll() is None:
+            time.sleep(0.005)
+        assert any(tmp.iterdir()), "the bridge never extracted its FMU"
+        br.send_signal(signal.SIGTERM)
+        _out, err = br.communicate(timeout=30)
+    finally:
+        emu.stop()
+        if br.poll() is None:
+            br.kill()
+    assert br.returncode == 130, err
+    assert "stopped by SIGTERM" in err
+    assert list(tmp.iterdir()) == []
+    status = _status(tmp_path / "emu.json")
+    assert status["last_received_voltage"] in (0.0, None) and status["voltage_at_disable"] in (0.0, None)

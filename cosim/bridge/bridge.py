@@ -184,16 +184,17 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
 
     clock = RealtimeClock(step, n, spin=spin, stop_check=stop_check, on_start=on_start)
     hw.clock = clock
-    master = build_master(scn, {"controller": fmu_path}, clock=clock, plant=hw)
 
     def on_signal(signum, _frame):
         hw.stop_signal = signal.Signals(signum).name
-        # no I/O here: the loop writes 0 V at its next safe point (within one sample)
+        # no I/O here: the loop writes 0 V at its next safe point (within one sample); during
+        # loading, the loop stops at its first deadline, before the rig is driven
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     res = None
     err: BaseException | None = None
     try:
+        master = build_master(scn, {"controller": fmu_path}, clock=clock, plant=hw)
         res = master.run(duration)
     except BaseException as e:  # noqa: BLE001 - reported below; 0 V is guaranteed by the unit's close()
         err = e
