@@ -124,7 +124,7 @@ def test_build_cli(tmp_path, capsys):
     assert capsys.readouterr().out.strip() == str(tmp_path / "RotaryPendulum.fmu")
     names = zipfile.ZipFile(tmp_path / "RotaryPendulum.fmu").namelist()
     for n in ("modelDescription.xml", "binaries/linux64/RotaryPendulum.so", "sources/pendulum.c",
-              "sources/fmi2_cs.c", "sources/rp_variables.c", "sources/buildDescription.xml",
+              "sources/fmi2_glue.c", "sources/rp_variables.c", "sources/buildDescription.xml",
               "sources/fmi2Functions.h"):
         assert n in names
 

@@ -3,6 +3,7 @@
  * SPDX-License-Identifier: MIT
  */
 #include "pendulum.h"
+#include "rp_variables.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -17,15 +18,11 @@
 
 void pendulum_reset(PendulumModel *m)
 {
-    memset(m, 0, sizeof *m);
-    for (unsigned i = 0; i < rp_n_variables; i++) {
-        const RPVariable *v = &rp_variables[i];
-        if (v->type == RP_REAL)
-            FIELD(m, v->offset, double) = v->start;
-        else
-            FIELD(m, v->offset, int) = (int)v->start;
-    }
-    m->mode = RP_MODE_INSTANTIATED;
+    m->time = 0.0;
+    memset(m->x, 0, sizeof m->x);
+    m->rng = 0;
+    m->have_spare = 0;
+    m->spare = 0.0;
 }
 
 static int in_range(double v, double lo, double hi, int lo_incl, int hi_incl)
@@ -47,17 +44,6 @@ static void range_text(char *buf, size_t n, double lo, double hi, int lo_incl, i
 int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
 {
     char range[64];
-    for (unsigned i = 0; i < rp_n_variables; i++) {
-        const RPVariable *v = &rp_variables[i];
-        if (v->causality != RP_PARAMETER) continue;
-        double value = v->type == RP_REAL ? CFIELD(m, v->offset, double) : (double)CFIELD(m, v->offset, int);
-        if (!in_range(value, v->lo, v->hi, v->lo_incl, v->hi_incl)) {
-            range_text(range, sizeof range, v->lo, v->hi, v->lo_incl, v->hi_incl);
-            snprintf(msg, n, "parameter '%s' = %.17g %s is outside its allowed range %s", v->name, value,
-                     v->unit, range);
-            return -1;
-        }
-    }
     for (unsigned i = 0; i < rp_n_physical; i++) {
         const RPPhysical *p = &rp_physical[i];
         double nominal = CFIELD(m, p->nominal, double), scale = CFIELD(m, p->scale, double);
@@ -67,6 +53,25 @@ int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
             snprintf(msg, n,
                      "effective parameter '%s' = %s * %s_scale = %.17g * %.17g = %.17g %s is outside its "
                      "allowed range %s", p->name, p->name, p->name, nominal, scale, value, p->unit, range);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+int pendulum_check_state(const PendulumModel *m, char *msg, size_t n)
+{
+    for (int i = 0; i < 4; i++) {
+        if (!isfinite(m->x[i])) {
+            snprintf(msg, n, "corrupt state: x[%d] = %g is not finite", i, m->x[i]);
+            return -1;
+        }
+    }
+    const double outputs[] = {m->theta, m->alpha, m->theta_true, m->alpha_true, m->theta_dot, m->alpha_dot,
+                              m->Vm, m->tau_d, m->spare};
+    for (size_t i = 0; i < sizeof outputs / sizeof outputs[0]; i++) {
+        if (!isfinite(outputs[i])) {
+            snprintf(msg, n, "corrupt state: a variable or output is not finite (%g)", outputs[i]);
             return -1;
         }
     }
@@ -224,5 +229,45 @@ int pendulum_step(PendulumModel *m, double h, char *msg, size_t n)
     }
     memcpy(m->x, x, sizeof x);
     measure(m, 1);
+    m->time += h;
     return 0;
 }
+
+/* ---------------------------------------------------------------- the model for the generic glue */
+static void hook_reset(void *m) { pendulum_reset((PendulumModel *)m); }
+static int hook_validate(const void *m, char *msg, size_t n)
+{
+    return pendulum_validate_parameters((const PendulumModel *)m, msg, n);
+}
+static void hook_preview(void *m) { pendulum_preview((PendulumModel *)m); }
+static int hook_initialize(void *m, double start_time, char *msg, size_t n)
+{
+    (void)msg, (void)n;
+    pendulum_initialize((PendulumModel *)m, start_time);
+    return 0;
+}
+static int hook_step(void *m, double t, double h, char *msg, size_t n)
+{
+    PendulumModel *pm = (PendulumModel *)m;
+    pm->time = t;
+    return pendulum_step(pm, h, msg, n);
+}
+static int hook_check_state(const void *m, char *msg, size_t n)
+{
+    return pendulum_check_state((const PendulumModel *)m, msg, n);
+}
+
+const FKModel RotaryPendulum_model = {
+    .identifier = "RotaryPendulum",
+    .guid = rp_guid,
+    .variables = rp_variables,
+    .n_variables = RP_N_VARIABLES,
+    .size = sizeof(PendulumModel),
+    .state_offset = 0,
+    .reset = hook_reset,
+    .validate = hook_validate,
+    .preview = hook_preview,
+    .initialize = hook_initialize,
+    .step = hook_step,
+    .check_state = hook_check_state,
+};

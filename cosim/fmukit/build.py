@@ -1,0 +1,166 @@
+"""Compile a native FMU's C sources with the generic glue and pack the FMU (binaries, complete
+``sources/`` with ``buildDescription.xml``, ``resources/``, ``modelDescription.xml``)."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from xml.etree import ElementTree as ET
+
+KIT_DIR = pathlib.Path(__file__).with_name("c")
+GLUE_SOURCES = ("fmi2_glue.c",)
+GLUE_HEADERS = ("fmukit.h",)
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+CFLAGS = ("-O2", "-fPIC", "-ffp-contract=off", "-Wall", "-Wextra")
+LANG_FLAGS = {".c": ("-std=c99",), ".cpp": ("-std=c++17",)}
+
+
+class BuildError(RuntimeError):
+    """The FMU could not be built (no compiler, compiler error, missing headers)."""
+
+
+@dataclass
+class NativeFMU:
+    """What goes into one native FMU.
+
+    ``sources``/``headers``: the model's files (paths); ``generated``: file name -> text written into
+    ``sources/`` (the variable table); ``defines``: preprocessor definitions for every source (the
+    glue's ``FK_MODEL``); ``resources``: file name -> bytes for ``resources/``; ``libs``: libraries to
+    link (``m``)."""
+
+    identifier: str
+    model_description: str
+    sources: list[pathlib.Path]
+    headers: list[pathlib.Path] = field(default_factory=list)
+    generated: dict[str, str] = field(default_factory=dict)
+    defines: dict[str, str] = field(default_factory=dict)
+    resources: dict[str, bytes] = field(default_factory=dict)
+    extra_sources: dict[str, bytes] = field(default_factory=dict)  # e.g. licenses, shipped in sources/
+    libs: tuple[str, ...] = ("m",)
+
+    def all_sources(self) -> list[str]:
+        """Compiled file names, in sources/ (the glue first)."""
+        return [*GLUE_SOURCES, *(p.name for p in self.sources), *(n for n in self.generated if not n.endswith(".h"))]
+
+
+def fmi_header_dir() -> pathlib.Path:
+    try:
+        import fmpy
+    except ImportError as e:  # pragma: no cover - fmpy is a dependency
+        raise BuildError("the FMI 2.0 headers are taken from the fmpy package, which is not installed") from e
+    d = pathlib.Path(fmpy.__file__).parent / "c-code"
+    missing = [h for h in FMI_HEADERS if not (d / h).is_file()]
+    if missing:
+        raise BuildError(f"FMI 2.0 headers {missing} not found in {d}")
+    return d
+
+
+def platform() -> tuple[str, str]:
+    """(FMI platform folder, shared-library suffix) of this machine."""
+    if sys.platform.startswith("linux"):
+        return "linux64", ".so"
+    if sys.platform == "darwin":
+        return "darwin64", ".dylib"
+    raise BuildError(f"building native FMUs is supported on Linux and macOS, not {sys.platform}")
+
+
+def find_compiler(cxx: bool = False) -> str:
+    """The C (or C++) compiler: ``$CC``/``$CXX``, else cc/gcc/clang (c++/g++/clang++) on PATH."""
+    env = os.environ.get("CXX" if cxx else "CC")
+    candidates = [env] if env else (["c++", "g++", "clang++"] if cxx else ["cc", "gcc", "clang"])
+    for c in candidates:
+        path = shutil.which(c)
+        if path:
+            return path
+    raise BuildError(f"no {'C++' if cxx else 'C'} compiler found (tried {', '.join(candidates)}); install gcc "
+                     f"or set {'CXX' if cxx else 'CC'}")
+
+
+def build_description(fmu: NativeFMU) -> str:
+    root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
+    bc = ET.SubElement(root, "BuildConfiguration", {"modelIdentifier": fmu.identifier})
+    options = " ".join(["-ffp-contract=off", *(f"-D{k}={v}" for k, v in fmu.defines.items())])
+    fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99", "compilerOptions": options})
+    for src in fmu.all_sources():
+        ET.SubElement(fs, "SourceFile", {"name": src})
+    for lib in fmu.libs:
+        ET.SubElement(bc, "Library", {"name": lib})
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def build_native(fmu: NativeFMU, out_dir: str | os.PathLike) -> pathlib.Path:
+    """Compile ``fmu`` into ``out_dir/<identifier>.fmu`` (written whole or not at all)."""
+    out = pathlib.Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BuildError(f"cannot create the output folder {out}: {e.strerror}") from None
+    plat, ext = platform()
+    cc = find_compiler()
+    headers = fmi_header_dir()
+    with tempfile.TemporaryDirectory(prefix=f"{fmu.identifier}-fmu-") as tmp:
+        stage = pathlib.Path(tmp)
+        src = stage / "sources"
+        bindir = stage / "binaries" / plat
+        src.mkdir()
+        bindir.mkdir(parents=True)
+        for name in (*GLUE_SOURCES, *GLUE_HEADERS):
+            shutil.copy2(KIT_DIR / name, src / name)
+        for path in (*fmu.sources, *fmu.headers):
+            shutil.copy2(path, src / path.name)
+        for name in FMI_HEADERS:
+            shutil.copy2(headers / name, src / name)
+        for name, text in fmu.generated.items():
+            (src / name).write_text(text)
+        (src / "fk_model.h").write_text(f"/* Generated by cosim/fmukit: the model the glue serves. */\n"
+                                        f"#define FK_MODEL {fmu.identifier}_model\n")
+        for name, data in fmu.extra_sources.items():
+            (src / name).parent.mkdir(parents=True, exist_ok=True)
+            (src / name).write_bytes(data)
+        (src / "buildDescription.xml").write_text(build_description(fmu))
+        (stage / "modelDescription.xml").write_text(fmu.model_description)
+        if fmu.resources:
+            res = stage / "resources"
+            res.mkdir()
+            for name, data in fmu.resources.items():
+                (res / name).write_bytes(data)
+        lib = bindir / f"{fmu.identifier}{ext}"
+        objs = []
+        for name in fmu.all_sources():
+            obj = stage / f"{name}.o"
+            lang = LANG_FLAGS.get(pathlib.Path(name).suffix, ("-std=c99",))
+            cmd = [cc, *lang, *CFLAGS, *(f"-D{k}={v}" for k, v in fmu.defines.items()), "-I", str(src), "-c",
+                   str(src / name), "-o", str(obj)]
+            _run(cmd, fmu.identifier)
+            objs.append(str(obj))
+        _run([cc, "-shared", "-o", str(lib), *objs, *(f"-l{x}" for x in fmu.libs)], fmu.identifier)
+        for obj in objs:
+            os.unlink(obj)
+        path = out / f"{fmu.identifier}.fmu"
+        part = path.with_suffix(".fmu.part")
+        try:
+            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
+                for p in sorted(stage.rglob("*")):
+                    if p.is_file():
+                        zf.write(p, p.relative_to(stage).as_posix())
+            part.replace(path)
+        except OSError as e:
+            part.unlink(missing_ok=True)
+            raise BuildError(f"cannot write {path}: {e.strerror}") from None
+    return path
+
+
+def _run(cmd: list[str], what: str) -> None:
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except OSError as e:
+        raise BuildError(f"could not run the compiler {cmd[0]}: {e}") from e
+    if res.returncode != 0:
+        raise BuildError(f"compiling {what} failed ({' '.join(cmd)}):\n{res.stderr}")

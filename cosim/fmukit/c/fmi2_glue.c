@@ -1,0 +1,818 @@
+/* Generic FMI 2.0 co-simulation glue over an FKModel (fmukit.h): life cycle, get/set by value
+ * reference, FMU state, logging.  Nothing in here names a model.  Value reference = index in the
+ * model's variable table.  The FMI life-cycle state (mode, time) lives here, not in the model.
+ * SPDX-License-Identifier: MIT
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+#include "fmukit.h"
+
+#ifndef FK_MODEL
+#include "fk_model.h" /* generated per FMU: #define FK_MODEL <modelIdentifier>_model */
+#endif
+extern const FKModel FK_MODEL;
+#define MODEL (&FK_MODEL)
+
+#define MSG_LEN 1024
+#define STATE_MAGIC 0x464B5354u /* "FKST" */
+
+/* Tolerance on currentCommunicationPoint: masters that advance time by repeated addition of the
+ * step (fmpy.ssp) drift by round-off, so accept |t_host - t_fmu| <= max(1e-9 max(1, |t|), 1e-6 h):
+ * relative to the time, so it holds at any start time.  A skipped or repeated step differs by a
+ * whole step and is refused. */
+#define TIME_REL_TOL 1e-9
+#define TIME_STEP_TOL 1e-6
+
+typedef struct {
+    fmi2CallbackFunctions cb;
+    char *instanceName;
+    fmi2Boolean loggingOn, logEvents, logError;
+    int mode; /* FKMode */
+    double time;
+    char *resource_dir;
+    char *m; /* the model struct, MODEL->size bytes */
+} Instance;
+
+typedef struct {
+    unsigned magic;
+    unsigned size; /* bytes of the model's state */
+    int mode;
+    double time;
+    /* followed by the state bytes */
+} StateHeader;
+
+static const char *const CATEGORIES[] = {"logEvents", "logStatusError"};
+
+#define FIELD(m, off, T) (*(T *)((char *)(m) + (off)))
+
+/* ------------------------------------------------------------------ logging */
+static void vlog(const Instance *inst, fmi2Status status, const char *category, const char *fmt, va_list ap)
+{
+    char buf[MSG_LEN], esc[2 * MSG_LEN];
+    if (!inst || !inst->cb.logger) return;
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    /* the host treats the message as a printf format: escape '%' */
+    size_t j = 0;
+    for (size_t i = 0; buf[i] && j + 2 < sizeof esc; i++) {
+        if (buf[i] == '%') esc[j++] = '%';
+        esc[j++] = buf[i];
+    }
+    esc[j] = 0;
+    inst->cb.logger(inst->cb.componentEnvironment, inst->instanceName, status, category, esc);
+}
+
+static void log_event(const Instance *inst, const char *fmt, ...)
+{
+    if (!inst->loggingOn || !inst->logEvents) return;
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, fmi2OK, "logEvents", fmt, ap);
+    va_end(ap);
+}
+
+/* Errors are always reported (the logger is the only channel a host has for the cause). */
+static fmi2Status fail(Instance *inst, int enter_error_mode, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, fmi2Error, "logStatusError", fmt, ap);
+    va_end(ap);
+    if (enter_error_mode) inst->mode = FK_MODE_ERROR;
+    return fmi2Error;
+}
+
+#define CHECK_INSTANCE(c)                                                                                    \
+    Instance *inst = (Instance *)(c);                                                                        \
+    if (!inst) return fmi2Error
+
+static const char *mode_name(int mode)
+{
+    switch (mode) {
+    case FK_MODE_INSTANTIATED: return "instantiated";
+    case FK_MODE_INIT: return "initialization mode";
+    case FK_MODE_STEP: return "step mode";
+    case FK_MODE_TERMINATED: return "terminated";
+    default: return "error (call fmi2Reset or fmi2SetFMUstate)";
+    }
+}
+
+/* ------------------------------------------------------------------ memory */
+static void *alloc_mem(const fmi2CallbackFunctions *cb, size_t n)
+{
+    void *p = cb && cb->allocateMemory ? cb->allocateMemory(1, n) : calloc(1, n);
+    if (p) memset(p, 0, n);
+    return p;
+}
+
+static void free_mem(const fmi2CallbackFunctions *cb, void *p)
+{
+    if (!p) return;
+    if (cb && cb->freeMemory)
+        cb->freeMemory(p);
+    else
+        free(p);
+}
+
+/* ------------------------------------------------------------------ start values, ranges */
+static void set_start_values(char *m)
+{
+    for (unsigned i = 0; i < MODEL->n_variables; i++) {
+        const FKVariable *v = &MODEL->variables[i];
+        if (v->type == FK_REAL)
+            FIELD(m, v->offset, double) = v->start;
+        else if (v->type == FK_INTEGER)
+            FIELD(m, v->offset, int) = (int)v->start;
+        else
+            snprintf(&FIELD(m, v->offset, char), FK_STRING_MAX, "%s", v->start_s ? v->start_s : "");
+    }
+    if (MODEL->reset) MODEL->reset(m);
+}
+
+static int in_range(double v, double lo, double hi, int lo_incl, int hi_incl)
+{
+    if (!isfinite(v)) return 0;
+    if (lo_incl ? v < lo : v <= lo) return 0;
+    if (hi_incl ? v > hi : v >= hi) return 0;
+    return 1;
+}
+
+static void range_text(char *buf, size_t n, double lo, double hi, int lo_incl, int hi_incl)
+{
+    if (isinf(hi))
+        snprintf(buf, n, "%s%g, inf)", lo_incl ? "[" : "(", lo);
+    else
+        snprintf(buf, n, "%s%g, %g%s", lo_incl ? "[" : "(", lo, hi, hi_incl ? "]" : ")");
+}
+
+/* 0 if every parameter is in its range and the model's own checks pass, else -1 and a message. */
+static int validate(const char *m, char *msg, size_t n)
+{
+    char range[64];
+    for (unsigned i = 0; i < MODEL->n_variables; i++) {
+        const FKVariable *v = &MODEL->variables[i];
+        if (v->causality != FK_PARAMETER || v->type == FK_STRING) continue;
+        double value = v->type == FK_REAL ? FIELD(m, v->offset, double) : (double)FIELD(m, v->offset, int);
+        if (!in_range(value, v->lo, v->hi, v->lo_incl, v->hi_incl)) {
+            range_text(range, sizeof range, v->lo, v->hi, v->lo_incl, v->hi_incl);
+            snprintf(msg, n, "parameter '%s' = %.17g %s is outside its allowed range %s", v->name, value,
+                     v->unit, range);
+            return -1;
+        }
+    }
+    return MODEL->validate ? MODEL->validate(m, msg, n) : 0;
+}
+
+/* ------------------------------------------------------------------ resource location */
+static int hexval(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* fmuResourceLocation (a file: URI, RFC 8089) -> a local path with %XX decoded; NULL if not a file URI. */
+static char *resource_path(const fmi2CallbackFunctions *cb, const char *uri)
+{
+    if (!uri || strncmp(uri, "file:", 5) != 0) return NULL;
+    const char *p = uri + 5;
+    if (strncmp(p, "///", 3) == 0)
+        p += 2;
+    else if (strncmp(p, "//localhost/", 12) == 0)
+        p += 11;
+    else if (p[0] == '/' && p[1] == '/')
+        return NULL; /* a remote host */
+    size_t len = strlen(p);
+    char *out = (char *)alloc_mem(cb, len + 1);
+    if (!out) return NULL;
+    size_t j = 0;
+    for (size_t i = 0; i < len; i++) {
+        int hi, lo;
+        if (p[i] == '%' && i + 2 < len + 1 && (hi = hexval(p[i + 1])) >= 0 && (lo = hexval(p[i + 2])) >= 0) {
+            out[j++] = (char)(hi * 16 + lo);
+            i += 2;
+        } else {
+            out[j++] = p[i];
+        }
+    }
+    out[j] = 0;
+    while (j > 1 && out[j - 1] == '/') out[--j] = 0;
+    return out;
+}
+
+/* ------------------------------------------------------------------ inquiry, creation */
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    CHECK_INSTANCE(c);
+    inst->loggingOn = loggingOn;
+    if (nCategories == 0) {
+        inst->logEvents = inst->logError = fmi2True;
+        return fmi2OK;
+    }
+    inst->logEvents = inst->logError = fmi2False;
+    for (size_t i = 0; i < nCategories; i++) {
+        if (!categories || !categories[i]) return fail(inst, 0, "fmi2SetDebugLogging: category %zu is NULL", i);
+        if (strcmp(categories[i], CATEGORIES[0]) == 0)
+            inst->logEvents = fmi2True;
+        else if (strcmp(categories[i], CATEGORIES[1]) == 0)
+            inst->logError = fmi2True;
+        else
+            return fail(inst, 0, "fmi2SetDebugLogging: unknown log category '%s' (known: logEvents, "
+                                 "logStatusError)", categories[i]);
+    }
+    return fmi2OK;
+}
+
+static void free_instance(Instance *inst)
+{
+    fmi2CallbackFunctions cb = inst->cb;
+    if (inst->m && MODEL->free_instance) MODEL->free_instance(inst->m);
+    free_mem(&cb, inst->m);
+    free_mem(&cb, inst->resource_dir);
+    free_mem(&cb, inst->instanceName);
+    free_mem(&cb, inst);
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    (void)visible;
+    Instance tmp;
+    char msg[MSG_LEN];
+    memset(&tmp, 0, sizeof tmp);
+    if (functions) tmp.cb = *functions;
+    tmp.instanceName = (char *)(instanceName && instanceName[0] ? instanceName : MODEL->identifier);
+    if (!instanceName || !instanceName[0]) {
+        fail(&tmp, 0, "fmi2Instantiate: instanceName must be a non-empty string");
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        fail(&tmp, 0, "fmi2Instantiate: %s supports co-simulation only (fmuType %d)", MODEL->identifier,
+             (int)fmuType);
+        return NULL;
+    }
+    if (!fmuGUID || strcmp(fmuGUID, MODEL->guid) != 0) {
+        fail(&tmp, 0, "fmi2Instantiate: GUID '%s' does not match this binary's '%s'", fmuGUID ? fmuGUID : "(null)",
+             MODEL->guid);
+        return NULL;
+    }
+    Instance *inst = (Instance *)alloc_mem(functions, sizeof(Instance));
+    if (!inst) {
+        fail(&tmp, 0, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    inst->cb = tmp.cb;
+    size_t len = strlen(instanceName) + 1;
+    inst->instanceName = (char *)alloc_mem(functions, len);
+    inst->m = (char *)alloc_mem(functions, MODEL->size);
+    if (!inst->instanceName || !inst->m) {
+        free_instance(inst);
+        fail(&tmp, 0, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    memcpy(inst->instanceName, instanceName, len);
+    inst->resource_dir = resource_path(functions, fmuResourceLocation);
+    inst->loggingOn = loggingOn;
+    inst->logEvents = inst->logError = fmi2True;
+    inst->mode = FK_MODE_INSTANTIATED;
+    set_start_values(inst->m);
+    if (MODEL->instantiate && MODEL->instantiate(inst->m, inst->resource_dir, msg, sizeof msg) != 0) {
+        fail(inst, 0, "fmi2Instantiate: %s (fmuResourceLocation '%s')", msg,
+             fmuResourceLocation ? fmuResourceLocation : "(null)");
+        free_instance(inst);
+        return NULL;
+    }
+    log_event(inst, "fmi2Instantiate: %u variables, GUID %s", MODEL->n_variables, MODEL->guid);
+    return inst;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    if (c) free_instance((Instance *)c);
+}
+
+/* ------------------------------------------------------------------ initialization */
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    CHECK_INSTANCE(c);
+    (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
+    if (inst->mode != FK_MODE_INSTANTIATED)
+        return fail(inst, 0, "fmi2SetupExperiment: not allowed in %s", mode_name(inst->mode));
+    if (!isfinite(startTime)) return fail(inst, 0, "fmi2SetupExperiment: startTime %g is not finite", startTime);
+    inst->time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    CHECK_INSTANCE(c);
+    if (inst->mode != FK_MODE_INSTANTIATED)
+        return fail(inst, 0, "fmi2EnterInitializationMode: not allowed in %s", mode_name(inst->mode));
+    inst->mode = FK_MODE_INIT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    CHECK_INSTANCE(c);
+    char msg[MSG_LEN];
+    if (inst->mode != FK_MODE_INIT)
+        return fail(inst, 0, "fmi2ExitInitializationMode: not allowed in %s", mode_name(inst->mode));
+    if (validate(inst->m, msg, sizeof msg) != 0) return fail(inst, 1, "fmi2ExitInitializationMode: %s", msg);
+    if (MODEL->initialize && MODEL->initialize(inst->m, inst->time, msg, sizeof msg) != 0)
+        return fail(inst, 1, "fmi2ExitInitializationMode: %s", msg);
+    inst->mode = FK_MODE_STEP;
+    log_event(inst, "fmi2ExitInitializationMode: t = %g s", inst->time);
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    CHECK_INSTANCE(c);
+    if (inst->mode != FK_MODE_STEP)
+        return fail(inst, 0, "fmi2Terminate: not allowed in %s", mode_name(inst->mode));
+    inst->mode = FK_MODE_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    CHECK_INSTANCE(c);
+    set_start_values(inst->m);
+    inst->mode = FK_MODE_INSTANTIATED;
+    inst->time = 0.0;
+    log_event(inst, "fmi2Reset");
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ get / set */
+static const char *type_name(FKType t) { return t == FK_REAL ? "Real" : t == FK_INTEGER ? "Integer" : "String"; }
+
+static const FKVariable *lookup(Instance *inst, const char *fn, fmi2ValueReference vr, FKType type)
+{
+    if (vr >= MODEL->n_variables) {
+        fail(inst, 0, "%s: unknown value reference %u", fn, (unsigned)vr);
+        return NULL;
+    }
+    const FKVariable *v = &MODEL->variables[vr];
+    if (v->type != type) {
+        fail(inst, 0, "%s: value reference %u ('%s') is not of this type (it is %s)", fn, (unsigned)vr, v->name,
+             type_name(v->type));
+        return NULL;
+    }
+    return v;
+}
+
+static void refresh(Instance *inst)
+{
+    if ((inst->mode == FK_MODE_INSTANTIATED || inst->mode == FK_MODE_INIT) && MODEL->preview) {
+        char msg[MSG_LEN];
+        if (validate(inst->m, msg, sizeof msg) == 0) MODEL->preview(inst->m);
+    }
+}
+
+static fmi2Status check_set(Instance *inst, const char *fn, const FKVariable *v)
+{
+    int mode = inst->mode;
+    if (v->causality == FK_OUTPUT || v->causality == FK_CALCULATED)
+        return fail(inst, 0, "%s: '%s' is %s and cannot be set", fn, v->name,
+                    v->causality == FK_OUTPUT ? "an output" : "a calculated parameter");
+    if (mode == FK_MODE_TERMINATED || mode == FK_MODE_ERROR)
+        return fail(inst, 0, "%s: not allowed in %s", fn, mode_name(mode));
+    if (v->causality == FK_PARAMETER && v->variability == FK_FIXED && mode != FK_MODE_INSTANTIATED &&
+        mode != FK_MODE_INIT)
+        return fail(inst, 0, "%s: parameter '%s' is fixed; it can be set only before "
+                             "fmi2ExitInitializationMode (now %s)", fn, v->name, mode_name(mode));
+    return fmi2OK;
+}
+
+static fmi2Status structural(Instance *inst, const char *fn, const FKVariable *v, const char *value_text)
+{
+    return fail(inst, 0, "%s: '%s' is structural, fixed when this FMU was built (%s); setting it to %s would "
+                         "change nothing: build a variant (cosim build --set controller.%s=...)",
+                fn, v->name, v->start_s ? v->start_s : "see its start value", value_text, v->name);
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value)) return fail(inst, 0, "fmi2GetReal: NULL argument");
+    refresh(inst);
+    for (size_t i = 0; i < nvr; i++) {
+        const FKVariable *v = lookup(inst, "fmi2GetReal", vr[i], FK_REAL);
+        if (!v) return fmi2Error;
+        value[i] = FIELD(inst->m, v->offset, double);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
+{
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value)) return fail(inst, 0, "fmi2GetInteger: NULL argument");
+    refresh(inst);
+    for (size_t i = 0; i < nvr; i++) {
+        const FKVariable *v = lookup(inst, "fmi2GetInteger", vr[i], FK_INTEGER);
+        if (!v) return fmi2Error;
+        value[i] = FIELD(inst->m, v->offset, int);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
+{
+    CHECK_INSTANCE(c);
+    (void)value;
+    if (nvr == 0) return fmi2OK;
+    return fail(inst, 0, "fmi2GetBoolean: the model has no Boolean variables (value reference %u)",
+                vr ? (unsigned)vr[0] : 0u);
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
+{
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value)) return fail(inst, 0, "fmi2GetString: NULL argument");
+    for (size_t i = 0; i < nvr; i++) {
+        const FKVariable *v = lookup(inst, "fmi2GetString", vr[i], FK_STRING);
+        if (!v) return fmi2Error;
+        value[i] = &FIELD(inst->m, v->offset, char);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value)) return fail(inst, 0, "fmi2SetReal: NULL argument");
+    for (size_t i = 0; i < nvr; i++) {
+        const FKVariable *v = lookup(inst, "fmi2SetReal", vr[i], FK_REAL);
+        if (!v || check_set(inst, "fmi2SetReal", v) != fmi2OK) return fmi2Error;
+        if (v->structural && !(value[i] == v->start)) {
+            char text[40];
+            snprintf(text, sizeof text, "%.17g", value[i]);
+            return structural(inst, "fmi2SetReal", v, text);
+        }
+        FIELD(inst->m, v->offset, double) = value[i];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
+{
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value)) return fail(inst, 0, "fmi2SetInteger: NULL argument");
+    for (size_t i = 0; i < nvr; i++) {
+        const FKVariable *v = lookup(inst, "fmi2SetInteger", vr[i], FK_INTEGER);
+        if (!v || check_set(inst, "fmi2SetInteger", v) != fmi2OK) return fmi2Error;
+        if (v->structural && value[i] != (int)v->start) {
+            char text[24];
+            snprintf(text, sizeof text, "%d", (int)value[i]);
+            return structural(inst, "fmi2SetInteger", v, text);
+        }
+        FIELD(inst->m, v->offset, int) = value[i];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
+{
+    CHECK_INSTANCE(c);
+    (void)value;
+    if (nvr == 0) return fmi2OK;
+    return fail(inst, 0, "fmi2SetBoolean: the model has no Boolean variables (value reference %u)",
+                vr ? (unsigned)vr[0] : 0u);
+}
+
+/* RFC 3629 UTF-8, no overlong forms, no surrogates */
+static int valid_utf8(const unsigned char *s)
+{
+    while (*s) {
+        unsigned c = *s, n = c < 0x80 ? 0 : (c >> 5) == 6 ? 1 : (c >> 4) == 14 ? 2 : (c >> 3) == 30 ? 3 : 4;
+        if (n == 4) return 0;
+        unsigned cp = n == 0 ? c : n == 1 ? c & 0x1F : n == 2 ? c & 0x0F : c & 0x07;
+        for (unsigned k = 1; k <= n; k++) {
+            if ((s[k] & 0xC0) != 0x80) return 0;
+            cp = (cp << 6) | (s[k] & 0x3F);
+        }
+        if ((n == 1 && cp < 0x80) || (n == 2 && cp < 0x800) || (n == 3 && cp < 0x10000) || cp > 0x10FFFF ||
+            (cp >= 0xD800 && cp <= 0xDFFF))
+            return 0;
+        s += n + 1;
+    }
+    return 1;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
+{
+    CHECK_INSTANCE(c);
+    if (nvr > 0 && (!vr || !value)) return fail(inst, 0, "fmi2SetString: NULL argument");
+    for (size_t i = 0; i < nvr; i++) {
+        const FKVariable *v = lookup(inst, "fmi2SetString", vr[i], FK_STRING);
+        if (!v || check_set(inst, "fmi2SetString", v) != fmi2OK) return fmi2Error;
+        if (!value[i]) return fail(inst, 0, "fmi2SetString: '%s': NULL string", v->name);
+        if (!valid_utf8((const unsigned char *)value[i]))
+            return fail(inst, 0, "fmi2SetString: '%s': the value is not valid UTF-8", v->name);
+        if (strlen(value[i]) >= FK_STRING_MAX)
+            return fail(inst, 0, "fmi2SetString: '%s': longer than %d bytes", v->name, FK_STRING_MAX - 1);
+        if (v->structural && strcmp(value[i], v->start_s ? v->start_s : "") != 0) {
+            char text[FK_STRING_MAX + 2];
+            snprintf(text, sizeof text, "'%s'", value[i]);
+            return structural(inst, "fmi2SetString", v, text);
+        }
+        snprintf(&FIELD(inst->m, v->offset, char), FK_STRING_MAX, "%s", value[i]);
+    }
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ FMU state */
+static size_t state_bytes(void) { return MODEL->size - MODEL->state_offset; }
+static size_t saved_size(void) { return sizeof(StateHeader) + state_bytes(); }
+
+static void save(const Instance *inst, StateHeader *s)
+{
+    s->magic = STATE_MAGIC;
+    s->size = (unsigned)state_bytes();
+    s->mode = inst->mode;
+    s->time = inst->time;
+    memcpy((char *)(s + 1), inst->m + MODEL->state_offset, state_bytes());
+}
+
+/* Is ``s`` a consistent state of this FMU?  The model checks its part on a scratch copy. */
+static int check_saved(Instance *inst, const StateHeader *s, char *msg, size_t n)
+{
+    if (s->magic != STATE_MAGIC || s->size != state_bytes()) {
+        snprintf(msg, n, "the bytes are not a state of this FMU build");
+        return -1;
+    }
+    if (s->mode < FK_MODE_INSTANTIATED || s->mode > FK_MODE_ERROR) {
+        snprintf(msg, n, "corrupt state (mode %d)", s->mode);
+        return -1;
+    }
+    if (!isfinite(s->time)) {
+        snprintf(msg, n, "corrupt state (time %g)", s->time);
+        return -1;
+    }
+    char *scratch = (char *)alloc_mem(&inst->cb, MODEL->size);
+    if (!scratch) {
+        snprintf(msg, n, "out of memory");
+        return -1;
+    }
+    memcpy(scratch, inst->m, MODEL->state_offset);
+    memcpy(scratch + MODEL->state_offset, (const char *)(s + 1), state_bytes());
+    int ok = 0;
+    if (s->mode == FK_MODE_STEP && validate(scratch, msg, n) != 0) ok = -1;
+    if (ok == 0 && MODEL->check_state && MODEL->check_state(scratch, msg, n) != 0) ok = -1;
+    free_mem(&inst->cb, scratch);
+    return ok;
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    CHECK_INSTANCE(c);
+    if (!FMUstate) return fail(inst, 0, "fmi2GetFMUstate: NULL argument");
+    StateHeader *s = (StateHeader *)*FMUstate;
+    if (!s) {
+        s = (StateHeader *)alloc_mem(&inst->cb, saved_size());
+        if (!s) return fail(inst, 0, "fmi2GetFMUstate: out of memory");
+    } else if (s->magic != STATE_MAGIC || s->size != state_bytes()) {
+        return fail(inst, 0, "fmi2GetFMUstate: the state to overwrite was not made by this FMU");
+    }
+    save(inst, s);
+    *FMUstate = s;
+    return fmi2OK;
+}
+
+/* Allowed in every mode, the error mode included: FMI 2.0 recovers an instance through it. */
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    CHECK_INSTANCE(c);
+    char msg[MSG_LEN];
+    const StateHeader *s = (const StateHeader *)FMUstate;
+    if (!s) return fail(inst, 0, "fmi2SetFMUstate: NULL state");
+    if (check_saved(inst, s, msg, sizeof msg) != 0) return fail(inst, 0, "fmi2SetFMUstate: %s", msg);
+    memcpy(inst->m + MODEL->state_offset, (const char *)(s + 1), state_bytes());
+    inst->mode = s->mode;
+    inst->time = s->time;
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    CHECK_INSTANCE(c);
+    if (!FMUstate || !*FMUstate) return fmi2OK;
+    free_mem(&inst->cb, *FMUstate);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    CHECK_INSTANCE(c);
+    (void)FMUstate;
+    if (!size) return fail(inst, 0, "fmi2SerializedFMUstateSize: NULL argument");
+    *size = saved_size();
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
+{
+    CHECK_INSTANCE(c);
+    const StateHeader *s = (const StateHeader *)FMUstate;
+    if (!s || s->magic != STATE_MAGIC || s->size != state_bytes())
+        return fail(inst, 0, "fmi2SerializeFMUstate: not a state of this FMU");
+    if (!serializedState || size < saved_size())
+        return fail(inst, 0, "fmi2SerializeFMUstate: buffer of %zu bytes, %zu needed", size, saved_size());
+    memcpy(serializedState, s, saved_size());
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    CHECK_INSTANCE(c);
+    char msg[MSG_LEN];
+    if (!serializedState || !FMUstate || size != saved_size())
+        return fail(inst, 0, "fmi2DeSerializeFMUstate: expected %zu bytes, got %zu", saved_size(), size);
+    StateHeader *tmp = (StateHeader *)alloc_mem(&inst->cb, saved_size());
+    if (!tmp) return fail(inst, 0, "fmi2DeSerializeFMUstate: out of memory");
+    memcpy(tmp, serializedState, saved_size());
+    if (check_saved(inst, tmp, msg, sizeof msg) != 0) {
+        free_mem(&inst->cb, tmp);
+        return fail(inst, 0, "fmi2DeSerializeFMUstate: %s", msg);
+    }
+    if (*FMUstate) {
+        memcpy(*FMUstate, tmp, saved_size());
+        free_mem(&inst->cb, tmp);
+    } else {
+        *FMUstate = tmp;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
+                                        const fmi2ValueReference vKnown_ref[], size_t nKnown,
+                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[])
+{
+    CHECK_INSTANCE(c);
+    (void)vUnknown_ref, (void)nUnknown, (void)vKnown_ref, (void)nKnown, (void)dvKnown, (void)dvUnknown;
+    return fail(inst, 0, "fmi2GetDirectionalDerivative: not provided (providesDirectionalDerivative=false)");
+}
+
+/* ------------------------------------------------------------------ model exchange: not supported */
+#define NOT_ME(fn) return fail(inst, 0, fn ": %s is a co-simulation FMU only", MODEL->identifier)
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) { CHECK_INSTANCE(c); NOT_ME("fmi2EnterEventMode"); }
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info)
+{
+    CHECK_INSTANCE(c);
+    (void)info;
+    NOT_ME("fmi2NewDiscreteStates");
+}
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { CHECK_INSTANCE(c); NOT_ME("fmi2EnterContinuousTimeMode"); }
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation)
+{
+    CHECK_INSTANCE(c);
+    (void)noSetFMUStatePriorToCurrentPoint, (void)enterEventMode, (void)terminateSimulation;
+    NOT_ME("fmi2CompletedIntegratorStep");
+}
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
+{
+    CHECK_INSTANCE(c);
+    (void)time;
+    NOT_ME("fmi2SetTime");
+}
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx)
+{
+    CHECK_INSTANCE(c);
+    (void)x, (void)nx;
+    NOT_ME("fmi2SetContinuousStates");
+}
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx)
+{
+    CHECK_INSTANCE(c);
+    (void)derivatives, (void)nx;
+    NOT_ME("fmi2GetDerivatives");
+}
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni)
+{
+    CHECK_INSTANCE(c);
+    (void)eventIndicators, (void)ni;
+    NOT_ME("fmi2GetEventIndicators");
+}
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx)
+{
+    CHECK_INSTANCE(c);
+    (void)x, (void)nx;
+    NOT_ME("fmi2GetContinuousStates");
+}
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx)
+{
+    CHECK_INSTANCE(c);
+    (void)x_nominal, (void)nx;
+    NOT_ME("fmi2GetNominalsOfContinuousStates");
+}
+
+/* ------------------------------------------------------------------ co-simulation */
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[])
+{
+    CHECK_INSTANCE(c);
+    (void)vr, (void)order, (void)value;
+    if (nvr == 0) return fmi2OK;
+    return fail(inst, 0, "fmi2SetRealInputDerivatives: inputs are held constant over a step "
+                         "(canInterpolateInputs=false)");
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[])
+{
+    CHECK_INSTANCE(c);
+    (void)vr, (void)order, (void)value;
+    if (nvr == 0) return fmi2OK;
+    return fail(inst, 0, "fmi2GetRealOutputDerivatives: not provided (maxOutputDerivativeOrder=0)");
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    CHECK_INSTANCE(c);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    char msg[MSG_LEN];
+    if (inst->mode != FK_MODE_STEP) return fail(inst, 0, "fmi2DoStep: not allowed in %s", mode_name(inst->mode));
+    const double t = inst->time, h = communicationStepSize;
+    if (!(isfinite(h) && h > 0.0))
+        return fail(inst, 0, "fmi2DoStep: communicationStepSize = %g s must be finite and > 0", h);
+    if (!isfinite(currentCommunicationPoint))
+        return fail(inst, 0, "fmi2DoStep: currentCommunicationPoint = %g s is not finite", currentCommunicationPoint);
+    double tol = TIME_REL_TOL * fmax(1.0, fabs(t));
+    if (TIME_STEP_TOL * h > tol) tol = TIME_STEP_TOL * h;
+    if (!(fabs(currentCommunicationPoint - t) <= tol))
+        return fail(inst, 0, "fmi2DoStep: currentCommunicationPoint out of order: expected %.17g s (the FMU's "
+                             "time), got %.17g s (tolerance %g s); steps must be consecutive",
+                    t, currentCommunicationPoint, tol);
+    if (validate(inst->m, msg, sizeof msg) != 0) return fail(inst, 1, "fmi2DoStep: %s", msg);
+    if (MODEL->step(inst->m, currentCommunicationPoint, h, msg, sizeof msg) != 0)
+        return fail(inst, 1, "fmi2DoStep: %s", msg);
+    inst->time = currentCommunicationPoint + h;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    CHECK_INSTANCE(c);
+    return fail(inst, 0, "fmi2CancelStep: doStep never returns fmi2Pending");
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    CHECK_INSTANCE(c);
+    (void)value;
+    return fail(inst, 0, "fmi2GetStatus: status kind %d not provided (doStep is synchronous)", (int)s);
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    CHECK_INSTANCE(c);
+    if (s == fmi2LastSuccessfulTime && value) {
+        *value = inst->time;
+        return fmi2OK;
+    }
+    return fail(inst, 0, "fmi2GetRealStatus: status kind %d not provided", (int)s);
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+{
+    CHECK_INSTANCE(c);
+    (void)value;
+    return fail(inst, 0, "fmi2GetIntegerStatus: status kind %d not provided", (int)s);
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    CHECK_INSTANCE(c);
+    if (s == fmi2Terminated && value) {
+        *value = fmi2False;
+        return fmi2OK;
+    }
+    return fail(inst, 0, "fmi2GetBooleanStatus: status kind %d not provided", (int)s);
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+{
+    CHECK_INSTANCE(c);
+    (void)value;
+    return fail(inst, 0, "fmi2GetStringStatus: status kind %d not provided", (int)s);
+}
