@@ -43,6 +43,7 @@ class NativeFMU:
     resources: dict[str, bytes] = field(default_factory=dict)
     extra_sources: dict[str, bytes] = field(default_factory=dict)  # e.g. licenses, shipped in sources/
     libs: tuple[str, ...] = ("m",)
+    flags: dict[str, tuple[str, ...]] = field(default_factory=dict)  # file name -> its own extra flags
 
     def all_sources(self) -> list[str]:
         """Compiled file names, in sources/ (the glue first)."""
@@ -106,10 +107,14 @@ def standard_function_names(header: str) -> str:
 def build_description(fmu: NativeFMU) -> str:
     root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
     bc = ET.SubElement(root, "BuildConfiguration", {"modelIdentifier": fmu.identifier})
-    options = " ".join(["-ffp-contract=off", *(f"-D{k}={v}" for k, v in fmu.defines.items())])
-    fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99", "compilerOptions": options})
+    sets: dict[tuple[str, ...], list[str]] = {}
     for src in fmu.all_sources():
-        ET.SubElement(fs, "SourceFile", {"name": src})
+        sets.setdefault(fmu.flags.get(src, ()), []).append(src)
+    for extra, names in sets.items():
+        options = " ".join(["-ffp-contract=off", *(f"-D{k}={v}" for k, v in fmu.defines.items()), *extra])
+        fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99", "compilerOptions": options})
+        for src in names:
+            ET.SubElement(fs, "SourceFile", {"name": src})
     for lib in fmu.libs:
         ET.SubElement(bc, "Library", {"name": lib})
     ET.indent(root)
@@ -160,8 +165,8 @@ def build_native(fmu: NativeFMU, out_dir: str | os.PathLike) -> pathlib.Path:
         for name in fmu.all_sources():
             obj = stage / f"{name}.o"
             lang = LANG_FLAGS.get(pathlib.Path(name).suffix, ("-std=c99",))
-            cmd = [cc, *lang, *CFLAGS, *(f"-D{k}={v}" for k, v in fmu.defines.items()), "-I", str(src), "-c",
-                   str(src / name), "-o", str(obj)]
+            cmd = [cc, *lang, *CFLAGS, *fmu.flags.get(name, ()), *(f"-D{k}={v}" for k, v in fmu.defines.items()),
+                   "-I", str(src), "-c", str(src / name), "-o", str(obj)]
             _run(cmd, fmu.identifier)
             objs.append(str(obj))
         _run([cc, "-shared", "-o", str(lib), *objs, *(f"-l{x}" for x in fmu.libs)], fmu.identifier)

@@ -605,6 +605,8 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     memcpy(inst->m + MODEL->state_offset, (const char *)(s + 1), state_bytes());
     inst->mode = s->mode;
     inst->time = s->time;
+    if (MODEL->restored && MODEL->restored(inst->m, s->mode, msg, sizeof msg) != 0)
+        return fail(inst, 1, "fmi2SetFMUstate: %s", msg);
     return fmi2OK;
 }
 

@@ -50,6 +50,8 @@ typedef struct {
     int (*initialize)(void *m, double start_time, char *msg, size_t n);
     int (*step)(void *m, double t, double h, char *msg, size_t n); /* the state is unchanged on error */
     int (*check_state)(const void *m, char *msg, size_t n); /* a restored or deserialized state */
+    /* after fmi2SetFMUstate copied a state in (mode: the FKMode it was saved in) */
+    int (*restored)(void *m, int mode, char *msg, size_t n);
     void (*free_instance)(void *m);  /* release what instantiate took (NULL: nothing) */
 } FKModel;
 
