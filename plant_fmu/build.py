@@ -93,6 +93,9 @@ def _variables() -> tuple[Var, ...]:
         unit = None if unit == "-" else unit
         v.append(Var(name, "Real", "parameter", float(getattr(p, name)), unit, meaning, lo, hi, lo_in, hi_in))
     nonneg = dict(lo=0.0, lo_incl=True)
+    # a measurement noise std above 1 rad (57 deg) no longer describes an encoder; the bound also keeps
+    # the measured angles finite (the Box-Muller deviate is at most 8.6 in magnitude)
+    noise = dict(lo=0.0, lo_incl=True, hi=1.0, hi_incl=True)
     v += [
         Var("B_arm", "Real", "parameter", 0.0, "N.m.s/rad", "mismatch: extra viscous friction on the arm",
             **nonneg),
@@ -105,9 +108,9 @@ def _variables() -> tuple[Var, ...]:
         Var("counts_alpha", "Integer", "parameter", 0, None,
             "pendulum encoder counts per revolution (0 = ideal)", **nonneg),
         Var("noise_theta", "Real", "parameter", 0.0, "rad", "std of Gaussian noise on the measured theta",
-            **nonneg),
+            **noise),
         Var("noise_alpha", "Real", "parameter", 0.0, "rad", "std of Gaussian noise on the measured alpha",
-            **nonneg),
+            **noise),
         Var("noise_seed", "Integer", "parameter", 0, None, "seed of the measurement noise", **nonneg),
     ]
     for name in PHYSICAL:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import struct
 import subprocess
 import zipfile
 
@@ -462,6 +463,37 @@ def test_outputs_and_calculated_parameters_cannot_be_set(make_plant):
     with pytest.raises(FMICallException):  # fixed parameters are fixed after initialization
         plant.fmu.setReal([VR["mp"]], [0.2])
     assert "'mp' is fixed" in plant.log[-1]
+
+
+@pytest.mark.parametrize("name", ["alpha_dot", "time"])
+def test_state_with_non_finite_values_is_refused_and_the_state_kept(make_plant, name):
+    plant = make_plant(alpha0=2.0)
+    plant.run(np.full(20, 0.5))
+    state = plant.fmu.getFMUstate()
+    blob = bytearray(plant.fmu.serializeFMUstate(state))
+    plant.fmu.freeFMUstate(state)
+    value = plant.get("alpha_dot")[0] if name == "alpha_dot" else plant.t
+    packed = struct.pack("<d", value)
+    assert blob.count(packed) >= 1
+    nan_blob = bytes(blob).replace(packed, struct.pack("<d", math.nan))  # the header stays valid
+    before = plant.get(*OUTPUTS)
+    with pytest.raises(FMICallException):
+        plant.fmu.deSerializeFMUstate(nan_blob)
+    assert "not finite" in plant.log[-1] and "fmi2DeSerializeFMUstate" in plant.log[-1], plant.log[-1]
+    assert plant.get(*OUTPUTS) == before and np.all(np.isfinite(before))
+    assert np.all(np.isfinite(plant.run(np.full(5, 0.5))))
+
+
+@pytest.mark.parametrize("name", ["noise_theta", "noise_alpha"])
+def test_noise_std_is_bounded_so_outputs_stay_finite(unzipped, guid, make_plant, name):
+    plant = Plant(unzipped, guid)
+    with pytest.raises(FMICallException):
+        plant.init(**{name: 1e308})
+    assert f"'{name}'" in plant.log[-1] and "[0, 1]" in plant.log[-1], plant.log[-1]
+    plant.free()
+    loudest = make_plant(**{name: 1.0}, noise_seed=1)
+    out = loudest.run(np.zeros(2000))
+    assert np.all(np.isfinite(out)) and np.max(np.abs(out[:, :2])) < math.pi + 9.0  # |deviate| <= 8.6
 
 
 def test_out_of_order_step_is_an_error(unzipped, guid):

@@ -433,8 +433,8 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         return fail(inst, 0, "fmi2DeSerializeFMUstate: the bytes are not a state of this FMU build");
     if (tmp.m.mode < RP_MODE_INSTANTIATED || tmp.m.mode > RP_MODE_ERROR)
         return fail(inst, 0, "fmi2DeSerializeFMUstate: corrupt state (mode %d)", tmp.m.mode);
-    if (tmp.m.mode == RP_MODE_STEP && pendulum_validate_parameters(&tmp.m, msg, sizeof msg) != 0)
-        return fail(inst, 0, "fmi2DeSerializeFMUstate: %s", msg);
+    if (pendulum_validate_state(&tmp.m, msg, sizeof msg) != 0)
+        return fail(inst, 0, "fmi2DeSerializeFMUstate: the bytes are not a valid state: %s", msg);
     SavedState *s = (SavedState *)*FMUstate;
     if (!s) {
         s = (SavedState *)alloc_mem(&inst->cb, sizeof *s);

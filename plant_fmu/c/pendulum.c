@@ -73,6 +73,36 @@ int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
     return 0;
 }
 
+int pendulum_validate_state(const PendulumModel *m, char *msg, size_t n)
+{
+    for (unsigned i = 0; i < rp_n_variables; i++) {
+        const RPVariable *v = &rp_variables[i];
+        if (v->type != RP_REAL || v->causality == RP_PARAMETER) continue; /* parameters: below */
+        double value = CFIELD(m, v->offset, double);
+        if (!isfinite(value)) {
+            snprintf(msg, n, "'%s' = %g %s is not finite", v->name, value, v->unit);
+            return -1;
+        }
+    }
+    static const char *const state_names[4] = {"theta", "alpha", "theta_dot", "alpha_dot"};
+    for (int i = 0; i < 4; i++) {
+        if (!isfinite(m->x[i])) {
+            snprintf(msg, n, "state %s = %g is not finite", state_names[i], m->x[i]);
+            return -1;
+        }
+    }
+    if (!isfinite(m->time)) {
+        snprintf(msg, n, "time = %g s is not finite", m->time);
+        return -1;
+    }
+    if ((m->have_spare != 0 && m->have_spare != 1) || !isfinite(m->spare)) {
+        snprintf(msg, n, "the noise generator's state is corrupt");
+        return -1;
+    }
+    if (m->mode == RP_MODE_STEP || m->mode == RP_MODE_TERMINATED) return pendulum_validate_parameters(m, msg, n);
+    return 0;
+}
+
 void pendulum_calculate(PendulumModel *m)
 {
     /* effective parameters (plant_fmu.model.effective); x * 1.0 == x exactly */

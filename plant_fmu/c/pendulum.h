@@ -77,6 +77,9 @@ extern const unsigned rp_n_physical;
 void pendulum_reset(PendulumModel *m);
 /* 0 if all parameters (nominal and effective) are in range, else -1 and a message. */
 int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n);
+/* 0 if every real-valued part of a (restored) state is finite and, in step mode or later, the
+ * parameters are in range; else -1 and a message. */
+int pendulum_validate_state(const PendulumModel *m, char *msg, size_t n);
 /* a..f from the effective parameters. */
 void pendulum_calculate(PendulumModel *m);
 /* Outputs of the initial state without noise (initialization mode getters). */
