@@ -36,7 +36,9 @@ def unzip(fmu: Path, into: Path) -> Path:
 class Instance:
     """One FMU instance: ``init(**params)``, ``set(**inputs)``, ``get(*names)``, ``step(h)``."""
 
-    def __init__(self, unzipped: Path, name: str = "instance", logging_on: bool = True):
+    def __init__(self, unzipped: Path, name: str = "instance", logging_on: bool = True, **instantiate):
+        """``instantiate``: ``guid``, ``fmu_type`` or ``resource_location`` (bytes) to pass instead of
+        the right ones; then a NULL instance raises RuntimeError with the log (the library stays loaded)."""
         self.md = read_model_description(str(unzipped))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.log: list[str] = []
@@ -49,8 +51,20 @@ class Instance:
         self._cb = cb
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzipped),
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        if instantiate:
+            self._instantiate_with(unzipped, logging_on, **instantiate)
+        else:
+            self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
         self.t = 0.0
+
+    def _instantiate_with(self, unzipped, logging_on, guid=None, fmu_type=1, resource_location=None):
+        location = (Path(unzipped) / "resources").as_uri().encode() if resource_location is None else resource_location
+        self.fmu.callbacks = self._cb
+        self.fmu.component = self.fmu.fmi2Instantiate(
+            self.fmu.instanceName.encode(), fmu_type, (guid if guid is not None else self.md.guid).encode(),
+            location, ctypes.byref(self._cb), 0, logging_on)
+        if self.fmu.component is None:
+            raise RuntimeError(f"fmi2Instantiate returned NULL; log: {self.log}")
 
     def _logger(self, env, instance, status, category, message):
         self.log.append(f"{(category or b'').decode()}: {(message or b'').decode()}")

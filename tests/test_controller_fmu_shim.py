@@ -101,13 +101,13 @@ def test_bad_parameter_is_an_error_and_the_instance_frees(controller_unzipped, p
             inst.fmu.exitInitializationMode()
         assert e.value.status == FMI_ERROR  # not fmi2Fatal
         assert any(words in line for line in inst.log), inst.log
-        assert any("Python error in fmi2ExitInitializationMode; instance unusable, free it" in line
-                   for line in inst.log), inst.log
-        for call in (lambda: inst.step(H), inst.fmu.reset, inst.fmu.terminate):
+        assert any("Python error in fmi2ExitInitializationMode; instance unusable until fmi2Reset or "
+                   "fmi2SetFMUstate" in line for line in inst.log), inst.log
+        for call in (lambda: inst.step(H), inst.fmu.terminate):
             with pytest.raises(FMICallException) as e:
                 call()
             assert e.value.status == FMI_ERROR
-        assert any("fmi2Reset refused" in line for line in inst.log), inst.log
+        assert any("fmi2DoStep refused" in line for line in inst.log), inst.log
     finally:
         inst.free()  # pythonfmu's own free segfaults here
     vm = _fresh_instance_steps(controller_unzipped)  # the process and the FMU are still fine
@@ -217,7 +217,7 @@ def test_c_host_bad_parameter_is_an_error_and_frees(host, controller_unzipped, m
     assert res.returncode == 0, res.stderr
     assert res.stdout.splitlines() == ["FAILED fmi2ExitInitializationMode(c) 3", "freed"], res.stdout
     # the host turned debug logging off: the cause is logged all the same
-    assert "'m'" in res.stderr and "instance unusable, free it" in res.stderr, res.stderr
+    assert "'m'" in res.stderr and "instance unusable until fmi2Reset" in res.stderr, res.stderr
 
 
 def test_c_host_exits_cleanly_every_time(host, controller_unzipped, md, vr):

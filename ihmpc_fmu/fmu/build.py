@@ -40,7 +40,8 @@ pythonfmu's binary binaries/linux64/{INNER_LIBRARY} (see the comment at the top 
 It is not the model: the controller is Python code in resources/, run by pythonfmu.
 
 Rebuild: cc {" ".join(SHIM_CFLAGS)} -I. -o {MODEL_IDENTIFIER}.so shim.c -ldl
-(the FMI 2.0 headers are in this folder).  binaries/win64 is pythonfmu's DLL without a shim.
+(the FMI 2.0 headers and shim_guid.h, the GUID of modelDescription.xml, are in this folder).
+binaries/win64 is pythonfmu's DLL without a shim.
 """
 
 
@@ -134,9 +135,11 @@ def _add_shim(fmu: Path):
         cc, headers = find_compiler(), _fmi_header_dir()
     except PlantBuildError as e:
         raise BuildError(f"cannot compile the FMU's shim: {e}") from e
+    guid_header = f'#define SHIM_GUID "{ET.fromstring(members["modelDescription.xml"]).get("guid")}"\n'.encode()
     with tempfile.TemporaryDirectory(prefix="ihmpc_shim_") as tmp:
         lib = Path(tmp) / f"{MODEL_IDENTIFIER}.so"
-        cmd = [cc, *SHIM_CFLAGS, "-I", str(headers), "-o", str(lib), str(SHIM_SOURCE), "-ldl"]
+        (Path(tmp) / "shim_guid.h").write_bytes(guid_header)
+        cmd = [cc, *SHIM_CFLAGS, "-I", str(headers), "-I", tmp, "-o", str(lib), str(SHIM_SOURCE), "-ldl"]
         try:
             res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         except (OSError, subprocess.TimeoutExpired) as e:
@@ -149,6 +152,7 @@ def _add_shim(fmu: Path):
     members[outer] = shim
     members["resources/python_runtime.txt"] = python_runtime().encode()
     members["sources/shim.c"] = SHIM_SOURCE.read_bytes()
+    members["sources/shim_guid.h"] = guid_header
     for name in FMI_HEADERS:
         members[f"sources/{name}"] = (headers / name).read_bytes()
     members["sources/README.txt"] = SOURCES_NOTE.encode()

@@ -12,24 +12,33 @@
  * What the shim does:
  * - exports every FMI 2.0 function and forwards it to the inner library, which it dlopens from
  *   its own folder (found with dladdr) at the first fmi2Instantiate and keeps loaded;
+ * - checks what pythonfmu does not before forwarding: fmuType, GUID (compiled in from
+ *   shim_guid.h), that fmuResourceLocation is a file: URI of a folder holding the slave (pythonfmu
+ *   segfaults otherwise), finite doStep arguments, valid UTF-8 in fmi2SetString;
  * - maps an inner fmi2Fatal to fmi2Error, logs "IHMPCController: Python error in <function>;
- *   instance unusable, free it" (category logStatusError) and poisons the instance: every later
- *   call returns fmi2Error without reaching Python, and fmi2FreeInstance frees only the
- *   shim's wrapper, never the inner instance (its Python objects are already released; the C++
- *   object left behind is a few hundred bytes);
+ *   instance unusable until fmi2Reset or fmi2SetFMUstate" (category logStatusError) and poisons
+ *   the instance: every later call returns fmi2Error without reaching Python, except fmi2Reset
+ *   and fmi2SetFMUstate, which recover (FMI 2.0 section 2.1.3), and the other FMU state functions
+ *   (allowed in the error state), which run on a new inner instance made for that.  The failed
+ *   inner instance is never called again, not even freed (its Python objects are already released;
+ *   the C++ object left behind is a few hundred bytes);
  * - passes the inner instance's log messages to the host: Python errors reach the host even with
  *   debug logging off (pythonfmu drops every message then), '%' in a Python message is no longer
  *   read as a format directive, and pythonfmu's fmi2Fatal messages are logged as fmi2Error;
  * - when the process has no Python (a C or C++ host), loads the build machine's libpython
  *   (RTLD_GLOBAL), sets PYTHONHOME / PYTHONPATH from resources/python_runtime.txt, each only if
  *   the user has not set it, and starts the interpreter (never finalized: see prepare_python).
- *   A process that already runs Python (fmpy, libcosimpy) is left alone.
+ *   A process that already runs Python (fmpy, libcosimpy) is left alone;
+ * - releases pythonfmu's interpreter guard from an exit handler that runs before the inner
+ *   library's static destructors (see release_python_state).
  *
- * Build: cc -O2 -fPIC -shared -pthread -I<FMI 2.0 headers> -o IHMPCController.so shim.c -ldl
+ * Build: cc -O2 -fPIC -shared -pthread -I<FMI 2.0 headers> -I<folder of shim_guid.h> -o IHMPCController.so
+ *        shim.c -ldl
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -38,6 +47,7 @@
 #include <sys/stat.h>
 
 #include "fmi2Functions.h"
+#include "shim_guid.h" /* #define SHIM_GUID "{...}": the GUID of the FMU built with this shim */
 
 #ifndef SHIM_INNER_LIBRARY
 #define SHIM_INNER_LIBRARY "IHMPCController_pythonfmu.so"
@@ -71,7 +81,6 @@ static struct {
 #undef SHIM_FIELD
 
 static void *inner_lib; /* never closed: Python cannot be unloaded, and instances share it */
-static char default_resources[PATH_MAX + 8]; /* file://<folder of this library>/../../resources */
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 
 /* ------------------------------------------------------------------ the wrapper */
@@ -84,6 +93,9 @@ typedef struct {
     fmi2CallbackFunctions to_inner; /* the inner instance logs through shim_logger */
     fmi2Boolean logging_on;         /* the host's debug logging */
     const char *poisoned;           /* NULL, or the function whose Python error made the instance unusable */
+    int inner_failed;               /* the inner instance had a Python error: never call it again */
+    fmi2Boolean visible;
+    char location[PATH_MAX + 8];    /* file://<resources folder>, as given to the inner instance */
     char name[];                    /* the instance name, for the logger */
 } Shim;
 
@@ -130,7 +142,9 @@ static void poison(Shim *s, const char *function)
 {
     char msg[SHIM_MSG];
     s->poisoned = function;
-    snprintf(msg, sizeof msg, "IHMPCController: Python error in %s; instance unusable, free it", function);
+    s->inner_failed = 1;
+    snprintf(msg, sizeof msg,
+             "IHMPCController: Python error in %s; instance unusable until fmi2Reset or fmi2SetFMUstate", function);
     shim_log(s->logger, s->env, s->name, fmi2Error, msg);
 }
 
@@ -141,7 +155,8 @@ static int refuse(Shim *s, const char *function)
     if (!s || s->magic != SHIM_MAGIC) return 1;
     if (s->poisoned) {
         snprintf(msg, sizeof msg,
-                 "IHMPCController: %s refused: the instance is unusable after a Python error in %s; free it",
+                 "IHMPCController: %s refused: the instance is unusable after a Python error in %s; call "
+                 "fmi2Reset or fmi2SetFMUstate, or free it",
                  function, s->poisoned);
         shim_log(s->logger, s->env, s->name, fmi2Error, msg);
         return 1;
@@ -309,26 +324,44 @@ static void prepare_python(const char *resources, char *note, size_t n)
     }
 }
 
-/* 0 when the inner library is loaded; else a message in err */
-static int load_inner(const char *resource_uri, char *err, size_t n)
+/* pythonfmu 0.7 keeps its interpreter guard in a global std::shared_ptr<PyState> whose static
+ * destructor is registered (__cxa_atexit) when the library is loaded, and it resets the same
+ * pointer again from its ELF destructor (finalizePythonInterpreter, .fini_array).  At process
+ * exit glibc runs the atexit list first and _dl_fini afterwards, so the second reset reads the
+ * freed control block (valgrind: invalid read in finalizePythonInterpreter; heap corruption,
+ * "corrupted double-linked list", in about one fmpy host in four).  This handler is registered
+ * after the inner library is loaded, so it runs before that static destructor: it releases the
+ * guard once, and both later resets find a null pointer.  In a process whose Python was started
+ * by the host or by prepare_python, the guard does not finalize Python; it only joins its thread. */
+static void (*inner_release)(void);
+
+static void release_python_state(void)
+{
+    if (inner_release) inner_release();
+}
+
+/* The folder of this library (binaries/linux64); 0 on success. */
+static int own_folder(char *out, size_t n)
+{
+    Dl_info info;
+    if (!dladdr((void *)&fmi2Instantiate, &info) || !info.dli_fname) return -1;
+    dirname_of(info.dli_fname, out, n);
+    return 0;
+}
+
+/* 0 when the inner library is loaded; else a message in err.  resources: the FMU's resources folder. */
+static int load_inner(const char *resources, char *err, size_t n)
 {
     int rc = 0;
     pthread_mutex_lock(&load_lock);
     if (inner_lib) goto done;
 
-    Dl_info info;
-    char here[PATH_MAX], resources[PATH_MAX], lib[PATH_MAX + 64], note[2 * PATH_MAX] = "";
-    if (!dladdr((void *)&fmi2Instantiate, &info) || !info.dli_fname) {
+    char here[PATH_MAX], lib[PATH_MAX + 64], note[2 * PATH_MAX] = "";
+    if (own_folder(here, sizeof here) != 0) {
         snprintf(err, n, "IHMPCController: cannot find the folder of the FMU's shim library");
         rc = -1;
         goto done;
     }
-    dirname_of(info.dli_fname, here, sizeof here);
-    snprintf(lib, sizeof lib, "%s/../../resources", here); /* binaries/linux64/ -> resources/ */
-    if (!realpath(lib, resources)) snprintf(resources, sizeof resources, "%s", lib);
-    snprintf(default_resources, sizeof default_resources, "file://%s", resources);
-    if (uri_to_path(resource_uri, lib, sizeof lib) == 0 && is_file(lib, 1))
-        snprintf(resources, sizeof resources, "%s", lib);
     prepare_python(resources, note, sizeof note);
 
     snprintf(lib, sizeof lib, "%s/%s", here, SHIM_INNER_LIBRARY);
@@ -347,10 +380,58 @@ static int load_inner(const char *resource_uri, char *err, size_t n)
         rc = -1;
         goto done;
     }
+    inner_release = (void (*)(void))dlsym(h, "finalizePythonInterpreter");
+    if (inner_release) atexit(release_python_state);
     inner_lib = h;
 done:
     pthread_mutex_unlock(&load_lock);
     return rc;
+}
+
+/* The resources folder from fmuResourceLocation (NULL or "": the FMU's own resources next to this
+ * library), checked to hold the slave pythonfmu will import; 0 on success, else a message in err. */
+static int resolve_resources(const char *uri, char *out, size_t n, char *err, size_t en)
+{
+    char path[PATH_MAX], file[PATH_MAX + 64], module[256] = "";
+    if (!uri || !*uri) {
+        char here[PATH_MAX];
+        if (own_folder(here, sizeof here) != 0) {
+            snprintf(err, en, "IHMPCController: fmuResourceLocation is empty and the FMU's folder is unknown");
+            return -1;
+        }
+        snprintf(file, sizeof file, "%s/../../resources", here); /* binaries/linux64/ -> resources/ */
+        if (!realpath(file, path)) snprintf(path, sizeof path, "%s", file);
+    } else if (strncasecmp(uri, "file:", 5) != 0 || uri_to_path(uri, path, sizeof path) != 0 ||
+               path[0] != '/') {
+        snprintf(err, en, "IHMPCController: fmuResourceLocation '%s' is not a file: URI of the FMU's resources "
+                 "folder (e.g. file:///path/to/unzipped/resources)", uri);
+        return -1;
+    }
+    if (!is_file(path, 1)) {
+        snprintf(err, en, "IHMPCController: fmuResourceLocation '%s': folder %s does not exist", uri ? uri : "",
+                 path);
+        return -1;
+    }
+    snprintf(file, sizeof file, "%s/slavemodule.txt", path);
+    FILE *f = fopen(file, "r");
+    if (f) {
+        if (!fgets(module, sizeof module, f)) module[0] = '\0';
+        fclose(f);
+        module[strcspn(module, "\r\n")] = '\0';
+        snprintf(file, sizeof file, "%s/%s.py", path, module);
+    }
+    if (!f || !module[0] || !is_file(file, 0)) {
+        snprintf(file, sizeof file, "%s/resources/slavemodule.txt", path);
+        if (is_file(file, 0))
+            snprintf(err, en, "IHMPCController: fmuResourceLocation '%s' is the FMU's unzip folder, not its "
+                     "resources folder: pass %s/resources", uri ? uri : "", path);
+        else
+            snprintf(err, en, "IHMPCController: fmuResourceLocation '%s': %s holds no controller slave "
+                     "(slavemodule.txt and the module it names)", uri ? uri : "", path);
+        return -1;
+    }
+    snprintf(out, n, "%s", path);
+    return 0;
 }
 
 /* ------------------------------------------------------------------ FMI 2.0: common functions */
@@ -375,10 +456,23 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
-    char err[SHIM_MSG];
+    char err[SHIM_MSG], resources[PATH_MAX];
     fmi2CallbackLogger logger = functions ? functions->logger : NULL;
     fmi2ComponentEnvironment env = functions ? functions->componentEnvironment : NULL;
-    if (load_inner(fmuResourceLocation, err, sizeof err) != 0) {
+    if (fmuType != fmi2CoSimulation) {
+        snprintf(err, sizeof err, "IHMPCController: fmi2Instantiate: fmuType %d refused: this FMU supports "
+                 "co-simulation only", (int)fmuType);
+        shim_log(logger, env, instanceName, fmi2Error, err);
+        return NULL;
+    }
+    if (!fmuGUID || strcmp(fmuGUID, SHIM_GUID) != 0) {
+        snprintf(err, sizeof err, "IHMPCController: fmi2Instantiate: GUID '%s' does not match this binary's '%s'",
+                 fmuGUID ? fmuGUID : "(null)", SHIM_GUID);
+        shim_log(logger, env, instanceName, fmi2Error, err);
+        return NULL;
+    }
+    if (resolve_resources(fmuResourceLocation, resources, sizeof resources, err, sizeof err) != 0 ||
+        load_inner(resources, err, sizeof err) != 0) {
         shim_log(logger, env, instanceName, fmi2Error, err);
         return NULL;
     }
@@ -397,14 +491,15 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     s->free_memory = host_memory ? functions->freeMemory : free;
     memcpy(s->name, name, strlen(name) + 1);
     s->logging_on = loggingOn;
+    s->visible = visible;
     s->to_inner.logger = shim_logger;
     s->to_inner.allocateMemory = functions ? functions->allocateMemory : NULL;
     s->to_inner.freeMemory = functions ? functions->freeMemory : NULL;
     s->to_inner.stepFinished = NULL; /* asynchronous doStep is not offered */
     s->to_inner.componentEnvironment = s;
-    /* pythonfmu cannot do without a resource location (it strips "file://" and does not decode) */
-    const char *location = fmuResourceLocation && *fmuResourceLocation ? fmuResourceLocation : default_resources;
-    s->inner = inner.fmi2Instantiate(instanceName, fmuType, fmuGUID, location, &s->to_inner, visible, fmi2True);
+    /* pythonfmu strips "file://" and does not decode the rest: give it the decoded path */
+    snprintf(s->location, sizeof s->location, "file://%s", resources);
+    s->inner = inner.fmi2Instantiate(instanceName, fmuType, fmuGUID, s->location, &s->to_inner, visible, fmi2True);
     if (!s->inner) {
         shim_log(logger, env, name, fmi2Error,
                  "IHMPCController: fmi2Instantiate failed in Python (see the messages above)");
@@ -415,6 +510,34 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     return s;
 }
 
+/* After a Python error: a new inner instance in place of the failed one (which is left alone, see
+ * fmi2FreeInstance); the instance stays in the error state until fmi2Reset or fmi2SetFMUstate.
+ * 0 on success. */
+static int renew_inner(Shim *s, const char *function)
+{
+    char msg[SHIM_MSG];
+    if (!s->inner_failed) return 0;
+    fmi2Component fresh = inner.fmi2Instantiate(s->name, fmi2CoSimulation, SHIM_GUID, s->location, &s->to_inner,
+                                                s->visible, fmi2True);
+    if (!fresh) {
+        snprintf(msg, sizeof msg, "IHMPCController: %s: a new Python instance could not be made (see the messages "
+                 "above); the instance stays unusable after the Python error in %s", function, s->poisoned);
+        shim_log(s->logger, s->env, s->name, fmi2Error, msg);
+        return -1;
+    }
+    s->inner = fresh;
+    s->inner_failed = 0;
+    return 0;
+}
+
+/* The FMU state functions, allowed in the error state: 1 (and logged) if the call must not reach the inner
+ * instance. */
+static int refuse_state_call(Shim *s, const char *function)
+{
+    if (!s || s->magic != SHIM_MAGIC) return 1;
+    return renew_inner(s, function) != 0;
+}
+
 void fmi2FreeInstance(fmi2Component c)
 {
     Shim *s = (Shim *)c;
@@ -422,7 +545,7 @@ void fmi2FreeInstance(fmi2Component c)
     /* After a Python error the inner instance's Python objects are already released: freeing it
      * would release them again (fmpy: segfault after exitInitializationMode; heap corruption after
      * doStep).  Leak the inner C++ object instead. */
-    if (!s->poisoned) inner.fmi2FreeInstance(s->inner);
+    if (!s->inner_failed) inner.fmi2FreeInstance(s->inner);
     s->magic = 0;
     s->free_memory(s);
 }
@@ -439,7 +562,18 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) { FORWARD0(fmi2ExitInitia
 
 fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(fmi2Terminate, c); }
 
-fmi2Status fmi2Reset(fmi2Component c) { FORWARD0(fmi2Reset, c); }
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    Shim *s = (Shim *)c;
+    if (!s || s->magic != SHIM_MAGIC) return fmi2Error;
+    if (s->poisoned) {
+        int renewed = s->inner_failed;
+        if (renew_inner(s, "fmi2Reset") != 0) return fmi2Error;
+        s->poisoned = NULL;
+        if (renewed) return fmi2OK; /* a new instance is reset */
+    }
+    FORWARD0(fmi2Reset, c);
+}
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
@@ -476,31 +610,86 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     FORWARD(fmi2SetBoolean, c, vr, nvr, value);
 }
 
+/* 1 if s is well-formed UTF-8 (RFC 3629: no overlong forms, no surrogates, at most U+10FFFF) */
+static int valid_utf8(const unsigned char *p)
+{
+    while (*p) {
+        unsigned c = *p++;
+        int more = c < 0x80 ? 0 : (c & 0xE0) == 0xC0 ? 1 : (c & 0xF0) == 0xE0 ? 2 : (c & 0xF8) == 0xF0 ? 3 : -1;
+        if (more < 0 || c == 0xC0 || c == 0xC1 || c > 0xF4) return 0;
+        unsigned cp = c & (0x7F >> more);
+        for (int k = 0; k < more; k++, p++) {
+            if ((*p & 0xC0) != 0x80) return 0;
+            cp = (cp << 6) | (*p & 0x3F);
+        }
+        if ((more == 2 && (cp < 0x800 || (cp >= 0xD800 && cp <= 0xDFFF))) || (more == 3 && (cp < 0x10000 || cp > 0x10FFFF)))
+            return 0;
+    }
+    return 1;
+}
+
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
+    Shim *s = (Shim *)c;
+    char msg[SHIM_MSG];
+    if (refuse(s, "fmi2SetString")) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (!vr || !value || !value[i] || !valid_utf8((const unsigned char *)value[i])) {
+            snprintf(msg, sizeof msg, "IHMPCController: fmi2SetString: the value for value reference %u is %s",
+                     vr ? (unsigned)vr[i] : 0u, value && value[i] ? "not valid UTF-8" : "NULL");
+            shim_log(s->logger, s->env, s->name, fmi2Error, msg);
+            return fmi2Error;
+        }
+    }
     FORWARD(fmi2SetString, c, vr, nvr, value);
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) { FORWARD(fmi2GetFMUstate, c, FMUstate); }
 
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) { FORWARD(fmi2SetFMUstate, c, FMUstate); }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    Shim *s = (Shim *)c;
+    if (!s || s->magic != SHIM_MAGIC) return fmi2Error;
+    if (refuse_state_call(s, "fmi2SetFMUstate")) return fmi2Error;
+    const char *poisoned = s->poisoned;
+    s->poisoned = NULL;
+    fmi2Status status = checked(s, "fmi2SetFMUstate", inner.fmi2SetFMUstate(s->inner, FMUstate));
+    if (status != fmi2OK && !s->poisoned) s->poisoned = poisoned; /* still in the error state */
+    return status;
+}
 
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) { FORWARD(fmi2FreeFMUstate, c, FMUstate); }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    /* a state is a Python object of its own: it can be released after a Python error too */
+    Shim *s = (Shim *)c;
+    if (!s || s->magic != SHIM_MAGIC) return fmi2Error;
+    if (!FMUstate || !*FMUstate) return fmi2OK;
+    if (renew_inner(s, "fmi2FreeFMUstate") != 0) return fmi2Error;
+    fmi2Status status = inner.fmi2FreeFMUstate ? inner.fmi2FreeFMUstate(s->inner, FMUstate) : fmi2Error;
+    if (status == fmi2OK) *FMUstate = NULL;
+    return status == fmi2Fatal ? fmi2Error : status;
+}
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
 {
-    FORWARD(fmi2SerializedFMUstateSize, c, FMUstate, size);
+    Shim *s = (Shim *)c;
+    if (refuse_state_call(s, "fmi2SerializedFMUstateSize")) return fmi2Error;
+    return checked(s, "fmi2SerializedFMUstateSize", inner.fmi2SerializedFMUstateSize(s->inner, FMUstate, size));
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
 {
-    FORWARD(fmi2SerializeFMUstate, c, FMUstate, serializedState, size);
+    Shim *s = (Shim *)c;
+    if (refuse_state_call(s, "fmi2SerializeFMUstate")) return fmi2Error;
+    return checked(s, "fmi2SerializeFMUstate", inner.fmi2SerializeFMUstate(s->inner, FMUstate, serializedState, size));
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate)
 {
-    FORWARD(fmi2DeSerializeFMUstate, c, serializedState, size, FMUstate);
+    Shim *s = (Shim *)c;
+    if (refuse_state_call(s, "fmi2DeSerializeFMUstate")) return fmi2Error;
+    return checked(s, "fmi2DeSerializeFMUstate", inner.fmi2DeSerializeFMUstate(s->inner, serializedState, size, FMUstate));
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
@@ -569,6 +758,16 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
+    Shim *s = (Shim *)c;
+    char msg[SHIM_MSG];
+    if (refuse(s, "fmi2DoStep")) return fmi2Error;
+    if (!isfinite(currentCommunicationPoint) || !isfinite(communicationStepSize) || !(communicationStepSize > 0)) {
+        snprintf(msg, sizeof msg, "IHMPCController: fmi2DoStep: currentCommunicationPoint = %g s and "
+                 "communicationStepSize = %g s must be finite, the step > 0", currentCommunicationPoint,
+                 communicationStepSize);
+        shim_log(s->logger, s->env, s->name, fmi2Error, msg);
+        return fmi2Error;
+    }
     FORWARD(fmi2DoStep, c, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint);
 }
 

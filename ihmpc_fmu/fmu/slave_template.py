@@ -16,7 +16,14 @@ from pythonfmu.enums import Fmi2Status
 
 _PACKAGES = ("ihmpc_fmu", "plant_fmu")
 _BUNDLES = {}
-_STEP_TOLERANCE = 1e-9  # relative tolerance on step size and communication point
+# Tolerance on currentCommunicationPoint, as the plant FMU: masters that advance time by repeated
+# addition (fmpy.ssp) drift by round-off, so |t_host - t_fmu| <= max(1e-9 max(1, |t|), 1e-6 h).
+_TIME_REL_TOL, _TIME_STEP_TOL = 1e-9, 1e-6
+# A step that a master computes as the difference of two communication points carries their
+# round-off, a few ulp of t: |h - Ts| <= max(1e-9 Ts, 64 ulp(t)).
+_STEP_REL_TOL, _STEP_ULPS = 1e-9, 64
+_PHASE_NAMES = {"instantiated": "instantiated", "init": "initialization mode", "step": "step mode",
+                "terminated": "terminated"}
 
 
 def _owns(name):
@@ -65,7 +72,9 @@ class IHMPCController(Fmi2Slave):
         self.bundle_path = str(Path(iface.__file__).resolve().parents[2])
         self._overridden = set()
         self._ctrl = None
+        self._built_from = None  # the parameter values self._ctrl was made from
         self._t = 0.0
+        self._phase = "instantiated"
         self._failed = ""
         for name, _unit, desc in iface.INPUTS:
             setattr(self, name, 0.0)
@@ -76,21 +85,32 @@ class IHMPCController(Fmi2Slave):
             cls = Integer if kind == "Integer" else Real
             variability = Fmi2Variability.discrete
             self.register_variable(cls(name, causality=Fmi2Causality.output, variability=variability,
-                                       initial=Fmi2Initial.exact, description=desc))
+                                       initial=Fmi2Initial.exact, description=desc,
+                                       setter=self._refused_setter(name, "an output")))
         for name, kind, start, _unit, desc in iface.parameter_table():
             setattr(self, name, start)
             cls = {"Real": Real, "Integer": Integer, "String": String}[kind]
             self.register_variable(cls(name, causality=Fmi2Causality.parameter,
                                        variability=Fmi2Variability.fixed,
                                        description=desc, setter=self._parameter_setter(name)))
+        # fixed, calculated at instantiation: no start value (no build path) in modelDescription.xml
         self.register_variable(String("bundle_path", causality=Fmi2Causality.local,
-                                      variability=Fmi2Variability.constant,
-                                      description="folder the controller's Python code is loaded from"))
+                                      variability=Fmi2Variability.fixed, initial=Fmi2Initial.calculated,
+                                      description="folder the controller's Python code is loaded from",
+                                      setter=self._refused_setter("bundle_path", "a local variable")))
 
     def _parameter_setter(self, name):
         def setter(value):
+            if self._phase not in ("instantiated", "init"):
+                self._error(f"IHMPCController: parameter {name!r} is fixed; it can be set only before "
+                            f"fmi2ExitInitializationMode (now {_PHASE_NAMES[self._phase]})")
             setattr(self, name, value)
             self._overridden.add(name)
+        return setter
+
+    def _refused_setter(self, name, what):
+        def setter(value):
+            self._error(f"IHMPCController: {name!r} is {what} and cannot be set")
         return setter
 
     def _error(self, message):
@@ -101,27 +121,47 @@ class IHMPCController(Fmi2Slave):
     def _values(self):
         return {name: getattr(self, name) for name, *_ in self._iface.parameter_table()}
 
-    def exit_initialization_mode(self):
+    def _make_controller(self):
+        values = self._values()
         try:
-            self._ctrl = self._iface.make_controller(self._values(), self._overridden)
+            self._ctrl = self._iface.make_controller(values, self._overridden)
         except ValueError as e:
             self._error(f"IHMPCController: bad parameter: {e}")
+        self._built_from = values
+
+    def enter_initialization_mode(self):
+        self._phase = "init"
+
+    def exit_initialization_mode(self):
+        self._make_controller()
+        self._phase = "step"
         self.log(f"IHMPCController: controller code loaded from {self.bundle_path}", Fmi2Status.ok)
         self._publish(self._ctrl.last)
 
+    def terminate(self):
+        self._phase = "terminated"
+
     def setup_experiment(self, start_time, stop_time, tolerance):
+        if not math.isfinite(start_time):
+            self._error(f"IHMPCController: fmi2SetupExperiment: startTime = {start_time!r} s is not finite")
         self._t = float(start_time)
 
     def do_step(self, current_time, step_size):
+        if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0):
+            self._error(f"IHMPCController: doStep at t = {current_time!r} s of {step_size!r} s: both must be "
+                        "finite, the step > 0")
         if self._ctrl is None:
             self._error(f"IHMPCController: doStep at t = {current_time:g} s before initialization succeeded"
                         + (f" ({self._failed})" if self._failed else ""))
-        Ts = self._ctrl.tuning.dt
-        if abs(step_size - Ts) > _STEP_TOLERANCE * Ts:
-            self._error(f"IHMPCController: doStep of {step_size:g} s at t = {current_time:g} s; "
-                        f"the controller samples every Ts = {Ts:g} s and needs that step")
-        if abs(current_time - self._t) > _STEP_TOLERANCE * max(1.0, abs(self._t)) + 1e-12:
-            self._error(f"IHMPCController: doStep at t = {current_time!r} s, expected t = {self._t!r} s")
+        Ts, t = self._ctrl.tuning.dt, self._t
+        step_tol = max(_STEP_REL_TOL * Ts, _STEP_ULPS * math.ulp(max(1.0, abs(t))))
+        if not abs(step_size - Ts) <= step_tol:
+            self._error(f"IHMPCController: doStep of {step_size!r} s at t = {current_time!r} s; the controller "
+                        f"samples every Ts = {Ts!r} s and needs that step (tolerance {step_tol:.3g} s)")
+        time_tol = max(_TIME_REL_TOL * max(1.0, abs(t)), _TIME_STEP_TOL * step_size)
+        if not abs(current_time - t) <= time_tol:
+            self._error(f"IHMPCController: doStep at t = {current_time!r} s, expected t = {t!r} s (the FMU's "
+                        f"time; tolerance {time_tol:.3g} s): steps must be consecutive")
         try:
             out = self._ctrl.step(float(self.theta), float(self.alpha), float(self.theta_ref))
         except Exception as e:  # a bug must reach the host as fmi2Error with its message
@@ -140,18 +180,31 @@ class IHMPCController(Fmi2Slave):
 
     def _get_fmu_state(self):
         state = super()._get_fmu_state()
+        state.pop("bundle_path", None)
         state["_t"] = self._t
+        state["_phase"] = self._phase
         state["_overridden"] = sorted(self._overridden)
         state["_ctrl"] = _jsonable(self._ctrl.snapshot()) if self._ctrl is not None else None
         return state
 
     def _set_fmu_state(self, state):
-        state = dict(state)
-        snap = state.pop("_ctrl", None)
-        self._t = state.pop("_t")
-        overridden = set(state.pop("_overridden"))
-        state.pop("bundle_path", None)
-        super()._set_fmu_state(state)
-        self._overridden = overridden
-        if snap is not None and self._ctrl is not None:
-            self._ctrl.restore(snap)
+        """Restore a state of any instance of this FMU (made by fmi2GetFMUstate or deserialized), also
+        on a fresh instance: the controller is made again when its parameters differ."""
+        names = {v.name for v in self.vars.values()} - {"bundle_path"}
+        try:
+            state = dict(state)
+            snap, t, phase = state.pop("_ctrl"), float(state.pop("_t")), state.pop("_phase")
+            overridden = set(state.pop("_overridden"))
+            if phase not in _PHASE_NAMES or set(state) != names or not overridden <= names:
+                raise ValueError("unknown fields or phase")
+        except (TypeError, KeyError, ValueError) as e:
+            self._error(f"IHMPCController: fmi2SetFMUstate: not a state of this FMU ({type(e).__name__}: {e})")
+        for name, value in state.items():
+            setattr(self, name, value)
+        self._t, self._phase, self._overridden = t, phase, overridden
+        if snap is None:
+            self._ctrl = self._built_from = None
+            return
+        if self._ctrl is None or self._built_from != self._values():
+            self._make_controller()
+        self._ctrl.restore(snap)
