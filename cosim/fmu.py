@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import math
 import shutil
+import struct
 import zipfile
 from collections import deque
 from pathlib import Path
@@ -47,6 +48,52 @@ def read_fmu_description(path: str | Path, instance: str = ""):
     if md.coSimulation is None:
         raise UserError(f"{who}{path} does not support co-simulation")
     return md
+
+
+def truncated_elf(path: Path) -> str:
+    """Why the ELF file ``path`` is incomplete ("" if it is complete or not ELF).
+
+    The loader maps each PT_LOAD segment from the file; a segment that reaches past the end of a
+    truncated file is mapped all the same and the first access to it is SIGBUS, so the headers,
+    the program header table and every loaded segment must lie within the file."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(64)
+        if head[:4] != b"\x7fELF":
+            return ""
+        if len(head) < 52 or head[4] not in (1, 2) or head[5] not in (1, 2):
+            return f"its ELF header is incomplete or invalid ({size} bytes)"
+        wide, order = head[4] == 2, "<" if head[5] == 1 else ">"
+        if wide and len(head) < 64:
+            return f"its ELF header is incomplete ({size} bytes)"
+        fields = struct.unpack_from(order + ("QQQIHHHHHH" if wide else "IIIIHHHHHH"), head, 24)
+        phoff, shoff, phentsize, phnum, shentsize, shnum = (fields[1], fields[2], *fields[5:9])
+        if phoff + phnum * phentsize > size:
+            return f"its program header table ends at byte {phoff + phnum * phentsize}, the file has {size} bytes"
+        f.seek(phoff)
+        table = f.read(phnum * phentsize)
+    for i in range(phnum):
+        if wide:
+            p_type, _flags, p_offset, _va, _pa, p_filesz = struct.unpack_from(order + "IIQQQQ", table, i * phentsize)
+        else:
+            p_type, p_offset, _va, _pa, p_filesz = struct.unpack_from(order + "IIIII", table, i * phentsize)
+        if p_type == 1 and p_offset + p_filesz > size:  # PT_LOAD
+            return f"its loadable segment {i} ends at byte {p_offset + p_filesz}, the file has {size} bytes"
+    if shoff + shnum * shentsize > size:
+        return f"its section header table ends at byte {shoff + shnum * shentsize}, the file has {size} bytes"
+    return ""
+
+
+def check_binaries(unzipped: str | Path, fmu: Path, instance: str) -> None:
+    """UserError naming a truncated shared library among the FMU's binaries for this platform."""
+    from fmpy import platform
+
+    folder = Path(unzipped) / "binaries" / platform
+    for lib in sorted(folder.glob("*")) if folder.is_dir() else ():
+        reason = truncated_elf(lib) if lib.is_file() else ""
+        if reason:
+            rel = lib.relative_to(unzipped).as_posix()
+            raise UserError(f"{instance}: cannot load {fmu}: {rel} is truncated or damaged: {reason}")
 
 
 def coerce(var, value, origin: str):
@@ -217,8 +264,12 @@ class FMUComponent:
         except Exception as e:  # noqa: BLE001
             raise UserError(f"{name}: cannot extract {self.path}: {_one_line(e)}") from None
         try:
+            check_binaries(self._unzip, self.path, name)
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                                  modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        except UserError:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            raise
         except Exception as e:  # noqa: BLE001 - missing binary, unloadable library, missing symbols
             shutil.rmtree(self._unzip, ignore_errors=True)
             raise UserError(f"{name}: cannot load {self.path}: {_one_line(e)}") from None
