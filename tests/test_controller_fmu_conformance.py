@@ -6,6 +6,7 @@ from __future__ import annotations
 import ctypes
 import json
 import math
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -273,3 +274,28 @@ def test_bundle_path_is_calculated_at_run_time_and_leaks_no_build_path(controlle
         assert inst.get("bundle_path") == before == [str((controller_unzipped / "resources").resolve())]
     finally:
         inst.free()
+
+
+# ------------------------------------------------------------------ a damaged FMU
+_LOAD_TRUNCATED = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from fmi_host import Instance
+try:
+    Instance(sys.argv[2], "truncated", resource_location=("file://" + sys.argv[2] + "/resources").encode())
+except RuntimeError as e:
+    print(e)
+"""
+
+
+def test_truncated_pythonfmu_library_is_null_with_a_message(controller_unzipped, tmp_path):
+    from ihmpc_fmu.fmu.build import INNER_LIBRARY
+
+    copy = tmp_path / "fmu"
+    shutil.copytree(controller_unzipped, copy, symlinks=True)
+    inner = copy / "binaries" / "linux64" / INNER_LIBRARY
+    inner.write_bytes(inner.read_bytes()[: inner.stat().st_size // 2])
+    res = subprocess.run([sys.executable, "-c", _LOAD_TRUNCATED, str(TESTS), str(copy)], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, (res.returncode, res.stderr[-2000:])  # not SIGBUS
+    assert f"cannot load {inner}: the file is truncated or damaged" in res.stdout, res.stdout

@@ -37,6 +37,7 @@
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <elf.h>
 #include <limits.h>
 #include <math.h>
 #include <pthread.h>
@@ -349,6 +350,32 @@ static int own_folder(char *out, size_t n)
     return 0;
 }
 
+/* 0 if the ELF file lib is complete: dlopen maps each PT_LOAD segment, and one that reaches past the end
+ * of a truncated file faults (SIGBUS) at its first access.  Else -1 and a message in err. */
+static int elf_complete(const char *lib, char *err, size_t n)
+{
+    struct stat st;
+    Elf64_Ehdr eh;
+    FILE *f = fopen(lib, "rb");
+    if (!f || fstat(fileno(f), &st) != 0) {
+        if (f) fclose(f);
+        return 0; /* dlopen reports it */
+    }
+    int ok = fread(&eh, sizeof eh, 1, f) == 1 && eh.e_ident[EI_CLASS] == ELFCLASS64 &&
+             eh.e_phoff + (unsigned long long)eh.e_phnum * eh.e_phentsize <= (unsigned long long)st.st_size &&
+             eh.e_phentsize == sizeof(Elf64_Phdr);
+    for (unsigned i = 0; ok && i < eh.e_phnum; i++) {
+        Elf64_Phdr ph;
+        ok = fseek(f, (long)(eh.e_phoff + i * sizeof ph), SEEK_SET) == 0 && fread(&ph, sizeof ph, 1, f) == 1 &&
+             (ph.p_type != PT_LOAD || ph.p_offset + ph.p_filesz <= (unsigned long long)st.st_size);
+    }
+    fclose(f);
+    if (!ok)
+        snprintf(err, n, "IHMPCController: cannot load %s: the file is truncated or damaged (%lld bytes; its ELF "
+                 "headers and loadable segments do not fit)", lib, (long long)st.st_size);
+    return ok ? 0 : -1;
+}
+
 /* 0 when the inner library is loaded; else a message in err.  resources: the FMU's resources folder. */
 static int load_inner(const char *resources, char *err, size_t n)
 {
@@ -365,6 +392,10 @@ static int load_inner(const char *resources, char *err, size_t n)
     prepare_python(resources, note, sizeof note);
 
     snprintf(lib, sizeof lib, "%s/%s", here, SHIM_INNER_LIBRARY);
+    if (elf_complete(lib, err, n) != 0) {
+        rc = -1;
+        goto done;
+    }
     void *h = dlopen(lib, RTLD_NOW | RTLD_LOCAL);
     if (!h) {
         const char *e = dlerror();
