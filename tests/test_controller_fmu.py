@@ -167,8 +167,8 @@ def test_bad_parameter_is_an_fmi_error_with_the_cause_logged(controller_unzipped
 
 @pytest.mark.parametrize("t, h, words", [(0.0, 0.01, "Ts = 0.002"), (0.5, H, "expected t = 0.0")])
 def test_wrong_step_size_and_time_are_refused(controller_unzipped, t, h, words):
-    # a refused doStep leaves the instance unusable (the shim: pythonfmu has released its Python
-    # objects), so each case has its own instance
+    # a refused doStep leaves the instance in the error state until fmi2Reset or fmi2SetFMUstate,
+    # so each case has its own instance
     inst = Instance(controller_unzipped).init(start_mode=1)
     try:
         with pytest.raises(FMICallException):
