@@ -114,6 +114,20 @@ def test_non_finite_step_arguments_are_an_error(controller_unzipped, reference_v
         inst.free()
 
 
+@pytest.mark.parametrize("t0", [math.nan, math.inf])
+def test_non_finite_start_time_is_an_error(controller_unzipped, reference_vm, t0):
+    inst = Instance(controller_unzipped, "nan-start")
+    try:
+        with pytest.raises(FMICallException) as e:
+            inst.fmu.setupExperiment(startTime=t0)
+        assert e.value.status == FMI_ERROR
+        assert "fmi2SetupExperiment: startTime = " in _errors(inst)[-1] and "must be finite" in _errors(inst)[-1]
+        inst.init(start_mode=1)  # refused before Python: still usable
+        np.testing.assert_array_equal(_steps(inst, 20), reference_vm)
+    finally:
+        inst.free()
+
+
 @pytest.mark.parametrize("t0", [1e5, 1e6, 1e8])
 def test_large_start_times_with_steps_from_time_differences(controller_unzipped, reference_vm, t0):
     inst = Instance(controller_unzipped, "late").init(start_time=t0, start_mode=1)

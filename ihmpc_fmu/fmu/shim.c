@@ -584,6 +584,14 @@ void fmi2FreeInstance(fmi2Component c)
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
+    Shim *s = (Shim *)c;
+    char msg[SHIM_MSG];
+    if (refuse(s, "fmi2SetupExperiment")) return fmi2Error;
+    if (!isfinite(startTime)) {
+        snprintf(msg, sizeof msg, "IHMPCController: fmi2SetupExperiment: startTime = %g s must be finite", startTime);
+        shim_log(s->logger, s->env, s->name, fmi2Error, msg);
+        return fmi2Error;
+    }
     FORWARD(fmi2SetupExperiment, c, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime);
 }
 
