@@ -61,19 +61,29 @@ int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
 
 int pendulum_check_state(const PendulumModel *m, char *msg, size_t n)
 {
-    for (int i = 0; i < 4; i++) {
-        if (!isfinite(m->x[i])) {
-            snprintf(msg, n, "corrupt state: x[%d] = %g is not finite", i, m->x[i]);
+    for (unsigned i = 0; i < rp_n_variables; i++) {
+        const FKVariable *v = &rp_variables[i];
+        if (v->type != FK_REAL || v->causality == FK_PARAMETER) continue; /* parameters: the glue's ranges */
+        double value = CFIELD(m, v->offset, double);
+        if (!isfinite(value)) {
+            snprintf(msg, n, "'%s' = %g %s is not finite", v->name, value, v->unit);
             return -1;
         }
     }
-    const double outputs[] = {m->theta, m->alpha, m->theta_true, m->alpha_true, m->theta_dot, m->alpha_dot,
-                              m->Vm, m->tau_d, m->spare};
-    for (size_t i = 0; i < sizeof outputs / sizeof outputs[0]; i++) {
-        if (!isfinite(outputs[i])) {
-            snprintf(msg, n, "corrupt state: a variable or output is not finite (%g)", outputs[i]);
+    static const char *const state_names[4] = {"theta", "alpha", "theta_dot", "alpha_dot"};
+    for (int i = 0; i < 4; i++) {
+        if (!isfinite(m->x[i])) {
+            snprintf(msg, n, "state %s = %g is not finite", state_names[i], m->x[i]);
             return -1;
         }
+    }
+    if (!isfinite(m->time)) {
+        snprintf(msg, n, "time = %g s is not finite", m->time);
+        return -1;
+    }
+    if ((m->have_spare != 0 && m->have_spare != 1) || !isfinite(m->spare)) {
+        snprintf(msg, n, "the noise generator's state is corrupt");
+        return -1;
     }
     return 0;
 }

@@ -561,7 +561,7 @@ static int check_saved(Instance *inst, const StateHeader *s, char *msg, size_t n
         return -1;
     }
     if (!isfinite(s->time)) {
-        snprintf(msg, n, "corrupt state (time %g)", s->time);
+        snprintf(msg, n, "corrupt state: time = %g s is not finite", s->time);
         return -1;
     }
     char *scratch = (char *)alloc_mem(&inst->cb, MODEL->size);
@@ -572,7 +572,7 @@ static int check_saved(Instance *inst, const StateHeader *s, char *msg, size_t n
     memcpy(scratch, inst->m, MODEL->state_offset);
     memcpy(scratch + MODEL->state_offset, (const char *)(s + 1), state_bytes());
     int ok = 0;
-    if (s->mode == FK_MODE_STEP && validate(scratch, msg, n) != 0) ok = -1;
+    if ((s->mode == FK_MODE_STEP || s->mode == FK_MODE_TERMINATED) && validate(scratch, msg, n) != 0) ok = -1;
     if (ok == 0 && MODEL->check_state && MODEL->check_state(scratch, msg, n) != 0) ok = -1;
     free_mem(&inst->cb, scratch);
     return ok;
