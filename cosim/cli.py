@@ -8,12 +8,45 @@ results recorded so far written, and exit code 1.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
 from .errors import SimulationError, UserError
 
 __all__ = ["UserError", "main", "parser"]
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopRequest:
+    """A stop flag set by SIGINT/SIGTERM.  The handler only records the signal: the master polls
+    the flag once per step, so the interrupt never lands inside an FMU (the Python controller
+    FMU runs in this interpreter) nor in the middle of writing the results."""
+
+    def __init__(self):
+        self.signal: str | None = None
+        self._old: dict = {}
+
+    def __call__(self) -> bool:
+        return self.signal is not None
+
+    def _handler(self, signum, _frame) -> None:
+        self.signal = signal.Signals(signum).name
+
+    def install(self) -> StopRequest:
+        for s in STOP_SIGNALS:
+            try:
+                self._old[s] = signal.signal(s, self._handler)
+            except ValueError:  # not the main thread (main() called from a thread): signals stay as they are
+                break
+        return self
+
+    def restore(self) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old.clear()
 
 
 def _one_line(e: BaseException) -> str:
@@ -48,7 +81,7 @@ def _run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / scn.name
     res, summary = run_scenario(scn, out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
                                 progress=not args.quiet, figures=not args.no_figures, realtime=args.realtime,
-                                fmu_log=args.fmu_log)
+                                fmu_log=args.fmu_log, stop=args.stop)
     tm = summary.get("timing", {})
     ctl = tm.get("controller", {})
     if not args.quiet:
@@ -60,12 +93,16 @@ def _run(args) -> int:
         if summary.get("catch_time") is not None:
             parts.append(f"catch at {summary['catch_time']:.3f} s")
         print(f"cosim run: {scn.name}: " + "; ".join(parts), file=sys.stderr)
-        print(f"wrote {out}/result.csv, summary.json, figures")
+        print(f"wrote {out}/" + ", ".join(summary.get("files", [])))
+    if summary.get("write_error"):
+        saved = "summary.json written" if "summary.json" in summary.get("files", []) else "no summary.json"
+        print(f"cosim run: error: {summary['write_error']}; {saved}", file=sys.stderr)
+        return 1
     if res.error is not None:
         print(f"cosim run: error: {res.error} (rows up to the failure are in {out}/result.csv)", file=sys.stderr)
         return 1
-    if res.interrupted:
-        print(f"cosim run: interrupted at t = {res.sim_time:g} s; partial results in {out}/", file=sys.stderr)
+    if summary.get("interrupted"):
+        print(f"cosim run: {summary['error']} at t = {res.sim_time:g} s; results so far in {out}/", file=sys.stderr)
         return 130
     return 0
 
@@ -149,7 +186,18 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    stop = StopRequest().install()  # from the start: a signal while loading is a stop request too
+    try:
+        args = parser().parse_args(argv)
+    except BaseException:
+        stop.restore()
+        raise
+    if args.command != "run":  # the other commands install their own handlers (bridge, sweep) or none
+        stop.restore()
+        if stop():
+            print(f"cosim {args.command}: interrupted by {stop.signal}", file=sys.stderr)
+            return 130
+    args.stop = stop
     try:
         return args.func(args)
     except UserError as e:
@@ -161,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"cosim {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        stop.restore()
 
 
 if __name__ == "__main__":

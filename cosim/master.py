@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import SimulationError, UserError
 from .fmu import FMUComponent, coerce
-from .scenario import ORDERS, Parameter
+from .scenario import ORDERS, Parameter, steps_for
 from .signals import Signal
 
 
@@ -224,6 +224,10 @@ def communication_points(t0: float, h: float, n: int) -> np.ndarray:
     return t0 + h * np.arange(n)
 
 
+class _Stopped(Exception):
+    """The ``stop`` callback of :meth:`Master.run` asked to end the run."""
+
+
 def _split(ref: str) -> tuple[str, str]:
     inst, var = ref.split(".", 1)
     return inst, var
@@ -358,30 +362,38 @@ class Master:
         self._rec_idx = np.array([slots[self.record_src[c]] for c in self.record], dtype=int)
 
     # ---- run
-    def run(self, duration: float, progress: Callable[[int, int], None] | None = None) -> Result:
+    def run(self, duration: float, progress: Callable[[int, int], None] | None = None,
+            stop: Callable[[], bool] | None = None) -> Result:
         """Initialize and step for ``duration`` s.  FMU failures end the run early; the result
-        then holds the rows recorded so far and ``error``.  A :class:`UserError` propagates."""
-        n = int(round(duration / self.step))
+        then holds the rows recorded so far and ``error``.  A :class:`UserError` propagates.
+        ``stop``: polled before each unit's setup and once per step; when it returns True the run
+        ends as interrupted after the last whole step (how SIGINT/SIGTERM reach the loop without
+        raising inside an FMU).  Every unit is closed on every exit path."""
+        n = steps_for(duration, self.step)
         t_start_wall = _time.perf_counter()
         h, t0 = self.step, self.start
-        self._layout(n, t0)
-        cols = list(self.record)
-        res = Result(columns=cols, refs=[self.record[c] for c in cols], time=self._times.copy(),
-                     data=np.full((n, len(cols)), np.nan), step=h, order=self.order, clock=self.clock)
-        res.step_times = {name: np.zeros(n) for name in self.units}
         units = [self.units[name] for name in self.sequence]
-        names = list(self.sequence)
-        ins = [self._in_src[nm] for nm in names]
-        outs = [self._out_slices[nm] for nm in names]
-        bus, sig_values, sig_slice, rec_idx, data = self.bus, self._sig_values, self._sig_slice, self._rec_idx, res.data
-        k = 0
         opened: list[Unit] = []
+        res = None
+        stopped = False
         try:
+            self._layout(n, t0)
+            cols = list(self.record)
+            res = Result(columns=cols, refs=[self.record[c] for c in cols], time=self._times.copy(),
+                         data=np.full((n, len(cols)), np.nan), step=h, order=self.order, clock=self.clock)
+            res.step_times = {name: np.zeros(n) for name in self.units}
+            names = list(self.sequence)
+            ins = [self._in_src[nm] for nm in names]
+            outs = [self._out_slices[nm] for nm in names]
+            bus, sig_values, sig_slice, rec_idx = self.bus, self._sig_values, self._sig_slice, self._rec_idx
+            data = res.data
             try:
-                stop = t0 + n * h
+                t_stop = t0 + n * h
                 for u in units:
+                    if stop is not None and stop():
+                        raise _Stopped
                     opened.append(u)
-                    u.setup(t0, stop, self.parameters.get(u.name, {}))
+                    u.setup(t0, t_stop, self.parameters.get(u.name, {}))
                 if n:
                     bus[sig_slice] = sig_values[0]
                 for u in units:
@@ -410,6 +422,8 @@ class Master:
                             if getattr(type(u), "sample", Unit.sample) is not Unit.sample]
                 tk, hk = self._times.tolist(), self._steps.tolist()
                 for k in range(n):
+                    if stop is not None and stop():
+                        raise _Stopped
                     t, h = tk[k], hk[k]
                     if clock is not None:
                         clock.wait(t - t0)
@@ -444,17 +458,22 @@ class Master:
                 res.loop_time = _time.perf_counter() - t_loop
             except SimulationError as e:
                 res.error = e
+            except _Stopped:
+                res.interrupted = stopped = True
             except KeyboardInterrupt:
                 res.interrupted = True
         finally:
-            for u in opened:
-                u.close()
-            done = res.n_rows if res.error is None and not res.interrupted else max(0, res.n_rows - 1)
-            for name in res.step_times:
-                res.step_times[name] = res.step_times[name][:done]
-            res.wall_time = _time.perf_counter() - t_start_wall
-            if not res.loop_time:
-                res.loop_time = max(0.0, res.wall_time - res.setup_time)
+            for u in units:  # units never set up are closed too: an FMU is extracted when it is loaded
+                if u in opened or isinstance(u, FMUUnit):
+                    u.close()
+            if res is not None:
+                whole = res.error is None and (stopped or not res.interrupted)
+                done = res.n_rows if whole else max(0, res.n_rows - 1)
+                for name in res.step_times:
+                    res.step_times[name] = res.step_times[name][:done]
+                res.wall_time = _time.perf_counter() - t_start_wall
+                if not res.loop_time:
+                    res.loop_time = max(0.0, res.wall_time - res.setup_time)
         return res
 
 

@@ -6,6 +6,7 @@ theta_ref Vm mode qp_status delta_* tau_d``); columns that a run did not record 
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -27,24 +28,65 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- CSV
+CSV_CHUNK_ROWS = 5000  # rows formatted and written at a time; a failed write keeps the chunks before it
+
+
+class ResultWriteError(OSError):
+    """A result file could not be written completely (disk full, ...); ``rows_kept`` of ``rows``
+    are in the file, which ends on a whole line."""
+
+    def __init__(self, path: Path, rows_kept: int, rows: int, err: OSError):
+        self.path, self.rows_kept, self.rows = path, rows_kept, rows
+        super().__init__(err.errno, f"cannot write {path}: {err.strerror or err}; "
+                                    f"it holds {rows_kept} of {rows} rows, ending on a whole line")
+
+    def __str__(self) -> str:
+        return self.strerror
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
 def write_csv(res: Result, path: str | Path) -> Path:
-    """All recorded rows (up to a failure), header ``time,<columns>``, SI units, full precision."""
+    """All recorded rows (up to a failure), header ``time,<columns>``, SI units, full precision.
+
+    Written to ``<path>.part`` and renamed.  If a write fails (disk full), the file is cut back
+    to the last whole chunk of rows, still renamed to ``path`` (readable by :func:`read_csv`),
+    and :class:`ResultWriteError` says how many rows it holds."""
     path = Path(path)
     n = res.n_rows
     cols = ["time", *res.columns]
     table = np.column_stack([res.time[:n], res.data[:n]]) if n else np.zeros((0, len(cols)))
     fmts = ["%.17g" if c not in INTEGER_COLUMNS else "%d" for c in cols]
+    for j, c in enumerate(cols):
+        # integer columns may hold NaN only if the FMU never wrote them: print as float then
+        if c in INTEGER_COLUMNS and n and not np.all(np.isfinite(table[:, j])):
+            fmts[j] = "%.17g"
     tmp = path.with_name(path.name + ".part")
-    with open(tmp, "w") as f:
-        f.write(",".join(cols) + "\n")
-        if n:
-            if any(c in INTEGER_COLUMNS for c in cols):
-                # integer columns may hold NaN only if the FMU never wrote them: print as float then
-                for j, c in enumerate(cols):
-                    if c in INTEGER_COLUMNS and not np.all(np.isfinite(table[:, j])):
-                        fmts[j] = "%.17g"
-            np.savetxt(f, table, fmt=fmts, delimiter=",")
-    os.replace(tmp, path)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    good, kept = 0, 0
+    try:
+        try:
+            head = (",".join(cols) + "\n").encode()
+            _write_all(fd, head)
+            good = len(head)
+            for a in range(0, n, CSV_CHUNK_ROWS):
+                buf = io.StringIO()
+                np.savetxt(buf, table[a:a + CSV_CHUNK_ROWS], fmt=fmts, delimiter=",")
+                data = buf.getvalue().encode()
+                _write_all(fd, data)
+                good += len(data)
+                kept = min(n, a + CSV_CHUNK_ROWS)
+        except OSError as e:
+            os.ftruncate(fd, good)
+            raise ResultWriteError(path, kept, n, e) from None
+        finally:
+            os.close(fd)
+    finally:
+        os.replace(tmp, path)
     return path
 
 
@@ -97,6 +139,7 @@ def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
         "simulated_time": res.sim_time,
         "rows": n,
         "completed": res.error is None and not res.interrupted,
+        "interrupted": res.interrupted,
         "error": str(res.error) if res.error is not None else ("interrupted" if res.interrupted else None),
     }
     mode = col.get("mode")
@@ -225,8 +268,17 @@ def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
 
 
 def write_summary(summary: dict, path: str | Path) -> Path:
+    """Atomic: a complete file or none (on failure an older summary.json there is removed too,
+    so it can never be taken for this run's)."""
     path = Path(path)
-    path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    tmp = path.with_name(path.name + ".part")
+    try:
+        tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+    except OSError:
+        for p in (tmp, path):
+            p.unlink(missing_ok=True)
+        raise
     return path
 
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import sys
+import time
 from pathlib import Path
 
 from . import fmus
@@ -10,7 +12,19 @@ from . import scenario as scenario_mod
 from .errors import UserError
 from .master import Result, Unit, WallClock, build_master
 from .progress import ProgressBar
-from .results import summarize, write_csv, write_figures, write_summary
+from .results import ResultWriteError, summarize, write_csv, write_figures, write_summary
+
+TEST_PAUSE_ENV = "COSIM_TEST_PAUSE_AT"  # "loading" or "writing": the tests' way to signal at a known moment
+
+
+def _test_pause(point: str, stop) -> None:
+    """Wait here (up to 60 s) until a stop is requested when the tests ask for it (TEST_PAUSE_ENV)."""
+    if stop is None or os.environ.get(TEST_PAUSE_ENV) != point:
+        return
+    print(f"cosim: test pause at {point}", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + 60.0
+    while not stop() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=()) -> dict[str, Path]:
@@ -22,18 +36,24 @@ def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, sk
 def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = None,
                  fmu_dir: str | Path = "build", auto_build: bool = True, progress: bool = False,
                  figures: bool = True, plant: Unit | None = None, realtime: float | None = None,
-                 fmu_log: bool = False) -> tuple[Result, dict]:
+                 fmu_log: bool = False, stop=None) -> tuple[Result, dict]:
     """Run a :class:`~cosim.scenario.Scenario` (or a scenario name/path) and, if ``out_dir`` is
     given, write ``result.csv``, ``summary.json``, ``scenario.toml`` (as resolved) and the figures.
 
     A failing FMU does not raise: the result's ``error`` is set and the files hold the rows
     recorded so far.  Bad input raises :class:`UserError`.  ``realtime``: pace the loop on the
     wall clock at this speed (1.0 = real time).  ``plant``: a unit replacing the plant FMU.
+    ``stop``: a :class:`cosim.cli.StopRequest` (a callable, True once a stop is requested, and
+    ``.signal``, its name); once set, the run ends after the current step, the results
+    so far are written (a write in progress completes) and the summary says ``interrupted``.
+    A file that cannot be written (disk full) does not raise: ``summary["write_error"]`` says
+    which and how many rows ``result.csv`` kept; ``summary["files"]`` lists what was written.
     """
     if isinstance(scn, str):
         scn = scenario_mod.load(scn)
     if order is not None and order not in scenario_mod.ORDERS:
         raise UserError(f"unknown order {order!r}; choose {' or '.join(scenario_mod.ORDERS)}")
+    clock = WallClock(realtime) if realtime is not None else None
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         try:
@@ -41,18 +61,66 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
         except OSError as e:
             raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
     paths = resolve_fmus(scn, fmu_dir, auto_build, skip=("plant",) if plant is not None else ())
-    clock = WallClock(realtime) if realtime else None
     master = build_master(scn, paths, order=order, clock=clock, plant=plant,
                           log_to=sys.stderr if fmu_log else None)
     bar = ProgressBar(scn.name, scn.step) if progress else None
-    res = master.run(scn.duration, progress=bar)
+    _test_pause("loading", stop)
+    res = master.run(scn.duration, progress=bar, stop=stop)  # closes the units on every exit path
     if bar is not None:
         bar.close()
     summary = summarize(res, scn)
+    if stop is not None and stop():
+        _mark_interrupted(summary, stop, while_writing=not res.interrupted)
     if out is not None:
-        write_csv(res, out / "result.csv")
-        write_summary(summary, out / "summary.json")
-        (out / "scenario.toml").write_text(f"# {scn.name} as run (after --set)\n" + scn.to_toml())
-        if figures:
-            write_figures(res, out, scn, summary)
+        _write_results(res, summary, scn, out, figures, stop)
     return res, summary
+
+
+def _mark_interrupted(summary: dict, stop, while_writing: bool) -> None:
+    summary["interrupted"] = True
+    summary["error"] = f"interrupted by {stop.signal}" + (" while writing the results" if while_writing else "")
+
+
+def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, stop) -> None:
+    """result.csv, summary.json (atomic), scenario.toml, the figures.  A signal meanwhile lets the
+    writing complete and is then recorded in summary.json; so is a file that could not be written."""
+    files: list[str] = []
+    summary["files"] = files
+
+    def stopped_now() -> bool:
+        if stop is not None and stop() and not summary.get("interrupted"):
+            _mark_interrupted(summary, stop, while_writing=True)
+            return True
+        return False
+
+    try:
+        write_csv(res, out / "result.csv")
+    except OSError as e:
+        summary["write_error"] = str(e) if isinstance(e, ResultWriteError) else \
+            f"cannot write {out / 'result.csv'}: {e.strerror}"
+    files.append("result.csv")  # complete, or the rows written before the failure (readable)
+    _test_pause("writing", stop)
+    stopped_now()
+
+    def summary_file() -> bool:
+        if "summary.json" not in files:
+            files.append("summary.json")
+        try:
+            write_summary({k: v for k, v in summary.items() if k != "files"}, out / "summary.json")
+            return True
+        except OSError as e:
+            files.remove("summary.json")  # write_summary is atomic: no summary.json is left
+            summary.setdefault("write_error", f"cannot write {out / 'summary.json'}: {e.strerror}")
+            return False
+
+    if not summary_file() or "write_error" in summary:
+        return
+    try:
+        (out / "scenario.toml").write_text(f"# {scn.name} as run (after --set)\n" + scn.to_toml())
+        files.append("scenario.toml")
+        if figures:
+            files.extend(p.name for p in write_figures(res, out, scn, summary))
+    except OSError as e:
+        summary["write_error"] = f"cannot write into {out}: {e.strerror}"
+    if stopped_now() or "write_error" in summary:
+        summary_file()

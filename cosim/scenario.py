@@ -43,6 +43,24 @@ SUMMARY_DEFAULTS = {
     "event_window": 1.0,  # s after an event in which the slack peak is measured
 }
 
+MAX_STEPS = 5_000_000  # communication steps of one run (10 000 s at 2 ms): bounds the result's memory
+MIN_STEP = 1e-9  # s: communication points are computed in whole nanoseconds
+MAX_START = 1e9  # s: |start time|; beyond it a double no longer resolves a millisecond step to 1e-7
+
+
+def steps_for(duration: float, step: float) -> int:
+    """The number of communication steps of a run of ``duration`` s (1 .. MAX_STEPS), else a UserError."""
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
+        raise UserError(f"the duration must be a finite number of seconds > 0, got {duration!r}")
+    n = duration / step
+    if n > MAX_STEPS:
+        raise UserError(f"a duration of {duration:g} s is {n:.3g} steps of {step:g} s; at most {MAX_STEPS} "
+                        f"steps ({MAX_STEPS * step:g} s) are allowed in one run")
+    n = int(round(n))
+    if n < 1:
+        raise UserError(f"the duration {duration:g} s is shorter than one communication step ({step:g} s)")
+    return n
+
 
 def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
@@ -181,6 +199,17 @@ def from_dict(raw: dict, path: Path | None, overrides: list[str]) -> Scenario:
     s.duration = number("duration", 10.0)
     s.step = number("step", 0.002)
     s.start = number("start", 0.0, positive=False)
+    if abs(s.start) > MAX_START:
+        raise UserError(f"{origins.get(('scenario', 'start'), where)}: scenario.start = {s.start:g} s is outside "
+                        f"[-{MAX_START:g}, {MAX_START:g}] s")
+    if s.step < MIN_STEP:
+        raise UserError(f"{origins.get(('scenario', 'step'), where)}: scenario.step = {s.step:g} s is below "
+                        f"{MIN_STEP:g} s")
+    dur_origin = origins.get(("scenario", "duration"), origins.get(("scenario", "step"), where))
+    try:
+        steps_for(s.duration, s.step)
+    except UserError as e:
+        raise UserError(f"{dur_origin}: scenario.duration: {e}") from None
     n = s.duration / s.step
     if abs(n - round(n)) > 1e-6 * max(1.0, n):
         raise UserError(f"{where}: scenario.duration = {s.duration} s is not a whole number of steps of {s.step} s")

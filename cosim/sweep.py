@@ -42,6 +42,7 @@ import json
 import math
 import os
 import re
+import signal
 import sys
 import tempfile
 import time
@@ -281,7 +282,7 @@ def run_point(task: dict, blobs: dict | None = None) -> dict:
         # record only what the metrics use: each recorded controller output is read from Python every step
         scn.record = {c: r for c, r in scn.record.items() if c in (*REQUIRED, "qp_status")}
         master = build_master(scn, paths)
-        res = master.run(scn.duration)
+        res = master.run(scn.duration, stop=lambda: bool(_WORKER_STOP))
         if res.interrupted:
             error, infra = "interrupted", True
         elif res.error is not None:
@@ -533,6 +534,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
             bar.update(bool(rec.get("error")))
 
     interrupted = False
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None  # like SIGINT
     try:
         if tasks:
             if scheduler:
@@ -542,6 +544,8 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         if bar is not None:
             bar.close()
         part = csv_path.with_name("sweep.csv.part")  # the final sweep.csv replaces the appended one at once
@@ -565,6 +569,12 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     return result
 
 
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
 _SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -580,7 +590,7 @@ def _run_local(tasks: list[dict], workers: int | None, finished) -> None:
     ctx = multiprocessing.get_context("spawn")
     saved = {k: os.environ.get(k) for k in _SINGLE_THREAD}
     os.environ.update({k: v for k, v in _SINGLE_THREAD.items() if saved[k] is None})  # as Dask workers do
-    ex = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+    ex = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init)
     try:
         futs = {ex.submit(run_point, t): t for t in tasks}
         for f in as_completed(futs):
@@ -593,12 +603,35 @@ def _run_local(tasks: list[dict], workers: int | None, finished) -> None:
             finished(rec)
     except BaseException:
         ex.shutdown(wait=False, cancel_futures=True)
+        workers_now = multiprocessing.active_children()
+        for p in workers_now:  # SIGTERM: each worker ends its point after the current step, closing its FMUs
+            p.terminate()
+        for p in workers_now:
+            p.join(WORKER_STOP_TIMEOUT)
+            if p.is_alive():
+                p.kill()
         raise
     finally:
         ex.shutdown(wait=True)
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
+
+
+WORKER_STOP_TIMEOUT = 10.0  # s a worker is given to end its point after SIGTERM before it is killed
+_WORKER_STOP: list[str] = []  # set by SIGTERM in a local worker; polled by the master once per step
+
+
+def _worker_init() -> None:
+    """A terminal's Ctrl-C reaches the whole process group: the workers ignore it and leave it to
+    the parent (the interrupt would otherwise land in the FMU and fail the point).  The parent
+    stops them with SIGTERM, which only sets a flag: the point ends after its current step."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda signum, _frame: _WORKER_STOP.append(signal.Signals(signum).name))
+
+
+def _raise_interrupt(signum, _frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def _run_dask(address: str, tasks: list[dict], fmu_paths: dict, fmus: dict, finished) -> None:
