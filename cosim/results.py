@@ -28,7 +28,7 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- CSV
-CSV_CHUNK_ROWS = 5000  # rows formatted and written at a time; a failed write keeps the chunks before it
+CSV_CHUNK_ROWS = 1000  # rows formatted and written at a time; a failed write keeps the chunks before it
 
 
 class ResultWriteError(OSError):

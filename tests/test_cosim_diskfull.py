@@ -1,0 +1,89 @@
+"""A full disk while writing the results: one line, exit 1, result.csv cut back to whole rows and
+readable, summary.json written (saying so) when it still fits.  The full disk is a real small
+tmpfs (needs root, as CI has); the cut-back logic is also checked with a writer that fails."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import subprocess
+
+import numpy as np
+import pytest
+from test_cosim_support import built_fmus, mock_scenario
+
+import cosim.results as results
+from cosim.cli import main
+from cosim.master import Result
+from cosim.results import ResultWriteError, read_csv, write_csv
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return built_fmus(tmp_path_factory)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(mnt)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], check=True)
+
+
+def test_disk_full_keeps_whole_rows_and_a_summary(fmus, small_disk, tmp_path, capsys):
+    scn = mock_scenario(tmp_path, fmus, duration=20.0)  # 10000 rows, about 1.5 MB of CSV
+    out = small_disk / "out"
+    rc = main(["run", str(scn), "--out", str(out), "--no-figures", "-q"])
+    _, err = capsys.readouterr()
+    assert rc == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert "No space left on device" in lines[0] and "result.csv" in lines[0]
+    assert "summary.json written" in lines[0]
+    assert not (out / "result.csv.part").exists()
+    cols = read_csv(out / "result.csv")
+    kept = len(cols["time"])
+    assert 0 < kept < 10000 and kept % results.CSV_CHUNK_ROWS == 0
+    assert f"it holds {kept} of 10000 rows" in lines[0]
+    np.testing.assert_allclose(cols["time"], np.arange(kept) * 0.002, rtol=0, atol=1e-12)
+    assert all(np.all(np.isfinite(v)) for v in cols.values())
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rows"] == 10000 and summary["completed"] is True
+    assert f"it holds {kept} of 10000 rows" in summary["write_error"]
+
+
+def _result(n: int) -> Result:
+    t = np.arange(n) * 0.002
+    return Result(columns=["theta", "mode"], refs=["plant.theta", "controller.mode"], time=t,
+                  data=np.column_stack([np.sin(t), np.ones(n)]), n_rows=n)
+
+
+def test_a_failing_write_cuts_the_file_back_to_whole_rows(tmp_path, monkeypatch):
+    budget = [30000]  # bytes the "disk" takes; the write that crosses it is partial, then ENOSPC
+    real_write = os.write
+
+    def write(fd, data):
+        if budget[0] <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = real_write(fd, bytes(data[:budget[0]]))
+        budget[0] -= n
+        return n
+
+    monkeypatch.setattr(results.os, "write", write)
+    monkeypatch.setattr(results, "CSV_CHUNK_ROWS", 100)
+    with pytest.raises(ResultWriteError) as e:
+        write_csv(_result(5000), tmp_path / "result.csv")
+    kept = e.value.rows_kept
+    assert kept > 0 and kept % 100 == 0 and f"it holds {kept} of 5000 rows" in str(e.value)
+    cols = read_csv(tmp_path / "result.csv")
+    assert len(cols["time"]) == kept and np.all(cols["mode"] == 1)
+    assert not (tmp_path / "result.csv.part").exists()

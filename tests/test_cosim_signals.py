@@ -1,0 +1,146 @@
+"""SIGINT and SIGTERM on ``cosim run`` and ``cosim sweep``, in real processes: exit 130, the rows
+so far in a readable result.csv, summary.json marked interrupted, no FMU failure, no extracted FMU
+left in TMPDIR, no worker or resource tracker left behind.
+
+The moments are reached deterministically: ``COSIM_TEST_PAUSE_AT=loading|writing`` makes the run
+wait there (FMUs loaded, or result.csv written) until the signal; mid-run, the signal is sent when
+the progress output reaches a given fraction."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from test_cosim_support import built_fmus, need_controller
+
+from cosim.results import read_csv
+from cosim.runner import TEST_PAUSE_ENV
+
+BALANCE_ROWS = 11500  # balance.toml: 23 s at 2 ms
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return built_fmus(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(fmus):
+    need_controller(fmus)
+    return fmus["dir"]
+
+
+def _start(argv, tmp_path: Path, pause: str | None = None) -> tuple[subprocess.Popen, Path]:
+    tmpdir = tmp_path / "tmpdir"
+    tmpdir.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmpdir)}
+    env.pop(TEST_PAUSE_ENV, None)
+    if pause:
+        env[TEST_PAUSE_ENV] = pause
+    p = subprocess.Popen([sys.executable, "-m", "cosim", *map(str, argv)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    return p, tmpdir
+
+
+def _wait_for_line(p: subprocess.Popen, predicate, seen: list[str]) -> None:
+    for line in p.stderr:
+        seen.append(line)
+        if predicate(line):
+            return
+    raise AssertionError(f"the process ended before the expected output: {''.join(seen)}")
+
+
+def _finish(p: subprocess.Popen, seen: list[str]) -> tuple[int, str]:
+    out, err = p.communicate(timeout=120)
+    return p.returncode, "".join(seen) + err
+
+
+def _interrupted_run(fmu_dir, tmp_path, sig, moment):
+    out = tmp_path / "out"
+    argv = ["run", "balance", "--fmu-dir", fmu_dir, "--no-build", "--out", out, "--no-figures"]
+    pause = moment if moment in ("loading", "writing") else None
+    p, tmpdir = _start(argv, tmp_path, pause)
+    seen: list[str] = []
+    if pause:
+        _wait_for_line(p, lambda ln: f"test pause at {pause}" in ln, seen)
+    else:  # mid-run: when the progress bar passes the fraction `moment` (non-terminal: a line per 10 %)
+        _wait_for_line(p, lambda ln: "%" in ln and float(ln.split("%")[0].split()[-1]) >= moment, seen)
+    p.send_signal(sig)
+    rc, err = _finish(p, seen)
+    return rc, err, out, tmpdir
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("moment", ["loading", 10.0, 50.0, 90.0, "writing"])
+def test_signal_at_any_moment_of_a_run(fmu_dir, tmp_path, sig, moment):
+    rc, err, out, tmpdir = _interrupted_run(fmu_dir, tmp_path, sig, moment)
+    assert rc == 130, err
+    assert "Traceback" not in err and "fmi2DoStep" not in err and "KeyboardInterrupt" not in err, err
+    assert f"interrupted by {sig.name}" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    assert summary["error"].startswith(f"interrupted by {sig.name}")
+    cols = read_csv(out / "result.csv")
+    assert not (out / "result.csv.part").exists()
+    rows = len(cols["time"])
+    assert rows == summary["rows"]
+    if moment == "loading":
+        assert rows == 0 and summary["completed"] is False
+    elif moment == "writing":  # the run had finished: every row is kept, the writing completed
+        assert rows == BALANCE_ROWS and summary["completed"] is True
+        assert "while writing" in summary["error"]
+    else:
+        assert BALANCE_ROWS * moment / 100 <= rows < BALANCE_ROWS and summary["completed"] is False
+        assert set(cols["mode"]) == {1.0}  # the controller never failed (mode 2) nor saw the interrupt
+    assert list(tmpdir.iterdir()) == []  # the extracted FMUs were removed
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the worker processes")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_stops_a_sweep_and_its_workers(fmu_dir, tmp_path, sig):
+    out = tmp_path / "sweep"
+    argv = ["sweep", "balance", "--grid", "controller.m=5,7,9,11,13,15", "--workers", "2", "--no-figures",
+            "--fmu-dir", fmu_dir, "--no-build", "--out", out]
+    p, tmpdir = _start(argv, tmp_path)
+    seen: list[str] = []
+    _wait_for_line(p, lambda ln: "1/6 points" in ln, seen)  # the workers are running their points
+    kids = _children(p.pid)
+    assert len(kids) >= 3, kids  # two workers and the multiprocessing resource tracker
+    p.send_signal(sig)
+    rc, err = _finish(p, seen)
+    assert rc == 130, err
+    assert "Traceback" not in err, err
+    deadline = time.monotonic() + 30.0
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert [k for k in kids if _alive(k)] == []
+    assert list(tmpdir.iterdir()) == []  # the workers closed their FMUs
+    lines = (out / "sweep.csv").read_text().splitlines()
+    assert 2 <= len(lines) < 7  # the header and the points finished before the signal
