@@ -502,6 +502,11 @@ def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper",
 
     if repeat < 1:
         raise UserError(f"--repeat must be >= 1, got {repeat}")
+    if cpu is not None and not hasattr(os, "sched_getaffinity"):
+        raise UserError(f"--cpu {cpu}: pinning to a CPU is not supported on this platform")
+    if cpu is not None and cpu not in os.sched_getaffinity(0):
+        allowed = ", ".join(map(str, sorted(os.sched_getaffinity(0))))
+        raise UserError(f"--cpu {cpu}: not a CPU this process may run on (available: {allowed})")
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise UserError(f"--duration must be > 0, got {duration!r}")
     out = Path(out_dir)

@@ -8,6 +8,7 @@ results recorded so far written, and exit code 1.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from pathlib import Path
@@ -77,6 +78,8 @@ def _run(args) -> int:
     from . import scenario as scenario_mod
     from .runner import run_scenario
 
+    if args.realtime is not None and not (math.isfinite(args.realtime) and args.realtime > 0):
+        raise UserError(f"--realtime {args.realtime:g}: the speed must be > 0 (1 = real time)")
     scn = scenario_mod.load(args.scenario, args.set)
     out = Path(args.out) if args.out else Path("results") / scn.name
     res, summary = run_scenario(scn, out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,

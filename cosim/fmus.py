@@ -43,7 +43,12 @@ def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0) -> Path:
     if not builder_available(fmu_name):
         raise UserError(f"cannot build {fmu_name}: its builder ({BUILDERS[fmu_name][2]}) is not available yet")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot create the output folder {out}: {e.strerror or e}") from None
+    if not os.access(out, os.W_OK):
+        raise UserError(f"cannot write into the output folder {out} (read-only or no permission)")
     code = _BUILD_CODE.format(module=BUILDERS[fmu_name][2])
     env = dict(os.environ)
     try:

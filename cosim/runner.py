@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -10,7 +11,7 @@ from pathlib import Path
 from . import fmus
 from . import scenario as scenario_mod
 from .errors import UserError
-from .master import Result, Unit, WallClock, build_master
+from .master import FMUUnit, Result, Unit, WallClock, build_master
 from .progress import ProgressBar
 from .results import ResultWriteError, summarize, write_csv, write_figures, write_summary
 
@@ -31,6 +32,64 @@ def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, sk
     """instance -> FMU file (missing project FMUs built into ``fmu_dir`` when ``auto_build``)."""
     return {name: fmus.resolve(inst.fmu, fmu_dir, auto_build) for name, inst in scn.instances.items()
             if name not in skip}
+
+
+CONTROLLER_FMUS = (fmus.CONTROLLER_FMU, "IHMPCControllerPy.fmu")
+
+
+def _range_ok(v: float, lo: float, hi: float, lo_incl: bool, hi_incl: bool) -> bool:
+    return math.isfinite(v) and (v >= lo if lo_incl else v > lo) and (v <= hi if hi_incl else v < hi)
+
+
+def _check_plant(given: dict, origin) -> None:
+    from plant_fmu.build import VARIABLES
+    from plant_fmu.parameters import PHYSICAL, check_physical
+
+    table = {v.name: v for v in VARIABLES}
+    for k, value in given.items():
+        var = table.get(k)
+        if var is not None and var.causality == "parameter" and isinstance(value, int | float):
+            if not _range_ok(float(value), var.lo, var.hi, var.lo_incl, var.hi_incl):
+                raise UserError(f"{origin(k)}: plant.{k} = {value!r} is outside its allowed range {var.range_text()}")
+    for k in PHYSICAL:  # the FMU checks the effective value, value x scale, as well
+        base, scale = given.get(k, table[k].start), given.get(f"{k}_scale", 1.0)
+        try:
+            check_physical(k, float(base) * float(scale))
+        except ValueError as e:
+            who = origin(f"{k}_scale") if f"{k}_scale" in given else origin(k)
+            raise UserError(f"{who}: the effective plant.{k} = {base!r} x {scale!r} (the scale): {e}") from None
+
+
+def _check_controller(given: dict, origin) -> None:
+    from ihmpc_fmu.fmu.interface import make_controller, parameter_table
+
+    values = {name: start for name, _type, start, _unit, _desc in parameter_table()}
+    values.update(given)
+    try:
+        make_controller(values, set(given))
+    except ValueError as e:
+        named = [k for k in given if f"'{k}'" in str(e) or str(e).startswith(f"unknown {k} ")]
+        who = origin(named[0]) if named else "the controller's parameters"
+        raise UserError(f"{who}: controller: {e}") from None
+
+
+def check_physics(scn, values: dict[str, dict]) -> None:
+    """The start values of the project's FMUs (``values``: instance -> {name: value}, converted
+    to the FMI types; the instances listed are checked) against the rules the FMUs apply at
+    initialization (PendulumParameters, Tuning, the plant's variable table): bad physics or
+    tuning is bad input found before the run (UserError, exit 2), not an FMU error after loading."""
+    for name, given in values.items():
+        inst = scn.instances[name]
+        kind = Path(inst.fmu).name
+
+        def origin(k, inst=inst):
+            p = inst.parameters.get(k)
+            return p.origin if p is not None else str(scn.source or "scenario")
+
+        if kind == fmus.PLANT_FMU:
+            _check_plant(given, origin)
+        elif kind in CONTROLLER_FMUS:
+            _check_controller(given, origin)
 
 
 def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = None,
@@ -63,6 +122,13 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
     paths = resolve_fmus(scn, fmu_dir, auto_build, skip=("plant",) if plant is not None else ())
     master = build_master(scn, paths, order=order, clock=clock, plant=plant,
                           log_to=sys.stderr if fmu_log else None)
+    try:
+        check_physics(scn, {k: v for k, v in master.parameters.items() if not (plant is not None and k == "plant")})
+    except BaseException:
+        for u in master.units.values():
+            if isinstance(u, FMUUnit):
+                u.close()
+        raise
     bar = ProgressBar(scn.name, scn.step) if progress else None
     _test_pause("loading", stop)
     res = master.run(scn.duration, progress=bar, stop=stop)  # closes the units on every exit path

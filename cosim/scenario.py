@@ -142,13 +142,19 @@ def resolve_path(name_or_path: str) -> Path:
 def load(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
     """Read a shipped scenario (by name) or a TOML file, apply ``--set`` overrides, validate."""
     path = resolve_path(name_or_path)
+    return from_dict(read_raw(path), path, overrides or [])
+
+
+def read_raw(path: Path) -> dict:
+    """The TOML tables of a scenario file; unreadable or invalid content is a UserError."""
     try:
-        raw = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise UserError(f"{path}: invalid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise UserError(f"{path}: not a TOML text file (not UTF-8 at byte {e.start})") from None
     except OSError as e:
         raise UserError(f"cannot read {path}: {e.strerror}") from None
-    return from_dict(raw, path, overrides or [])
 
 
 def _table(d, key, where) -> dict:
@@ -194,7 +200,8 @@ def from_dict(raw: dict, path: Path | None, overrides: list[str]) -> Scenario:
             raise UserError(f"{src}: scenario.{key} must be > 0, got {v!r}")
         return float(v)
 
-    s = Scenario(name=str(sc.get("name", path.stem if path else "scenario")), source=path, raw=raw)
+    s = Scenario(name=_name(sc.get("name", path.stem if path else "scenario"),
+                            origins.get(("scenario", "name"), where)), source=path, raw=raw)
     s.description = str(sc.get("description", ""))
     s.duration = number("duration", 10.0)
     s.step = number("step", 0.002)
@@ -254,9 +261,26 @@ def from_dict(raw: dict, path: Path | None, overrides: list[str]) -> Scenario:
         raise UserError(f"{where}: [summary] has an unknown key {k!r}{did_you_mean(k, SUMMARY_DEFAULTS)}")
     s.summary = {**SUMMARY_DEFAULTS, **summ}
     for k, v in s.summary.items():
-        if isinstance(SUMMARY_DEFAULTS[k], float) and (isinstance(v, bool) or not isinstance(v, int | float)):
-            raise UserError(f"{where}: summary.{k} must be a number, got {v!r}")
+        src = origins.get(("summary", k), where)
+        if isinstance(SUMMARY_DEFAULTS[k], float):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise UserError(f"{src}: summary.{k} must be a finite number, got {v!r}")
+            if v < 0:
+                raise UserError(f"{src}: summary.{k} = {v!r} must be >= 0 (a window length or a threshold)")
+        elif k in summ and v not in s.signals:  # the defaults may name signals a scenario does not have
+            hint = did_you_mean(str(v), s.signals)
+            raise UserError(f"{src}: summary.{k} = {v!r} is not a signal of the scenario{hint} "
+                            f"(signals: {', '.join(s.signals) or 'none'})")
     return s
+
+
+def _name(value, origin: str) -> str:
+    """A scenario name: it becomes a folder under results/, so no path separators or '..'."""
+    name = str(value)
+    if not name.strip() or name in (".", "..") or any(c in name for c in '/\\\0') or name != name.strip():
+        raise UserError(f"{origin}: scenario.name = {name!r} must be a plain name (it is the folder "
+                        "results/<name>/): no '/', '\\', '..' or surrounding spaces")
+    return name
 
 
 def _ref(text, s: Scenario, where: str) -> str:
@@ -292,6 +316,7 @@ def _apply_override(raw: dict, ov: str, origins: dict) -> None:
         if rest not in SUMMARY_DEFAULTS:
             raise UserError(f"{origin}: unknown summary key {rest!r}{did_you_mean(rest, SUMMARY_DEFAULTS)}")
         raw.setdefault("summary", {})[rest] = value
+        origins[("summary", rest)] = origin
     elif head == "signal":
         if "." not in rest:
             raise UserError(f"{origin}: expected signal.NAME.FIELD=VALUE")

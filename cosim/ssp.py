@@ -148,17 +148,24 @@ def export_ssp(scn, fmu_paths: dict[str, Path], out: str | Path) -> tuple[Path, 
     ET.indent(root)
     xml = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
-    out.parent.mkdir(parents=True, exist_ok=True)
     part = out.with_name(out.name + ".part")
-    with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr("SystemStructure.ssd", xml)
-        done = set()
-        for name in scn.instances:
-            p = fmu_paths[name]
-            if p.name not in done:
-                z.write(p, f"resources/{p.name}")
-                done.add(p.name)
-    os.replace(part, out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", xml)
+            done = set()
+            for name in scn.instances:
+                p = fmu_paths[name]
+                if p.name not in done:
+                    z.write(p, f"resources/{p.name}")
+                    done.add(p.name)
+        os.replace(part, out)
+    except OSError as e:
+        try:
+            part.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise UserError(f"cannot write {out}: {e.strerror or e}") from None
     if scn.order != "jacobi":
         notes.append("SSP engines step all FMUs in parallel (Jacobi); compare with `cosim run --order jacobi`")
     return out, notes

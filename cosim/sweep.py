@@ -46,7 +46,6 @@ import signal
 import sys
 import tempfile
 import time
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +60,7 @@ from .sweep_metrics import INTEGER_METRICS, METRICS, REQUIRED, TIMING, point_met
 __all__ = ["Dist", "Point", "SweepResult", "make_points", "parse_grid", "parse_random", "read_sweep_csv",
            "register", "run_point", "run_sweep"]
 
+MAX_POINTS = 100_000  # points of one sweep (each a full co-simulation): checked before any is generated
 DEFAULT_TRANSIENT = 1.5  # s excluded from the steady state after each set-point change
 DEFAULT_FALL_DEG = 45.0
 
@@ -217,7 +217,13 @@ def make_points(grid: list[tuple[str, list]], random: list[tuple[str, Dist]], sa
         raise UserError(f"--samples must be >= 1, got {samples}")
     if samples is not None and not random:
         raise UserError("--samples N needs at least one --random parameter (grid points are deterministic)")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UserError(f"--seed must be a whole number >= 0, got {seed!r}")
     n_s = (samples or 1) if random else None
+    count = math.prod(len(vals) for _, vals in grid) * (n_s or 1)
+    if count > MAX_POINTS:
+        sizes = " x ".join([str(len(v)) for _, v in grid] + ([f"{n_s} samples"] if n_s else []))
+        raise UserError(f"the sweep has {sizes} = {count} points; at most {MAX_POINTS} are allowed")
     points: list[Point] = []
     combos = itertools.product(*[vals for _, vals in grid]) if grid else [()]
     for combo in combos:
@@ -393,10 +399,16 @@ class SweepResult:
 
 
 def _validate(scn_points: list, mds: dict) -> None:
+    """Each point's start values: known, settable, of the right type, and (the project's FMUs)
+    valid physics and tuning (cosim.runner.check_physics; each distinct set of values once)."""
     from .fmu import coerce
+    from .runner import check_physics
 
+    checked: set[str] = set()
     for point, scn in scn_points:
+        values: dict[str, dict] = {}
         for inst_name, inst in scn.instances.items():
+            values[inst_name] = {}
             md = mds[inst_name]
             for pname, p in inst.parameters.items():
                 v = md.get(pname)
@@ -408,9 +420,19 @@ def _validate(scn_points: list, mds: dict) -> None:
                 if v.causality not in ("parameter", "input"):
                     raise UserError(f"{p.origin}: {inst_name}.{pname} is {v.causality}, not a parameter")
                 try:
-                    coerce(v, p.value, p.origin)
+                    values[inst_name][pname] = coerce(v, p.value, p.origin)
                 except UserError as e:
                     raise UserError(f"{where}: {e}") from None
+        for inst_name, given in values.items():
+            key = repr((inst_name, sorted(map(repr, given.items()))))
+            if key in checked:
+                continue
+            checked.add(key)
+            try:
+                check_physics(scn, {inst_name: given})
+            except UserError as e:
+                where = f"point {point.index} ({', '.join(point.overrides())}): " if point is not None else ""
+                raise UserError(f"{where}{e}") from None
 
 
 def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, seed: int = 0,
@@ -435,10 +457,13 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise UserError(f"--fall-angle must be in (0, 180) deg, got {fall_angle_deg!r}")
     points = make_points(grid, random, samples, seed)
     path = scenario_mod.resolve_path(scenario)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, OSError) as e:
-        raise UserError(f"{path}: {e}") from None
+    raw = scenario_mod.read_raw(path)
+    if duration is not None:
+        step = scenario_mod.from_dict(raw, path, list(overrides)).step
+        try:
+            scenario_mod.steps_for(duration, step)
+        except UserError as e:
+            raise UserError(f"--duration {duration:g}: {e}") from None
     base = list(overrides) + ([f"scenario.duration={duration!r}"] if duration is not None else [])
     scn0 = scenario_mod.from_dict(raw, path, base)
     missing = [c for c in REQUIRED if c not in scn0.record]
@@ -555,7 +580,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise KeyboardInterrupt
     result.failed = sum(1 for r in records.values() if r.get("error"))
     result.infra = sum(1 for r in records.values() if r.get("infra"))
-    result.fell = sum(1 for r in records.values() if (r.get("metrics") or {}).get("fell"))
+    result.fell = sum(1 for r in records.values() if not r.get("error") and (r.get("metrics") or {}).get("fell"))
     if figures:
         from .sweep_plots import write_sweep_figures
 

@@ -16,8 +16,9 @@ Metric columns (:data:`METRICS`):
 ``completed``        the run reached its end without an FMU error (1/0)
 ``caught``           the controller was in balance mode at some sample (1/0)
 ``catch_time``       time of the first balance sample (s; empty if never caught)
-``fell``             1 if the run errored, or after the catch |alpha| exceeded the fall angle or the
-                     controller left balance mode (back to swing-up, or fault); else 0
+``fell``             1 if after the catch |alpha| exceeded the fall angle or the controller left
+                     balance mode (back to swing-up, or fault) in the rows recorded; else 0.  A run
+                     that failed is not a fall: it has ``completed`` 0 and an ``error``
 ``fall_time``        when it fell (s; empty if it did not)
 ``alpha_rms``        RMS of the (wrapped) pendulum angle over the settled windows
 ``alpha_p2p``        peak-to-peak of alpha over the settled windows
@@ -78,7 +79,7 @@ def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str |
                   transient: float = 1.5, fall_angle: float = math.radians(45.0)) -> dict:
     """Metrics of one run from its recorded columns (``time`` and :data:`REQUIRED`, optionally
     ``qp_status``); ``scn`` gives the events and ``summary`` settings.  ``error``: the run's
-    error message (the run then counts as fallen)."""
+    error message (the run then counts as failed, not fallen)."""
     t = np.asarray(cols["time"], dtype=float)
     n = t.size
     h = float(step)
@@ -96,8 +97,7 @@ def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str |
     else:
         out["qp_failures"] = 0
     out["caught"] = int(bool(np.any(bal)))
-    fell = error is not None
-    fall_time = (t[-1] + h if n else 0.0) if error is not None else None
+    fell, fall_time = False, None  # a run that failed is counted as failed (``completed`` 0), not as fallen
     window = np.zeros(n, dtype=bool)
     if np.any(bal):
         i0 = int(np.argmax(bal))
@@ -109,8 +109,6 @@ def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str |
             i1 = int(np.argmax(lost))
             fell, fall_time = True, float(t[i1])
             after &= np.arange(n) < i1
-        elif error is not None:
-            fall_time = float(t[-1] + h)
         window = after & bal
         cfg = scn.summary
         settle = float(cfg.get("catch_settle", 1.0))

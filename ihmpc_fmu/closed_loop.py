@@ -7,6 +7,7 @@ the controller computes the voltage, and the plant advances one step with it hel
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 
 import numpy as np
@@ -69,6 +70,10 @@ def simulate(params: PendulumParameters, duration: float, *, tuning: Tuning | No
     """
     tuning = tuning if tuning is not None else Tuning()
     dt = tuning.dt
+    if isinstance(duration, bool) or not isinstance(duration, numbers.Real) or not math.isfinite(duration):
+        raise ValueError(f"duration = {duration!r} must be a finite number of seconds")
+    if not duration >= dt:
+        raise ValueError(f"duration = {duration!r} s must be at least one sample ({dt:g} s)")
     if start_mode is None:
         start_mode = BALANCE if abs(x0[1]) < math.radians(30) else SWING_UP
     if controller is None:

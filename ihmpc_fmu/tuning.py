@@ -26,6 +26,10 @@ __all__ = ["Tuning"]
 #    0.1-0.2 makes the approach faster (0.35-0.48 deg 3-5 s after the step) but the limit cycle
 #    larger (alpha std 1.5-1.6 deg): a trade-off, not an improvement, so x_un stays at 1.
 #    Nominal behaviour is the same (see benchmarks/study_tuning.py --mismatch-study).
+# Upper bound of the control horizon, checked before anything is built.  Measured (2-core VM,
+# best of 3): building the controller takes 0.03 s at m = 9, 0.14 s at m = 100, 0.54 s at 200,
+# 2.2 s at 300 and 60 s at 2000 (m = 100000 never finishes); the chapter studies m = 3..15.
+M_MAX = 100
 _DEFAULT_SUN = (1e6, 1e8)
 _DEFAULT_SI = 1e6
 _DEFAULT_QK = (1e-3, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0)
@@ -76,7 +80,7 @@ class Tuning:
 
     Fields
     ------
-    m : int            control horizon (moves), >= 1
+    m : int            control horizon (moves), 1 .. M_MAX (100)
     dt : float         sample time, s
     Qy : (ny, ny)      output weight, 1/rad^2
     R : (nu, nu)       move weight, 1/V^2
@@ -109,8 +113,8 @@ class Tuning:
                 m = int(m)
             else:
                 raise ValueError(f"tuning field 'm' (control horizon) must be a whole number, got {m!r}")
-        if m < 1:
-            raise ValueError(f"tuning field 'm' (control horizon) must be >= 1, got {m!r}")
+        if not 1 <= m <= M_MAX:
+            raise ValueError(f"tuning field 'm' (control horizon) must be in 1..{M_MAX}, got {m!r}")
         self.m = int(m)
         try:
             dt = float(self.dt)

@@ -43,6 +43,8 @@ RIG = {
 
 def _check_range(name: str, value, spec) -> float:
     lo, hi, lo_in, hi_in, unit, meaning = spec
+    if isinstance(value, bool | str):  # float(True) is 1.0, float("5") is 5.0: neither is a number here
+        raise ValueError(f"parameter {name!r} ({meaning}) must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -56,6 +58,12 @@ def _check_range(name: str, value, spec) -> float:
             f"{left}{lo:g}, {hi:g}{right}"
         )
     return v
+
+
+def check_physical(name: str, value) -> float:
+    """``value`` of the physical parameter ``name`` (see :data:`PHYSICAL`) as a float, else a
+    ValueError naming it and its allowed range: the rule the plant FMU applies too."""
+    return _check_range(name, value, PHYSICAL[name])
 
 
 @dataclass(frozen=True)
