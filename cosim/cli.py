@@ -38,6 +38,8 @@ class StopRequest:
 
     def install(self) -> StopRequest:
         for s in STOP_SIGNALS:
+            if signal.getsignal(s) is signal.SIG_IGN:  # ignored by whoever started us (nohup, a background job)
+                continue
             try:
                 self._old[s] = signal.signal(s, self._handler)
             except ValueError:  # not the main thread (main() called from a thread): signals stay as they are

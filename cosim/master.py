@@ -369,7 +369,6 @@ class Master:
         ``stop``: polled before each unit's setup and once per step; when it returns True the run
         ends as interrupted after the last whole step (how SIGINT/SIGTERM reach the loop without
         raising inside an FMU).  Every unit is closed on every exit path."""
-        n = steps_for(duration, self.step)
         t_start_wall = _time.perf_counter()
         h, t0 = self.step, self.start
         units = [self.units[name] for name in self.sequence]
@@ -377,6 +376,7 @@ class Master:
         res = None
         stopped = False
         try:
+            n = steps_for(duration, self.step)
             self._layout(n, t0)
             cols = list(self.record)
             res = Result(columns=cols, refs=[self.record[c] for c in cols], time=self._times.copy(),

@@ -12,6 +12,7 @@ from test_cosim_support import built_fmus, mock_scenario
 
 from cosim.cli import main
 from cosim.results import read_csv
+from cosim.scenario import SCENARIO_DIR
 
 
 @pytest.fixture(scope="session")
@@ -138,8 +139,17 @@ def test_bad_order_and_ssp_name(capsys, tmp_path, fmus):
 
 
 # ---------------------------------------------------------------- failures during a run: exit 1
+def _renamed(fmu, tmp_path, name):
+    """A copy under another file name: cosim does not know it as one of the project's FMUs, so
+    only the FMU itself checks its parameters (the FMU-failure path)."""
+    dst = tmp_path / name
+    shutil.copy(fmu, dst)
+    return dst
+
+
 def test_plant_error_at_initialization(fmus, tmp_path, capsys):
     p = mock_scenario(tmp_path, fmus)
+    p.write_text(p.read_text().replace(str(fmus["plant"]), str(_renamed(fmus["plant"], tmp_path, "Other.fmu"))))
     out = tmp_path / "o"
     rc, _, err = run_cli(capsys, "run", p, "-q", "--out", out, "--set", "plant.Rm=-1")
     assert_one_line_error(rc, err, "plant: fmi2ExitInitializationMode failed at t = 0 s", "Rm", code=1)
@@ -173,8 +183,13 @@ def test_controller_error_at_initialization_names_the_controller(fmus, tmp_path,
     if "controller" not in fmus:
         pytest.skip("IHMPCController.fmu not available yet")
     out = tmp_path / "o"
-    rc, _, err = run_cli(capsys, "run", "balance", "-q", "--fmu-dir", fmus["dir"], "--out", out,
-                         "--set", "controller.m=0")
+    fmu_dir = tmp_path / "fmus"
+    fmu_dir.mkdir()
+    shutil.copy(fmus["plant"], fmu_dir)
+    scn = tmp_path / "balance.toml"
+    scn.write_text((SCENARIO_DIR / "balance.toml").read_text().replace(
+        'fmu = "IHMPCController.fmu"', f'fmu = "{_renamed(fmus["controller"], tmp_path, "Other.fmu")}"'))
+    rc, _, err = run_cli(capsys, "run", scn, "-q", "--fmu-dir", fmu_dir, "--out", out, "--set", "controller.m=0")
     # the controller's own log message is routed to it (fmpy's logger proxy is one per process)
     assert_one_line_error(rc, err, "controller: fmi2ExitInitializationMode failed at t = 0 s", "IHMPCController",
                           code=1)

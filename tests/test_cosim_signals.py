@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_cosim_support import built_fmus, need_controller
+from test_cosim_support import built_fmus, mock_scenario, need_controller
 
 from cosim.results import read_csv
 from cosim.runner import TEST_PAUSE_ENV
@@ -99,6 +99,24 @@ def test_signal_at_any_moment_of_a_run(fmu_dir, tmp_path, sig, moment):
         assert BALANCE_ROWS * moment / 100 <= rows < BALANCE_ROWS and summary["completed"] is False
         assert set(cols["mode"]) == {1.0}  # the controller never failed (mode 2) nor saw the interrupt
     assert list(tmpdir.iterdir()) == []  # the extracted FMUs were removed
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_inside_the_controllers_do_step_is_not_seen_by_it(fmus, tmp_path, sig):
+    """The Python controller FMU runs in the master's interpreter; the mock sends the signal from
+    inside its doStep at t = 0.5 s: that step completes, the run stops before the next one."""
+    scn = mock_scenario(tmp_path, fmus, duration=2.0)
+    out = tmp_path / "out"
+    p, tmpdir = _start(["run", scn, "--out", out, "--no-figures", "-q", "--set", "controller.signal_time=0.5",
+                        "--set", f"controller.signal_number={int(sig)}"], tmp_path)
+    rc, err = _finish(p, [])
+    assert rc == 130, err
+    assert err.strip() == f"cosim run: interrupted by {sig.name} at t = 0.502 s; results so far in {out}/"
+    cols = read_csv(out / "result.csv")
+    assert len(cols["time"]) == 251 and cols["samples"][-1] == 251  # the doSteps at 0 .. 0.5 s all completed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["rows"] == 251
+    assert list(tmpdir.iterdir()) == []
 
 
 def _children(pid: int) -> list[int]:

@@ -19,10 +19,12 @@ from cosim import fmus
 _CACHE: dict[str, Path] = {}
 
 # A trivial controller FMU for plumbing and error tests: Vm = kp (theta_ref - theta), mode 1;
-# outputs NaN from t >= nan_time; raises in doStep from t >= fail_time.  The script gets a
-# unique file name and is built in a subprocess: it is never imported by the test process.
+# outputs NaN from t >= nan_time; raises in doStep from t >= fail_time; sends its own process
+# the signal signal_number once, inside doStep, at t >= signal_time.  The script gets a unique
+# file name and is built in a subprocess: it is never imported by the test process.
 MOCK_SCRIPT = textwrap.dedent('''
     import math
+    import os
     from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
 
@@ -40,6 +42,8 @@ MOCK_SCRIPT = textwrap.dedent('''
             self.kp = 2.0
             self.nan_time = 1e9
             self.fail_time = 1e9
+            self.signal_time = 1e9
+            self.signal_number = 2
             self.samples = 0
             for name in ("theta", "alpha", "theta_ref"):
                 self.register_variable(Real(name, causality=Fmi2Causality.input))
@@ -48,14 +52,20 @@ MOCK_SCRIPT = textwrap.dedent('''
                                            variability=Fmi2Variability.discrete))
             self.register_variable(Integer("samples", causality=Fmi2Causality.output,
                                            variability=Fmi2Variability.discrete))
-            for name in ("kp", "nan_time", "fail_time"):
+            for name in ("kp", "nan_time", "fail_time", "signal_time"):
                 self.register_variable(Real(name, causality=Fmi2Causality.parameter,
                                             variability=Fmi2Variability.tunable))
+            self.register_variable(Integer("signal_number", causality=Fmi2Causality.parameter,
+                                           variability=Fmi2Variability.tunable))
 
         def do_step(self, current_time, step_size):
             if current_time >= self.fail_time - 1e-9:
                 raise RuntimeError(f"injected failure at t = {current_time}")
             self.samples += 1
+            if current_time >= self.signal_time - 1e-9:
+                self.signal_time = 1e9
+                os.kill(os.getpid(), self.signal_number)
+                sum(range(100000))  # Python code runs after the signal arrived, inside this doStep
             if current_time >= self.nan_time - 1e-9:
                 self.Vm = math.nan
             else:
@@ -67,7 +77,7 @@ MOCK_SCRIPT = textwrap.dedent('''
 def _build_mock(out: Path) -> Path:
     src = out / "src"
     src.mkdir(parents=True, exist_ok=True)
-    script = src / "cosim_test_mock_slave_v2.py"
+    script = src / "cosim_test_mock_slave_v3.py"
     script.write_text(MOCK_SCRIPT)
     r = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d", str(out)],
                        capture_output=True, text=True, timeout=300)

@@ -106,32 +106,34 @@ def test_cli_unknown_parameter_exit_2(fmu_dir, capsys, tmp_path):
 def test_failing_point_recorded_and_rerun_skips(fmu_dir, tmp_path):
     out = tmp_path / "sweep"
     kw = dict(duration=0.4, out=out, fmu_dir=fmu_dir, workers=2, progress=False)
-    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0")], **kw)
-    assert (r.ran, r.skipped, r.failed) == (2, 0, 1)
+    grid = "plant.alpha_dot0=0.0,1e200"  # the second makes the plant's state non-finite in its first step
+    r = run_sweep("balance", grid=[parse_grid(grid)], **kw)
+    assert (r.ran, r.skipped, r.failed, r.fell) == (2, 0, 1, 0)  # a failed point is failed, not fallen
     rows = read_sweep_csv(out / "sweep.csv")
-    assert [row["controller.m"] for row in rows] == [9, 0]
+    assert [row["plant.alpha_dot0"] for row in rows] == [0.0, 1e200]
     ok, bad = rows
     assert ok["error"] is None and ok["completed"] == 1 and ok["fell"] == 0 and ok["sim_time"] == pytest.approx(0.4)
-    assert bad["error"] and "controller" in bad["error"] and bad["completed"] == 0 and bad["fell"] == 1
+    assert bad["error"] and "plant: fmi2DoStep failed" in bad["error"] and bad["completed"] == 0
+    assert bad["fell"] == 0 and bad["fall_time"] is None
     assert len(list((out / "points").glob("*.json"))) == 2
     assert (out / "figure7.png").is_file()
     before = (out / "sweep.csv").read_text()
     # rerun: nothing runs; extended grid: only the new point runs
-    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0")], **kw)
+    r = run_sweep("balance", grid=[parse_grid(grid)], **kw)
     assert (r.ran, r.skipped) == (0, 2)
     assert (out / "sweep.csv").read_text() == before
-    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0,5")], **kw)
+    r = run_sweep("balance", grid=[parse_grid(grid + ",0.1")], **kw)
     assert (r.ran, r.skipped) == (1, 2)
     rows = read_sweep_csv(out / "sweep.csv")
-    assert [row["controller.m"] for row in rows] == [9, 0, 5]
+    assert [row["plant.alpha_dot0"] for row in rows] == [0.0, 1e200, 0.1]
     # --retry-failed reruns the failed point only
-    r = run_sweep("balance", grid=[parse_grid("controller.m=9,0,5")], retry_failed=True, **kw)
+    r = run_sweep("balance", grid=[parse_grid(grid + ",0.1")], retry_failed=True, **kw)
     assert (r.ran, r.skipped) == (1, 2)
     # other settings in the same folder: refused
     with pytest.raises(UserError, match="other settings"):
         run_sweep("balance", grid=[parse_grid("controller.m=9")], overrides=["plant.Beq_scale=2.0"], **kw)
     manifest = json.loads((out / "sweep.json").read_text())
-    assert manifest["columns"][:2] == ["point", "controller.m"] and "error" in manifest["columns"]
+    assert manifest["columns"][:2] == ["point", "plant.alpha_dot0"] and "error" in manifest["columns"]
 
 
 # ---------------------------------------------------------------- Dask on loopback
@@ -247,6 +249,8 @@ def test_metrics_windows_and_falls():
     cols3["qp_status"][t >= 4.5] = 3
     m3 = point_metrics(cols3, 0.002, scn)
     assert m3["fell"] == 1 and m3["fall_time"] == pytest.approx(4.0) and m3["qp_failures"] == 5
-    # an error makes it fallen; a run with no balance sample is not caught
+    # an error is a failure, not a fall; a run with no balance sample is not caught
     m4 = point_metrics({**_synthetic(), "mode": np.zeros(5000)}, 0.002, scn, error="boom")
-    assert m4["completed"] == 0 and m4["fell"] == 1 and m4["caught"] == 0 and m4["alpha_rms"] is None
+    assert m4["completed"] == 0 and m4["fell"] == 0 and m4["caught"] == 0 and m4["alpha_rms"] is None
+    m5 = point_metrics(_synthetic(), 0.002, scn, error="boom")
+    assert m5["completed"] == 0 and m5["fell"] == 0 and m5["fall_time"] is None
