@@ -3,7 +3,9 @@ message naming the FMU, the call and the time, with the rows recorded so far in 
 
 from __future__ import annotations
 
+import re
 import shutil
+import tempfile
 import zipfile
 
 import numpy as np
@@ -195,3 +197,28 @@ def test_controller_error_at_initialization_names_the_controller(fmus, tmp_path,
                           code=1)
     assert "plant:" not in err
     assert read_csv(out / "result.csv")["time"].size == 0
+
+
+def _wrong_guid_copy(fmu, dst):
+    """A copy of a native FMU whose modelDescription GUID does not match its binary."""
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(dst, "w") as out:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = re.sub(rb'guid="\{.', b'guid="{X', data, count=1)
+            out.writestr(item, data)
+    return dst
+
+
+def test_instantiate_failure_leaves_no_extracted_fmu(fmus, tmp_path, capsys, monkeypatch):
+    tmpdir = tmp_path / "tmpdir"
+    tmpdir.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmpdir))
+    p = mock_scenario(tmp_path, fmus)
+    bad = _wrong_guid_copy(fmus["plant"], tmp_path / "Other.fmu")
+    p.write_text(p.read_text().replace(str(fmus["plant"]), str(bad)))
+    # the plant first: the controller, loaded but never instantiated, must be removed as well
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", tmp_path / "o", "--set",
+                         'scenario.sequence=["plant","controller"]')
+    assert_one_line_error(rc, err, "plant: fmi2Instantiate failed at t = 0 s", "GUID", code=1)
+    assert list(tmpdir.iterdir()) == []
