@@ -206,6 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except UserError as e:
+        if stop():  # e.g. a terminal's Ctrl-C also stopped the build of a missing FMU (a child process)
+            print(f"cosim {args.command}: interrupted by {stop.signal} before the run", file=sys.stderr)
+            return 130
         print(f"cosim {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except SimulationError as e:  # outside a run (e.g. while exporting); runs report it themselves

@@ -12,6 +12,8 @@
     For each ``--random`` parameter: the pendulum oscillation of each sample against the drawn
     value (fallen samples as red x at the top), and a histogram of the oscillation of the samples
     that stayed up, with the fell fraction in the title.
+
+Points whose run failed (an ``error``) are left out of both: they are failures, not falls.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ def write_sweep_figures(rows: list[dict], names: list[str], random: list[str], o
 
     out_dir = Path(out_dir)
     files: list[Path] = []
+    failed = sum(1 for r in rows if r.get("error"))
+    rows = [r for r in rows if not r.get("error")]  # a failed run neither stayed up nor fell
     if not rows:
         return files
     numeric = [n for n in names if all(isinstance(r.get(n), int | float) and not isinstance(r.get(n), bool)
@@ -145,7 +149,8 @@ def write_sweep_figures(rows: list[dict], names: list[str], random: list[str], o
         fell = sum(1 for r in rows if r.get("fell"))
         axs[-1].set_xlabel(r"$\alpha$ RMS, settled (deg)")
         axs[-1].set_ylabel("samples")
-        axs[-1].set_title(f"fell: {fell}/{len(rows)} ({100.0 * fell / len(rows):.0f} %)", fontsize=9)
+        axs[-1].set_title(f"fell: {fell}/{len(rows)} ({100.0 * fell / len(rows):.0f} %)"
+                          + (f"; {failed} failed, not shown" if failed else ""), fontsize=9)
         fig.suptitle(f"mismatch robustness - {title}", fontsize=10)
         fig.tight_layout()
         files.append(out_dir / "robustness.png")
