@@ -514,6 +514,11 @@ def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper",
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
+    if duration is not None:
+        try:
+            scenario_mod.steps_for(duration, scenario_mod.load(scenario, list(overrides)).step)
+        except UserError as e:
+            raise UserError(f"--duration {duration:g}: {e}") from None
     ov = list(overrides) + ([f"scenario.duration={duration!r}"] if duration is not None else [])
     scn = scenario_mod.load(scenario, ov)
     if "controller" not in scn.instances or "plant" not in scn.instances:

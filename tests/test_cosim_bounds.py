@@ -210,3 +210,8 @@ def test_build_out_read_only(read_only_dir, capsys, where, needle):
 def test_bench_cpu_outside_the_affinity_set(tmp_path, capsys):
     rc, _, err = run_cli(capsys, "bench", "--cpu", "99", "--out", tmp_path / "b", "-q")
     assert_one_line_error(rc, err, "--cpu 99: not a CPU this process may run on (available: ")
+
+
+def test_bench_duration_shorter_than_a_step(tmp_path, capsys):
+    rc, _, err = run_cli(capsys, "bench", "--duration", "1e-9", "--out", tmp_path / "b", "-q")
+    assert_one_line_error(rc, err, "--duration 1e-09: the duration 1e-09 s is shorter than one communication step")
