@@ -697,6 +697,15 @@ def _run_dask(address: str, tasks: list[dict], fmu_paths: dict, fmus: dict, fini
 
 # ---------------------------------------------------------------- CLI
 def _cli(args) -> int:
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None  # like Ctrl-C
+    try:
+        return _cli_sweep(args)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _cli_sweep(args) -> int:
     grid = [parse_grid(g) for g in args.grid]
     random = [parse_random(r) for r in args.random]
     if args.workers is not None and args.workers < 1:
