@@ -77,7 +77,7 @@ def _interrupted_run(fmu_dir, tmp_path, sig, moment):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("moment", ["loading", 10.0, 50.0, 90.0, "writing"])
+@pytest.mark.parametrize("moment", ["loading", 10.0, 50.0, "writing"])  # mid-run: >= 0.5 s left
 def test_signal_at_any_moment_of_a_run(fmu_dir, tmp_path, sig, moment):
     rc, err, out, tmpdir = _interrupted_run(fmu_dir, tmp_path, sig, moment)
     assert rc == 130, err
