@@ -502,6 +502,11 @@ def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper",
 
     if repeat < 1:
         raise UserError(f"--repeat must be >= 1, got {repeat}")
+    if cpu is not None and not hasattr(os, "sched_getaffinity"):
+        raise UserError(f"--cpu {cpu}: pinning to a CPU is not supported on this platform")
+    if cpu is not None and cpu not in os.sched_getaffinity(0):
+        allowed = ", ".join(map(str, sorted(os.sched_getaffinity(0))))
+        raise UserError(f"--cpu {cpu}: not a CPU this process may run on (available: {allowed})")
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise UserError(f"--duration must be > 0, got {duration!r}")
     out = Path(out_dir)
@@ -509,6 +514,11 @@ def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper",
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
+    if duration is not None:
+        try:
+            scenario_mod.steps_for(duration, scenario_mod.load(scenario, list(overrides)).step)
+        except UserError as e:
+            raise UserError(f"--duration {duration:g}: {e}") from None
     ov = list(overrides) + ([f"scenario.duration={duration!r}"] if duration is not None else [])
     scn = scenario_mod.load(scenario, ov)
     if "controller" not in scn.instances or "plant" not in scn.instances:

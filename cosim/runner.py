@@ -2,15 +2,30 @@
 
 from __future__ import annotations
 
+import math
+import os
 import sys
+import time
 from pathlib import Path
 
 from . import fmus
 from . import scenario as scenario_mod
 from .errors import UserError
-from .master import Result, Unit, WallClock, build_master
+from .master import FMUUnit, Result, Unit, WallClock, build_master
 from .progress import ProgressBar
-from .results import summarize, write_csv, write_figures, write_summary
+from .results import ResultWriteError, summarize, write_csv, write_figures, write_summary
+
+TEST_PAUSE_ENV = "COSIM_TEST_PAUSE_AT"  # "loading" or "writing": the tests' way to signal at a known moment
+
+
+def _test_pause(point: str, stop) -> None:
+    """Wait here (up to 60 s) until a stop is requested when the tests ask for it (TEST_PAUSE_ENV)."""
+    if stop is None or os.environ.get(TEST_PAUSE_ENV) != point:
+        return
+    print(f"cosim: test pause at {point}", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + 60.0
+    while not stop() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=()) -> dict[str, Path]:
@@ -19,21 +34,85 @@ def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, sk
             if name not in skip}
 
 
+CONTROLLER_FMUS = (fmus.CONTROLLER_FMU, "IHMPCControllerPy.fmu")
+
+
+def _range_ok(v: float, lo: float, hi: float, lo_incl: bool, hi_incl: bool) -> bool:
+    return math.isfinite(v) and (v >= lo if lo_incl else v > lo) and (v <= hi if hi_incl else v < hi)
+
+
+def _check_plant(given: dict, origin) -> None:
+    from plant_fmu.build import VARIABLES
+    from plant_fmu.parameters import PHYSICAL, check_physical
+
+    table = {v.name: v for v in VARIABLES}
+    for k, value in given.items():
+        var = table.get(k)
+        if var is not None and var.causality == "parameter" and isinstance(value, int | float):
+            if not _range_ok(float(value), var.lo, var.hi, var.lo_incl, var.hi_incl):
+                raise UserError(f"{origin(k)}: plant.{k} = {value!r} is outside its allowed range {var.range_text()}")
+    for k in PHYSICAL:  # the FMU checks the effective value, value x scale, as well
+        base, scale = given.get(k, table[k].start), given.get(f"{k}_scale", 1.0)
+        try:
+            check_physical(k, float(base) * float(scale))
+        except ValueError as e:
+            who = origin(f"{k}_scale") if f"{k}_scale" in given else origin(k)
+            raise UserError(f"{who}: the effective plant.{k} = {base!r} x {scale!r} (the scale): {e}") from None
+
+
+def _check_controller(given: dict, origin) -> None:
+    from ihmpc_fmu.fmu.interface import make_controller, parameter_table
+
+    values = {name: start for name, _type, start, _unit, _desc in parameter_table()}
+    values.update(given)
+    try:
+        make_controller(values, set(given))
+    except ValueError as e:
+        named = [k for k in given if f"'{k}'" in str(e) or str(e).startswith(f"unknown {k} ")]
+        who = origin(named[0]) if named else "the controller's parameters"
+        raise UserError(f"{who}: controller: {e}") from None
+
+
+def check_physics(scn, values: dict[str, dict]) -> None:
+    """The start values of the project's FMUs (``values``: instance -> {name: value}, converted
+    to the FMI types; the instances listed are checked) against the rules the FMUs apply at
+    initialization (PendulumParameters, Tuning, the plant's variable table): bad physics or
+    tuning is bad input found before the run (UserError, exit 2), not an FMU error after loading."""
+    for name, given in values.items():
+        inst = scn.instances[name]
+        kind = Path(inst.fmu).name
+
+        def origin(k, inst=inst):
+            p = inst.parameters.get(k)
+            return p.origin if p is not None else str(scn.source or "scenario")
+
+        if kind == fmus.PLANT_FMU:
+            _check_plant(given, origin)
+        elif kind in CONTROLLER_FMUS:
+            _check_controller(given, origin)
+
+
 def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = None,
                  fmu_dir: str | Path = "build", auto_build: bool = True, progress: bool = False,
                  figures: bool = True, plant: Unit | None = None, realtime: float | None = None,
-                 fmu_log: bool = False) -> tuple[Result, dict]:
+                 fmu_log: bool = False, stop=None) -> tuple[Result, dict]:
     """Run a :class:`~cosim.scenario.Scenario` (or a scenario name/path) and, if ``out_dir`` is
     given, write ``result.csv``, ``summary.json``, ``scenario.toml`` (as resolved) and the figures.
 
     A failing FMU does not raise: the result's ``error`` is set and the files hold the rows
     recorded so far.  Bad input raises :class:`UserError`.  ``realtime``: pace the loop on the
     wall clock at this speed (1.0 = real time).  ``plant``: a unit replacing the plant FMU.
+    ``stop``: a :class:`cosim.cli.StopRequest` (a callable, True once a stop is requested, and
+    ``.signal``, its name); once set, the run ends after the current step, the results
+    so far are written (a write in progress completes) and the summary says ``interrupted``.
+    A file that cannot be written (disk full) does not raise: ``summary["write_error"]`` says
+    which and how many rows ``result.csv`` kept; ``summary["files"]`` lists what was written.
     """
     if isinstance(scn, str):
         scn = scenario_mod.load(scn)
     if order is not None and order not in scenario_mod.ORDERS:
         raise UserError(f"unknown order {order!r}; choose {' or '.join(scenario_mod.ORDERS)}")
+    clock = WallClock(realtime) if realtime is not None else None
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         try:
@@ -41,18 +120,73 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
         except OSError as e:
             raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
     paths = resolve_fmus(scn, fmu_dir, auto_build, skip=("plant",) if plant is not None else ())
-    clock = WallClock(realtime) if realtime else None
     master = build_master(scn, paths, order=order, clock=clock, plant=plant,
                           log_to=sys.stderr if fmu_log else None)
+    try:
+        check_physics(scn, {k: v for k, v in master.parameters.items() if not (plant is not None and k == "plant")})
+    except BaseException:
+        for u in master.units.values():
+            if isinstance(u, FMUUnit):
+                u.close()
+        raise
     bar = ProgressBar(scn.name, scn.step) if progress else None
-    res = master.run(scn.duration, progress=bar)
+    _test_pause("loading", stop)
+    res = master.run(scn.duration, progress=bar, stop=stop)  # closes the units on every exit path
     if bar is not None:
         bar.close()
     summary = summarize(res, scn)
+    if stop is not None and stop():
+        _mark_interrupted(summary, stop, while_writing=not res.interrupted)
     if out is not None:
-        write_csv(res, out / "result.csv")
-        write_summary(summary, out / "summary.json")
-        (out / "scenario.toml").write_text(f"# {scn.name} as run (after --set)\n" + scn.to_toml())
-        if figures:
-            write_figures(res, out, scn, summary)
+        _write_results(res, summary, scn, out, figures, stop)
     return res, summary
+
+
+def _mark_interrupted(summary: dict, stop, while_writing: bool) -> None:
+    summary["interrupted"] = True
+    summary["error"] = f"interrupted by {stop.signal}" + (" while writing the results" if while_writing else "")
+
+
+def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, stop) -> None:
+    """result.csv, summary.json (atomic), scenario.toml, the figures.  A signal meanwhile lets the
+    writing complete and is then recorded in summary.json; so is a file that could not be written."""
+    files: list[str] = []
+    summary["files"] = files
+
+    def stopped_now() -> bool:
+        if stop is not None and stop() and not summary.get("interrupted"):
+            _mark_interrupted(summary, stop, while_writing=True)
+            return True
+        return False
+
+    try:
+        write_csv(res, out / "result.csv")
+    except OSError as e:
+        summary["write_error"] = str(e) if isinstance(e, ResultWriteError) else \
+            f"cannot write {out / 'result.csv'}: {e.strerror}"
+    files.append("result.csv")  # complete, or the rows written before the failure (readable)
+    _test_pause("writing", stop)
+    stopped_now()
+
+    def summary_file() -> bool:
+        if "summary.json" not in files:
+            files.append("summary.json")
+        try:
+            write_summary({k: v for k, v in summary.items() if k != "files"}, out / "summary.json")
+            return True
+        except OSError as e:
+            files.remove("summary.json")  # write_summary is atomic: no summary.json is left
+            summary.setdefault("write_error", f"cannot write {out / 'summary.json'}: {e.strerror}")
+            return False
+
+    if not summary_file() or "write_error" in summary:
+        return
+    try:
+        (out / "scenario.toml").write_text(f"# {scn.name} as run (after --set)\n" + scn.to_toml())
+        files.append("scenario.toml")
+        if figures:
+            files.extend(p.name for p in write_figures(res, out, scn, summary))
+    except OSError as e:
+        summary["write_error"] = f"cannot write into {out}: {e.strerror}"
+    if stopped_now() or "write_error" in summary:
+        summary_file()

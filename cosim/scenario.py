@@ -43,6 +43,24 @@ SUMMARY_DEFAULTS = {
     "event_window": 1.0,  # s after an event in which the slack peak is measured
 }
 
+MAX_STEPS = 5_000_000  # communication steps of one run (10 000 s at 2 ms): bounds the result's memory
+MIN_STEP = 1e-9  # s: communication points are computed in whole nanoseconds
+MAX_START = 1e9  # s: |start time|; beyond it a double no longer resolves a millisecond step to 1e-7
+
+
+def steps_for(duration: float, step: float) -> int:
+    """The number of communication steps of a run of ``duration`` s (1 .. MAX_STEPS), else a UserError."""
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
+        raise UserError(f"the duration must be a finite number of seconds > 0, got {duration!r}")
+    n = duration / step
+    if n > MAX_STEPS:
+        raise UserError(f"a duration of {duration:g} s is {n:.3g} steps of {step:g} s; at most {MAX_STEPS} "
+                        f"steps ({MAX_STEPS * step:g} s) are allowed in one run")
+    n = int(round(n))
+    if n < 1:
+        raise UserError(f"the duration {duration:g} s is shorter than one communication step ({step:g} s)")
+    return n
+
 
 def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
@@ -124,13 +142,19 @@ def resolve_path(name_or_path: str) -> Path:
 def load(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
     """Read a shipped scenario (by name) or a TOML file, apply ``--set`` overrides, validate."""
     path = resolve_path(name_or_path)
+    return from_dict(read_raw(path), path, overrides or [])
+
+
+def read_raw(path: Path) -> dict:
+    """The TOML tables of a scenario file; unreadable or invalid content is a UserError."""
     try:
-        raw = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise UserError(f"{path}: invalid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise UserError(f"{path}: not a TOML text file (not UTF-8 at byte {e.start})") from None
     except OSError as e:
         raise UserError(f"cannot read {path}: {e.strerror}") from None
-    return from_dict(raw, path, overrides or [])
 
 
 def _table(d, key, where) -> dict:
@@ -176,11 +200,23 @@ def from_dict(raw: dict, path: Path | None, overrides: list[str]) -> Scenario:
             raise UserError(f"{src}: scenario.{key} must be > 0, got {v!r}")
         return float(v)
 
-    s = Scenario(name=str(sc.get("name", path.stem if path else "scenario")), source=path, raw=raw)
+    s = Scenario(name=_name(sc.get("name", path.stem if path else "scenario"),
+                            origins.get(("scenario", "name"), where)), source=path, raw=raw)
     s.description = str(sc.get("description", ""))
     s.duration = number("duration", 10.0)
     s.step = number("step", 0.002)
     s.start = number("start", 0.0, positive=False)
+    if abs(s.start) > MAX_START:
+        raise UserError(f"{origins.get(('scenario', 'start'), where)}: scenario.start = {s.start:g} s is outside "
+                        f"[-{MAX_START:g}, {MAX_START:g}] s")
+    if s.step < MIN_STEP:
+        raise UserError(f"{origins.get(('scenario', 'step'), where)}: scenario.step = {s.step:g} s is below "
+                        f"{MIN_STEP:g} s")
+    dur_origin = origins.get(("scenario", "duration"), origins.get(("scenario", "step"), where))
+    try:
+        steps_for(s.duration, s.step)
+    except UserError as e:
+        raise UserError(f"{dur_origin}: scenario.duration: {e}") from None
     n = s.duration / s.step
     if abs(n - round(n)) > 1e-6 * max(1.0, n):
         raise UserError(f"{where}: scenario.duration = {s.duration} s is not a whole number of steps of {s.step} s")
@@ -225,9 +261,26 @@ def from_dict(raw: dict, path: Path | None, overrides: list[str]) -> Scenario:
         raise UserError(f"{where}: [summary] has an unknown key {k!r}{did_you_mean(k, SUMMARY_DEFAULTS)}")
     s.summary = {**SUMMARY_DEFAULTS, **summ}
     for k, v in s.summary.items():
-        if isinstance(SUMMARY_DEFAULTS[k], float) and (isinstance(v, bool) or not isinstance(v, int | float)):
-            raise UserError(f"{where}: summary.{k} must be a number, got {v!r}")
+        src = origins.get(("summary", k), where)
+        if isinstance(SUMMARY_DEFAULTS[k], float):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise UserError(f"{src}: summary.{k} must be a finite number, got {v!r}")
+            if v < 0:
+                raise UserError(f"{src}: summary.{k} = {v!r} must be >= 0 (a window length or a threshold)")
+        elif k in summ and v not in s.signals:  # the defaults may name signals a scenario does not have
+            hint = did_you_mean(str(v), s.signals)
+            raise UserError(f"{src}: summary.{k} = {v!r} is not a signal of the scenario{hint} "
+                            f"(signals: {', '.join(s.signals) or 'none'})")
     return s
+
+
+def _name(value, origin: str) -> str:
+    """A scenario name: it becomes a folder under results/, so no path separators or '..'."""
+    name = str(value)
+    if not name.strip() or name in (".", "..") or any(c in name for c in '/\\\0') or name != name.strip():
+        raise UserError(f"{origin}: scenario.name = {name!r} must be a plain name (it is the folder "
+                        "results/<name>/): no '/', '\\', '..' or surrounding spaces")
+    return name
 
 
 def _ref(text, s: Scenario, where: str) -> str:
@@ -263,6 +316,7 @@ def _apply_override(raw: dict, ov: str, origins: dict) -> None:
         if rest not in SUMMARY_DEFAULTS:
             raise UserError(f"{origin}: unknown summary key {rest!r}{did_you_mean(rest, SUMMARY_DEFAULTS)}")
         raw.setdefault("summary", {})[rest] = value
+        origins[("summary", rest)] = origin
     elif head == "signal":
         if "." not in rest:
             raise UserError(f"{origin}: expected signal.NAME.FIELD=VALUE")

@@ -42,10 +42,10 @@ import json
 import math
 import os
 import re
+import signal
 import sys
 import tempfile
 import time
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +60,7 @@ from .sweep_metrics import INTEGER_METRICS, METRICS, REQUIRED, TIMING, point_met
 __all__ = ["Dist", "Point", "SweepResult", "make_points", "parse_grid", "parse_random", "read_sweep_csv",
            "register", "run_point", "run_sweep"]
 
+MAX_POINTS = 100_000  # points of one sweep (each a full co-simulation): checked before any is generated
 DEFAULT_TRANSIENT = 1.5  # s excluded from the steady state after each set-point change
 DEFAULT_FALL_DEG = 45.0
 
@@ -216,7 +217,13 @@ def make_points(grid: list[tuple[str, list]], random: list[tuple[str, Dist]], sa
         raise UserError(f"--samples must be >= 1, got {samples}")
     if samples is not None and not random:
         raise UserError("--samples N needs at least one --random parameter (grid points are deterministic)")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UserError(f"--seed must be a whole number >= 0, got {seed!r}")
     n_s = (samples or 1) if random else None
+    count = math.prod(len(vals) for _, vals in grid) * (n_s or 1)
+    if count > MAX_POINTS:
+        sizes = " x ".join([str(len(v)) for _, v in grid] + ([f"{n_s} samples"] if n_s else []))
+        raise UserError(f"the sweep has {sizes} = {count} points; at most {MAX_POINTS} are allowed")
     points: list[Point] = []
     combos = itertools.product(*[vals for _, vals in grid]) if grid else [()]
     for combo in combos:
@@ -281,7 +288,7 @@ def run_point(task: dict, blobs: dict | None = None) -> dict:
         # record only what the metrics use: each recorded controller output is read from Python every step
         scn.record = {c: r for c, r in scn.record.items() if c in (*REQUIRED, "qp_status")}
         master = build_master(scn, paths)
-        res = master.run(scn.duration)
+        res = master.run(scn.duration, stop=lambda: bool(_WORKER_STOP))
         if res.interrupted:
             error, infra = "interrupted", True
         elif res.error is not None:
@@ -392,10 +399,16 @@ class SweepResult:
 
 
 def _validate(scn_points: list, mds: dict) -> None:
+    """Each point's start values: known, settable, of the right type, and (the project's FMUs)
+    valid physics and tuning (cosim.runner.check_physics; each distinct set of values once)."""
     from .fmu import coerce
+    from .runner import check_physics
 
+    checked: set[str] = set()
     for point, scn in scn_points:
+        values: dict[str, dict] = {}
         for inst_name, inst in scn.instances.items():
+            values[inst_name] = {}
             md = mds[inst_name]
             for pname, p in inst.parameters.items():
                 v = md.get(pname)
@@ -407,9 +420,19 @@ def _validate(scn_points: list, mds: dict) -> None:
                 if v.causality not in ("parameter", "input"):
                     raise UserError(f"{p.origin}: {inst_name}.{pname} is {v.causality}, not a parameter")
                 try:
-                    coerce(v, p.value, p.origin)
+                    values[inst_name][pname] = coerce(v, p.value, p.origin)
                 except UserError as e:
                     raise UserError(f"{where}: {e}") from None
+        for inst_name, given in values.items():
+            key = repr((inst_name, sorted(map(repr, given.items()))))
+            if key in checked:
+                continue
+            checked.add(key)
+            try:
+                check_physics(scn, {inst_name: given})
+            except UserError as e:
+                where = f"point {point.index} ({', '.join(point.overrides())}): " if point is not None else ""
+                raise UserError(f"{where}{e}") from None
 
 
 def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, seed: int = 0,
@@ -434,10 +457,13 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise UserError(f"--fall-angle must be in (0, 180) deg, got {fall_angle_deg!r}")
     points = make_points(grid, random, samples, seed)
     path = scenario_mod.resolve_path(scenario)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, OSError) as e:
-        raise UserError(f"{path}: {e}") from None
+    raw = scenario_mod.read_raw(path)
+    if duration is not None:
+        step = scenario_mod.from_dict(raw, path, list(overrides)).step
+        try:
+            scenario_mod.steps_for(duration, step)
+        except UserError as e:
+            raise UserError(f"--duration {duration:g}: {e}") from None
     base = list(overrides) + ([f"scenario.duration={duration!r}"] if duration is not None else [])
     scn0 = scenario_mod.from_dict(raw, path, base)
     missing = [c for c in REQUIRED if c not in scn0.record]
@@ -533,6 +559,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
             bar.update(bool(rec.get("error")))
 
     interrupted = False
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None  # like SIGINT
     try:
         if tasks:
             if scheduler:
@@ -542,6 +569,8 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         if bar is not None:
             bar.close()
         part = csv_path.with_name("sweep.csv.part")  # the final sweep.csv replaces the appended one at once
@@ -551,7 +580,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise KeyboardInterrupt
     result.failed = sum(1 for r in records.values() if r.get("error"))
     result.infra = sum(1 for r in records.values() if r.get("infra"))
-    result.fell = sum(1 for r in records.values() if (r.get("metrics") or {}).get("fell"))
+    result.fell = sum(1 for r in records.values() if not r.get("error") and (r.get("metrics") or {}).get("fell"))
     if figures:
         from .sweep_plots import write_sweep_figures
 
@@ -563,6 +592,12 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
                      "figures": [p.name for p in result.figures], "wall_time_s": result.wall_time})
     _write_json(manifest_path, manifest)
     return result
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 _SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -580,7 +615,7 @@ def _run_local(tasks: list[dict], workers: int | None, finished) -> None:
     ctx = multiprocessing.get_context("spawn")
     saved = {k: os.environ.get(k) for k in _SINGLE_THREAD}
     os.environ.update({k: v for k, v in _SINGLE_THREAD.items() if saved[k] is None})  # as Dask workers do
-    ex = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+    ex = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init)
     try:
         futs = {ex.submit(run_point, t): t for t in tasks}
         for f in as_completed(futs):
@@ -593,12 +628,35 @@ def _run_local(tasks: list[dict], workers: int | None, finished) -> None:
             finished(rec)
     except BaseException:
         ex.shutdown(wait=False, cancel_futures=True)
+        workers_now = multiprocessing.active_children()
+        for p in workers_now:  # SIGTERM: each worker ends its point after the current step, closing its FMUs
+            p.terminate()
+        for p in workers_now:
+            p.join(WORKER_STOP_TIMEOUT)
+            if p.is_alive():
+                p.kill()
         raise
     finally:
         ex.shutdown(wait=True)
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
+
+
+WORKER_STOP_TIMEOUT = 10.0  # s a worker is given to end its point after SIGTERM before it is killed
+_WORKER_STOP: list[str] = []  # set by SIGTERM in a local worker; polled by the master once per step
+
+
+def _worker_init() -> None:
+    """A terminal's Ctrl-C reaches the whole process group: the workers ignore it and leave it to
+    the parent (the interrupt would otherwise land in the FMU and fail the point).  The parent
+    stops them with SIGTERM, which only sets a flag: the point ends after its current step."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda signum, _frame: _WORKER_STOP.append(signal.Signals(signum).name))
+
+
+def _raise_interrupt(signum, _frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def _run_dask(address: str, tasks: list[dict], fmu_paths: dict, fmus: dict, finished) -> None:
@@ -639,6 +697,15 @@ def _run_dask(address: str, tasks: list[dict], fmu_paths: dict, fmus: dict, fini
 
 # ---------------------------------------------------------------- CLI
 def _cli(args) -> int:
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None  # like Ctrl-C
+    try:
+        return _cli_sweep(args)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _cli_sweep(args) -> int:
     grid = [parse_grid(g) for g in args.grid]
     random = [parse_random(r) for r in args.random]
     if args.workers is not None and args.workers < 1:

@@ -267,9 +267,13 @@ def test_missed_deadlines_are_skipped_not_replayed(fmu_dir, tmp_path):
         if br.poll() is None:
             br.kill()
     assert br.returncode == 0, err
+    header, rows = read_log(tmp_path / "b" / "bridge.csv")
+    late = [r[header.index("lateness_us")] for r in rows]
+    # no burst: a replay would run ~50 cycles in a row more than a step after their deadlines; an
+    # isolated preemption of the loaded test machine may still make one cycle that late
+    assert sum(1 for x in late if x > 2000) <= 3, sorted(late)[-5:]
     after, _col = _after_gap(tmp_path / "b" / "bridge.csv", 0.05)
-    spacing = [b - a for a, b in zip(after[:30], after[1:31], strict=False)]
-    assert min(spacing) > 0.001, spacing  # one sample per deadline after the stall, no burst
+    assert len(after) > 100  # and the run went on after the stall
     summary = _status(tmp_path / "b" / "bridge_summary.json")
     assert summary["deadline"]["skipped_deadlines"] >= 40 and summary["deadline"]["skip_events"] >= 1
     assert summary["zero_volts_confirmed"] is True

@@ -3,7 +3,9 @@ message naming the FMU, the call and the time, with the rows recorded so far in 
 
 from __future__ import annotations
 
+import re
 import shutil
+import tempfile
 import zipfile
 
 import numpy as np
@@ -12,6 +14,7 @@ from test_cosim_support import built_fmus, mock_scenario
 
 from cosim.cli import main
 from cosim.results import read_csv
+from cosim.scenario import SCENARIO_DIR
 
 
 @pytest.fixture(scope="session")
@@ -138,8 +141,17 @@ def test_bad_order_and_ssp_name(capsys, tmp_path, fmus):
 
 
 # ---------------------------------------------------------------- failures during a run: exit 1
+def _renamed(fmu, tmp_path, name):
+    """A copy under another file name: cosim does not know it as one of the project's FMUs, so
+    only the FMU itself checks its parameters (the FMU-failure path)."""
+    dst = tmp_path / name
+    shutil.copy(fmu, dst)
+    return dst
+
+
 def test_plant_error_at_initialization(fmus, tmp_path, capsys):
     p = mock_scenario(tmp_path, fmus)
+    p.write_text(p.read_text().replace(str(fmus["plant"]), str(_renamed(fmus["plant"], tmp_path, "Other.fmu"))))
     out = tmp_path / "o"
     rc, _, err = run_cli(capsys, "run", p, "-q", "--out", out, "--set", "plant.Rm=-1")
     assert_one_line_error(rc, err, "plant: fmi2ExitInitializationMode failed at t = 0 s", "Rm", code=1)
@@ -173,10 +185,40 @@ def test_controller_error_at_initialization_names_the_controller(fmus, tmp_path,
     if "controller" not in fmus:
         pytest.skip("IHMPCController.fmu not available yet")
     out = tmp_path / "o"
-    rc, _, err = run_cli(capsys, "run", "balance", "-q", "--fmu-dir", fmus["dir"], "--out", out,
-                         "--set", "controller.m=0")
+    fmu_dir = tmp_path / "fmus"
+    fmu_dir.mkdir()
+    shutil.copy(fmus["plant"], fmu_dir)
+    scn = tmp_path / "balance.toml"
+    scn.write_text((SCENARIO_DIR / "balance.toml").read_text().replace(
+        'fmu = "IHMPCController.fmu"', f'fmu = "{_renamed(fmus["controller"], tmp_path, "Other.fmu")}"'))
+    rc, _, err = run_cli(capsys, "run", scn, "-q", "--fmu-dir", fmu_dir, "--out", out, "--set", "controller.m=0")
     # the controller's own log message is routed to it (fmpy's logger proxy is one per process)
     assert_one_line_error(rc, err, "controller: fmi2ExitInitializationMode failed at t = 0 s", "IHMPCController",
                           code=1)
     assert "plant:" not in err
     assert read_csv(out / "result.csv")["time"].size == 0
+
+
+def _wrong_guid_copy(fmu, dst):
+    """A copy of a native FMU whose modelDescription GUID does not match its binary."""
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(dst, "w") as out:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = re.sub(rb'guid="\{.', b'guid="{X', data, count=1)
+            out.writestr(item, data)
+    return dst
+
+
+def test_instantiate_failure_leaves_no_extracted_fmu(fmus, tmp_path, capsys, monkeypatch):
+    tmpdir = tmp_path / "tmpdir"
+    tmpdir.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmpdir))
+    p = mock_scenario(tmp_path, fmus)
+    bad = _wrong_guid_copy(fmus["plant"], tmp_path / "Other.fmu")
+    p.write_text(p.read_text().replace(str(fmus["plant"]), str(bad)))
+    # the plant first: the controller, loaded but never instantiated, must be removed as well
+    rc, _, err = run_cli(capsys, "run", p, "-q", "--out", tmp_path / "o", "--set",
+                         'scenario.sequence=["plant","controller"]')
+    assert_one_line_error(rc, err, "plant: fmi2Instantiate failed at t = 0 s", "GUID", code=1)
+    assert list(tmpdir.iterdir()) == []

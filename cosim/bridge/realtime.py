@@ -68,11 +68,19 @@ class RealtimeClock(WallClock):
         step = self.step
         target = self._t0 + t_rel + self.skipped * step
         now = time.perf_counter()
-        if now >= target + step:
+        stalled = False
+        while now >= target + step:  # also when preempted while waiting: check again after the wait
             missed = int((now - target) // step) + 1
             self.skipped += missed
-            self.skip_events += 1
+            stalled = True
             target += missed * step
+            if now < target - self.spin:
+                time.sleep(target - self.spin - now)
+            now = time.perf_counter()
+            while now < target:
+                now = time.perf_counter()
+        if stalled:
+            self.skip_events += 1
         if now < target - self.spin:
             time.sleep(target - self.spin - now)
         now = time.perf_counter()
