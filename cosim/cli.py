@@ -18,7 +18,7 @@ from .errors import SimulationError, UserError
 __all__ = ["UserError", "main", "parser"]
 
 
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or ssh session closed
 
 
 class StopRequest:
@@ -146,9 +146,17 @@ def add_fmu_options(p: argparse.ArgumentParser, set_help: str | None = None) -> 
     p.add_argument("--no-build", action="store_true", help="do not build missing FMUs: fail instead")
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Bad options are one line (and exit 2), like every other bad input: the usage is one
+    ``--help`` away."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="cosim", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = OneLineParser(prog="cosim", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     b = sub.add_parser("build", help="build the FMUs (RotaryPendulum.fmu, IHMPCController.fmu) into a folder")
     b.add_argument("--out", default="build", help="output folder (default: build/)")
@@ -197,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     except BaseException:
         stop.restore()
         raise
-    if args.command != "run":  # the other commands install their own handlers (bridge, sweep) or none
+    if args.command not in ("run", "bridge", "emulate"):  # the others install their own handlers (sweep) or none
         stop.restore()
         if stop():
             print(f"cosim {args.command}: interrupted by {stop.signal}", file=sys.stderr)

@@ -463,7 +463,10 @@ class Master:
             except KeyboardInterrupt:
                 res.interrupted = True
         finally:
-            for u in units:  # units never set up are closed too: an FMU is extracted when it is loaded
+            # in reverse order: the last unit of the sequence (the plant: on a rig, the hardware, which
+            # must go to 0 V at once) first; units never set up are closed too (an FMU is extracted
+            # when it is loaded)
+            for u in reversed(units):
                 if u in opened or isinstance(u, FMUUnit):
                     u.close()
             if res is not None:

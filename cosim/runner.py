@@ -41,7 +41,9 @@ def _range_ok(v: float, lo: float, hi: float, lo_incl: bool, hi_incl: bool) -> b
     return math.isfinite(v) and (v >= lo if lo_incl else v > lo) and (v <= hi if hi_incl else v < hi)
 
 
-def _check_plant(given: dict, origin) -> None:
+def check_plant_values(given: dict, origin) -> None:
+    """Plant parameter ``given`` values (name -> value) by the plant FMU's own rules; ``origin(name)``
+    says where a value came from (for the message)."""
     from plant_fmu.build import VARIABLES
     from plant_fmu.parameters import PHYSICAL, check_physical
 
@@ -87,7 +89,7 @@ def check_physics(scn, values: dict[str, dict]) -> None:
             return p.origin if p is not None else str(scn.source or "scenario")
 
         if kind == fmus.PLANT_FMU:
-            _check_plant(given, origin)
+            check_plant_values(given, origin)
         elif kind in CONTROLLER_FMUS:
             _check_controller(given, origin)
 

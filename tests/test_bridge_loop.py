@@ -294,7 +294,7 @@ def test_a_second_bridge_is_refused_and_the_first_ends_at_zero(fmu_dir, tmp_path
             if p.poll() is None:
                 p.kill()
     assert second.returncode == 4, err2
-    assert "in use by another session" in err2
+    assert "in use by another session" in err2 and "the rig was never enabled" in err2
     assert first.returncode == 0, err1
     assert "cosim bridge: done" in err1 and "0 V confirmed by the rig" in err1
     status = _status(tmp_path / "emu.json")
@@ -302,25 +302,24 @@ def test_a_second_bridge_is_refused_and_the_first_ends_at_zero(fmu_dir, tmp_path
 
 
 def test_hardware_timeout_still_gets_zero_applied(fmu_dir, tmp_path):
-    """The rig freezes for 200 ms (SIGSTOP): the bridge times out (exit 4); its 0 V, sent long after
-    the last READ, is applied by the rig when it resumes (before DISABLE), and the bridge does not
-    claim a confirmation it did not get."""
+    """The rig freezes for 200 ms (SIGSTOP): the bridge times out (exit 4) and resends 0 V until the
+    rig, resumed, confirms it; the 0 V, sent long after the last READ, is applied before DISABLE."""
     emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
     br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 30.0, ["controller.start_mode=1"],
                       ["--watchdog", "1.0", "--timeout", "0.02", *RT])
     try:
         assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
         emu.proc.send_signal(signal.SIGSTOP)
-        _out, err = br.communicate(timeout=20)
+        time.sleep(0.2)
         emu.proc.send_signal(signal.SIGCONT)
-        time.sleep(0.3)
+        _out, err = br.communicate(timeout=20)
     finally:
         emu.proc.send_signal(signal.SIGCONT)
         emu.stop()
         if br.poll() is None:
             br.kill()
     assert br.returncode == 4, err
-    assert "no answer from the rig" in err and "0 V sent but NOT confirmed" in err
+    assert "no answer from the rig" in err and "0 V confirmed by the rig, amplifier disabled" in err
     status = _status(tmp_path / "emu.json")
     assert status["watchdog_trips"] == 0  # 0 V came from the bridge's command, not from the watchdog
     assert status["last_received_voltage"] == 0.0 and status["voltage_at_disable"] == 0.0
@@ -382,3 +381,22 @@ def test_sigterm_while_loading_leaves_no_temporary_folders(fmu_dir, tmp_path):
     assert list(tmp.iterdir()) == []
     status = _status(tmp_path / "emu.json")
     assert status["last_received_voltage"] in (0.0, None) and status["voltage_at_disable"] in (0.0, None)
+
+
+def test_sighup_stops_the_bridge_at_zero(fmu_dir, tmp_path):
+    """The terminal or ssh session closes (SIGHUP): handled like SIGINT and SIGTERM."""
+    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
+    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 30.0, ["controller.start_mode=1"], ROBUST)
+    try:
+        assert wait_rows(tmp_path / "b" / "bridge.csv", 300, 30) >= 300
+        br.send_signal(signal.SIGHUP)
+        _out, err = br.communicate(timeout=20)
+    finally:
+        emu.stop()
+        if br.poll() is None:
+            br.kill()
+    assert br.returncode == 130, err
+    assert "stopped by SIGHUP" in err and "0 V confirmed by the rig, amplifier disabled" in err
+    status = _status(tmp_path / "emu.json")
+    assert status["voltage_at_disable"] == 0.0 and status["enabled"] is False
+    assert _status(tmp_path / "b" / "bridge_summary.json")["exit_code"] == 130

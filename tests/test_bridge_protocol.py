@@ -352,14 +352,17 @@ def test_udp_backend_ends_on_the_watchdog_flag_and_confirms_zero():
     try:
         b.open()
         b.enable()
-        applied = {"v": 4.0}
+        applied = {"v": 4.0, "on": True}
 
         def script(m):
             if m.type == P.Msg.WRITE:
                 applied["v"] = m.value
                 return []
-            flags = int(P.Flag.ENABLED | P.Flag.RUNNING | P.Flag.WATCHDOG)
-            return [P.pack(P.Msg.STATE, m.session, rig.out_seq + 1, m.seq, 1, 2, applied["v"], flags)]
+            if m.type == P.Msg.DISABLE:
+                applied["on"] = False
+            flags = int(P.Flag.RUNNING | P.Flag.WATCHDOG | (P.Flag.ENABLED if applied["on"] else 0))
+            rig.out_seq += 1
+            return [P.pack(P.Msg.STATE, m.session, rig.out_seq, m.seq, 1, 2, applied["v"], flags)]
 
         rig.script = script
         rig.out_seq += 1
@@ -367,7 +370,8 @@ def test_udp_backend_ends_on_the_watchdog_flag_and_confirms_zero():
             b.read()
         rig.out_seq += 1
         report = b.safe_stop()
-        assert report.zero_confirmed and applied["v"] == 0.0 and report.describe() == "0 V confirmed by the rig"
+        assert report.zero_confirmed and report.disabled and applied["v"] == 0.0 and not applied["on"]
+        assert report.describe() == "0 V confirmed by the rig, amplifier disabled"
     finally:
         b.close()
         rig.close()
@@ -380,9 +384,15 @@ def test_udp_backend_reports_an_unconfirmed_zero():
         b.open()
         b.enable()
         rig.script = lambda m: []  # the rig stops answering
+        t = time.perf_counter()
         report = b.safe_stop()
-        assert not report.zero_confirmed
+        elapsed = time.perf_counter() - t
+        assert not report.zero_confirmed and not report.disabled and not report.safe
         assert "NOT confirmed" in report.describe() and "watchdog sets 0 V within 50 ms" in report.describe()
+        # 0 V and DISABLE were each resent for the rig's watchdog time (at least 100 ms), then given up
+        writes = [m for m in rig.received if m.type == P.Msg.WRITE and m.value == 0.0]
+        disables = [m for m in rig.received if m.type == P.Msg.DISABLE]
+        assert len(writes) >= 3 and len(disables) >= 3 and elapsed < 1.0
     finally:
         rig.close()
 
@@ -405,3 +415,110 @@ def test_udp_backend_refused_by_a_busy_rig():
 def test_udp_uri_errors(uri, message):
     with pytest.raises(ValueError, match=message):
         P.parse_udp_uri(uri)
+
+
+def test_stop_survives_a_lost_zero_and_a_lost_disable():
+    """The first 0 V WRITE and the first DISABLE are lost: both are resent until the rig confirms."""
+    rig = FakeRig()
+    b = UDPBackend("127.0.0.1", rig.port, EncoderMap(), timeout=0.05)
+    state = {"v": 2.0, "on": True, "lost_zero": 0, "lost_disable": 0}
+
+    def script(m):
+        if m.type == P.Msg.WRITE:
+            if m.value == 0.0 and state["lost_zero"] == 0:
+                state["lost_zero"] += 1  # dropped
+            else:
+                state["v"] = m.value
+            return []
+        if m.type == P.Msg.DISABLE:
+            if state["lost_disable"] == 0:
+                state["lost_disable"] += 1
+                return []  # dropped: no answer
+            state["on"], state["v"] = False, 0.0
+        rig.out_seq += 1
+        flags = int(P.Flag.ENABLED) if state["on"] else 0
+        return [P.pack(P.Msg.STATE, m.session, rig.out_seq, m.seq, 0, 0, state["v"], flags)]
+
+    try:
+        b.open()
+        b.enable()
+        rig.script = script
+        b.read()
+        b.write(2.0)
+        report = b.safe_stop()
+        assert report.safe and report.describe() == "0 V confirmed by the rig, amplifier disabled"
+        assert state == {"v": 0.0, "on": False, "lost_zero": 1, "lost_disable": 1}
+    finally:
+        rig.close()
+
+
+def _datagram(type_, session, seq, **kw):
+    return P.pack(type_, session, seq, **kw)
+
+
+class _Replies:
+    """In place of the emulator's socket: keeps the STATEs it sends."""
+
+    def __init__(self, sock):
+        self.sock, self.sent = sock, []
+
+    def sendto(self, data, addr):
+        self.sent.append(P.decode(data))
+
+    def close(self):
+        self.sock.close()
+
+
+def test_emulator_sessions_are_single_use_and_start_frozen(plant_fmu):
+    """Driven through ``handle`` with explicit arrival times: a replayed old session is refused; a new
+    session's plant waits for its first WRITE, and its watchdog is not armed before it."""
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, session_timeout=1.0)
+    emu.sock = _Replies(emu.sock)
+    sent = emu.sock.sent
+    try:
+        a, b, addr = 0xA, 0xB, ("127.0.0.1", 9)
+        emu.handle(_datagram(P.Msg.ENABLE, a, 1, value=0.05), addr, 10.0)
+        emu.handle(_datagram(P.Msg.READ, a, 2), addr, 10.001)
+        emu.handle(_datagram(P.Msg.WRITE, a, 3, ack=2, value=1.0), addr, 10.002)
+        emu.handle(_datagram(P.Msg.READ, a, 4), addr, 10.1)
+        emu.handle(_datagram(P.Msg.DISABLE, a, 5), addr, 10.101)
+        t_a = emu.t_plant
+        assert 0.09 < t_a < 0.11 and emu.stats["watchdog_trips"] == 1  # the plant ran under session a
+        # session b: frozen, watchdog not armed, until its first WRITE
+        emu.handle(_datagram(P.Msg.ENABLE, b, 1, value=0.05), addr, 11.0)
+        emu.handle(_datagram(P.Msg.READ, b, 2), addr, 11.2)
+        st = sent[-1]
+        assert st.ack == 2 and not st.flags & (P.Flag.WATCHDOG | P.Flag.RUNNING) and emu.t_plant == t_a
+        emu.handle(_datagram(P.Msg.WRITE, b, 3, ack=2, value=0.0), addr, 11.201)
+        emu.handle(_datagram(P.Msg.READ, b, 4), addr, 11.221)
+        assert sent[-1].flags & P.Flag.RUNNING and emu.t_plant == pytest.approx(t_a + 0.02, abs=1e-6)
+        emu.handle(_datagram(P.Msg.DISABLE, b, 5), addr, 11.222)
+        # a replay of session a's capture: refused, and the refusal says nothing of the rig
+        emu.handle(_datagram(P.Msg.ENABLE, a, 1, value=0.05), addr, 12.0)
+        st = sent[-1]
+        assert st.flags == P.Flag.USED_SESSION and st.counts0 == st.counts1 == 0 and st.value == 0.0
+        assert not emu.enabled and emu.stats["refused_used_session"] == 1
+    finally:
+        emu.close()
+
+
+def test_emulator_stall_is_cut_at_the_watchdog_time(plant_fmu):
+    """The emulator itself stalls 0.5 s with 2 V held: the plant gets 2 V only until the watchdog time."""
+    ref = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05)
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05)
+    try:
+        for e in (ref, emu):
+            e.sock = _Replies(e.sock)
+            addr = ("127.0.0.1", 9)
+            e.handle(_datagram(P.Msg.ENABLE, 7, 1, value=0.05), addr, 0.0)
+            e.handle(_datagram(P.Msg.READ, 7, 2), addr, 0.0)
+            e.handle(_datagram(P.Msg.WRITE, 7, 3, ack=2, value=2.0), addr, 0.0)
+        ref.advance(0.05)  # 2 V for exactly the watchdog time
+        ref.voltage = 0.0
+        ref._integrate(0.5)
+        emu.handle(_datagram(P.Msg.READ, 7, 4), addr, 0.5)  # the first datagram after the stall
+        assert emu.stats["watchdog_trips"] == 1 and emu.voltage == 0.0
+        assert emu._out.get().tolist() == ref._out.get().tolist()
+    finally:
+        ref.close()
+        emu.close()

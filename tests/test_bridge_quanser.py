@@ -160,3 +160,36 @@ def test_missing_quanser_module_explains(monkeypatch):
     b = open_backend("quanser:q8_usb:0", EncoderMap())  # imported lazily: creating the backend works
     with pytest.raises(UserError, match="Quanser SDK"):
         b.open()
+
+
+def test_disable_goes_on_after_a_failed_zero(fake_quanser, monkeypatch):
+    """A failing 0 V write at stop does not skip the enable line and the watchdog stop."""
+    b = open_backend("quanser:qube_servo2_usb:0", EncoderMap(2048, 2048, -1))
+    b.open()
+    b.enable()
+    b.write(1.0)
+    card = FakeHIL.instances[0]
+    real = card.write_analog
+
+    def failing_zero(channels, n, buffer):
+        if buffer[0] == 0.0:
+            raise FakeHILError()
+        real(channels, n, buffer)
+
+    monkeypatch.setattr(card, "write_analog", failing_zero)
+    report = b.safe_stop()
+    assert not report.zero_confirmed and not report.disabled and not report.safe
+    assert "fake HIL error" in "; ".join(report.problems)
+    tail = card.names()[-3:]
+    assert ("write_digital", [0], 1, [0]) in card.calls and tail == ["write_digital", "watchdog_stop", "close"]
+
+
+@pytest.mark.parametrize("uri, message", [
+    ("quanser:foo:0", "unknown Quanser board 'foo'"),
+    ("quanser:q8_usb:0?ao=99999999999", "ao='99999999999' is not a channel number (0..255)"),
+    ("quanser:q8_usb:0?enc_arm=4294967296", "is not a channel number (0..255)"),
+])
+def test_boards_and_channels_are_checked(uri, message):
+    with pytest.raises(UserError) as e:
+        open_backend(uri, EncoderMap())
+    assert message in str(e.value)

@@ -49,8 +49,9 @@ class FakeBackend(Backend):
     def open(self):
         self.log.append("open")
 
-    def enable(self):
+    def enable(self, should_stop=None):
         self.log.append("enable")
+        self.ever_enabled = True
 
     def read(self):
         self.log.append("read")
@@ -75,6 +76,8 @@ def _unit(tmp_path, angles=(0.0, 0.0), n=10):
     clock.start()
     u.clock = clock
     u.setup(0.0, 1.0, {})
+    assert b.log == []  # the rig is acquired only once every other unit is initialized
+    u.exit_initialization()
     return u, b, clock
 
 
@@ -288,3 +291,104 @@ def test_quanser_uri_options_are_checked(uri, message):
     with pytest.raises(UserError) as e:
         open_backend(uri, EncoderMap())
     assert message in str(e.value)
+
+
+def test_a_rig_contradicting_its_board_is_refused(tmp_path, capsys):
+    fmu = tmp_path / "fake.fmu"
+    fmu.write_bytes(b"not an fmu")
+    argv = ["bridge", "--hardware", "quanser:qube_servo2_usb:0", "--rig", "srv02-rotpen", "--fmu", str(fmu),
+            "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--rig srv02-rotpen contradicts the hardware" in err and "qube-servo2" in err
+
+
+def test_a_second_bridge_cannot_take_a_running_bridges_output(tmp_path):
+    from cosim.bridge.bridge import claim_output
+    from cosim.errors import UserError
+
+    out = tmp_path / "out"
+    lock, summary = claim_output(out, out / "bridge.csv")
+    (out / "bridge.csv").write_text("time\n0.0\n")
+    with pytest.raises(UserError, match="another bridge is writing there"):
+        claim_output(out, out / "bridge.csv")
+    assert (out / "bridge.csv").read_text() == "time\n0.0\n"  # untouched
+    lock.close()
+    lock2, _ = claim_output(out, out / "bridge.csv")  # free again once the first one is done
+    lock2.close()
+
+
+def test_the_master_closes_the_plant_first():
+    """On a rig the plant is the hardware: it must go to 0 V before the controller FMU is unloaded."""
+    from cosim.master import Master, Unit
+
+    closed = []
+
+    class Rec(Unit):
+        def __init__(self, name):
+            self.name = name
+            self.in_values = np.zeros(0)
+            self.out_values = np.zeros(1)
+
+        def check_input(self, var):
+            pass
+
+        def check_output(self, var):
+            pass
+
+        def check_parameter(self, var, value, origin):
+            return value
+
+        def bind(self, inputs, outputs):
+            self.in_values, self.out_values = np.zeros(len(inputs)), np.zeros(len(outputs))
+
+        def setup(self, start, stop, parameters):
+            pass
+
+        def write_inputs(self):
+            pass
+
+        def step(self, t, h):
+            pass
+
+        def read_outputs(self):
+            return self.out_values
+
+        def close(self):
+            closed.append(self.name)
+
+    m = Master({"controller": Rec("controller"), "plant": Rec("plant")},
+               connections=[("controller.u", "plant.u"), ("plant.y", "controller.y")], step=0.002,
+               sequence=["controller", "plant"])
+    m.run(0.01)
+    assert closed == ["plant", "controller"]
+
+
+def test_bad_controller_parameters_stop_the_bridge_before_the_rig(controller_fmu, tmp_path, capsys):
+    """m = 100000 ran out of memory after ENABLE; now it is bad input, found before the rig is opened
+    (nothing listens on the port: any attempt to reach the rig would be a hardware fault, exit 4)."""
+    argv = ["bridge", "--hardware", "udp://127.0.0.1:9", "--fmu", str(controller_fmu), "--out", str(tmp_path / "o"),
+            "--set", "controller.m=100000"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "m" in err and "controller" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o" / "bridge.csv").exists()
+
+
+def test_emulator_refuses_what_it_cannot_serve(controller_fmu, tmp_path, capsys):
+    from plant_fmu.build import build_fmu
+
+    plant = build_fmu(tmp_path / "plant")
+    base = ["emulate", "--listen", "udp://127.0.0.1:0", "--duration", "0.1"]
+    cases = [
+        ([*base, "--fmu", str(plant), "--set", "theta0=1e20"], "do not fit the rig's 32-bit encoder counts"),
+        ([*base, "--fmu", str(plant), "--set", "alpha0=1e308"], "do not fit"),
+        ([*base, "--fmu", str(plant), "--set", "alpha0=nan"], "alpha0"),
+        ([*base, "--fmu", str(plant), "--set", "Beq=-1"], "Beq"),
+        ([*base, "--fmu", str(plant), "--rig", "qube-servo2", "--v-max", "12"], "amplifier limit of 10 V"),
+        ([*base, "--fmu", str(controller_fmu)], "not a pendulum plant FMU"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, (argv, err)

@@ -41,19 +41,31 @@ class BackendWatchdog(BackendError):
 
 @dataclass
 class StopReport:
-    """What :meth:`Backend.safe_stop` achieved: ``zero_confirmed`` when the rig itself reported 0 V
-    applied (UDP: the voltage in its reply) or the call that sets the output succeeded (HIL)."""
+    """What :meth:`Backend.safe_stop` achieved.  ``zero_confirmed``: the rig itself reported 0 V
+    applied (UDP: the voltage in its reply) or the call that sets the output succeeded (HIL);
+    ``disabled``: the amplifier off, confirmed the same way; ``enabled``: the rig had been enabled
+    at all (a bridge that never got the rig has nothing to stop)."""
 
     zero_confirmed: bool
     problems: list[str]
     watchdog: float = 0.0  # s, the rig-side watchdog that sets 0 V if nothing else did
+    disabled: bool = False
+    enabled: bool = True
+
+    @property
+    def safe(self) -> bool:
+        return not self.enabled or (self.zero_confirmed and self.disabled)
 
     def describe(self) -> str:
+        if not self.enabled:
+            return "the rig was never enabled"
         if self.zero_confirmed:
-            return "0 V confirmed by the rig"
-        why = "; ".join(self.problems) or "no confirmation"
-        wd = f"; the rig's watchdog sets 0 V within {self.watchdog * 1e3:.0f} ms" if self.watchdog else ""
-        return f"0 V sent but NOT confirmed ({why}){wd}"
+            zero = "0 V confirmed by the rig"
+        else:
+            why = "; ".join(self.problems) or "no confirmation"
+            wd = f"; the rig's watchdog sets 0 V within {self.watchdog * 1e3:.0f} ms" if self.watchdog else ""
+            zero = f"0 V sent but NOT confirmed ({why}){wd}"
+        return zero + (", amplifier disabled" if self.disabled else ", amplifier disable NOT confirmed")
 
 
 @dataclass(frozen=True)
@@ -88,11 +100,12 @@ class Backend:
     has_watchdog: bool = False
     watchdog: float = 0.0
     counts: tuple[int, int] = (0, 0)
+    ever_enabled: bool = False  # set by enable(): whether stopping has anything to stop
 
     def open(self) -> None:
         raise NotImplementedError
 
-    def enable(self) -> None:
+    def enable(self, should_stop=None) -> None:
         raise NotImplementedError
 
     def read(self) -> tuple[float, float]:
@@ -110,28 +123,26 @@ class Backend:
     def stats(self) -> dict:
         return {}
 
-    def confirm_zero(self) -> bool:
-        """After ``write(0.0)``: does the rig apply 0 V?  A backend whose write call sets the
-        output (HIL) returns True; one that can ask the rig (UDP) asks."""
-        return True
-
     def safe_stop(self) -> StopReport:
-        """0 V, confirmed where the rig can say so, amplifier off, close; never raises."""
+        """0 V and amplifier off, each confirmed where the rig can say so, then close; never raises."""
         problems: list[str] = []
-        confirmed = False
+        was_enabled = self.ever_enabled
+        zero = disabled = False
         try:
             self.write(0.0)
-            confirmed = self.confirm_zero()
-            if not confirmed:
-                problems.append("the rig did not report 0 V applied")
+            zero = True
         except Exception as e:  # noqa: BLE001 - every exit path must get through this
             problems.append(f"write 0 V: {e}")
-        for what, fn in (("disable", self.disable), ("close", self.close)):
-            try:
-                fn()
-            except Exception as e:  # noqa: BLE001
-                problems.append(f"{what}: {e}")
-        return StopReport(confirmed, problems, self.watchdog if self.has_watchdog else 0.0)
+        try:
+            self.disable()
+            disabled = True
+        except Exception as e:  # noqa: BLE001
+            problems.append(f"disable: {e}")
+        try:
+            self.close()
+        except Exception as e:  # noqa: BLE001
+            problems.append(f"close: {e}")
+        return StopReport(zero, problems, self.watchdog if self.has_watchdog else 0.0, disabled, was_enabled)
 
 
 # ---------------------------------------------------------------- UDP
@@ -226,10 +237,14 @@ class UDPBackend(Backend):
             self.rig_flags, self.rig_voltage = m.flags, m.value
             return m
 
-    def enable(self) -> None:
+    def enable(self, should_stop=None) -> None:
+        """ENABLE until the rig answers (up to ``connect_timeout``); ``should_stop()`` is polled
+        between tries so a stop request does not wait for the rig."""
         last = None
         t_end = time.perf_counter() + self.connect_timeout
         while time.perf_counter() < t_end:
+            if should_stop is not None and should_stop():
+                raise BackendError(f"{self.uri}: stop requested while connecting")
             seq = self._next_seq()
             self._send(P.pack(P.Msg.ENABLE, self.session, seq, value=self.watchdog))
             try:
@@ -246,9 +261,11 @@ class UDPBackend(Backend):
                                    "stop that bridge first")
             if m.flags & P.Flag.BAD_REQUEST:
                 raise BackendError(f"{self.uri}: the rig refused the watchdog timeout of {self.watchdog:g} s")
+            if m.flags & P.Flag.USED_SESSION:
+                raise BackendError(f"{self.uri}: the rig refused session id {self.session} (used before)")
             self.n_timeouts = 0
             self.failed = False
-            self.enabled = True
+            self.enabled = self.ever_enabled = True
             self.counts = (m.counts0, m.counts1)
             return
         raise BackendError(f"{self.uri}: the rig did not answer ENABLE within {self.connect_timeout:g} s"
@@ -270,17 +287,45 @@ class UDPBackend(Backend):
         self.counts = (c0, c1)
         return self.enc.angles(c0, c1)
 
-    def confirm_zero(self) -> bool:
-        """Ask the rig (a READ) which voltage it applies; True if 0 V."""
-        if self.sock is None:
-            return False
-        seq = self._next_seq()
-        self._send(P.pack(P.Msg.READ, self.session, seq))
-        try:
-            m = self._await_state(seq, self.timeout)
-        except BackendError:
-            return False
-        return m.value == 0.0
+    def safe_stop(self) -> StopReport:
+        """0 V, resent until the rig's reply shows 0 V applied, then DISABLE, resent until the rig's
+        reply shows the amplifier off; each for up to the rig's watchdog time (at least 100 ms):
+        one lost datagram must not leave the rig powered.  Then close.  Never raises."""
+        problems: list[str] = []
+        if not self.ever_enabled or self.sock is None:
+            self.close()
+            return StopReport(False, problems, self.watchdog, False, self.ever_enabled)
+        budget = max(self.watchdog, 0.1)
+        wait = min(self.timeout, 0.02)
+        zero = self._until(budget, lambda: self._send(P.pack(P.Msg.WRITE, self.session, self._next_seq(),
+                                                             ack=self._last_read_seq, value=0.0)),
+                           P.Msg.READ, wait, lambda m: m.value == 0.0, problems, "0 V")
+        self.enabled = False
+        disabled = self._until(budget, None, P.Msg.DISABLE, wait, lambda m: not m.flags & P.Flag.ENABLED,
+                               problems, "DISABLE")
+        self.close()
+        return StopReport(zero, problems, self.watchdog, disabled, True)
+
+    def _until(self, budget: float, send_first, request: P.Msg, wait: float, confirmed, problems, what) -> bool:
+        t_end = time.perf_counter() + budget
+        tries = 0
+        while True:
+            tries += 1
+            try:
+                if send_first is not None:
+                    send_first()
+                seq = self._next_seq()
+                self._send(P.pack(request, self.session, seq))
+                if confirmed(self._await_state(seq, wait)):
+                    return True
+            except BackendError as e:
+                last = str(e)
+                if "connection refused" in last:
+                    problems.append(f"{what}: the rig is gone ({last})")
+                    return False
+            if time.perf_counter() >= t_end:
+                problems.append(f"{what}: no confirmation from the rig after {tries} tries in {budget * 1e3:.0f} ms")
+                return False
 
     def write(self, volts: float) -> None:
         if self.sock is None:
@@ -293,12 +338,11 @@ class UDPBackend(Backend):
         self.enabled = False
         seq = self._next_seq()
         self._send(P.pack(P.Msg.DISABLE, self.session, seq))
-        if self.failed:
-            return  # the rig stopped answering: do not wait for it again (its watchdog sets 0 V)
-        try:  # the answer confirms it
-            self._await_state(seq, min(self.timeout, 0.02))
-        except BackendError:
-            pass
+        if not self.failed:
+            try:  # the answer confirms it
+                self._await_state(seq, min(self.timeout, 0.02))
+            except BackendError:
+                pass
 
     def close(self) -> None:
         if self.sock is not None:
@@ -325,6 +369,9 @@ QUANSER_BOARDS = {
     "qube_servo2_usb": {"ao": 0, "enc_arm": 0, "enc_pend": 1, "enable_do": 0, "rig": "qube-servo2"},
     "qube_servo3_usb": {"ao": 0, "enc_arm": 0, "enc_pend": 1, "enable_do": 0, "rig": "qube-servo2"},
 }
+
+
+MAX_CHANNEL = 255  # HIL channel numbers the bridge accepts
 
 
 def import_hil():
@@ -383,7 +430,7 @@ class QuanserBackend(Backend):
         if self.enable_do is not None:
             self.card.write_digital(self._do_ch, 1, np.array([1 if on else 0], dtype=np.int8))
 
-    def enable(self) -> None:
+    def enable(self, should_stop=None) -> None:
         try:
             self.card.watchdog_set_analog_expiration_state(self._ao_ch, 1, np.zeros(1, dtype=np.float64))
             if self.enable_do is not None:
@@ -393,7 +440,7 @@ class QuanserBackend(Backend):
         except self._HILError as e:
             raise self._hil_error("enable", e) from None
         self._wd_pending = True  # started by the first write: loading the controller may take longer
-        self.enabled = True
+        self.enabled = self.ever_enabled = True
 
     def _start_watchdog(self) -> None:
         self._wd_pending = False
@@ -427,19 +474,24 @@ class QuanserBackend(Backend):
             raise self._hil_error("write", e) from None
 
     def disable(self) -> None:
+        """0 V, the enable line low, the watchdog stopped: each attempted even if another fails."""
         if self.card is None:
             return
-        try:
-            self._ao_buf[0] = 0.0
-            self.card.write_analog(self._ao_ch, 1, self._ao_buf)
-            self._enable_line(False)
-            if self._wd_running:
-                self.card.watchdog_stop()
-                self._wd_running = False
-        except self._HILError as e:
-            raise self._hil_error("disable", e) from None
-        finally:
-            self.enabled = False
+        errors = []
+        self._ao_buf[0] = 0.0
+        steps = [("write 0 V", lambda: self.card.write_analog(self._ao_ch, 1, self._ao_buf)),
+                 ("enable line low", lambda: self._enable_line(False))]
+        if self._wd_running:
+            steps.append(("watchdog_stop", self.card.watchdog_stop))
+        for what, fn in steps:
+            try:
+                fn()
+            except self._HILError as e:
+                errors.append(f"{what}: {e.get_error_message() if hasattr(e, 'get_error_message') else e}")
+        self._wd_running = False
+        self.enabled = False
+        if errors:
+            raise BackendError(f"{self.uri}: disable: " + "; ".join(errors))
 
     def close(self) -> None:
         if self.card is not None:
@@ -486,7 +538,10 @@ def open_backend(uri: str, encoder: EncoderMap, *, timeout: float = 0.02, watchd
         if len(parts) != 3 or not parts[1] or not parts[2]:
             raise UserError(f"{uri}: expected quanser:BOARD:ID (e.g. quanser:q8_usb:0, quanser:qube_servo2_usb:0)")
         board, ident = parts[1], parts[2]
-        cfg = dict(QUANSER_BOARDS.get(board, QUANSER_BOARDS["q8_usb"]))
+        if board not in QUANSER_BOARDS:
+            raise UserError(f"{uri}: unknown Quanser board {board!r} (known: {', '.join(QUANSER_BOARDS)}); its "
+                            "channel map and rig are not known to the bridge")
+        cfg = dict(QUANSER_BOARDS[board])
         cfg.pop("rig")
         reset = True
         for key, value in parse_qsl(query, keep_blank_values=True):
@@ -495,19 +550,19 @@ def open_backend(uri: str, encoder: EncoderMap, *, timeout: float = 0.02, watchd
                     cfg[key] = int(value)
                 except ValueError:
                     raise UserError(f"{uri}: {key}={value!r} is not a channel number") from None
-                if cfg[key] < 0:
-                    raise UserError(f"{uri}: {key}={value!r} is not a channel number (>= 0)")
+                if not 0 <= cfg[key] <= MAX_CHANNEL:
+                    raise UserError(f"{uri}: {key}={value!r} is not a channel number (0..{MAX_CHANNEL})")
             elif key == "enable_do":
                 if value.lower() in ("", "none", "-1"):
                     cfg[key] = None
                 else:
                     try:
                         cfg[key] = int(value)
-                        if cfg[key] < 0:
+                        if not 0 <= cfg[key] <= MAX_CHANNEL:
                             raise ValueError
                     except ValueError:
                         raise UserError(f"{uri}: enable_do={value!r} is not a digital channel number "
-                                        "(>= 0, or none)") from None
+                                        f"(0..{MAX_CHANNEL}, or none)") from None
             elif key == "reset":
                 reset = _bool(value, key, uri)
             elif key == "watchdog":

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ..errors import SimulationError, UserError
 from ..master import build_master
+from ..runner import check_physics
 from ..scenario import from_dict
 from . import bounds
 from .backends import BackendError, EncoderMap, open_backend, rig_preset_for
@@ -100,6 +101,34 @@ class ReservedJSON:
             tmp.unlink(missing_ok=True)
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def claim_output(out: Path, log_path: Path):
+    """Take ``out`` for this run: an exclusive lock (a second bridge on the same folder is refused
+    before it truncates a running bridge's log), then the log and the summary's reserved space.
+    Returns (the lock's open file, the :class:`ReservedJSON`)."""
+    import fcntl
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = open(out / ".bridge.lock", "a+")  # noqa: SIM115 - held for the run, closed by the caller
+    except OSError as e:
+        raise UserError(f"cannot write in the output folder {out}: {e.strerror}") from None
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.close()
+        raise UserError(f"--out {out}: another bridge is writing there; choose another folder") from None
+    try:
+        log_path.open("w").close()
+        summary = ReservedJSON(out / "bridge_summary.json")
+    except OSError as e:
+        lock.close()
+        raise UserError(f"cannot write in the output folder {out}: {e.strerror}") from None
+    return lock, summary
+
+
 def check_options(*, duration: float, step: float, timeout: float, watchdog: float, spin: float,
                   theta_limit_deg: float, alpha_limit_deg: float, theta_ref: float, priority: int | None) -> int:
     """Check the loop's settings against :mod:`.bounds` (UserError naming the option); returns the
@@ -125,11 +154,13 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
                overrides: list[str] | None = None, rig: str | None = None, v_max: float | None = None,
                theta_limit_deg: float = 90.0, alpha_limit_deg: float = 40.0, timeout: float = 0.02,
                watchdog: float = 0.05, step: float = 0.002, spin: float = 6e-4, priority: int | None = None,
-               cpus: list[int] | None = None, theta_ref: float = 0.0, flush_rows: int = 50) -> BridgeOutcome:
+               cpus: list[int] | None = None, theta_ref: float = 0.0, flush_rows: int = 50,
+               stop=None) -> BridgeOutcome:
     """Run the controller FMU at ``fmu_path`` against ``hardware`` for ``duration`` s; write
     ``out_dir/bridge.csv`` (as it goes) and ``bridge_summary.json``.  Never leaves the rig powered:
     0 V and amplifier off on every path.  Bad input raises :class:`UserError`; everything else is
-    the returned outcome's exit code and one-line reason."""
+    the returned outcome's exit code and one-line reason.  ``stop``: the CLI's stop request (a
+    signal that arrived before the bridge's own handlers)."""
     from plant_fmu.parameters import PendulumParameters
 
     fmu_path = Path(fmu_path)
@@ -139,7 +170,11 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
                       theta_limit_deg=theta_limit_deg, alpha_limit_deg=alpha_limit_deg, theta_ref=theta_ref,
                       priority=priority)
     duration = n * step
-    preset = rig or rig_preset_for(hardware)
+    implied = rig_preset_for(hardware)
+    if rig and hardware.startswith("quanser:") and rig != implied:
+        raise UserError(f"--rig {rig} contradicts the hardware {hardware}, a {implied} rig (its encoders, pendulum "
+                        "sign and amplifier limit)")
+    preset = rig or implied
     try:
         rigp = PendulumParameters.preset(preset)
     except ValueError as e:
@@ -155,16 +190,7 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     except ValueError as e:
         raise UserError(str(e)) from None
     out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
     log_path = out / "bridge.csv"
-    try:
-        log_path.open("w").close()
-        summary_file = ReservedJSON(out / "bridge_summary.json")
-    except OSError as e:
-        raise UserError(f"cannot write in {out}: {e.strerror}") from None
     scn = bridge_scenario(fmu_path, duration, step, overrides or [], preset, theta_ref)
     backend = open_backend(hardware, EncoderMap.from_rig(rigp), timeout=timeout, watchdog=watchdog)
     hw = HardwareUnit(backend, limits, n=n, step=step, log_path=log_path, flush_rows=flush_rows)
@@ -190,12 +216,23 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
         # no I/O here: the loop writes 0 V at its next safe point (within one sample); during
         # loading, the loop stops at its first deadline, before the rig is driven
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
+    if stop is not None and stop():  # a stop requested before the handlers were ours
+        hw.stop_signal = stop.signal
     res = None
     err: BaseException | None = None
+    lock = summary_file = None
     try:
         master = build_master(scn, {"controller": fmu_path}, clock=clock, plant=hw)
-        res = master.run(duration)
+        try:  # the controller's parameters by the FMU's own rules, before anything touches the rig
+            check_physics(scn, {"controller": master.parameters.get("controller", {})})
+            lock, summary_file = claim_output(out, log_path)
+        except BaseException:
+            for u in master.units.values():
+                if u is not hw:
+                    u.close()
+            raise
+        res = master.run(duration, stop=lambda: hw.stop_signal is not None)
     except BaseException as e:  # noqa: BLE001 - reported below; 0 V is guaranteed by the unit's close()
         err = e
     finally:
@@ -205,11 +242,15 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
             signal.signal(s, h)
         if hw.opened:  # master.run closes its units; this covers a failure before that
             hw.close()
+    if isinstance(err, UserError):
+        if lock is not None:
+            lock.close()
+        raise err
     cycles = hw.cycles
     stats = deadline_stats(step, clock.woke, clock.deadline, hw.read_start[:cycles], hw.read_lat[:cycles],
                            hw.ctrl[:cycles], hw.done[:cycles], clock.skipped, clock.skip_events)
-    stop = hw.stop_report
-    zero = stop.describe() if stop is not None else "the rig was never enabled"
+    report = hw.stop_report
+    zero = report.describe() if report is not None else "the rig was never enabled"
     # classify the outcome (a stop request wins: SIGINT may surface inside the controller's doStep)
     e = err if err is not None else (res.error if res is not None else None)
     if e is None and hw.log_error is not None:
@@ -218,33 +259,39 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     if hw.stop_signal is not None or isinstance(e, StopRequested | KeyboardInterrupt) or (res and res.interrupted):
         code, reason = EXIT_INTERRUPTED, f"stopped by {hw.stop_signal or 'SIGINT'} at t = {t_end:.3f} s; {zero}"
     elif isinstance(e, SafetyTrip):
-        code, reason = EXIT_FAULT, f"safety trip at t = {e.time:.3f} s: {e.reason}; {zero}, amplifier disabled"
+        code, reason = EXIT_FAULT, f"safety trip at t = {e.time:.3f} s: {e.reason}; {zero}"
     elif isinstance(e, LogWriteError):
-        code, reason = EXIT_CONTROLLER, f"log failure at t = {t_end:.3f} s: {e.reason}; {zero}, amplifier disabled"
+        code, reason = EXIT_CONTROLLER, f"log failure at t = {t_end:.3f} s: {e.reason}; {zero}"
     elif isinstance(e, HardwareFault | BackendError):
         r = getattr(e, "reason", str(e))
-        code, reason = EXIT_HARDWARE, f"hardware fault at t = {t_end:.3f} s: {r}; {zero}, amplifier disabled"
+        code, reason = EXIT_HARDWARE, f"hardware fault at t = {t_end:.3f} s: {r}; {zero}"
     elif isinstance(e, SimulationError):
-        code, reason = EXIT_CONTROLLER, f"controller failed: {e}; {zero}, amplifier disabled"
+        code, reason = EXIT_CONTROLLER, f"controller failed: {e}; {zero}"
     elif isinstance(e, UserError):
         raise e
     elif e is not None:
         code, reason = EXIT_CONTROLLER, f"unexpected error {type(e).__name__}: {e}; {zero}"
     else:
         code, reason = EXIT_OK, f"completed {duration:g} s; {zero}"
-    if stop is not None and stop.problems and backend.uri.startswith("quanser:"):
-        notes.append("while stopping: " + "; ".join(stop.problems))
+    if code == EXIT_OK and report is not None and not report.safe:
+        code, reason = EXIT_HARDWARE, f"completed {duration:g} s, but stopping the rig failed: {zero}"
+    if report is not None and report.problems and backend.uri.startswith("quanser:"):
+        notes.append("while stopping: " + "; ".join(report.problems))
     outcome = BridgeOutcome(code, reason, stats, hw.rows_written, log_path, notes, backend.stats())
     summary = {"hardware": hardware, "fmu": str(fmu_path), "duration": duration, "step": step, "exit_code": code,
-               "reason": reason, "zero_volts_confirmed": bool(stop and stop.zero_confirmed), "rows": hw.rows_written,
+               "reason": reason, "zero_volts_confirmed": bool(report and report.zero_confirmed),
+               "amplifier_disabled": bool(report and report.disabled), "rows": hw.rows_written,
                "columns": list(CSV_COLUMNS), "deadline": stats, "backend": outcome.backend_stats,
                "realtime_notes": notes,
                "limits": {"v_max": limits.v_max, "theta_limit_deg": theta_limit_deg,
                           "alpha_limit_deg": alpha_limit_deg}}
-    try:
-        summary_file.write(summary)
-    except OSError as e:
-        notes.append(f"cannot write {summary_file.path}: {e.strerror}")
+    if summary_file is not None:
+        try:
+            summary_file.write(summary)
+        except OSError as e:
+            notes.append(f"cannot write {summary_file.path}: {e.strerror}")
+    if lock is not None:
+        lock.close()
     return outcome
 
 
@@ -276,7 +323,7 @@ def main_bridge(args, fast_exit: bool = True) -> int:
     o = run_bridge(args.hardware, fmu, duration=args.duration, out_dir=args.out, overrides=args.set, rig=args.rig,
                    v_max=args.v_max, theta_limit_deg=args.theta_limit, alpha_limit_deg=args.alpha_limit,
                    timeout=args.timeout, watchdog=args.watchdog, spin=spin, priority=args.priority,
-                   cpus=cpus, theta_ref=args.theta_ref)
+                   cpus=cpus, theta_ref=args.theta_ref, stop=getattr(args, "stop", None))
     for note in o.notes:
         print(f"cosim bridge: note: {note}", file=sys.stderr)
     print(format_stats(o.stats), flush=True)

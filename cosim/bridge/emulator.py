@@ -5,9 +5,9 @@ initial arm angle's zero; pendulum: 0 hanging down), a voltage held between comm
 amplifier that must be enabled, and a watchdog, armed by the first WRITE of a session: no valid
 WRITE within ``watchdog`` s sets 0 V.
 
-Timing: the plant (RotaryPendulum.fmu, fmpy) is frozen in its initial state until the first
-WRITE of a session (a bridge takes a while to load its controller); from then on plant time follows
-the monotonic wall clock.  The plant steps at most ``step`` (2 ms) at a time, and each step is cut
+Timing: the plant (RotaryPendulum.fmu, fmpy) is frozen from a session's ENABLE until its first
+WRITE (a bridge takes a while to load its controller) and from its DISABLE on; in between plant
+time follows the monotonic wall clock.  The plant steps at most ``step`` (2 ms) at a time, and each step is cut
 at the arrival of a datagram: a READ is answered with the counts of the state at its arrival, a
 WRITE's voltage acts from its arrival (held, zero-order, until the next one), as on a real rig.
 Request/response: the bridge's clock is the only sample clock.
@@ -31,6 +31,7 @@ from . import protocol as P
 from .backends import EncoderMap
 
 DEFAULTS = {"step": 0.002, "watchdog": 0.05, "max_age": 0.010, "v_max": 12.0}
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1  # the protocol's encoder counts
 
 
 class Emulator:
@@ -62,6 +63,11 @@ class Emulator:
         self.log = log
         self.comp = FMUComponent(fmu_path, "emulated_plant")
         try:
+            for var, causality in (("Vm", "input"), ("theta", "output"), ("alpha", "output")):
+                try:
+                    self.comp.check(var, (causality,), f"an {causality}")
+                except UserError:
+                    raise UserError(f"--fmu {fmu_path}: not a pendulum plant FMU (no {causality} {var!r})") from None
             self.parameters = dict(parameters or {})
             for name in self.parameters:
                 self.comp.check(name, ("parameter", "input"), "a parameter of the plant")
@@ -93,6 +99,7 @@ class Emulator:
         self.voltage_at_disable: float | None = None  # applied voltage when the last DISABLE arrived
         self.last_write = 0.0
         self.last_heard = 0.0  # arrival of the session's last valid datagram
+        self.used_sessions: set[int] = set()  # session ids are single-use: a replayed old session is refused
         self.last_read_seq = None
         self.last_read_time = 0.0
         self.watchdog_expired = False
@@ -102,12 +109,15 @@ class Emulator:
         self.stats = {"datagrams": 0, "reads": 0, "writes": 0, "enables": 0, "disables": 0, "rejected_garbage": 0,
                       "rejected_duplicate": 0, "rejected_out_of_order": 0, "rejected_late": 0,
                       "rejected_foreign": 0, "rejected_disabled": 0, "rejected_invalid": 0, "refused_busy": 0,
+                      "refused_used_session": 0,
                       "refused_bad_request": 0, "watchdog_trips": 0, "status_write_failures": 0, "steps": 0,
                       "step_late": 0}
         self._stop = False
 
     # ---------------------------------------------------------------- plant
     def _init_plant(self):
+        from ..errors import SimulationError
+
         c = self.comp
         c.instantiate()
         c.setup_experiment(0.0)
@@ -116,19 +126,42 @@ class Emulator:
         self._vin = c.port(["Vm"], "set")
         self._out = c.port(["theta", "alpha"], "get")
         self._stepper = c.make_stepper()
-        c.enter_initialization_mode()
-        c.exit_initialization_mode()
+        try:
+            c.enter_initialization_mode()
+            c.exit_initialization_mode()
+        except SimulationError as e:  # the values given were refused by the plant itself: bad input
+            raise UserError(f"the plant refused its parameters: {e}") from None
         self.t_plant = 0.0
+        theta, alpha = (float(x) for x in self._out.get())
+        try:
+            counts = self.enc.counts(theta, alpha)
+        except (OverflowError, ValueError):
+            counts = (math.inf, math.inf)
+        if not all(INT32_MIN <= c <= INT32_MAX for c in counts):
+            raise UserError(f"the initial angles (theta {theta:g} rad, alpha {alpha:g} rad) do not fit the "
+                            "rig's 32-bit encoder counts")
         self._refresh_counts()
 
     def _refresh_counts(self):
         theta, alpha = self._out.get()
-        self.counts = self.enc.counts(float(theta), float(alpha))
+        self.counts = tuple(max(INT32_MIN, min(INT32_MAX, c)) for c in self.enc.counts(float(theta), float(alpha)))
 
     def advance(self, now: float) -> None:
-        """Step the plant up to wall time ``now`` (steps of at most ``step``) at the held voltage."""
+        """Step the plant up to wall time ``now`` at the held voltage, cut to 0 V at the watchdog
+        time if no valid WRITE came in time (also across a stall of the emulator itself)."""
         if not self.running:
             return
+        if self.enabled and not self.watchdog_expired and now - self.last_write > self.watchdog:
+            self._integrate(self.last_write + self.watchdog)
+            self.voltage, self.watchdog_expired = 0.0, True
+            self.stats["watchdog_trips"] += 1
+            if self.log:
+                print(f"cosim emulate: watchdog: no command for {self.watchdog * 1e3:.0f} ms; 0 V", file=self.log,
+                      flush=True)
+        self._integrate(now)
+
+    def _integrate(self, now: float) -> None:
+        """Steps of at most ``step`` up to wall time ``now`` at the held voltage."""
         target = now - self.t_start
         if target - self.t_plant < 1e-7:
             return
@@ -154,11 +187,11 @@ class Emulator:
         return int(f)
 
     def _reply(self, ack: int, addr, session: int | None = None, flags: int | None = None) -> None:
+        """A STATE; a refusal (``flags`` given) tells the refused sender nothing of the rig's state."""
         self.out_seq = (self.out_seq + 1) & 0xFFFFFFFF
-        c0, c1 = self.counts
+        c0, c1, v = (*self.counts, self.voltage) if flags is None else (0, 0, 0.0)
         session = (self.session or 0) if session is None else session
-        data = P.pack(P.Msg.STATE, session, self.out_seq, ack, c0, c1, self.voltage,
-                      self._flags() if flags is None else flags)
+        data = P.pack(P.Msg.STATE, session, self.out_seq, ack, c0, c1, v, self._flags() if flags is None else flags)
         try:
             self.sock.sendto(data, addr)
         except OSError:
@@ -171,9 +204,14 @@ class Emulator:
 
     def _enable(self, m: P.Message, addr, now: float) -> None:
         st = self.stats
-        if m.session != self.session and self.session_active(now):
+        active = self.session_active(now)
+        if m.session != self.session and active:
             st["refused_busy"] += 1  # the rig belongs to the running session
             self._reply(m.seq, addr, session=m.session, flags=int(P.Flag.BUSY))
+            return
+        if m.session in self.used_sessions and not (m.session == self.session and active):
+            st["refused_used_session"] += 1  # a replayed capture of an old session
+            self._reply(m.seq, addr, session=m.session, flags=int(P.Flag.USED_SESSION))
             return
         wd = m.value
         lo, hi = P.WATCHDOG_RANGE
@@ -183,6 +221,9 @@ class Emulator:
             return
         st["enables"] += 1
         self.advance(now)
+        if m.session != self.session:  # a new session: the plant waits for its first WRITE
+            self.running = False
+        self.used_sessions.add(m.session)
         self.session, self.peer, self.enabled = m.session, addr, True
         self.seq_filter.reset(m.seq)
         self.watchdog = wd or self.watchdog_default
@@ -236,14 +277,15 @@ class Emulator:
             self.voltage = max(-self.v_max, min(self.v_max, m.value))
             self.last_write = now
             self.watchdog_expired = False
-            if not self.running:
-                self.running, self.t_start = True, now
+            if not self.running:  # the session's first WRITE: plant time goes on from where it stopped
+                self.running, self.t_start = True, now - self.t_plant
                 self.next_step = now + self.step
         elif m.type == P.Msg.DISABLE:
             st["disables"] += 1
             self.advance(now)
             self.voltage_at_disable = self.voltage
             self.voltage, self.enabled = 0.0, False
+            self.running = False  # frozen until the next session's first WRITE
             self._reply(m.seq, addr)
 
     # ---------------------------------------------------------------- loop
@@ -284,12 +326,7 @@ class Emulator:
                     break
                 armed = self.running and self.enabled and not self.watchdog_expired
                 if armed and now - self.last_write > self.watchdog:
-                    self.advance(self.last_write + self.watchdog)
-                    self.voltage, self.watchdog_expired = 0.0, True
-                    self.stats["watchdog_trips"] += 1
-                    if self.log:
-                        print(f"cosim emulate: watchdog: no command for {self.watchdog * 1e3:.0f} ms; 0 V",
-                              file=self.log, flush=True)
+                    self.advance(now)  # held voltage until the watchdog time, then 0 V
                 if self.running and now >= self.next_step:  # no datagram for a step: advance anyway
                     if now - self.next_step > 1e-3:
                         self.stats["step_late"] += 1
@@ -361,11 +398,18 @@ def run_emulator(args) -> int:
     if rig.name != "srv02-rotpen":  # the plant FMU's physical parameters default to the SRV02 rig
         for k, v in rig.physical().items():
             params.setdefault(k, v)
+    if args.v_max is not None and bounds.check("--v-max", args.v_max) > rig.v_max:
+        raise UserError(f"--v-max {args.v_max:g} V is above the {rig.name} rig's amplifier limit of {rig.v_max:g} V")
+    from ..runner import check_plant_values
+
+    check_plant_values(params, lambda k: f"--set {k}")
     emu = Emulator(fmu, host, port, parameters=params, encoder=enc, step=args.step, watchdog=args.watchdog,
                    max_age=args.max_age, v_max=rig.v_max if args.v_max is None else args.v_max,
                    session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr)
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, emu.request_stop)
+    if getattr(args, "stop", None) is not None and args.stop():  # a signal while the plant was loading
+        emu.request_stop()
     if args.priority:
         from .realtime import apply_priority
 

@@ -132,14 +132,19 @@ class HardwareUnit(Unit):
                         pass
                     self._log = None
                 raise LogWriteError(start, self.log_path, e.strerror or str(e)) from None
+        self._start = start
+
+    def exit_initialization(self) -> None:
+        """The rig is acquired last, once every other unit (the controller) is initialized: a
+        controller that fails to initialize never gets to enable the amplifier."""
         b = self.backend
         try:
             b.open()
             self.opened = True
-            b.enable()
-            self._read(start)
+            b.enable(should_stop=lambda: self.stop_signal is not None)
+            self._read(self._start)
         except BackendError as e:
-            raise HardwareFault("open/enable", start, str(e)) from None
+            raise HardwareFault("open/enable", self._start, str(e)) from None
 
     def _read(self, t: float) -> None:
         try:

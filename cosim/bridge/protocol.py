@@ -24,7 +24,10 @@ Exchange (request/response: the controller side's clock is the only sample clock
   (0 = the rig's default, else within [5 ms, 1 s]).  While a session is active (until its DISABLE,
   or until none of its datagrams has arrived for the rig's session timeout), an ENABLE of another
   session is refused: the STATE answering it has flag BUSY and not ENABLED.  A watchdog value out
-  of range is refused the same way with flag BAD_REQUEST.  Datagrams of other sessions are rejected.
+  of range is refused the same way with flag BAD_REQUEST, and a session id the rig has seen
+  before with flag USED_SESSION (a replayed capture of an old session cannot re-enable the rig).
+  A refusal carries no counts and no voltage.  Datagrams of other sessions are rejected.  The
+  plant of an emulated rig is frozen from ENABLE until the session's first WRITE.
 * READ -> STATE: the rig answers with its current encoder counts (``ack`` = READ's seq).
 * WRITE (no answer): the voltage to hold until the next WRITE.  No valid WRITE within the
   watchdog timeout sets 0 V (flag WATCHDOG in later STATEs; the controller side ends its run when
@@ -67,6 +70,7 @@ class Flag(IntFlag):
     RUNNING = 4  # the emulated plant is running (after the first WRITE)
     BUSY = 8  # ENABLE refused: another session is active
     BAD_REQUEST = 16  # ENABLE refused: the requested watchdog timeout is out of range
+    USED_SESSION = 32  # ENABLE refused: that session id was used before (session ids are single-use)
 
 WATCHDOG_RANGE = (5e-3, 1.0)  # s: the watchdog timeouts a rig accepts at ENABLE (0 = its default)
 
