@@ -1,4 +1,4 @@
-"""The chapter's stabilizing IHMPC (Problem 1) as a dense QP solved with piqp.
+"""The chapter's stabilizing IHMPC (Problem 1) as a dense QP solved with DAQP (piqp as the second solver).
 
 Decision variables of Problem 1 are the moves ``du(k..k+m-1)`` and the slacks
 ``delta_y, delta_un, delta_i``.  The terminal equalities (8)-(10) fix the slacks as affine
@@ -10,10 +10,10 @@ so they are eliminated and the QP is in the ``m nu`` moves only (the same proble
 ``terminal="hard"`` there are no slacks: (8)-(10) with delta = 0 are equality constraints.
 
 Everything that does not depend on ``(x, u_prev, y_sp)`` is built in ``__init__``; a solve
-forms two matrix-vector products, tries the unconstrained optimum (exact when it meets every
-constraint: the problem is convex), then a warm-started dual active-set method (Goldfarb-Idnani)
-with cached working-set factors and a KKT certificate, and only when that fails a piqp dense
-solver set up once (its answer polished by the same certified active-set method).
+forms the linear cost term and the bounds, then runs DAQP (a dual active-set method, the same C
+code as the native runtime in :mod:`ihmpc_fmu.native`), warm-started from the previous sample's
+active set.  piqp (dense, set up once) solves the hard-terminal variant, and the slacked one when
+DAQP fails; when that fails too, a safe fallback move is returned.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 import piqp
 import scipy.linalg
@@ -44,7 +45,12 @@ _PIQP_STATUS = {
     piqp.PIQP_DUAL_INFEASIBLE: INFEASIBLE,
 }
 
-_BIG = 1e30  # stands for an infinite input bound in piqp
+_BIG = 1e30  # stands for an infinite input bound (DAQP's DAQP_INF)
+
+DAQP_OPTIMAL = (1, 4)  #: DAQP exit flags accepted as the optimum (optimal; optimal to round-off)
+_DAQP_STATUS = {-1: INFEASIBLE, -4: MAX_ITER}
+#: DAQP settings shared with the native runtime (ihmpc_fmu/native): primal feasibility to 1e-10 V
+DAQP_SETTINGS = {"primal_tol": 1e-10, "iter_limit": 1000}
 
 
 @dataclass
@@ -54,10 +60,10 @@ class Solution:
     du : (m, nu) moves du(k+j|k), V;  delta_y (ny,), delta_un (nun,), delta_i (ni,) slacks;
     cost : J_k of Problem 1 (all terms, >= 0);  status : SOLVED (0) or MAX_ITER / INFEASIBLE /
     NUMERICS, with the FALLBACK flag (16) OR-ed in when ``du`` is the safe fallback move;
-    iterations : piqp iterations, or active-set iterations on the fast path (0 when the
-    unconstrained optimum is feasible);  solve_time : s (wall clock inside ``solve``);
-    u_prev : (nu,) the input the moves start from;  fast_path : True if piqp was not needed;
-    method : ``"unconstrained"``, ``"active-set"``, ``"piqp"`` or ``"fallback"``.
+    iterations : DAQP's or piqp's iterations;  solve_time : s (wall clock inside ``solve``);
+    u_prev : (nu,) the input the moves start from;  fast_path : True if DAQP solved it;
+    method : ``"unconstrained"`` (DAQP, no constraint active), ``"active-set"`` (DAQP, some
+    active), ``"piqp"`` or ``"fallback"``.
 
     Unpacks as ``du, delta_y, delta_un, delta_i, cost, status = sol``.
     """
@@ -139,11 +145,8 @@ class IHMPC:
     terminal : {"slacked", "hard"}
         ``"slacked"``: Problem 1 (always feasible).  ``"hard"``: (8)-(10) with zero slacks.
     fast_path : bool
-        Slacked variant only.  Before calling piqp, (1) return the unconstrained optimum if it
-        satisfies every constraint, else (2) run the dual active-set method warm-started with
-        the previous sample's active set, returning its point only if it satisfies the KKT
-        conditions of the QP (primal feasible to 1e-10 V, multipliers >= 0): the same optimum
-        as piqp + polish (the QP is strictly convex; bit-identical in the tests), faster.
+        Slacked variant only.  Solve with DAQP (warm-started from the previous sample's active
+        set), piqp only when DAQP fails.  ``False``: piqp every sample (the independent check).
 
     Attributes: ``Qbar`` (nst, nst) terminal weight of Eq. 12, ``m``, ``model``, ``tuning``.
     """
@@ -244,59 +247,38 @@ class IHMPC:
         self._umin_t, self._umax_t = np.tile(umin, m), np.tile(umax, m)
 
         # ---- constant data of the hot path (contiguous arrays, built once) ----
-        # All inequalities (14) as one two-sided stack G2 = [I; T without its first block row]
-        # (the first block row of T is the identity: the bounds on u(k) = u_prev + du(k) are folded
-        # into the box of du(k), so no constraint is duplicated), written one-sided as
-        # N du >= b with N = [G2; -G2] and b = [h_l; -h_u] affine in u_prev:
-        #   h_l = [max(-du_max, u_min - u_prev), -du_max ..; u_min - u_prev ..], h_u likewise.
+        # Inequalities (14) as DAQP's two-sided rows: the nv moves are simple bounds (the bounds on
+        # u(k) = u_prev + du(k) folded into the box of du(k), so no row is duplicated) and the
+        # m - 1 later inputs u(k+j) = u_prev + sum du are the general rows A_gen = T without its
+        # first block row.
         self._G2 = np.vstack([np.eye(nv), self._T[nu:]])
-        nc = self._nc = self._G2.shape[0]
-        self._N = np.ascontiguousarray(np.vstack([self._G2, -self._G2]))
-        # P^-1 from the triangular factor of Lw (P = 2 R'R): better conditioned than inv(P)
-        Rl = np.linalg.qr(self._Lw, mode="r")
-        Rinv = scipy.linalg.solve_triangular(Rl, np.eye(nv))
-        self._Pinv = 0.5 * (Rinv @ Rinv.T)
-        self._PN = np.ascontiguousarray(self._Pinv @ self._N.T)  # P^-1 N'   (nv, 2 nc)
-        NPN = self._N @ self._PN
-        self._NPN = np.ascontiguousarray(0.5 * (NPN + NPN.T))  # N P^-1 N'  (2 nc, 2 nc)
+        self._nc = self._G2.shape[0]
+        self._A_gen = np.ascontiguousarray(self._T[nu:])
         ns = ny + nun + ni
         self._ns = (ny, ny + nun, ns)
         self._SD = np.vstack([self._Es[0], self._Eun[0], self._Ei[0]])  # slacks = SD du + SZ z
-        self._SZ = np.vstack([np.hstack([self._Es[1], -np.eye(ny)]),
-                              np.hstack([self._Eun[1], np.zeros((nun, ny))]),
-                              np.hstack([self._Ei[1], np.zeros((ni, ny))])])
-        KZ = np.hstack([self._Kxw, self._Kyw])  # residual constant = KZ z, z = [x; y_sp]
-        GZ = np.hstack([self._Gx, self._Gy])  # unconstrained optimum = GZ z
-        nr = KZ.shape[0]
-        # one product M1 @ [x; y_sp; u_prev] + c1 gives: unconstrained optimum d (nv), residual
-        # constant kz (nr), slack constant sz (ns), b (2 nc) and the folded u(k) bounds (2 nu)
-        nz = nx + ny
-        Bu = np.zeros((2 * nc, nu))
-        Bu[nv:nc] = -np.kron(np.ones((m - 1, 1)), np.eye(nu))
-        Bu[nc + nv:] = np.kron(np.ones((m - 1, 1)), np.eye(nu))
-        b0 = np.concatenate([self._xl, self._umin_t[nu:], -self._xu, -self._umax_t[nu:]])
-        M1 = np.zeros((nv + nr + ns + 2 * nc + 2 * nu, nz + nu))
-        M1[:nv, :nz] = GZ
-        M1[nv:nv + nr, :nz] = KZ
-        M1[nv + nr:nv + nr + ns, :nz] = self._SZ
-        M1[nv + nr + ns:nv + nr + ns + 2 * nc, nz:] = Bu
-        M1[nv + nr + ns + 2 * nc:, nz:] = np.vstack([-np.eye(nu), np.eye(nu)])
-        self._M1 = np.ascontiguousarray(M1)
-        self._c1 = np.concatenate([np.zeros(nv + nr + ns), b0, umin, -umax])
-        o = nv + nr + ns
-        self._sl = (slice(0, nv), slice(nv, nv + nr), slice(nv + nr, o), slice(o, o + 2 * nc),
-                    slice(o + 2 * nc, o + 2 * nc + 2 * nu))
-        self._LwT2 = np.ascontiguousarray(2.0 * self._Lw.T)
+        self._SZ = np.ascontiguousarray(np.vstack([np.hstack([self._Es[1], -np.eye(ny)]),
+                                                   np.hstack([self._Eun[1], np.zeros((nun, ny))]),
+                                                   np.hstack([self._Ei[1], np.zeros((ni, ny))])]))
+        self._KZ = np.ascontiguousarray(np.hstack([self._Kxw, self._Kyw]))  # residual = Lw du + KZ z
+        self._Fz = np.ascontiguousarray(2.0 * self._Lw.T @ self._KZ)  # linear cost term c = Fz z
         self._M2 = np.ascontiguousarray(np.vstack([self._SD, self._Lw]))  # [slacks; residual] = M2 du + ..
-        self._nz = nz
-        self._mask = np.zeros(2 * nc, dtype=bool)  # active set of the last solve (warm start)
-        self._sets = {}  # factors of working sets, by mask bytes
-        self._tol_p = 1e-10  # primal feasibility tolerance of the certificate, V
-        self._max_adds = 3 * nv + 3
+        self._nz = nx + ny
+        self._umin, self._umax = umin, umax
+        self._du_box = np.tile(self.du_max, m)
+
+        self._daqp = daqp.Model()
+        self._daqp.settings = DAQP_SETTINGS
+        zeros = np.zeros(nv)
+        self._daqp.setup(np.ascontiguousarray(self._P), zeros, self._A_gen, *reversed(self.bounds(zeros[:nu])),
+                         np.zeros(self._nc, dtype=np.intc))
+        self._sense = np.zeros(self._nc, dtype=np.intc)  # warm start: the last solve's active set
 
         self._solver = piqp.DenseSolver()
         s = self._solver.settings
         s.max_iter = 200
+        # 1e-9 residuals leave the cost up to about 1e-5 above the optimum (cond(P) = 3.7e8); tighter
+        # settings stall on small cases
         s.eps_abs = 1e-9
         s.eps_rel = 1e-10
         s.compute_timings = False
@@ -314,7 +296,7 @@ class IHMPC:
     # ------------------------------------------------------------------ solve
     def reset(self) -> None:
         """Forget the active-set warm start (e.g. when the controller is re-engaged)."""
-        self._mask[:] = False
+        self._sense[:] = 0
 
     def _check(self, name, v, n):
         a = np.asarray(v, dtype=float)
@@ -341,6 +323,21 @@ class IHMPC:
         return np.concatenate((self._check("x", x, md.nx), self._check("y_sp", y_sp, md.ny),
                                self._check("u_prev", u_prev, md.nu)))
 
+    def bounds(self, u_prev):
+        """(lower, upper) of the QP's rows (14) at ``u_prev`` (nu,): the m nu moves, then u(k+1..k+m-1) - u_prev.
+
+        The bound on u(k) is folded into the box of du(k); an infinite input limit is 1e30 (DAQP's infinity).
+        """
+        nu, nv = self.model.nu, self.m * self.model.nu
+        lo = np.empty(self._nc)
+        hi = np.empty(self._nc)
+        lo[:nv], hi[:nv] = -self._du_box, self._du_box
+        lo[:nu] = np.maximum(lo[:nu], self._umin - u_prev)
+        hi[:nu] = np.minimum(hi[:nu], self._umax - u_prev)
+        lo[nv:] = np.tile(self._umin - u_prev, self.m - 1)
+        hi[nv:] = np.tile(self._umax - u_prev, self.m - 1)
+        return lo, hi
+
     def slacks(self, du_vec, x, y_sp):
         """(delta_y, delta_un, delta_i) implied by Eqs. 8-10 for the stacked moves ``du_vec``."""
         return (self._Es[0] @ du_vec + self._Es[1] @ x - y_sp,
@@ -362,174 +359,31 @@ class IHMPC:
             u = u + du[j]
         return du
 
-    def _set(self, mask):
-        """Cached factors of the working set ``mask`` (rows of N held as equalities):
-        (idx, N_A, K = P^-1 N_A' S^-1, S^-1, N_A P^-1 N', {p: GI step data}) with
-        S = N_A P^-1 N_A', or False if its rows are (numerically) dependent."""
-        key = mask.tobytes()
-        ent = self._sets.get(key)
-        if ent is None:
-            idx = np.flatnonzero(mask)
-            S = self._NPN[idx][:, idx]
-            try:
-                Lc = np.linalg.cholesky(S)
-                ok = np.diag(Lc).min() ** 2 > 1e-12 * np.diag(S).max()
-            except np.linalg.LinAlgError:
-                ok = False
-            if ok:
-                Li = np.linalg.inv(Lc)
-                Si = Li.T @ Li
-                ent = (idx, np.ascontiguousarray(self._N[idx]), np.ascontiguousarray(self._PN[:, idx] @ Si),
-                       np.ascontiguousarray(Si), np.ascontiguousarray(self._NPN[idx].T), {})
-            else:
-                ent = False
-            if len(self._sets) >= 4096:
-                self._sets.clear()
-            self._sets[key] = ent
-        return ent
+    def _solve_daqp(self, c, lo, hi):
+        """DAQP warm-started from the last solve's active set: (du or None, status, iterations, active rows)."""
+        d = self._daqp
+        d.update(f=c, bupper=hi, blower=lo, sense=self._sense)
+        dv, _, flag, info = d.solve()
+        lam = info["lam"]
+        if flag not in DAQP_OPTIMAL or not np.isfinite(dv).all():
+            self._sense[:] = 0
+            return None, _DAQP_STATUS.get(flag, NUMERICS), int(info["iterations"]), 0
+        # the next solve starts from this active set (DAQP's daqp_dual_init_active: lam < 0 = lower bound)
+        self._sense[:] = np.where(lam > 1e-12, 1, np.where(lam < -1e-12, 3, 0))
+        return dv, SOLVED, int(info["iterations"]), int(np.count_nonzero(self._sense))
 
-    @staticmethod
-    def _eqp(ent, x0, b):
-        """Minimizer of the QP with the working set ``ent`` held as equalities, from the
-        unconstrained optimum ``x0`` (range-space / Schur complement, one refinement step:
-        P is ill-conditioned).  Returns (x, multipliers; >= 0 at a KKT point)."""
-        idx, NA, K, Si = ent[0], ent[1], ent[2], ent[3]
-        bA = b[idx]
-        r = bA - NA @ x0
-        x = x0 + K @ r
-        r2 = bA - NA @ x
-        x += K @ r2
-        r += r2
-        return x, Si @ r
-
-    def _try(self, mask, x0, b):
-        """(ok, x, u, ent, s): the equality-constrained optimum on the working set ``mask``, its
-        constraint slacks ``s = N x - b`` and whether it is optimal (KKT certificate)."""
-        ent = self._set(mask)
-        if ent is False:
-            return False, None, None, False, None
-        x, u = self._eqp(ent, x0, b)
-        s = self._N @ x - b
-        return u.min() >= 0.0 and s.min() >= -self._tol_p, x, u, ent, s
-
-    def _dual_active_set(self, x0, b, mask=None):
-        """Optimal active set of ``min 1/2 du'P du + c'du, N du >= b`` from the unconstrained optimum ``x0``.
-
-        First the previous sample's active set is tried (one equality-constrained solve,
-        accepted with a KKT certificate: about 60 % of the constrained samples).  Otherwise the
-        Goldfarb-Idnani dual active-set method runs, started from the previous set without its
-        multipliers of the wrong sign: every iterate is dual feasible and the most violated
-        constraint is added until the point is primal feasible.  The result is recomputed on
-        the final active set (the same :meth:`_eqp` as the piqp polish) and returned only with a
-        KKT certificate (primal feasible to 1e-10 V, multipliers >= 0), else None.
-        Returns (x, mask, iterations)."""
-        N, PN, NPN = self._N, self._PN, self._NPN
-        if mask is None:
-            mask = self._mask
-        it = 0
-        if mask.any():
-            ok, x, u, ent, s = self._try(mask, x0, b)
-            it = 1
-            if ok:
-                return x, mask, it
-            mask = mask.copy()
-            # dual-feasible start: drop the wrong-sign multipliers of the previous set
-            while ent is not False and u.min() < 0.0:
-                mask[ent[0][u < 0.0]] = False
-                if not mask.any():
-                    break
-                ent = self._set(mask)
-                if ent is not False:
-                    x, u = self._eqp(ent, x0, b)
-                    s = None
-                    it += 1
-            if ent is False or not mask.any():
-                mask[:] = False
+    def _solve_piqp(self, c, lo, hi, sz):
+        if self.terminal == "slacked":
+            self._solver.update(c=c, h_l=lo, h_u=hi)
         else:
-            mask = mask.copy()
-        if not mask.any():
-            s = None
-        if mask.any():
-            U = np.zeros(mask.size)
-            U[ent[0]] = u
-        else:
-            x, ent, U = x0, None, np.zeros(mask.size)
-        tol = self._tol_p
-        adds = 0
-        inf = np.inf
-        while True:
-            if s is None:
-                s = N @ x - b
-            p = int(s.argmin())
-            sp = s[p]
-            if sp >= -tol:
-                break
-            if adds >= self._max_adds:
-                return None
-            adds += 1
-            up = 0.0
-            npp = NPN[p, p]
-            while True:
-                t1, l = inf, -1
-                if ent is not None:
-                    idx, steps = ent[0], ent[5]
-                    stp = steps.get(p)
-                    if stp is None:  # constant for (working set, p): cached with the set
-                        v = ent[4][p]
-                        wv = ent[3] @ v  # dual step direction r = N_A* n_p
-                        pos = wv > 1e-10
-                        stp = steps[p] = (wv, npp - v @ wv, idx[pos], wv[pos], PN[:, p] - ent[2] @ v)
-                    wv, zn, ipos, wpos, z = stp
-                    if ipos.size:
-                        ratio = U[ipos] / wpos
-                        k = int(ratio.argmin())
-                        t1, l = max(ratio[k], 0.0), int(ipos[k])
-                else:
-                    zn, z = npp, PN[:, p]
-                full = zn > 1e-11 * npp
-                t2 = -sp / zn if full else inf
-                if t2 == inf and t1 == inf:
-                    return None  # infeasible (or numerically so): piqp decides
-                t = min(t1, t2)
-                if full:
-                    x = x + t * z  # primal step direction z = H n_p
-                if ent is not None:
-                    U[idx] -= t * wv
-                up += t
-                if full and t2 <= t1:  # full step: p joins the active set
-                    U[p] = up
-                    mask[p] = True
-                    ent = self._set(mask)
-                    if ent is False:
-                        return None
-                    break
-                U[l] = 0.0  # partial step: l leaves the active set
-                mask[l] = False
-                ent = self._set(mask) if mask.any() else None
-                if ent is False:
-                    return None
-                sp = N[p] @ x - b[p]
-            s = None
-        it += adds
-        if ent is None:
-            return x0, mask, it
-        if adds:  # recompute on the final set (round-off of the updates; P is ill-conditioned)
-            x, u = self._eqp(ent, x0, b)
-            if u.min() < -1e-9 * (1.0 + np.abs(u).max()) or (N @ x - b).min() < -tol:
-                return None
-        return x, mask, it
-
-    def _polish(self, dv, x0, b, res):
-        """Exact optimum from an interior-point solution ``dv``: the dual active-set method
-        warm-started with the constraints piqp reports active (dual > slack).  piqp stops at
-        1e-9 residuals, which along the flat directions of the ill-conditioned P leaves the
-        moves up to about 0.1 V off the optimum; the polished point carries the KKT certificate.
-        Returns (x, mask); (dv, None) if the polish fails."""
-        mask = np.concatenate((res.z_l > res.s_l, res.z_u > res.s_u))
-        r = self._dual_active_set(x0, b, mask)
-        if r is None:
-            return dv, None
-        return r[0], r[1]
+            self._solver.update(c=c, b=-sz, h_l=lo, h_u=hi)
+        st = self._solver.solve()
+        res = self._solver.result
+        status = _PIQP_STATUS.get(st, NUMERICS)
+        dv = res.x.copy()
+        if status == SOLVED and not np.isfinite(dv).all():
+            status = NUMERICS
+        return (dv if status == SOLVED else None), status, int(res.info.iter)
 
     def solve(self, x, u_prev, y_sp) -> Solution:
         """Solve Problem 1 at OPOM state ``x`` (nx,), last input ``u_prev`` (nu,) V, set point ``y_sp`` (ny,).
@@ -538,62 +392,30 @@ class IHMPC:
         ``ValueError`` naming the argument.
         """
         t0 = time.perf_counter()
-        nu, nc = self.model.nu, self._nc
+        nz = self._nz
         w = self._args(x, u_prev, y_sp)
-        o = self._M1 @ w
-        o += self._c1
-        sd, skz, ssz, sb, salt = self._sl
-        d, kz, sz, b, alt = o[sd], o[skz], o[ssz], o[sb], o[salt]
-        # fold the bounds on u(k) into the box of du(k)
-        for j in range(nu):
-            if alt[j] > b[j]:
-                b[j] = alt[j]
-            if alt[nu + j] > b[nc + j]:
-                b[nc + j] = alt[nu + j]
-        status, iters, fast, method = SOLVED, 0, False, "piqp"
-        dv = None
-        slacked = self.terminal == "slacked"
-        if slacked and self.fast_path:
-            if (self._N @ d - b).min() >= 0.0:  # unconstrained optimum is feasible: optimal
-                dv, fast, method = d.copy(), True, "unconstrained"
-                self._mask[:] = False
-            else:
-                r = self._dual_active_set(d, b)
-                if r is not None:
-                    dv, self._mask, iters = r
-                    fast, method = True, "active-set"
+        z, up = w[:nz], w[nz:]
+        c = self._Fz @ z
+        lo, hi = self.bounds(up)
+        sz = self._SZ @ z
+        dv, fast, method = None, False, "piqp"
+        if self.terminal == "slacked" and self.fast_path:
+            dv, status, iters, active = self._solve_daqp(c, lo, hi)
+            if dv is not None:
+                fast, method = True, "active-set" if active else "unconstrained"
         if dv is None:
-            hl, hu = b[:nc], -b[nc:]
-            c = self._LwT2 @ kz
-            if slacked:
-                self._solver.update(c=c, h_l=hl, h_u=hu)
-            else:
-                self._solver.update(c=c, b=-sz, h_l=hl, h_u=hu)
-            st = self._solver.solve()
-            res = self._solver.result
-            iters = int(res.info.iter)
-            status = _PIQP_STATUS.get(st, NUMERICS)
-            dv = res.x
-            if status == SOLVED and np.isfinite(dv).all():
-                if slacked:
-                    dv, mask = self._polish(dv, d, b, res)
-                    # warm start of the next active-set solve: what piqp found active
-                    self._mask = mask if mask is not None else np.zeros(2 * nc, dtype=bool)
-                dv = dv.copy()
-            else:
-                if status == SOLVED:
-                    status = NUMERICS
-                dv = self.fallback(w[self._nz:]).ravel()
-                status |= FALLBACK
-                method = "fallback"
-        if status == SOLVED and method != "unconstrained":
-            # clip round-off outside the move box; the sum constraints hold to 1e-10
-            np.clip(dv, b[:dv.size], -b[nc:nc + dv.size], out=dv)
+            dv, status, iters = self._solve_piqp(c, lo, hi, sz)
+        if dv is None:
+            dv = self.fallback(up).ravel()
+            status |= FALLBACK
+            method = "fallback"
+        else:
+            nv = dv.size
+            np.clip(dv, lo[:nv], hi[:nv], out=dv)  # round-off outside the move box
         q = self._M2 @ dv
         a, bb, ns = self._ns
         sl = q[:ns] + sz
-        r = q[ns:] + kz
-        return Solution(du=dv.reshape(self.m, nu), delta_y=sl[:a], delta_un=sl[a:bb], delta_i=sl[bb:],
-                        cost=float(r @ r), status=int(status), iterations=iters,
-                        solve_time=time.perf_counter() - t0, u_prev=w[self._nz:], fast_path=fast,
-                        method=method)
+        r = q[ns:] + self._KZ @ z
+        return Solution(du=dv.reshape(self.m, self.model.nu), delta_y=sl[:a], delta_un=sl[a:bb],
+                        delta_i=sl[bb:], cost=float(r @ r), status=int(status), iterations=iters,
+                        solve_time=time.perf_counter() - t0, u_prev=up, fast_path=fast, method=method)

@@ -142,8 +142,10 @@ def test_solve_is_optimal_against_independent_problem(model, tuning, fast_path):
         J_ref, z, status = reference_problem(model, tuning, x, u_prev, y_sp)
         assert status == "Solved"
         assert sol.cost >= 0.0
-        assert sol.cost == pytest.approx(J_ref, rel=1e-6, abs=1e-9)
-        assert sol.cost <= J_ref * (1 + 1e-7) + 1e-9  # never worse than the reference
+        # DAQP (active set) ends on the exact optimum; piqp (interior point, 1e-9 residuals) within 5e-5
+        rel = 1e-6 if fast_path else 5e-5
+        assert sol.cost == pytest.approx(J_ref, rel=rel, abs=1e-9)
+        assert sol.cost <= J_ref * (1 + (1e-7 if fast_path else rel)) + 1e-9  # never worse than the reference
         # constraints (14) to 1e-9
         du = sol.du[:, 0]
         assert np.all(np.abs(du) <= tuning.du_max[0] + 1e-9)
@@ -157,10 +159,36 @@ def test_solve_is_optimal_against_independent_problem(model, tuning, fast_path):
         np.testing.assert_allclose(sol.delta_un, xm[model.blocks["un"]], atol=1e-9)
         np.testing.assert_allclose(sol.delta_i, xm[model.blocks["i"]], atol=1e-9)
         constrained += sol.method != "unconstrained"
-    assert constrained >= n // 5  # the constrained (piqp) path is exercised
+    assert constrained >= n // 5  # constrained optima are exercised
+    if fast_path:
+        assert ctrl.solve(*random_case(model, rng, tuning)).method in ("unconstrained", "active-set")
 
 
-def test_fast_path_returns_same_optimum(model):
+def kkt_violation(ctrl, sol, x, y_sp):
+    """Largest violation of the QP's KKT conditions at ``sol``, relative: primal (V), and the
+    stationarity residual and wrong-sign multipliers relative to |c| (multipliers by least squares
+    on the rows active to 1e-9 V).  Independent of the solver that produced ``sol``."""
+    dv = sol.du.ravel()
+    c = ctrl._Fz @ np.concatenate([x, y_sp])
+    lo, hi = ctrl.bounds(sol.u_prev)
+    G = ctrl._G2
+    g = G @ dv
+    primal = max(0.0, float(np.max(lo - g)), float(np.max(g - hi)))
+    upper, lower = g >= hi - 1e-9, g <= lo + 1e-9
+    act = upper | lower
+    grad = ctrl._P @ dv + c
+    scale = max(1.0, float(np.abs(c).max()))
+    if not act.any():
+        return primal, float(np.abs(grad).max()) / scale, 0.0
+    lam = np.linalg.lstsq(G[act].T, -grad, rcond=None)[0]
+    station = float(np.abs(grad + G[act].T @ lam).max()) / scale
+    sign = np.where(upper[act], -lam, lam)  # >= 0 wrong-sign parts: upper rows need lam >= 0, lower lam <= 0
+    return primal, station, max(0.0, float(sign.max())) / scale
+
+
+def test_daqp_returns_the_optimum_and_piqp_agrees(model):
+    """DAQP's answer meets the KKT conditions (primal to 1e-9 V, stationarity and multiplier signs to
+    1e-9 of |c|); piqp alone (interior point) reaches the same cost to 5e-5 and never a lower one."""
     rng = np.random.default_rng(3)
     tun = Tuning()
     fast, slow = IHMPC(model, tun), IHMPC(model, tun, fast_path=False)
@@ -168,41 +196,52 @@ def test_fast_path_returns_same_optimum(model):
     for k in range(100):
         x, u_prev, y_sp = random_case(model, rng, tun, (-6.0, -3.0) if k % 2 else (-3.0, 0.0), near=k % 2)
         a, b = fast.solve(x, u_prev, y_sp), slow.solve(x, u_prev, y_sp)
-        assert not b.fast_path
+        assert not b.fast_path and b.method == "piqp"
         used += a.fast_path
         active_set += a.method == "active-set"
-        assert a.cost == pytest.approx(b.cost, rel=1e-7, abs=1e-10)
-        assert a.cost <= b.cost * (1 + 1e-9) + 1e-12  # the fast path is never worse than piqp
-        # both end on the certified active-set solution (piqp's is polished from its active set)
-        np.testing.assert_allclose(a.du, b.du, rtol=0, atol=1e-9 * tun.du_max[0])
-    assert used >= 10
+        assert max(kkt_violation(fast, a, x, y_sp)) <= 1e-9
+        assert a.cost == pytest.approx(b.cost, rel=5e-5, abs=1e-10)
+        assert a.cost <= b.cost * (1 + 1e-12) + 1e-12  # DAQP is never worse than piqp
+    assert used == 100
     assert active_set >= 5
 
 
-def test_fast_path_matches_piqp_on_long_closed_loop(model):
+def test_daqp_serves_a_long_closed_loop_and_piqp_agrees(model):
     """6 s of the rig-like mismatch loop (limit cycle, both +-du_max saturated phases, a 40 deg
-    step at 5 s): at every sample the fast path (warm-started dual active set) and piqp alone
-    (interior point, then the certified active-set polish from piqp's active set) return the same
-    moves to 1e-9 du_max, and the fast path serves every sample without piqp."""
+    step at 5 s): DAQP (warm-started from the previous active set) serves every sample and meets
+    the KKT conditions at each; piqp alone on the same QPs is never lower and within 1e-3 (measured
+    2e-4: its interior-point moves sit up to about 0.01 V off along the flat directions of P, cond 3.7e8)."""
     tun = Tuning()
     fast, slow = IHMPC(model, tun), IHMPC(model, tun, fast_path=False)
     kf = KalmanFilter(model, tun.Qk, tun.Rk)
     sim = PendulumSimulator(P_DEFAULT, x0=[0, math.radians(3.0), 0, 0], dt=DT, mismatch=RIG_MISMATCH)
     u_prev, y = np.zeros(1), sim.measure()
-    worst, methods = 0.0, {}
+    worst_kkt, methods = 0.0, {}
     ref = square_wave()
     for k in range(3000):
         x, y_sp = kf.correct(y), np.array([ref(k * DT), 0.0])
         a, b = fast.solve(x, u_prev, y_sp), slow.solve(x, u_prev, y_sp)
         assert a.status == SOLVED and b.status == SOLVED and b.method == "piqp"
-        worst = max(worst, float(np.max(np.abs(a.du - b.du))))
-        assert a.cost == pytest.approx(b.cost, rel=1e-12, abs=1e-12)
+        worst_kkt = max(worst_kkt, *kkt_violation(fast, a, x, y_sp))
+        assert a.cost == pytest.approx(b.cost, rel=1e-3)
+        assert a.cost <= b.cost * (1 + 1e-12)
         methods[a.method] = methods.get(a.method, 0) + 1
         u_prev = u_prev + a.du[0]
         y = sim.step(float(u_prev[0]))
         kf.predict(a.du[0])
-    assert worst <= 1e-9 * tun.du_max[0]
+    assert worst_kkt <= 1e-9
     assert methods.get("piqp", 0) == 0 and methods.get("active-set", 0) > 1000
+
+
+def test_reset_forgets_the_warm_start_not_the_answer(model):
+    tun = Tuning()
+    ctrl = IHMPC(model, tun)
+    x, u_prev, y_sp = np.zeros(9), np.zeros(1), np.array([0.3, 0.0])
+    warm = [ctrl.solve(x, u_prev, y_sp) for _ in range(2)][1]
+    ctrl.reset()
+    cold = ctrl.solve(x, u_prev, y_sp)
+    assert warm.iterations == 1 and cold.iterations > 1  # the optimal active set is found again
+    np.testing.assert_allclose(warm.du, cold.du, rtol=0, atol=1e-12)
 
 
 def test_solution_unpacks_and_u(model):
