@@ -16,7 +16,7 @@ from scipy.linalg import expm
 from plant_fmu.parameters import PendulumParameters
 
 from .estimator import KalmanFilter
-from .ihmpc import IHMPC
+from .ihmpc import IHMPC, rowsum
 from .opom import OPOM
 from .supervisor import (
     BALANCE,
@@ -100,6 +100,7 @@ class PendulumController:
         """Back to the start: input 0, estimator and supervisor reset."""
         self.u = 0.0
         self.kf.reset()
+        self.mpc.reset()
         self.supervisor.reset()
         self.vel_theta.reset()
         self.vel_alpha.reset()
@@ -117,6 +118,7 @@ class PendulumController:
             "falls": self.supervisor.falls,
             "vel": (self.vel_theta.last, self.vel_theta.rate, self.vel_alpha.last, self.vel_alpha.rate),
             "started": self._started_balance,
+            "qp_sense": self.mpc._sense.tolist(),
         }
 
     def restore(self, snap: dict):
@@ -128,6 +130,8 @@ class PendulumController:
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
         self._started_balance = snap["started"]
+        if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
+            self.mpc._sense[:] = snap["qp_sense"]
 
     # ------------------------------------------------------------ handover
     def _handover_map(self, horizon: int) -> np.ndarray:
@@ -149,14 +153,14 @@ class PendulumController:
         """
         z = np.asarray(z, dtype=float)
         horizon = self._handover.shape[1] // self.model.ny
-        C = np.eye(2, 4)
-        ys = []
+        Ad, bu = self._Ad, self._Bd[:, 0] * u
+        ys = np.empty(2 * horizon)
         forced = np.zeros(4)
-        for _ in range(horizon):
-            ys.append(C @ (z + forced))
-            z = self._Ad @ z
-            forced = self._Ad @ forced + self._Bd[:, 0] * u
-        return self._handover @ np.concatenate(ys)
+        for k in range(horizon):  # products by rowsum: the native runtime repeats them bit for bit
+            ys[2 * k:2 * k + 2] = (z + forced)[:2]
+            z = rowsum(Ad, z)
+            forced = rowsum(Ad, forced) + bu
+        return rowsum(self._handover, ys)
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float) -> ControllerOutput:

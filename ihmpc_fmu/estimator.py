@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
+from .ihmpc import rowsum
 from .opom import OPOM
 from .tuning import _matrix
 
@@ -46,8 +47,9 @@ class KalmanFilter:
         self.gain = np.linalg.solve(S, C @ self.P).T  # (nx, ny)
         self._IKC = np.ascontiguousarray(np.eye(nx) - self.gain @ C)  # x(k|k) = IKC x(k|k-1) + K y
         self._K = np.ascontiguousarray(self.gain)
-        self._A = np.ascontiguousarray(A)
-        self._B = np.ascontiguousarray(model.B)
+        # the updates as one product each, [IKC K] [x; y] and [A B] [x; du], summed by rowsum
+        self.correct_matrix = np.ascontiguousarray(np.hstack([self._IKC, self._K]))
+        self.predict_matrix = np.ascontiguousarray(np.hstack([A, model.B]))
         self.reset(x0)
 
     @property
@@ -72,8 +74,7 @@ class KalmanFilter:
         ny = self.model.ny
         if y.shape != (ny,) or not np.isfinite(y).all():
             raise ValueError(f"y must be {ny} finite numbers, got {y!r}")
-        x = self._IKC @ self.x
-        x += self._K @ y
+        x = rowsum(self.correct_matrix, np.concatenate((self.x, y)))
         self.x = x
         return x.copy()
 
@@ -84,7 +85,6 @@ class KalmanFilter:
         nu = self.model.nu
         if du.shape != (nu,) or not np.isfinite(du).all():
             raise ValueError(f"du must be {nu} finite numbers, got {du!r}")
-        x = self._A @ self.x
-        x += self._B @ du
+        x = rowsum(self.predict_matrix, np.concatenate((self.x, du)))
         self.x = x
         return x.copy()

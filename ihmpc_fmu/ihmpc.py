@@ -18,6 +18,7 @@ DAQP fails; when that fails too, a safe fallback move is returned.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -30,7 +31,7 @@ from .opom import OPOM
 from .tuning import Tuning
 
 __all__ = ["IHMPC", "Solution", "SOLVED", "MAX_ITER", "INFEASIBLE", "NUMERICS", "FALLBACK",
-           "terminal_weight"]
+           "terminal_weight", "rowsum"]
 
 SOLVED = 0  #: optimum found (status 0)
 MAX_ITER = 1  #: piqp hit its iteration limit
@@ -47,6 +48,7 @@ _PIQP_STATUS = {
 
 _BIG = 1e30  # stands for an infinite input bound (DAQP's DAQP_INF)
 
+LAM_ZERO = 1e-12  #: |multiplier| above which a row counts as active (DAQP's daqp_dual_init_active)
 DAQP_OPTIMAL = (1, 4)  #: DAQP exit flags accepted as the optimum (optimal; optimal to round-off)
 _DAQP_STATUS = {-1: INFEASIBLE, -4: MAX_ITER}
 #: DAQP settings shared with the native runtime (ihmpc_fmu/native): primal feasibility to 1e-10 V
@@ -91,6 +93,58 @@ class Solution:
 
     def __iter__(self):
         return iter((self.du, self.delta_y, self.delta_un, self.delta_i, self.cost, self.status))
+
+
+def rowsum(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M @ v`` as ``(M * v).sum(axis=1)``: products rounded one by one, each row summed by numpy's
+    pairwise summation (8 accumulators).  Unlike BLAS (blocking, FMA, CPU-dependent kernels) this order
+    is fixed, and the native runtime (``native/c/ihmpc_runtime.c``, ``rowsum``) repeats it bit for bit:
+    the controller without its plant is unstable, so a replay amplifies any round-off difference."""
+    return (M * v).sum(axis=1)
+
+
+def active_set_gain(PG: np.ndarray, GPG: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
+    """W = P^-1 G_A' (G_A P^-1 G_A')^-1 for the active rows ``idx`` (range-space method): the optimum on
+    the active set is ``d0 + W (b_A - G_A d0)`` from the unconstrained optimum ``d0``.  Cholesky of
+    S = G_A P^-1 G_A' and its inverse in scalar, sequential arithmetic (the order ``ihmpc_runtime.c``
+    repeats); None when the rows are (numerically) dependent."""
+    k = idx.size
+    S = [[float(GPG[i, j]) for j in idx] for i in idx]
+    L = [[0.0] * k for _ in range(k)]
+    for j in range(k):
+        d = S[j][j]
+        for p in range(j):
+            d -= L[j][p] * L[j][p]
+        if not d > 1e-12 * S[j][j]:
+            return None
+        L[j][j] = math.sqrt(d)
+        for i in range(j + 1, k):
+            v = S[i][j]
+            for p in range(j):
+                v -= L[i][p] * L[j][p]
+            L[i][j] = v / L[j][j]
+    Sinv = [[0.0] * k for _ in range(k)]
+    for c in range(k):  # column c of S^-1: L y = e_c, L' x = y
+        y = [0.0] * k
+        for i in range(k):
+            v = 1.0 if i == c else 0.0
+            for p in range(i):
+                v -= L[i][p] * y[p]
+            y[i] = v / L[i][i]
+        for i in reversed(range(k)):
+            v = y[i]
+            for p in range(i + 1, k):
+                v -= L[p][i] * Sinv[p][c]
+            Sinv[i][c] = v / L[i][i]
+    W = np.empty((PG.shape[0], k))
+    for r in range(PG.shape[0]):
+        row = [float(PG[r, i]) for i in idx]
+        for c in range(k):
+            acc = 0.0
+            for p in range(k):
+                acc += row[p] * Sinv[p][c]
+            W[r, c] = acc
+    return W
 
 
 def terminal_weight(model: OPOM, Qy) -> np.ndarray:
@@ -263,9 +317,22 @@ class IHMPC:
         self._KZ = np.ascontiguousarray(np.hstack([self._Kxw, self._Kyw]))  # residual = Lw du + KZ z
         self._Fz = np.ascontiguousarray(2.0 * self._Lw.T @ self._KZ)  # linear cost term c = Fz z
         self._M2 = np.ascontiguousarray(np.vstack([self._SD, self._Lw]))  # [slacks; residual] = M2 du + ..
+        self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ]))  # [c; slacks; residual] = Mz z + ..
         self._nz = nx + ny
         self._umin, self._umax = umin, umax
         self._du_box = np.tile(self.du_max, m)
+
+        # The answer is recomputed on DAQP's active set by fixed-order arithmetic (rowsum, active_set_gain), so
+        # that it does not depend on how DAQP was compiled: the native runtime repeats it bit for bit.
+        Rl = np.linalg.qr(self._Lw, mode="r")
+        Rinv = scipy.linalg.solve_triangular(Rl, np.eye(nv))
+        Pinv = 0.5 * (Rinv @ Rinv.T)  # P^-1 from the triangular factor of Lw: cond(P) = 3.7e8
+        self._Gz = np.ascontiguousarray(np.hstack([self._Gx, self._Gy]))  # unconstrained optimum = Gz z
+        self._PG = np.ascontiguousarray(Pinv @ self._G2.T)  # P^-1 G'
+        GPG = self._G2 @ self._PG
+        self._GPG = np.ascontiguousarray(0.5 * (GPG + GPG.T))  # G P^-1 G'
+        self._G2 = np.ascontiguousarray(self._G2)
+        self._gains = {}  # active_set_gain by active rows
 
         self._daqp = daqp.Model()
         self._daqp.settings = DAQP_SETTINGS
@@ -359,8 +426,21 @@ class IHMPC:
             u = u + du[j]
         return du
 
-    def _solve_daqp(self, c, lo, hi):
-        """DAQP warm-started from the last solve's active set: (du or None, status, iterations, active rows)."""
+    def _gain(self, idx):
+        """Cached :func:`active_set_gain` of the active rows ``idx`` (None if they are dependent)."""
+        key = idx.tobytes()
+        if key not in self._gains:
+            if len(self._gains) >= 4096:
+                self._gains.clear()
+            W = active_set_gain(self._PG, self._GPG, idx)
+            self._gains[key] = None if W is None else (W, np.ascontiguousarray(self._G2[idx]))
+        return self._gains[key]
+
+    def _solve_daqp(self, c, lo, hi, z):
+        """DAQP warm-started from the last solve's active set: (du or None, status, iterations, active rows).
+
+        DAQP finds the active set; the moves are then the optimum on that set from the unconstrained
+        optimum, with one refinement step (P is ill-conditioned), by fixed-order arithmetic."""
         d = self._daqp
         d.update(f=c, bupper=hi, blower=lo, sense=self._sense)
         dv, _, flag, info = d.solve()
@@ -369,8 +449,19 @@ class IHMPC:
             self._sense[:] = 0
             return None, _DAQP_STATUS.get(flag, NUMERICS), int(info["iterations"]), 0
         # the next solve starts from this active set (DAQP's daqp_dual_init_active: lam < 0 = lower bound)
-        self._sense[:] = np.where(lam > 1e-12, 1, np.where(lam < -1e-12, 3, 0))
-        return dv, SOLVED, int(info["iterations"]), int(np.count_nonzero(self._sense))
+        sense = self._sense
+        sense[:] = np.where(lam > LAM_ZERO, 1, np.where(lam < -LAM_ZERO, 3, 0))
+        idx = np.flatnonzero(sense)
+        d0 = rowsum(self._Gz, z)
+        if idx.size == 0:
+            return d0, SOLVED, int(info["iterations"]), 0
+        gain = self._gain(idx)
+        if gain is not None:
+            W, GA = gain
+            bA = np.where(sense[idx] == 1, hi[idx], lo[idx])
+            dv = d0 + rowsum(W, bA - rowsum(GA, d0))
+            dv = dv + rowsum(W, bA - rowsum(GA, dv))
+        return dv, SOLVED, int(info["iterations"]), idx.size
 
     def _solve_piqp(self, c, lo, hi, sz):
         if self.terminal == "slacked":
@@ -395,12 +486,13 @@ class IHMPC:
         nz = self._nz
         w = self._args(x, u_prev, y_sp)
         z, up = w[:nz], w[nz:]
-        c = self._Fz @ z
+        nv, (a, bb, ns) = self.m * self.model.nu, self._ns
+        cz = rowsum(self._Mz, z)
+        c, sz, kz = cz[:nv], cz[nv:nv + ns], cz[nv + ns:]
         lo, hi = self.bounds(up)
-        sz = self._SZ @ z
         dv, fast, method = None, False, "piqp"
         if self.terminal == "slacked" and self.fast_path:
-            dv, status, iters, active = self._solve_daqp(c, lo, hi)
+            dv, status, iters, active = self._solve_daqp(c, lo, hi, z)
             if dv is not None:
                 fast, method = True, "active-set" if active else "unconstrained"
         if dv is None:
@@ -410,12 +502,10 @@ class IHMPC:
             status |= FALLBACK
             method = "fallback"
         else:
-            nv = dv.size
             np.clip(dv, lo[:nv], hi[:nv], out=dv)  # round-off outside the move box
-        q = self._M2 @ dv
-        a, bb, ns = self._ns
+        q = rowsum(self._M2, dv)
         sl = q[:ns] + sz
-        r = q[ns:] + self._KZ @ z
+        r = q[ns:] + kz
         return Solution(du=dv.reshape(self.m, self.model.nu), delta_y=sl[:a], delta_un=sl[a:bb],
-                        delta_i=sl[bb:], cost=float(r @ r), status=int(status), iterations=iters,
+                        delta_i=sl[bb:], cost=float((r * r).sum()), status=int(status), iterations=iters,
                         solve_time=time.perf_counter() - t0, u_prev=up, fast_path=fast, method=method)
