@@ -1,0 +1,579 @@
+#define _POSIX_C_SOURCE 199309L
+#include "ihmpc_runtime.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "api.h"
+#include "utils.h"
+
+#define INF_BOUND 1e30 /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
+#define PI 3.141592653589793 /* Python's math.pi */
+#define LAM_ZERO 1e-12 /* |lambda| above which a row counts as active (DAQP's daqp_dual_init_active) */
+
+struct ihmpc_runtime {
+    int nx, ny, m, nv, nc, nz, nr, ns, horizon;
+    double dt;
+    double *kf_correct, *kf_predict; /* Kalman: x(k|k) = [IKC K] [x; y], x(k+1|k) = [A B] [x; du] */
+    double *H, *Agen;                /* QP: 1/2 du' H du + c' du, rows [I; Agen] du within the bounds */
+    double *Mz, *Mdu;                /* [c; slacks; residual] = Mz [x; y_sp] + [0; Mdu du] (ihmpc.py) */
+    double *G, *Gz, *PG, *GPG;       /* rows [I; Agen]; unconstrained optimum Gz z; P^-1 G'; G P^-1 G' */
+    double *Ad, *Bd, *hmap;                 /* catch-time estimator: linear model and least-squares map */
+    double pa, pb, pc, pd, pe, pf;          /* the chapter's constants a..f of the controller's model */
+    double primal_tol;
+    int iter_limit;
+    ihmpc_settings s;
+    double k_vel, umin_qp, umax_qp;
+    DAQPProblem qp;
+    DAQPWorkspace work;
+    double *f, *lo, *hi, *xsol, *lam, *z, *dv, *scratch, *S, *L, *Sinv, *W;
+    int* qsense;
+    ihmpc_state st;
+    double* block; /* one allocation for every array above */
+};
+
+static double now(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static double clamp(double v, double lo, double hi) {
+    v = v < hi ? v : hi; /* Python's max(lo, min(hi, v)) for finite values */
+    return lo > v ? lo : v;
+}
+
+/* numpy's pairwise summation of n values (pairwise_sum in numpy/_core/src/umath/loops_utils.h.src) */
+static double pairwise_sum(const double* a, int n) {
+    if (n < 8) {
+        double res = 0.;
+        for (int i = 0; i < n; i++) res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        double r[8];
+        int i;
+        for (int j = 0; j < 8; j++) r[j] = a[j];
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++) r[j] += a[i + j];
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++) res += a[i];
+        return res;
+    }
+    int n2 = n / 2;
+    n2 -= n2 % 8;
+    return pairwise_sum(a, n2) + pairwise_sum(a + n2, n - n2);
+}
+
+/* y = M x (M rows x cols, row-major) as ihmpc_fmu.ihmpc.rowsum: (M * x).sum(axis=1), bit for bit */
+static void rowsum(const double* M, const double* x, double* y, int rows, int cols) {
+    double p[256];
+    for (int i = 0; i < rows; i++) {
+        for (int j = 0; j < cols; j++) p[j] = M[i * cols + j] * x[j];
+        y[i] = pairwise_sum(p, cols);
+    }
+}
+
+/* Python's (angle + pi) % (2 pi) - pi: the pendulum angle from upright in [-pi, pi) */
+static double wrap_angle(double angle) {
+    const double w = 2.0 * PI;
+    double r = fmod(angle + PI, w);
+    if (r != 0.0) {
+        if (r < 0.0) r += w;
+    } else {
+        r = 0.0;
+    }
+    return r - PI;
+}
+
+static double velocity_update(double angle, int* has_last, double* last, double* rate, double k, double dt) {
+    if (*has_last) {
+        double raw = (angle - *last) / dt;
+        *rate += k * (raw - *rate);
+    }
+    *has_last = 1;
+    *last = angle;
+    return *rate;
+}
+
+/* ihmpc_fmu.supervisor.swing_up_voltage: Astrom-Furuta energy law on seed Eq. 1 */
+static double swing_up_voltage(const ihmpc_runtime* rt, double theta, double alpha, double theta_dot,
+                               double alpha_dot) {
+    const ihmpc_settings* s = &rt->s;
+    double E = 0.5 * rt->pc * pow(alpha_dot, 2.0) + rt->pd * (cos(alpha) - 1.0);
+    double pump = alpha_dot * cos(alpha);
+    double direction = pump >= 0.0 ? 1.0 : -1.0;
+    double acc = clamp(s->mu * (s->E_ref - E) / (2.0 * rt->pd) * direction, -s->acc_max, s->acc_max);
+    acc -= s->k_theta * theta + s->k_theta_dot * theta_dot;
+    /* seed Eq. 1, first line, solved for Vm (voltage_for_arm_acceleration) */
+    double sa = sin(alpha), ca = cos(alpha);
+    double det = rt->pa * rt->pc - pow(rt->pb * ca, 2.0);
+    double v = (acc * det / rt->pc + rt->pe * theta_dot + rt->pb * sa * pow(alpha_dot, 2.0) -
+                rt->pb * rt->pd * ca * sa / rt->pc) / rt->pf;
+    return clamp(v, -s->v_max, s->v_max);
+}
+
+/* PendulumController.opom_state: OPOM state whose free response is the linear pendulum's from z
+ * with u held (least-squares map over `horizon` samples) */
+static void opom_state(ihmpc_runtime* rt, const double z0[4], double u, double* x) {
+    double z[4], forced[4] = {0, 0, 0, 0}, t[4], bu[4];
+    double* ys = rt->scratch;
+    memcpy(z, z0, sizeof z);
+    for (int i = 0; i < 4; i++) bu[i] = rt->Bd[i] * u;
+    for (int k = 0; k < rt->horizon; k++) {
+        ys[2 * k] = z[0] + forced[0];
+        ys[2 * k + 1] = z[1] + forced[1];
+        rowsum(rt->Ad, z, t, 4, 4);
+        memcpy(z, t, sizeof z);
+        rowsum(rt->Ad, forced, t, 4, 4);
+        for (int i = 0; i < 4; i++) forced[i] = t[i] + bu[i];
+    }
+    rowsum(rt->hmap, ys, x, rt->nx, 2 * rt->horizon);
+}
+
+static void kalman_correct(ihmpc_runtime* rt, double theta, double alpha) {
+    double xy[IHMPC_MAX_NX + 2];
+    memcpy(xy, rt->st.x, (size_t)rt->nx * sizeof(double));
+    xy[rt->nx] = theta;
+    xy[rt->nx + 1] = alpha;
+    rowsum(rt->kf_correct, xy, rt->st.x, rt->nx, rt->nx + 2);
+}
+
+static void kalman_predict(ihmpc_runtime* rt, double du) {
+    double xu[IHMPC_MAX_NX + 1];
+    memcpy(xu, rt->st.x, (size_t)rt->nx * sizeof(double));
+    xu[rt->nx] = du;
+    rowsum(rt->kf_predict, xu, rt->st.x, rt->nx, rt->nx + 1);
+}
+
+/* IHMPC.fallback: hold u, or walk back into [u_min, u_max] within the rate limit */
+static void fallback(const ihmpc_runtime* rt, double u, double* dv) {
+    for (int j = 0; j < rt->m; j++) {
+        double target = clamp(u, rt->s.u_min, rt->s.u_max);
+        dv[j] = clamp(target - u, -rt->s.du_max, rt->s.du_max);
+        u = u + dv[j];
+    }
+}
+
+/* ihmpc_fmu.ihmpc.active_set_gain: W = P^-1 G_A' (G_A P^-1 G_A')^-1 (nv x k) in the same scalar order;
+ * -1 when the rows are dependent */
+static int active_set_gain(ihmpc_runtime* rt, const int* idx, int k, double* W) {
+    double *S = rt->S, *L = rt->L, *Sinv = rt->Sinv, y[256];
+    for (int i = 0; i < k; i++)
+        for (int j = 0; j < k; j++) {
+            S[i * k + j] = rt->GPG[idx[i] * rt->nc + idx[j]];
+            L[i * k + j] = 0.0;
+            Sinv[i * k + j] = 0.0;
+        }
+    for (int j = 0; j < k; j++) {
+        double d = S[j * k + j];
+        for (int p = 0; p < j; p++) d -= L[j * k + p] * L[j * k + p];
+        if (!(d > 1e-12 * S[j * k + j])) return -1;
+        L[j * k + j] = sqrt(d);
+        for (int i = j + 1; i < k; i++) {
+            double v = S[i * k + j];
+            for (int p = 0; p < j; p++) v -= L[i * k + p] * L[j * k + p];
+            L[i * k + j] = v / L[j * k + j];
+        }
+    }
+    for (int c = 0; c < k; c++) { /* column c of S^-1: L y = e_c, L' x = y */
+        for (int i = 0; i < k; i++) {
+            double v = i == c ? 1.0 : 0.0;
+            for (int p = 0; p < i; p++) v -= L[i * k + p] * y[p];
+            y[i] = v / L[i * k + i];
+        }
+        for (int i = k - 1; i >= 0; i--) {
+            double v = y[i];
+            for (int p = i + 1; p < k; p++) v -= L[p * k + i] * Sinv[p * k + c];
+            Sinv[i * k + c] = v / L[i * k + i];
+        }
+    }
+    for (int r = 0; r < rt->nv; r++)
+        for (int c = 0; c < k; c++) {
+            double acc = 0.0;
+            for (int p = 0; p < k; p++) acc += rt->PG[r * rt->nc + idx[p]] * Sinv[p * k + c];
+            W[r * k + c] = acc;
+        }
+    return 0;
+}
+
+/* the optimum on the active set from the unconstrained optimum, one refinement step (IHMPC._solve_daqp) */
+static void active_set_moves(ihmpc_runtime* rt, const double* z) {
+    const int nv = rt->nv;
+    int idx[IHMPC_MAX_NC], k = 0;
+    for (int i = 0; i < rt->nc; i++)
+        if (rt->st.sense[i]) idx[k++] = i;
+    rowsum(rt->Gz, z, rt->dv, nv, rt->nz);
+    if (k == 0) return;
+    if (k > nv || active_set_gain(rt, idx, k, rt->W) < 0) {
+        memcpy(rt->dv, rt->xsol, (size_t)nv * sizeof(double)); /* dependent rows: DAQP's own answer */
+        return;
+    }
+    double bA[IHMPC_MAX_NC], r[IHMPC_MAX_NC], t[IHMPC_MAX_NC], corr[256];
+    for (int p = 0; p < k; p++) bA[p] = rt->st.sense[idx[p]] == 1 ? rt->hi[idx[p]] : rt->lo[idx[p]];
+    for (int pass = 0; pass < 2; pass++) {
+        for (int p = 0; p < k; p++) rowsum(rt->G + (size_t)idx[p] * nv, rt->dv, &t[p], 1, nv);
+        for (int p = 0; p < k; p++) r[p] = bA[p] - t[p];
+        rowsum(rt->W, r, corr, nv, k);
+        for (int i = 0; i < nv; i++) rt->dv[i] = rt->dv[i] + corr[i];
+    }
+}
+
+static int daqp_status(int flag) {
+    if (flag == DAQP_EXIT_INFEASIBLE) return IHMPC_QP_INFEASIBLE;
+    if (flag == DAQP_EXIT_ITERLIMIT) return IHMPC_QP_MAX_ITER;
+    return IHMPC_QP_NUMERICS;
+}
+
+/* IHMPC.solve at the estimate st.x, input u, set point (theta_ref, 0): moves in rt->dv */
+static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output* out) {
+    const int nv = rt->nv, nc = rt->nc, nz = rt->nz;
+    double* z = rt->z;
+    memcpy(z, rt->st.x, (size_t)rt->nx * sizeof(double));
+    z[rt->nx] = theta_ref;
+    z[rt->nx + 1] = 0.0;
+    double cz[256], q[256];
+    rowsum(rt->Mz, z, cz, nv + rt->ns + rt->nr, nz);
+    memcpy(rt->f, cz, (size_t)nv * sizeof(double));
+    /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
+    double du_max = rt->s.du_max, lo_u = rt->umin_qp - u, hi_u = rt->umax_qp - u;
+    for (int i = 0; i < nv; i++) {
+        rt->lo[i] = -du_max;
+        rt->hi[i] = du_max;
+    }
+    rt->lo[0] = rt->lo[0] >= lo_u ? rt->lo[0] : lo_u;
+    rt->hi[0] = rt->hi[0] <= hi_u ? rt->hi[0] : hi_u;
+    for (int i = nv; i < nc; i++) {
+        rt->lo[i] = lo_u;
+        rt->hi[i] = hi_u;
+    }
+    memcpy(rt->qsense, rt->st.sense, (size_t)nc * sizeof(int));
+    DAQPResult res;
+    memset(&res, 0, sizeof res);
+    res.x = rt->xsol;
+    res.lam = rt->lam;
+    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_sense, &rt->work, &rt->qp);
+    if (flag >= 0) {
+        daqp_solve(&res, &rt->work);
+        flag = res.exitflag;
+    }
+    int finite = 1;
+    for (int i = 0; i < nv; i++) finite = finite && isfinite(rt->xsol[i]);
+    if ((flag == DAQP_EXIT_OPTIMAL || flag == DAQP_EXIT_OPTIMAL_INEXACT) && finite) {
+        for (int i = 0; i < nc; i++)
+            rt->st.sense[i] = rt->lam[i] > LAM_ZERO ? 1 : (rt->lam[i] < -LAM_ZERO ? 3 : 0);
+        active_set_moves(rt, z);
+        for (int i = 0; i < nv; i++) rt->dv[i] = clamp(rt->dv[i], rt->lo[i], rt->hi[i]);
+        out->qp_status = IHMPC_QP_SOLVED;
+    } else {
+        memset(rt->st.sense, 0, (size_t)nc * sizeof(int));
+        fallback(rt, u, rt->dv);
+        out->qp_status = (flag >= 0 ? IHMPC_QP_NUMERICS : daqp_status(flag)) | IHMPC_QP_FALLBACK;
+    }
+    out->qp_iterations = res.iter;
+    /* slacks (Eqs. 8-10) = SD du + SZ z; cost J = |Lw du + KZ z|^2 */
+    const double *sz = cz + nv, *kz = cz + nv + rt->ns;
+    rowsum(rt->Mdu, rt->dv, q, rt->ns + rt->nr, nv);
+    double sl[5];
+    for (int i = 0; i < 5; i++) sl[i] = q[i] + sz[i];
+    out->delta_y[0] = sl[0];
+    out->delta_y[1] = sl[1];
+    out->delta_un[0] = sl[2];
+    out->delta_un[1] = sl[3];
+    out->delta_i[0] = sl[4];
+    double rr[256];
+    for (int i = 0; i < rt->nr; i++) {
+        double r = q[rt->ns + i] + kz[i];
+        rr[i] = r * r;
+    }
+    double cost = pairwise_sum(rr, rt->nr);
+    out->cost = cost;
+}
+
+const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
+    double t0 = now();
+    ihmpc_state* st = &rt->st;
+    const ihmpc_settings* s = &rt->s;
+    const double du_max = s->du_max;
+    int finite = isfinite(theta) && isfinite(alpha) && isfinite(theta_ref);
+    double alpha_w = finite ? wrap_angle(alpha) : NAN, theta_dot = NAN, alpha_dot = NAN;
+    if (finite) {
+        theta_dot = velocity_update(theta, &st->theta_has_last, &st->theta_last, &st->theta_rate, rt->k_vel, rt->dt);
+        alpha_dot = velocity_update(alpha, &st->alpha_has_last, &st->alpha_last, &st->alpha_rate, rt->k_vel, rt->dt);
+    }
+    /* Supervisor.next_mode */
+    int before = st->mode;
+    if (st->mode != IHMPC_FAULT) {
+        if (!finite) {
+            st->bad_samples++;
+            if (st->bad_samples > s->max_bad_samples) st->mode = IHMPC_FAULT;
+        } else {
+            st->bad_samples = 0;
+            if (st->mode == IHMPC_SWING_UP && fabs(alpha_w) < s->catch_angle && fabs(alpha_dot) < s->catch_rate) {
+                st->mode = IHMPC_BALANCE;
+                st->catches++;
+            } else if (st->mode == IHMPC_BALANCE && fabs(alpha_w) > s->fall_angle) {
+                st->mode = IHMPC_SWING_UP;
+                st->falls++;
+            }
+        }
+    }
+    ihmpc_output out;
+    memset(&out, 0, sizeof out);
+    out.mode = st->mode;
+    out.qp_status = IHMPC_QP_NOT_RUN;
+    if (st->mode == IHMPC_FAULT) {
+        st->u -= clamp(st->u, -du_max, du_max); /* ramp to 0 V within the rate limit */
+        out.fault = (!finite || before != IHMPC_FAULT) ? IHMPC_FAULT_LATCHED : st->last.fault;
+    } else if (!finite) {
+        out.fault = IHMPC_FAULT_HELD;
+        if (before == IHMPC_BALANCE) kalman_predict(rt, 0.0); /* open-loop prediction over the missing sample */
+    } else if (st->mode == IHMPC_SWING_UP) {
+        double target = swing_up_voltage(rt, theta - theta_ref, alpha_w, theta_dot, alpha_dot);
+        target = clamp(target, s->u_min, s->u_max);
+        st->u += clamp(target - st->u, -du_max, du_max);
+    } else {
+        if (before != IHMPC_BALANCE || !st->started_balance) {
+            double z[4] = {theta, alpha_w, theta_dot, alpha_dot};
+            opom_state(rt, z, st->u, st->x); /* bumpless catch */
+            st->started_balance = 1;
+        }
+        double tq = now();
+        kalman_correct(rt, theta, alpha_w);
+        solve_qp(rt, st->u, theta_ref, &out);
+        double du = rt->dv[0];
+        st->u += du;
+        kalman_predict(rt, du);
+        out.solve_time = now() - tq;
+    }
+    out.Vm = st->u;
+    out.step_time = now() - t0;
+    st->last = out;
+    return &st->last;
+}
+
+static int check_settings(const ihmpc_settings* s, char* err, size_t errlen) {
+    const struct { const char* name; double v; } positive[] = {
+        {"mu", s->mu}, {"acc_max", s->acc_max}, {"v_max", s->v_max}, {"catch_angle", s->catch_angle},
+        {"catch_rate", s->catch_rate}, {"fall_angle", s->fall_angle}, {"velocity_cutoff", s->velocity_cutoff},
+        {"du_max", s->du_max}};
+    for (size_t i = 0; i < sizeof positive / sizeof positive[0]; i++) {
+        if (!(isfinite(positive[i].v) && positive[i].v > 0)) {
+            snprintf(err, errlen, "setting '%s' = %g must be a finite number > 0", positive[i].name, positive[i].v);
+            return -1;
+        }
+    }
+    if (!(isfinite(s->k_theta) && s->k_theta >= 0) || !(isfinite(s->k_theta_dot) && s->k_theta_dot >= 0)) {
+        snprintf(err, errlen, "settings 'k_theta' = %g and 'k_theta_dot' = %g must be finite numbers >= 0",
+                 s->k_theta, s->k_theta_dot);
+        return -1;
+    }
+    if (!isfinite(s->E_ref)) {
+        snprintf(err, errlen, "setting 'E_ref' = %g must be finite", s->E_ref);
+        return -1;
+    }
+    if (!(s->fall_angle > s->catch_angle) || !(s->catch_angle < PI / 2)) {
+        snprintf(err, errlen, "settings need catch_angle (%g rad) < fall_angle (%g rad) and catch_angle < pi/2",
+                 s->catch_angle, s->fall_angle);
+        return -1;
+    }
+    if (s->max_bad_samples < 0) {
+        snprintf(err, errlen, "setting 'max_bad_samples' = %d must be >= 0", s->max_bad_samples);
+        return -1;
+    }
+    if (s->start_mode != IHMPC_SWING_UP && s->start_mode != IHMPC_BALANCE) {
+        snprintf(err, errlen, "setting 'start_mode' = %d must be 0 (swing-up) or 1 (balance)", s->start_mode);
+        return -1;
+    }
+    if (isnan(s->u_min) || isnan(s->u_max) || !(s->u_min < s->u_max)) {
+        snprintf(err, errlen, "settings need u_min (%g V) < u_max (%g V)", s->u_min, s->u_max);
+        return -1;
+    }
+    return 0;
+}
+
+static const double* entry(const ihmpc_data* d, const char* name, int rows, int cols, char* err, size_t errlen) {
+    int r = 0, c = 0;
+    const double* v = ihmpc_data_get(d, name, &r, &c);
+    if (!v) {
+        snprintf(err, errlen, "design data has no entry '%s'", name);
+        return NULL;
+    }
+    if (r != rows || c != cols) {
+        snprintf(err, errlen, "design entry '%s' is %dx%d, expected %dx%d", name, r, c, rows, cols);
+        return NULL;
+    }
+    return v;
+}
+
+int ihmpc_default_settings(const ihmpc_data* d, ihmpc_settings* s, char* err, size_t errlen) {
+    const double *lim = entry(d, "limits", 1, 3, err, errlen), *sw = lim ? entry(d, "swing", 1, 11, err, errlen) : NULL;
+    const double* sm = sw ? entry(d, "start_mode", 1, 1, err, errlen) : NULL;
+    if (!sm) return -1;
+    s->u_min = lim[0];
+    s->u_max = lim[1];
+    s->du_max = lim[2];
+    s->mu = sw[0];
+    s->acc_max = sw[1];
+    s->k_theta = sw[2];
+    s->k_theta_dot = sw[3];
+    s->v_max = sw[4];
+    s->E_ref = sw[5];
+    s->catch_angle = sw[6];
+    s->catch_rate = sw[7];
+    s->fall_angle = sw[8];
+    s->velocity_cutoff = sw[9];
+    s->max_bad_samples = (int)sw[10];
+    s->start_mode = (int)sm[0];
+    return 0;
+}
+
+ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings, char* err, size_t errlen) {
+    const double* dims = entry(d, "dims", 1, 9, err, errlen);
+    if (!dims) return NULL;
+    int nx = (int)dims[0], ny = (int)dims[1], nu = (int)dims[2], m = (int)dims[3], nst = (int)dims[4];
+    int nun = (int)dims[5], ni = (int)dims[6], nc = (int)dims[7], horizon = (int)dims[8];
+    if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 || nc != 2 * m - 1 ||
+        nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 || m + 5 + (2 * m + nst + m + 5) > 256) {
+        snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d are not a pendulum design "
+                 "(nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 <= %d)", nx, ny, nu, m, nun, ni, nc,
+                 IHMPC_MAX_NX, IHMPC_MAX_NC);
+        return NULL;
+    }
+    int nv = m, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
+    ihmpc_settings s;
+    if (settings) {
+        s = *settings;
+    } else if (ihmpc_default_settings(d, &s, err, errlen) < 0) {
+        return NULL;
+    }
+    if (check_settings(&s, err, errlen) < 0) return NULL;
+    const double* dt = entry(d, "dt", 1, 1, err, errlen);
+    const double* model = dt ? entry(d, "model", 1, 6, err, errlen) : NULL;
+    const double* dq = model ? entry(d, "daqp", 1, 2, err, errlen) : NULL;
+    if (!dq) return NULL;
+    if (!(dt[0] > 0) || !(model[3] != 0 && model[2] != 0 && model[5] != 0)) {
+        snprintf(err, errlen, "design data: dt and the model constants c, d, f must be nonzero");
+        return NULL;
+    }
+    struct { const char* name; int rows, cols; } want[] = {
+        {"kf_correct", nx, nx + ny}, {"kf_predict", nx, nx + 1}, {"qp_H", nv, nv}, {"qp_A", nc - nv, nv},
+        {"qp_Mz", nv + ns + nr, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv}, {"qp_Gz", nv, nz},
+        {"qp_PG", nv, nc}, {"qp_GPG", nc, nc}, {"ho_Ad", 4, 4}, {"ho_Bd", 4, 1},
+        {"ho_map", nx, ny * horizon}};
+    enum { N_WANT = sizeof want / sizeof want[0] };
+    const double* src[N_WANT];
+    size_t total = 0;
+    for (int k = 0; k < N_WANT; k++) {
+        if (!(src[k] = entry(d, want[k].name, want[k].rows, want[k].cols, err, errlen))) return NULL;
+        total += (size_t)want[k].rows * want[k].cols;
+    }
+    /* scratch: f lo hi xsol lam z dv ys S L Sinv W */
+    size_t extra = (size_t)nv + nc + nc + nv + nc + nz + nv + (size_t)ny * horizon + 4 * (size_t)nv * nv;
+    ihmpc_runtime* rt = calloc(1, sizeof *rt);
+    if (!rt || !(rt->block = malloc((total + extra) * sizeof(double))) || !(rt->qsense = calloc(nc, sizeof(int)))) {
+        if (rt) free(rt->block);
+        free(rt);
+        snprintf(err, errlen, "out of memory");
+        return NULL;
+    }
+    double* p = rt->block;
+    double** dst[N_WANT] = {&rt->kf_correct, &rt->kf_predict, &rt->H, &rt->Agen, &rt->Mz, &rt->Mdu, &rt->G,
+                            &rt->Gz, &rt->PG, &rt->GPG, &rt->Ad, &rt->Bd, &rt->hmap};
+    for (int k = 0; k < N_WANT; k++) {
+        size_t n = (size_t)want[k].rows * want[k].cols;
+        memcpy(p, src[k], n * sizeof(double));
+        *dst[k] = p;
+        p += n;
+    }
+    rt->f = p, p += nv;
+    rt->lo = p, p += nc;
+    rt->hi = p, p += nc;
+    rt->xsol = p, p += nv;
+    rt->lam = p, p += nc;
+    rt->z = p, p += nz;
+    rt->dv = p, p += nv;
+    rt->scratch = p, p += ny * horizon;
+    rt->S = p, p += nv * nv;
+    rt->L = p, p += nv * nv;
+    rt->Sinv = p, p += nv * nv;
+    rt->W = p;
+    rt->nx = nx, rt->ny = ny, rt->m = m, rt->nv = nv, rt->nc = nc, rt->nz = nz, rt->nr = nr, rt->ns = ns;
+    rt->horizon = horizon;
+    rt->dt = dt[0];
+    rt->pa = model[0], rt->pb = model[1], rt->pc = model[2], rt->pd = model[3], rt->pe = model[4], rt->pf = model[5];
+    rt->primal_tol = dq[0];
+    rt->iter_limit = (int)dq[1];
+    rt->s = s;
+    rt->k_vel = 1.0 - exp(-s.velocity_cutoff * rt->dt); /* VelocityEstimator.k */
+    rt->umin_qp = isfinite(s.u_min) ? s.u_min : -INF_BOUND;
+    rt->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
+    /* DAQP set up once, as ihmpc_fmu.ihmpc.IHMPC does with daqp.Model: H and the rows fixed, f and the bounds
+     * updated per sample */
+    memset(rt->f, 0, (size_t)nv * sizeof(double));
+    for (int i = 0; i < nc; i++) {
+        rt->lo[i] = i < nv ? -s.du_max : rt->umin_qp;
+        rt->hi[i] = i < nv ? s.du_max : rt->umax_qp;
+    }
+    rt->lo[0] = rt->lo[0] >= rt->umin_qp ? rt->lo[0] : rt->umin_qp;
+    rt->hi[0] = rt->hi[0] <= rt->umax_qp ? rt->hi[0] : rt->umax_qp;
+    rt->qp.n = nv;
+    rt->qp.m = nc;
+    rt->qp.ms = nv;
+    rt->qp.H = rt->H;
+    rt->qp.f = rt->f;
+    rt->qp.A = rt->Agen;
+    rt->qp.bupper = rt->hi;
+    rt->qp.blower = rt->lo;
+    rt->qp.sense = rt->qsense;
+    rt->qp.break_points = NULL;
+    rt->qp.nh = 0;
+    rt->qp.problem_type = 0;
+    allocate_daqp_settings(&rt->work);
+    rt->work.settings->primal_tol = rt->primal_tol;
+    rt->work.settings->iter_limit = rt->iter_limit;
+    c_float setup_time = 0;
+    int flag = setup_daqp_main(&rt->qp, &rt->work, &setup_time, 0);
+    if (flag < 0) {
+        snprintf(err, errlen, "DAQP setup failed (exit flag %d): is qp_H positive definite?", flag);
+        free(rt->block);
+        free(rt->qsense);
+        free(rt);
+        return NULL;
+    }
+    ihmpc_reset(rt);
+    return rt;
+}
+
+void ihmpc_free(ihmpc_runtime* rt) {
+    if (!rt) return;
+    free_daqp_workspace(&rt->work);
+    free_daqp_ldp(&rt->work);
+    free(rt->block);
+    free(rt->qsense);
+    free(rt);
+}
+
+void ihmpc_reset(ihmpc_runtime* rt) {
+    memset(&rt->st, 0, sizeof rt->st);
+    rt->st.mode = rt->s.start_mode;
+    rt->st.last.mode = rt->s.start_mode;
+    rt->st.last.qp_status = IHMPC_QP_NOT_RUN;
+}
+
+void ihmpc_get_state(const ihmpc_runtime* rt, ihmpc_state* state) { *state = rt->st; }
+
+void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state) { rt->st = *state; }
+
+const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt) { return &rt->s; }
+
+const char* ihmpc_fault_message(int fault) {
+    switch (fault) {
+        case IHMPC_FAULT_HELD: return "non-finite measurement or set point: input held";
+        case IHMPC_FAULT_LATCHED: return "too many non-finite measurements";
+        default: return "";
+    }
+}

@@ -1,0 +1,86 @@
+/* The IHMPC pendulum controller at run time: what ihmpc_fmu.controller.PendulumController.step does
+ * per sample (supervisor, velocity filters, Kalman filter, QP update and DAQP solve, input update),
+ * from the design data written by ihmpc_fmu/native/design.py.  No FMI here. */
+#ifndef IHMPC_RUNTIME_H
+#define IHMPC_RUNTIME_H
+
+#include <stddef.h>
+
+#include "ihmpc_data.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define IHMPC_SWING_UP 0
+#define IHMPC_BALANCE 1
+#define IHMPC_FAULT 2
+
+#define IHMPC_QP_NOT_RUN (-1) /* qp_status while no QP is solved */
+#define IHMPC_QP_SOLVED 0
+#define IHMPC_QP_MAX_ITER 1
+#define IHMPC_QP_INFEASIBLE 2
+#define IHMPC_QP_NUMERICS 3
+#define IHMPC_QP_FALLBACK 16 /* OR-ed in when Vm comes from the safe fallback move */
+
+#define IHMPC_FAULT_NONE 0
+#define IHMPC_FAULT_HELD 1    /* non-finite measurement or set point: input held */
+#define IHMPC_FAULT_LATCHED 2 /* too many non-finite measurements */
+
+/* sizes of the copyable state: the runtime refuses design data larger than these */
+#define IHMPC_MAX_NX 32
+#define IHMPC_MAX_NC 128
+
+/* Per-sample values: defaults from the design data, overridable at initialization (SI units). */
+typedef struct {
+    double u_min, u_max, du_max;
+    double mu, acc_max, k_theta, k_theta_dot, v_max, E_ref;
+    double catch_angle, catch_rate, fall_angle, velocity_cutoff;
+    int max_bad_samples;
+    int start_mode;
+} ihmpc_settings;
+
+typedef struct {
+    double Vm;
+    int mode;
+    double delta_y[2], delta_un[2], delta_i[1];
+    double cost;
+    int qp_status, qp_iterations;
+    double solve_time; /* s, the QP (vector update, DAQP, slacks, cost), CLOCK_MONOTONIC */
+    double step_time;  /* s, the whole step */
+    int fault;         /* IHMPC_FAULT_* */
+} ihmpc_output;
+
+/* Everything that evolves between samples: plain data, copy it with memcpy (FMU get/set state). */
+typedef struct {
+    double u;
+    double x[IHMPC_MAX_NX];
+    int mode, bad_samples, catches, falls;
+    int theta_has_last, alpha_has_last;
+    double theta_last, theta_rate, alpha_last, alpha_rate;
+    int started_balance;
+    int sense[IHMPC_MAX_NC]; /* the QP's warm start: DAQP constraint states of the last solve */
+    ihmpc_output last;
+} ihmpc_state;
+
+typedef struct ihmpc_runtime ihmpc_runtime;
+
+/* Defaults of `data`; 0, or -1 with a message in err when the data is not a pendulum design. */
+int ihmpc_default_settings(const ihmpc_data* data, ihmpc_settings* settings, char* err, size_t errlen);
+/* A runtime from `data` (copied; may be freed afterwards) and `settings` (NULL = the defaults);
+ * NULL with a message in err on bad data or settings. */
+ihmpc_runtime* ihmpc_create(const ihmpc_data* data, const ihmpc_settings* settings, char* err, size_t errlen);
+void ihmpc_free(ihmpc_runtime* rt);
+/* Back to the start: input 0, estimator, supervisor, filters and warm start reset. */
+void ihmpc_reset(ihmpc_runtime* rt);
+/* One sample: measured theta, alpha (rad) and the arm set point (rad).  Never NaN outputs. */
+const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref);
+void ihmpc_get_state(const ihmpc_runtime* rt, ihmpc_state* state);
+void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state);
+const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt);
+const char* ihmpc_fault_message(int fault);
+
+#ifdef __cplusplus
+}
+#endif
+#endif

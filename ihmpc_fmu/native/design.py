@@ -1,0 +1,129 @@
+"""The controller's design data for the native runtime: one file, written here, read by C.
+
+``design_arrays(controller)`` collects everything ``PendulumController`` computes at construction
+(OPOM, condensed QP, terminal weight, Kalman gain, catch-time estimator map, model constants,
+limits, swing-up and catch settings); ``write_design(path, controller)`` stores it in the layout
+below, ``read_design(path)`` reads it back (what ``c/ihmpc_data.c`` does in C).
+
+Layout (all little-endian; version 1)::
+
+    header, 32 bytes
+      0  char[8]  magic "IHMPCDAT"
+      8  uint32   version (1)
+     12  uint32   number of entries n
+     16  uint64   body length in bytes (everything after the header)
+     24  uint32   CRC-32 (IEEE 802.3, as zlib.crc32) of the body
+     28  uint32   0
+    body
+      n entries of 32 bytes: char[20] name (NUL-padded), uint32 rows, uint32 cols,
+                             uint32 offset of the first value, in doubles from the start of the data
+      data: IEEE-754 float64 values, each entry's matrix row-major
+
+Integers (sizes, counts, modes) are stored as exactly representable doubles.  ``limits``,
+``swing`` and ``start_mode`` are defaults: the runtime lets the host override them at
+initialization; everything else is structural.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from ..controller import PendulumController
+from ..ihmpc import DAQP_SETTINGS
+
+MAGIC = b"IHMPCDAT"
+VERSION = 1
+HEADER = struct.Struct("<8sIIQII")
+ENTRY = struct.Struct("<20sIII")
+
+#: order of the values in the ``swing`` entry (SwingUpSettings fields)
+SWING_FIELDS = ("mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref", "catch_angle", "catch_rate",
+                "fall_angle", "velocity_cutoff", "max_bad_samples")
+#: order of the values in the ``dims`` entry
+DIM_FIELDS = ("nx", "ny", "nu", "m", "nst", "nun", "ni", "nc", "horizon")
+
+
+def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
+    """Every constant of ``controller`` the runtime needs, as named 2-D float arrays."""
+    c = controller
+    mpc, kf, md = c.mpc, c.kf, c.model
+    if mpc.terminal != "slacked":
+        raise ValueError("the native runtime solves the slacked Problem 1 only (terminal='slacked')")
+    if (md.nu, md.ny, md.nun, md.ni) != (1, 2, 2, 1):
+        raise ValueError(f"the native runtime is for the rotary pendulum (nu 1, ny 2, nun 2, ni 1), got {md}")
+    horizon = c._handover.shape[1] // md.ny
+    p, s, t = c.params, c.swing, c.tuning
+    dims = (md.nx, md.ny, md.nu, mpc.m, md.nst, md.nun, md.ni, mpc._nc, horizon)
+    arrays = {
+        "dims": dims,
+        "dt": [md.dt],
+        "A": md.A, "B": md.B, "C": md.C,
+        "Qbar": mpc.Qbar,
+        "kf_correct": kf.correct_matrix, "kf_predict": kf.predict_matrix,
+        "qp_H": mpc._P, "qp_A": mpc._A_gen, "qp_Mz": mpc._Mz, "qp_Mdu": mpc._M2,
+        "qp_G": mpc._G2, "qp_Gz": mpc._Gz, "qp_PG": mpc._PG, "qp_GPG": mpc._GPG,
+        "ho_Ad": c._Ad, "ho_Bd": c._Bd, "ho_map": c._handover,
+        "model": [p.a, p.b, p.c, p.d, p.e, p.f],
+        "limits": [t.u_min[0], t.u_max[0], t.du_max[0]],
+        "swing": [getattr(s, f) for f in SWING_FIELDS],
+        "start_mode": [c.supervisor.start_mode],
+        "daqp": [DAQP_SETTINGS["primal_tol"], DAQP_SETTINGS["iter_limit"]],
+    }
+    out = {}
+    for name, v in arrays.items():
+        a = np.asarray(v, dtype=float)
+        out[name] = np.ascontiguousarray(a.reshape(1, -1) if a.ndim < 2 else a)
+    return out
+
+
+def pack(arrays: dict[str, np.ndarray]) -> bytes:
+    """The file image of ``arrays`` (see the module docstring)."""
+    table, data, offset = [], [], 0
+    for name, a in arrays.items():
+        key = name.encode("ascii")
+        if len(key) >= 20:
+            raise ValueError(f"entry name {name!r} is longer than 19 characters")
+        a = np.ascontiguousarray(a, dtype="<f8")
+        table.append(ENTRY.pack(key, a.shape[0], a.shape[1], offset))
+        data.append(a.tobytes())
+        offset += a.size
+    body = b"".join(table) + b"".join(data)
+    return HEADER.pack(MAGIC, VERSION, len(arrays), len(body), zlib.crc32(body), 0) + body
+
+
+def unpack(blob: bytes) -> dict[str, np.ndarray]:
+    """Inverse of :func:`pack`; ``ValueError`` naming what is wrong with a bad image."""
+    if len(blob) < HEADER.size:
+        raise ValueError(f"truncated: {len(blob)} bytes, shorter than the {HEADER.size}-byte header")
+    magic, version, n, body_len, crc, _ = HEADER.unpack_from(blob)
+    if magic != MAGIC:
+        raise ValueError("not an IHMPC design file (bad magic)")
+    if version != VERSION:
+        raise ValueError(f"unsupported version {version} (this reader reads {VERSION})")
+    body = blob[HEADER.size:]
+    if len(body) != body_len:
+        raise ValueError(f"truncated: header says {body_len} body bytes, file has {len(body)}")
+    if zlib.crc32(body) != crc:
+        raise ValueError("checksum mismatch: the file is corrupt")
+    data0 = n * ENTRY.size
+    out = {}
+    for k in range(n):
+        name, rows, cols, off = ENTRY.unpack_from(body, k * ENTRY.size)
+        start = data0 + 8 * off
+        out[name.rstrip(b"\0").decode("ascii")] = np.frombuffer(body, "<f8", rows * cols, start).reshape(rows, cols)
+    return out
+
+
+def write_design(path, controller: PendulumController) -> Path:
+    """Write ``controller``'s design data to ``path``; returns the path."""
+    path = Path(path)
+    path.write_bytes(pack(design_arrays(controller)))
+    return path
+
+
+def read_design(path) -> dict[str, np.ndarray]:
+    return unpack(Path(path).read_bytes())
