@@ -1,0 +1,187 @@
+"""The C runtime (ihmpc_fmu/native/c) built with gcc, called through ctypes, against PendulumController."""
+
+from __future__ import annotations
+
+import ctypes
+import math
+
+import numpy as np
+import pytest
+
+from ihmpc_fmu.closed_loop import simulate, square_wave
+from ihmpc_fmu.controller import PendulumController
+from ihmpc_fmu.native.build import build_shared_library
+from ihmpc_fmu.native.design import HEADER, pack, write_design
+from ihmpc_fmu.native.runtime import NativeController, NativeError, State, load_data, load_library
+from ihmpc_fmu.supervisor import BALANCE, FAULT, SWING_UP
+from ihmpc_fmu.tuning import Tuning
+from plant_fmu import Mismatch, PendulumParameters
+
+P = PendulumParameters.preset("srv02-rotpen")
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    return load_library(build_shared_library(tmp_path_factory.mktemp("native")))
+
+
+@pytest.fixture(scope="module")
+def design(tmp_path_factory):
+    return write_design(tmp_path_factory.mktemp("design") / "ihmpc.dat", PendulumController(P))
+
+
+def kicks(t: float) -> float:
+    """A chapter-like 0.1 N.m, 20 ms kick at 10 s, then one that knocks the pendulum over at 13 s."""
+    return 0.1 if 10.0 <= t < 10.02 else (1.0 if 13.0 <= t < 13.1 else 0.0)
+
+
+@pytest.fixture(scope="module")
+def measurements():
+    """(theta, alpha, theta_ref) recorded from 16 s of the Python controller against the nonlinear plant
+    with rig-like mismatch (quantized, noisy encoders): swing-up, catch at 2.24 s, a +-20 deg square wave
+    from 4 s, a kick at 10 s, a fall at 13.08 s, swing-up and a second catch at 13.96 s; then 3 missing
+    samples (input held), 200 good ones, and 8 missing (fault latched, ramp to 0 V)."""
+    r = simulate(P, 16.0, theta_ref=square_wave(math.radians(20.0), 4.0, start=4.0), tau_d=kicks,
+                 mismatch=Mismatch.rig_like(P))
+    seq = np.column_stack([r["theta"], r["alpha"], r["theta_ref"]])
+    last = seq[-1]
+    nan = np.array([last[0], math.nan, last[2]])
+    tail = [nan] * 3 + [last] * 200 + [nan] * 8 + [last] * 20
+    return np.vstack([seq, tail])
+
+
+def replay(ctrl, seq):
+    keys = ("Vm", "mode", "cost", "qp_status", "qp_iterations")
+    out = {k: np.zeros(len(seq)) for k in (*keys, "slacks")}
+    out["slacks"] = np.zeros((len(seq), 5))
+    for k, (theta, alpha, ref) in enumerate(seq):
+        o = ctrl.step(theta, alpha, ref)
+        for key in keys:
+            out[key][k] = getattr(o, key)
+        out["slacks"][k] = [*o.delta_y, *o.delta_un, *o.delta_i]
+    return out
+
+
+def test_replay_agrees_with_the_python_controller(lib, design, measurements):
+    """The issue's criterion: equal mode at every sample and |Vm_C - Vm_py| <= 1e-6 V.  Measured: 0 V (bit
+    for bit: the same DAQP active sets, the moves recomputed on them by fixed-order arithmetic), and the
+    slacks, cost, qp_status and qp_iterations equal at every sample."""
+    py = replay(PendulumController(P), measurements)
+    c = replay(NativeController(lib, design), measurements)
+    modes = py["mode"]
+    assert set(np.unique(modes)) == {SWING_UP, BALANCE, FAULT}
+    assert np.count_nonzero(np.diff(modes) != 0) == 4  # catch, fall, catch, fault
+    np.testing.assert_array_equal(c["mode"], modes)
+    assert np.max(np.abs(c["Vm"] - py["Vm"])) <= 1e-6
+    np.testing.assert_allclose(c["slacks"], py["slacks"], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(c["cost"], py["cost"], rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(c["qp_status"], py["qp_status"])
+    assert set(np.unique(py["qp_status"])) == {-1, 0}  # no QP failed; -1: no QP this sample
+    assert np.count_nonzero(py["qp_iterations"] > 1) > 1000  # constrained samples are in it
+    np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
+    assert np.all(np.isfinite(c["Vm"])) and c["Vm"][-1] == 0.0  # ramped to 0 V in fault
+
+
+def test_overrides_at_initialization_match_python_with_the_same_values(lib, design, measurements):
+    """Per-sample values set over the data file's defaults (u and du limits, swing-up and catch settings)
+    give what the Python controller built with them gives; the structural data stays."""
+    swing = PendulumController(P).swing.replace(mu=40.0, catch_angle=math.radians(15.0), max_bad_samples=2)
+    tuning = Tuning(du_max=0.8, u_min=-6.0, u_max=6.0)
+    py = replay(PendulumController(P, tuning, swing), measurements[:6000])
+    c = replay(NativeController(lib, design, du_max=0.8, u_min=-6.0, u_max=6.0, mu=40.0,
+                                catch_angle=math.radians(15.0), max_bad_samples=2), measurements[:6000])
+    np.testing.assert_array_equal(c["mode"], py["mode"])
+    assert np.max(np.abs(c["Vm"] - py["Vm"])) <= 1e-6
+    assert np.max(np.abs(np.diff(c["Vm"]))) <= 0.8 + 1e-12 and np.max(np.abs(c["Vm"])) <= 6.0
+
+
+def test_start_mode_balance_override(lib, design):
+    py = PendulumController(P, start_mode=BALANCE)
+    c = NativeController(lib, design, start_mode=BALANCE)
+    for k in range(300):
+        alpha = math.radians(2.0) * math.cos(k / 20)
+        a, b = py.step(0.0, alpha, 0.1), c.step(0.0, alpha, 0.1)
+        assert b.mode == a.mode == BALANCE and b.qp_status == 0 and abs(b.Vm - a.Vm) <= 1e-6
+
+
+def test_state_copy_and_reset_repeat_a_run_bit_for_bit(lib, design, measurements):
+    c = NativeController(lib, design)
+    seq = measurements[:3000]
+    first = replay(c, seq)
+    c.reset()
+    again = replay(c, seq)
+    np.testing.assert_array_equal(again["Vm"], first["Vm"])
+    c.reset()
+    replay(c, seq[:1500])
+    snap = c.get_state()
+    saved = bytes(snap)
+    tail = replay(c, seq[1500:])
+    c.set_state(State.from_buffer_copy(saved))
+    np.testing.assert_array_equal(replay(c, seq[1500:])["Vm"], tail["Vm"])
+    np.testing.assert_array_equal(tail["Vm"], first["Vm"][1500:])
+
+
+def test_fault_messages_and_never_nan(lib, design):
+    c = NativeController(lib, design, start_mode=BALANCE)
+    for _ in range(50):
+        c.step(0.0, math.radians(2.0), 0.0)
+    held = [c.step(0.0, math.nan, 0.0) for _ in range(5)]
+    assert all(o.mode == BALANCE and o.fault == 1 for o in held)
+    latched = c.step(math.inf, 0.0, 0.0)
+    assert latched.mode == FAULT and c.fault_message(latched.fault) == "too many non-finite measurements"
+    assert c.fault_message(1) == "non-finite measurement or set point: input held"
+    assert all(math.isfinite(c.step(0.0, 0.0, math.nan).Vm) for _ in range(20))
+
+
+@pytest.mark.parametrize("setting, value, message", [
+    ("du_max", 0.0, "'du_max' = 0 must be a finite number > 0"),
+    ("u_min", 13.0, "u_min (13 V) < u_max (12 V)"),
+    ("catch_angle", 1.0, "catch_angle (1 rad) < fall_angle"),
+    ("start_mode", 2, "'start_mode' = 2 must be 0"),
+    ("velocity_cutoff", math.nan, "'velocity_cutoff' = nan"),
+])
+def test_bad_override_is_refused_naming_it(lib, design, setting, value, message):
+    with pytest.raises(NativeError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        NativeController(lib, design, **{setting: value})
+
+
+# ------------------------------------------------------------------ the data file as the C reader sees it
+def reader_error(lib, image: bytes) -> str:
+    with pytest.raises(NativeError) as e:
+        load_data(lib, image=image)
+    return str(e.value)
+
+
+def test_reader_refuses_bad_files_with_a_clear_message(lib, design, tmp_path):
+    good = design.read_bytes()
+    lib.ihmpc_data_free(load_data(lib, image=good))
+    assert reader_error(lib, good[:20]) == "truncated: 20 bytes, shorter than the 32-byte header"
+    assert reader_error(lib, good[:-8]) == f"truncated: header says {len(good) - 32} body bytes, file has " \
+                                           f"{len(good) - 40}"
+    flipped = bytearray(good)
+    flipped[-3] ^= 0x01
+    assert reader_error(lib, bytes(flipped)) == "checksum mismatch: the file is corrupt"
+    v2 = bytearray(good)
+    v2[8:12] = (2).to_bytes(4, "little")
+    assert reader_error(lib, bytes(v2)) == "unsupported version 2 (this runtime reads 1)"
+    assert reader_error(lib, b"NOTADATA" + good[8:]) == "not an IHMPC design file (bad magic)"
+    missing = tmp_path / "missing.dat"
+    with pytest.raises(NativeError, match=f"cannot open design file '{missing}'"):
+        NativeController(lib, missing)
+    (tmp_path / "short.dat").write_bytes(good[:100])
+    with pytest.raises(NativeError, match=r"design file '.*short.dat': truncated: header says"):
+        NativeController(lib, tmp_path / "short.dat")
+
+
+def test_runtime_refuses_data_without_an_entry_or_with_a_wrong_shape(lib, tmp_path):
+    from ihmpc_fmu.native.design import design_arrays
+    arrays = design_arrays(PendulumController(P))
+    no_gain = {k: v for k, v in arrays.items() if k != "kf_correct"}
+    (tmp_path / "a.dat").write_bytes(pack(no_gain))
+    with pytest.raises(NativeError, match="design data has no entry 'kf_correct'"):
+        NativeController(lib, tmp_path / "a.dat")
+    arrays["qp_H"] = arrays["qp_H"][:, :8]
+    (tmp_path / "b.dat").write_bytes(pack(arrays))
+    with pytest.raises(NativeError, match="design entry 'qp_H' is 9x8, expected 9x9"):
+        NativeController(lib, tmp_path / "b.dat")
+    assert HEADER.size == 32 and ctypes.sizeof(State) > 0
