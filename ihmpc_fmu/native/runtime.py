@@ -20,7 +20,7 @@ class Output(ct.Structure):
     _fields_ = [("Vm", ct.c_double), ("mode", ct.c_int), ("delta_y", ct.c_double * 2),
                 ("delta_un", ct.c_double * 2), ("delta_i", ct.c_double * 1), ("cost", ct.c_double),
                 ("qp_status", ct.c_int), ("qp_iterations", ct.c_int), ("solve_time", ct.c_double),
-                ("step_time", ct.c_double), ("fault", ct.c_int)]
+                ("fault", ct.c_int), ("step_time", ct.c_double), ("daqp_time", ct.c_double)]
 
 
 class State(ct.Structure):

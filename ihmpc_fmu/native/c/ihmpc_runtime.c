@@ -257,7 +257,9 @@ static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output
     res.lam = rt->lam;
     int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_sense, &rt->work, &rt->qp);
     if (flag >= 0) {
+        double td = now();
         daqp_solve(&res, &rt->work);
+        out->daqp_time = now() - td;
         flag = res.exitflag;
     }
     int finite = 1;
@@ -341,13 +343,13 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
             opom_state(rt, z, st->u, st->x); /* bumpless catch */
             st->started_balance = 1;
         }
-        double tq = now();
         kalman_correct(rt, theta, alpha_w);
+        double tq = now();
         solve_qp(rt, st->u, theta_ref, &out);
+        out.solve_time = now() - tq;
         double du = rt->dv[0];
         st->u += du;
         kalman_predict(rt, du);
-        out.solve_time = now() - tq;
     }
     out.Vm = st->u;
     out.step_time = now() - t0;
