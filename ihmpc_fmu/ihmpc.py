@@ -321,6 +321,8 @@ class IHMPC:
         self._nz = nx + ny
         self._umin, self._umax = umin, umax
         self._du_box = np.tile(self.du_max, m)
+        self._lo0 = np.concatenate([-self._du_box, np.tile(umin, m - 1)])
+        self._hi0 = np.concatenate([self._du_box, np.tile(umax, m - 1)])
 
         # The answer is recomputed on DAQP's active set by fixed-order arithmetic (rowsum, active_set_gain), so
         # that it does not depend on how DAQP was compiled: the native runtime repeats it bit for bit.
@@ -396,13 +398,12 @@ class IHMPC:
         The bound on u(k) is folded into the box of du(k); an infinite input limit is 1e30 (DAQP's infinity).
         """
         nu, nv = self.model.nu, self.m * self.model.nu
-        lo = np.empty(self._nc)
-        hi = np.empty(self._nc)
-        lo[:nv], hi[:nv] = -self._du_box, self._du_box
-        lo[:nu] = np.maximum(lo[:nu], self._umin - u_prev)
-        hi[:nu] = np.minimum(hi[:nu], self._umax - u_prev)
-        lo[nv:] = np.tile(self._umin - u_prev, self.m - 1)
-        hi[nv:] = np.tile(self._umax - u_prev, self.m - 1)
+        shift = u_prev if nu == 1 else np.tile(u_prev, self.m - 1)
+        lo, hi = self._lo0.copy(), self._hi0.copy()  # [-du_max ..; u_min ..], [du_max ..; u_max ..]
+        lo[nv:] -= shift
+        hi[nv:] -= shift
+        lo[:nu] = np.maximum(lo[:nu], lo[nv:nv + nu] if self.m > 1 else self._umin - u_prev)
+        hi[:nu] = np.minimum(hi[:nu], hi[nv:nv + nu] if self.m > 1 else self._umax - u_prev)
         return lo, hi
 
     def slacks(self, du_vec, x, y_sp):
@@ -450,7 +451,7 @@ class IHMPC:
             return None, _DAQP_STATUS.get(flag, NUMERICS), int(info["iterations"]), 0
         # the next solve starts from this active set (DAQP's daqp_dual_init_active: lam < 0 = lower bound)
         sense = self._sense
-        sense[:] = np.where(lam > LAM_ZERO, 1, np.where(lam < -LAM_ZERO, 3, 0))
+        np.add(lam > LAM_ZERO, 3 * (lam < -LAM_ZERO), out=sense, casting="unsafe")
         idx = np.flatnonzero(sense)
         d0 = rowsum(self._Gz, z)
         if idx.size == 0:
