@@ -3,9 +3,9 @@
 For each configuration the same closed loop (nonlinear SRV02 + ROTPEN plant, Kalman filter,
 ``Tuning()``) is run and every ``solve()`` is timed (``Solution.solve_time``, wall clock
 inside solve, argument checks included).  Printed: p50 / p99 / max in microseconds, and for
-each solver path (unconstrained optimum, warm-started dual active set, piqp) its share of the
-samples, its timing and its iterations.  ``--check`` also solves every sample with piqp alone
-and prints the largest move difference (the fast path must return the same optimum).
+each solver path (DAQP with no active constraint, DAQP with some, piqp) its share of the samples,
+its timing and its iterations.  ``--check`` also solves every sample with piqp alone and prints
+the largest move and relative cost differences (piqp's interior point is the less precise one).
 
     python benchmarks/bench_solve.py [--duration 20] [--mismatch] [--check] [--repeat N]
 
@@ -32,7 +32,7 @@ def closed_loop_times(p, tuning, duration, fast_path, mismatch=None, check=False
     model = OPOM.from_parameters(p, tuning.dt)
     ctrl = IHMPC(model, tuning, fast_path=fast_path)
     ref_ctrl = IHMPC(model, tuning, fast_path=False) if check else None
-    worst = 0.0
+    worst = worst_cost = 0.0
     kf = KalmanFilter(model, tuning.Qk, tuning.Rk)
     sim = PendulumSimulator(p, x0=[0.0, math.radians(3.0), 0.0, 0.0], dt=tuning.dt, mismatch=mismatch)
     n = int(round(duration / tuning.dt))
@@ -46,7 +46,9 @@ def closed_loop_times(p, tuning, duration, fast_path, mismatch=None, check=False
         x, y_sp = kf.correct(y), np.array([ref, 0.0])
         sol = ctrl.solve(x, u_prev, y_sp)
         if ref_ctrl is not None:
-            worst = max(worst, float(np.max(np.abs(sol.du - ref_ctrl.solve(x, u_prev, y_sp).du))))
+            ref_sol = ref_ctrl.solve(x, u_prev, y_sp)
+            worst = max(worst, float(np.max(np.abs(sol.du - ref_sol.du))))
+            worst_cost = max(worst_cost, (ref_sol.cost - sol.cost) / max(sol.cost, 1e-12))
         times[k], fast[k], iters[k], status[k] = sol.solve_time, sol.fast_path, sol.iterations, sol.status
         method[k] = sol.method
         u = u_prev + sol.du[0]
@@ -54,7 +56,8 @@ def closed_loop_times(p, tuning, duration, fast_path, mismatch=None, check=False
         kf.predict(sol.du[0])
         u_prev = u
     if check:
-        print(f"  max |du(fast path) - du(piqp alone)| over the run = {worst:.3g} V", flush=True)
+        print(f"  max |du(DAQP) - du(piqp alone)| over the run = {worst:.3g} V, max (J_piqp - J_DAQP) / J_DAQP = "
+              f"{worst_cost:.3g}", flush=True)
     return times, fast, iters, status, method
 
 
@@ -62,7 +65,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--mismatch", action="store_true", help="also run with the rig-like mismatch")
-    ap.add_argument("--check", action="store_true", help="compare every fast-path move with piqp alone")
+    ap.add_argument("--check", action="store_true", help="compare every DAQP move with piqp alone")
     ap.add_argument("--repeat", type=int, default=1, help="runs per case; per-sample minimum time")
     args = ap.parse_args(argv)
     p = PendulumParameters.preset("srv02-rotpen")
@@ -75,7 +78,7 @@ def main(argv=None):
     print(f"{'plant':9s} {'solver path':30s} {'samples':>7s} {'p50 us':>8s} {'p99 us':>8s} {'max us':>8s} "
           f"{'status!=0':>9s}")
     for label, mm in cases:
-        for fp, name in ((True, "fast paths + piqp (default)"), (False, "piqp every sample")):
+        for fp, name in ((True, "DAQP, piqp on failure (default)"), (False, "piqp every sample")):
             t, fast, it, st, meth = closed_loop_times(p, Tuning(), args.duration, fp, mm, args.check and fp)
             for _ in range(args.repeat - 1):
                 t = np.minimum(t, closed_loop_times(p, Tuning(), args.duration, fp, mm)[0])
