@@ -440,8 +440,14 @@ class IHMPC:
     def _solve_daqp(self, c, lo, hi, z):
         """DAQP warm-started from the last solve's active set: (du or None, status, iterations, active rows).
 
-        DAQP finds the active set; the moves are then the optimum on that set from the unconstrained
-        optimum, with one refinement step (P is ill-conditioned), by fixed-order arithmetic."""
+        The unconstrained optimum is the answer when it meets every row (DAQP not called); otherwise DAQP
+        finds the active set and the moves are the optimum on that set from the unconstrained optimum, with
+        one refinement step (P is ill-conditioned), by fixed-order arithmetic."""
+        d0 = rowsum(self._Gz, z)  # the unconstrained optimum: the answer when it meets every row
+        g0 = rowsum(self._G2, d0)
+        if (g0 >= lo).all() and (g0 <= hi).all():
+            self._sense[:] = 0
+            return d0, SOLVED, 0, 0
         d = self._daqp
         d.update(f=c, bupper=hi, blower=lo, sense=self._sense)
         dv, _, flag, info = d.solve()
@@ -453,7 +459,6 @@ class IHMPC:
         sense = self._sense
         np.add(lam > LAM_ZERO, 3 * (lam < -LAM_ZERO), out=sense, casting="unsafe")
         idx = np.flatnonzero(sense)
-        d0 = rowsum(self._Gz, z)
         if idx.size == 0:
             return d0, SOLVED, int(info["iterations"]), 0
         gain = self._gain(idx)

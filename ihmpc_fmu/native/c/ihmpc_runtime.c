@@ -200,13 +200,12 @@ static int active_set_gain(ihmpc_runtime* rt, const int* idx, int k, double* W) 
     return 0;
 }
 
-/* the optimum on the active set from the unconstrained optimum, one refinement step (IHMPC._solve_daqp) */
-static void active_set_moves(ihmpc_runtime* rt, const double* z) {
+/* the optimum on the active set from the unconstrained optimum rt->dv, one refinement step (IHMPC._solve_daqp) */
+static void active_set_moves(ihmpc_runtime* rt) {
     const int nv = rt->nv;
     int idx[IHMPC_MAX_NC], k = 0;
     for (int i = 0; i < rt->nc; i++)
         if (rt->st.sense[i]) idx[k++] = i;
-    rowsum(rt->Gz, z, rt->dv, nv, rt->nz);
     if (k == 0) return;
     if (k > nv || active_set_gain(rt, idx, k, rt->W) < 0) {
         memcpy(rt->dv, rt->xsol, (size_t)nv * sizeof(double)); /* dependent rows: DAQP's own answer */
@@ -228,55 +227,10 @@ static int daqp_status(int flag) {
     return IHMPC_QP_NUMERICS;
 }
 
-/* IHMPC.solve at the estimate st.x, input u, set point (theta_ref, 0): moves in rt->dv */
-static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output* out) {
-    const int nv = rt->nv, nc = rt->nc, nz = rt->nz;
-    double* z = rt->z;
-    memcpy(z, rt->st.x, (size_t)rt->nx * sizeof(double));
-    z[rt->nx] = theta_ref;
-    z[rt->nx + 1] = 0.0;
-    double cz[256], q[256];
-    rowsum(rt->Mz, z, cz, nv + rt->ns + rt->nr, nz);
-    memcpy(rt->f, cz, (size_t)nv * sizeof(double));
-    /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
-    double du_max = rt->s.du_max, lo_u = rt->umin_qp - u, hi_u = rt->umax_qp - u;
-    for (int i = 0; i < nv; i++) {
-        rt->lo[i] = -du_max;
-        rt->hi[i] = du_max;
-    }
-    rt->lo[0] = rt->lo[0] >= lo_u ? rt->lo[0] : lo_u;
-    rt->hi[0] = rt->hi[0] <= hi_u ? rt->hi[0] : hi_u;
-    for (int i = nv; i < nc; i++) {
-        rt->lo[i] = lo_u;
-        rt->hi[i] = hi_u;
-    }
-    memcpy(rt->qsense, rt->st.sense, (size_t)nc * sizeof(int));
-    DAQPResult res;
-    memset(&res, 0, sizeof res);
-    res.x = rt->xsol;
-    res.lam = rt->lam;
-    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_sense, &rt->work, &rt->qp);
-    if (flag >= 0) {
-        double td = now();
-        daqp_solve(&res, &rt->work);
-        out->daqp_time = now() - td;
-        flag = res.exitflag;
-    }
-    int finite = 1;
-    for (int i = 0; i < nv; i++) finite = finite && isfinite(rt->xsol[i]);
-    if ((flag == DAQP_EXIT_OPTIMAL || flag == DAQP_EXIT_OPTIMAL_INEXACT) && finite) {
-        for (int i = 0; i < nc; i++)
-            rt->st.sense[i] = rt->lam[i] > LAM_ZERO ? 1 : (rt->lam[i] < -LAM_ZERO ? 3 : 0);
-        active_set_moves(rt, z);
-        for (int i = 0; i < nv; i++) rt->dv[i] = clamp(rt->dv[i], rt->lo[i], rt->hi[i]);
-        out->qp_status = IHMPC_QP_SOLVED;
-    } else {
-        memset(rt->st.sense, 0, (size_t)nc * sizeof(int));
-        fallback(rt, u, rt->dv);
-        out->qp_status = (flag >= 0 ? IHMPC_QP_NUMERICS : daqp_status(flag)) | IHMPC_QP_FALLBACK;
-    }
-    out->qp_iterations = res.iter;
-    /* slacks (Eqs. 8-10) = SD du + SZ z; cost J = |Lw du + KZ z|^2 */
+/* slacks (Eqs. 8-10) = SD du + SZ z and cost J = |Lw du + KZ z|^2 at the moves rt->dv, as IHMPC.solve */
+static void slacks_and_cost(ihmpc_runtime* rt, const double* cz, ihmpc_output* out) {
+    const int nv = rt->nv;
+    double q[256];
     const double *sz = cz + nv, *kz = cz + nv + rt->ns;
     rowsum(rt->Mdu, rt->dv, q, rt->ns + rt->nr, nv);
     double sl[5];
@@ -293,6 +247,70 @@ static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output
     }
     double cost = pairwise_sum(rr, rt->nr);
     out->cost = cost;
+}
+
+/* IHMPC.solve at the estimate st.x, input u, set point (theta_ref, 0): moves in rt->dv */
+static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output* out) {
+    const int nv = rt->nv, nc = rt->nc, nz = rt->nz;
+    double* z = rt->z;
+    memcpy(z, rt->st.x, (size_t)rt->nx * sizeof(double));
+    z[rt->nx] = theta_ref;
+    z[rt->nx + 1] = 0.0;
+    double cz[256];
+    rowsum(rt->Mz, z, cz, nv + rt->ns + rt->nr, nz);
+    memcpy(rt->f, cz, (size_t)nv * sizeof(double));
+    /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
+    double du_max = rt->s.du_max, lo_u = rt->umin_qp - u, hi_u = rt->umax_qp - u;
+    for (int i = 0; i < nv; i++) {
+        rt->lo[i] = -du_max;
+        rt->hi[i] = du_max;
+    }
+    rt->lo[0] = rt->lo[0] >= lo_u ? rt->lo[0] : lo_u;
+    rt->hi[0] = rt->hi[0] <= hi_u ? rt->hi[0] : hi_u;
+    for (int i = nv; i < nc; i++) {
+        rt->lo[i] = lo_u;
+        rt->hi[i] = hi_u;
+    }
+    /* the unconstrained optimum is the answer when it meets every row: DAQP not called */
+    double g0[IHMPC_MAX_NC];
+    rowsum(rt->Gz, z, rt->dv, nv, nz);
+    rowsum(rt->G, rt->dv, g0, nc, nv);
+    int feasible = 1;
+    for (int i = 0; i < nc; i++) feasible = feasible && g0[i] >= rt->lo[i] && g0[i] <= rt->hi[i];
+    DAQPResult res;
+    memset(&res, 0, sizeof res);
+    res.x = rt->xsol;
+    res.lam = rt->lam;
+    if (feasible) {
+        memset(rt->st.sense, 0, (size_t)nc * sizeof(int));
+        out->qp_status = IHMPC_QP_SOLVED;
+        out->qp_iterations = 0;
+        slacks_and_cost(rt, cz, out);
+        return;
+    }
+    memcpy(rt->qsense, rt->st.sense, (size_t)nc * sizeof(int));
+    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_sense, &rt->work, &rt->qp);
+    if (flag >= 0) {
+        double td = now();
+        daqp_solve(&res, &rt->work);
+        out->daqp_time = now() - td;
+        flag = res.exitflag;
+    }
+    int finite = 1;
+    for (int i = 0; i < nv; i++) finite = finite && isfinite(rt->xsol[i]);
+    if ((flag == DAQP_EXIT_OPTIMAL || flag == DAQP_EXIT_OPTIMAL_INEXACT) && finite) {
+        for (int i = 0; i < nc; i++)
+            rt->st.sense[i] = rt->lam[i] > LAM_ZERO ? 1 : (rt->lam[i] < -LAM_ZERO ? 3 : 0);
+        active_set_moves(rt);
+        for (int i = 0; i < nv; i++) rt->dv[i] = clamp(rt->dv[i], rt->lo[i], rt->hi[i]);
+        out->qp_status = IHMPC_QP_SOLVED;
+    } else {
+        memset(rt->st.sense, 0, (size_t)nc * sizeof(int));
+        fallback(rt, u, rt->dv);
+        out->qp_status = (flag >= 0 ? IHMPC_QP_NUMERICS : daqp_status(flag)) | IHMPC_QP_FALLBACK;
+    }
+    out->qp_iterations = res.iter;
+    slacks_and_cost(rt, cz, out);
 }
 
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
