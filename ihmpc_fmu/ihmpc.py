@@ -317,7 +317,6 @@ class IHMPC:
         self._KZ = np.ascontiguousarray(np.hstack([self._Kxw, self._Kyw]))  # residual = Lw du + KZ z
         self._Fz = np.ascontiguousarray(2.0 * self._Lw.T @ self._KZ)  # linear cost term c = Fz z
         self._M2 = np.ascontiguousarray(np.vstack([self._SD, self._Lw]))  # [slacks; residual] = M2 du + ..
-        self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ]))  # [c; slacks; residual] = Mz z + ..
         self._nz = nx + ny
         self._umin, self._umax = umin, umax
         self._du_box = np.tile(self.du_max, m)
@@ -330,6 +329,8 @@ class IHMPC:
         Rinv = scipy.linalg.solve_triangular(Rl, np.eye(nv))
         Pinv = 0.5 * (Rinv @ Rinv.T)  # P^-1 from the triangular factor of Lw: cond(P) = 3.7e8
         self._Gz = np.ascontiguousarray(np.hstack([self._Gx, self._Gy]))  # unconstrained optimum = Gz z
+        # [c; slacks; residual; unconstrained optimum] = Mz z + [0; SD du; Lw du; 0]: one product a sample
+        self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ, self._Gz]))
         self._PG = np.ascontiguousarray(Pinv @ self._G2.T)  # P^-1 G'
         GPG = self._G2 @ self._PG
         self._GPG = np.ascontiguousarray(0.5 * (GPG + GPG.T))  # G P^-1 G'
@@ -437,14 +438,13 @@ class IHMPC:
             self._gains[key] = None if W is None else (W, np.ascontiguousarray(self._G2[idx]))
         return self._gains[key]
 
-    def _solve_daqp(self, c, lo, hi, z):
+    def _solve_daqp(self, c, lo, hi, d0):
         """DAQP warm-started from the last solve's active set: (du or None, status, iterations, active rows).
 
         The unconstrained optimum is the answer when it meets every row (DAQP not called); otherwise DAQP
         finds the active set and the moves are the optimum on that set from the unconstrained optimum, with
         one refinement step (P is ill-conditioned), by fixed-order arithmetic."""
-        d0 = rowsum(self._Gz, z)  # the unconstrained optimum: the answer when it meets every row
-        g0 = rowsum(self._G2, d0)
+        g0 = rowsum(self._G2, d0)  # d0: the unconstrained optimum, the answer when it meets every row
         if (g0 >= lo).all() and (g0 <= hi).all():
             self._sense[:] = 0
             return d0, SOLVED, 0, 0
@@ -494,11 +494,12 @@ class IHMPC:
         z, up = w[:nz], w[nz:]
         nv, (a, bb, ns) = self.m * self.model.nu, self._ns
         cz = rowsum(self._Mz, z)
-        c, sz, kz = cz[:nv], cz[nv:nv + ns], cz[nv + ns:]
+        nr = self._KZ.shape[0]
+        c, sz, kz, d0 = cz[:nv], cz[nv:nv + ns], cz[nv + ns:nv + ns + nr], cz[nv + ns + nr:]
         lo, hi = self.bounds(up)
         dv, fast, method = None, False, "piqp"
         if self.terminal == "slacked" and self.fast_path:
-            dv, status, iters, active = self._solve_daqp(c, lo, hi, z)
+            dv, status, iters, active = self._solve_daqp(c, lo, hi, d0)
             if dv is not None:
                 fast, method = True, "active-set" if active else "unconstrained"
         if dv is None:

@@ -65,7 +65,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "Qbar": mpc.Qbar,
         "kf_correct": kf.correct_matrix, "kf_predict": kf.predict_matrix,
         "qp_H": mpc._P, "qp_A": mpc._A_gen, "qp_Mz": mpc._Mz, "qp_Mdu": mpc._M2,
-        "qp_G": mpc._G2, "qp_Gz": mpc._Gz, "qp_PG": mpc._PG, "qp_GPG": mpc._GPG,
+        "qp_G": mpc._G2, "qp_PG": mpc._PG, "qp_GPG": mpc._GPG,
         "ho_Ad": c._Ad, "ho_Bd": c._Bd, "ho_map": c._handover,
         "model": [p.a, p.b, p.c, p.d, p.e, p.f],
         "limits": [t.u_min[0], t.u_max[0], t.du_max[0]],
