@@ -100,7 +100,7 @@ def rowsum(M: np.ndarray, v: np.ndarray) -> np.ndarray:
     pairwise summation (8 accumulators).  Unlike BLAS (blocking, FMA, CPU-dependent kernels) this order
     is fixed, and the native runtime (``native/c/ihmpc_runtime.c``, ``rowsum``) repeats it bit for bit:
     the controller without its plant is unstable, so a replay amplifies any round-off difference."""
-    return (M * v).sum(axis=1)
+    return np.add.reduce(M * v, axis=1)
 
 
 def active_set_gain(PG: np.ndarray, GPG: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
@@ -329,8 +329,9 @@ class IHMPC:
         Rinv = scipy.linalg.solve_triangular(Rl, np.eye(nv))
         Pinv = 0.5 * (Rinv @ Rinv.T)  # P^-1 from the triangular factor of Lw: cond(P) = 3.7e8
         self._Gz = np.ascontiguousarray(np.hstack([self._Gx, self._Gy]))  # unconstrained optimum = Gz z
-        # [c; slacks; residual; unconstrained optimum] = Mz z + [0; SD du; Lw du; 0]: one product a sample
-        self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ, self._Gz]))
+        # [c; slacks; residual; unconstrained optimum d0; its rows G d0] = Mz z + [0; SD du; Lw du; 0; 0]:
+        # one product a sample
+        self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ, self._Gz, self._G2 @ self._Gz]))
         self._PG = np.ascontiguousarray(Pinv @ self._G2.T)  # P^-1 G'
         GPG = self._G2 @ self._PG
         self._GPG = np.ascontiguousarray(0.5 * (GPG + GPG.T))  # G P^-1 G'
@@ -438,14 +439,13 @@ class IHMPC:
             self._gains[key] = None if W is None else (W, np.ascontiguousarray(self._G2[idx]))
         return self._gains[key]
 
-    def _solve_daqp(self, c, lo, hi, d0):
+    def _solve_daqp(self, c, lo, hi, d0, g0):
         """DAQP warm-started from the last solve's active set: (du or None, status, iterations, active rows).
 
         The unconstrained optimum is the answer when it meets every row (DAQP not called); otherwise DAQP
         finds the active set and the moves are the optimum on that set from the unconstrained optimum, with
         one refinement step (P is ill-conditioned), by fixed-order arithmetic."""
-        g0 = rowsum(self._G2, d0)  # d0: the unconstrained optimum, the answer when it meets every row
-        if (g0 >= lo).all() and (g0 <= hi).all():
+        if (g0 >= lo).all() and (g0 <= hi).all():  # d0 = unconstrained optimum, g0 = its rows
             self._sense[:] = 0
             return d0, SOLVED, 0, 0
         d = self._daqp
@@ -495,11 +495,12 @@ class IHMPC:
         nv, (a, bb, ns) = self.m * self.model.nu, self._ns
         cz = rowsum(self._Mz, z)
         nr = self._KZ.shape[0]
-        c, sz, kz, d0 = cz[:nv], cz[nv:nv + ns], cz[nv + ns:nv + ns + nr], cz[nv + ns + nr:]
+        c, sz, kz = cz[:nv], cz[nv:nv + ns], cz[nv + ns:nv + ns + nr]
+        d0, g0 = cz[nv + ns + nr:2 * nv + ns + nr], cz[2 * nv + ns + nr:]
         lo, hi = self.bounds(up)
         dv, fast, method = None, False, "piqp"
         if self.terminal == "slacked" and self.fast_path:
-            dv, status, iters, active = self._solve_daqp(c, lo, hi, d0)
+            dv, status, iters, active = self._solve_daqp(c, lo, hi, d0, g0)
             if dv is not None:
                 fast, method = True, "active-set" if active else "unconstrained"
         if dv is None:

@@ -19,7 +19,7 @@ struct ihmpc_runtime {
     double dt;
     double *kf_correct, *kf_predict; /* Kalman: x(k|k) = [IKC K] [x; y], x(k+1|k) = [A B] [x; du] */
     double *H, *Agen;                /* QP: 1/2 du' H du + c' du, rows [I; Agen] du within the bounds */
-    double *Mz, *Mdu; /* [c; slacks; residual; unconstrained optimum] = Mz [x; y_sp] + [0; Mdu du; 0] (ihmpc.py) */
+    double *Mz, *Mdu; /* [c; slacks; residual; d0; G d0] = Mz [x; y_sp] + [0; Mdu du; 0; 0] (ihmpc.py) */
     double *G, *PG, *GPG; /* rows [I; Agen]; P^-1 G'; G P^-1 G' */
     double *Ad, *Bd, *hmap;                 /* catch-time estimator: linear model and least-squares map */
     double pa, pb, pc, pd, pe, pf;          /* the chapter's constants a..f of the controller's model */
@@ -256,8 +256,8 @@ static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output
     memcpy(z, rt->st.x, (size_t)rt->nx * sizeof(double));
     z[rt->nx] = theta_ref;
     z[rt->nx + 1] = 0.0;
-    double cz[256];
-    rowsum(rt->Mz, z, cz, nv + rt->ns + rt->nr + nv, nz);
+    double cz[512];
+    rowsum(rt->Mz, z, cz, nv + rt->ns + rt->nr + nv + nc, nz);
     memcpy(rt->f, cz, (size_t)nv * sizeof(double));
     /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
     double du_max = rt->s.du_max, lo_u = rt->umin_qp - u, hi_u = rt->umax_qp - u;
@@ -272,9 +272,8 @@ static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output
         rt->hi[i] = hi_u;
     }
     /* the unconstrained optimum is the answer when it meets every row: DAQP not called */
-    double g0[IHMPC_MAX_NC];
+    const double* g0 = cz + 2 * nv + rt->ns + rt->nr; /* the rows of the unconstrained optimum d0 */
     memcpy(rt->dv, cz + nv + rt->ns + rt->nr, (size_t)nv * sizeof(double));
-    rowsum(rt->G, rt->dv, g0, nc, nv);
     int feasible = 1;
     for (int i = 0; i < nc; i++) feasible = feasible && g0[i] >= rt->lo[i] && g0[i] <= rt->hi[i];
     DAQPResult res;
@@ -457,7 +456,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     int nx = (int)dims[0], ny = (int)dims[1], nu = (int)dims[2], m = (int)dims[3], nst = (int)dims[4];
     int nun = (int)dims[5], ni = (int)dims[6], nc = (int)dims[7], horizon = (int)dims[8];
     if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 || nc != 2 * m - 1 ||
-        nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 || m + 5 + (2 * m + nst + m + 5) + m > 256) {
+        nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 || m + 5 + (2 * m + nst + m + 5) + m + nc > 512) {
         snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d are not a pendulum design "
                  "(nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 <= %d)", nx, ny, nu, m, nun, ni, nc,
                  IHMPC_MAX_NX, IHMPC_MAX_NC);
@@ -481,7 +480,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     }
     struct { const char* name; int rows, cols; } want[] = {
         {"kf_correct", nx, nx + ny}, {"kf_predict", nx, nx + 1}, {"qp_H", nv, nv}, {"qp_A", nc - nv, nv},
-        {"qp_Mz", nv + ns + nr + nv, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv},
+        {"qp_Mz", nv + ns + nr + nv + nc, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv},
         {"qp_PG", nv, nc}, {"qp_GPG", nc, nc}, {"ho_Ad", 4, 4}, {"ho_Bd", 4, 1},
         {"ho_map", nx, ny * horizon}};
     enum { N_WANT = sizeof want / sizeof want[0] };
