@@ -79,6 +79,7 @@ def test_nan_measurement_holds_the_input_then_latches_a_fault():
 
 def test_snapshot_restores_the_controller():
     p = PendulumParameters.preset()
+    assert PendulumController(p).snapshot()["qp_sense"] == [0] * 17
     c = PendulumController(p, start_mode=BALANCE)
     for k in range(100):
         c.step(0.001 * k, 2 * DEG * math.cos(k / 10), 0.1)
@@ -86,4 +87,4 @@ def test_snapshot_restores_the_controller():
     a = [c.step(0.1, 0.01, 0.1).Vm for _ in range(50)]
     c.restore(snap)
     b = [c.step(0.1, 0.01, 0.1).Vm for _ in range(50)]
-    np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)
+    np.testing.assert_array_equal(a, b)  # bit for bit: the snapshot carries the QP's warm start
