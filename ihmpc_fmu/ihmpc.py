@@ -459,14 +459,16 @@ class IHMPC:
         sense = self._sense
         np.add(lam > LAM_ZERO, 3 * (lam < -LAM_ZERO), out=sense, casting="unsafe")
         idx = np.flatnonzero(sense)
+        gain = self._gain(idx) if idx.size else None
         if idx.size == 0:
-            return d0, SOLVED, int(info["iterations"]), 0
-        gain = self._gain(idx)
-        if gain is not None:
+            dv = d0
+        elif gain is not None:
             W, GA = gain
             bA = np.where(sense[idx] == 1, hi[idx], lo[idx])
             dv = d0 + rowsum(W, bA - rowsum(GA, d0))
             dv = dv + rowsum(W, bA - rowsum(GA, dv))
+        nv = dv.size
+        np.clip(dv, lo[:nv], hi[:nv], out=dv)  # round-off outside the move box
         return dv, SOLVED, int(info["iterations"]), idx.size
 
     def _solve_piqp(self, c, lo, hi, sz):
@@ -509,7 +511,7 @@ class IHMPC:
             dv = self.fallback(up).ravel()
             status |= FALLBACK
             method = "fallback"
-        else:
+        elif method == "piqp":
             np.clip(dv, lo[:nv], hi[:nv], out=dv)  # round-off outside the move box
         q = rowsum(self._M2, dv)
         sl = q[:ns] + sz
