@@ -340,9 +340,13 @@ class IHMPC:
 
         self._daqp = daqp.Model()
         self._daqp.settings = DAQP_SETTINGS
-        zeros = np.zeros(nv)
-        self._daqp.setup(np.ascontiguousarray(self._P), zeros, self._A_gen, *reversed(self.bounds(zeros[:nu])),
-                         np.zeros(self._nc, dtype=np.intc))
+        # set up with bounds that always hold (the box of the moves, free sums): each solve sets the real ones
+        free = np.full(self._nc - nv, _BIG)
+        flag, _ = self._daqp.setup(np.ascontiguousarray(self._P), np.zeros(nv), self._A_gen,
+                                   np.concatenate([self._du_box, free]), np.concatenate([-self._du_box, -free]),
+                                   np.zeros(self._nc, dtype=np.intc))
+        if flag < 0:
+            raise ValueError(f"DAQP refused the QP (exit flag {flag}): the Hessian is not positive definite")
         self._sense = np.zeros(self._nc, dtype=np.intc)  # warm start: the last solve's active set
 
         self._solver = piqp.DenseSolver()
@@ -449,7 +453,10 @@ class IHMPC:
             self._sense[:] = 0
             return d0, SOLVED, 0, 0
         d = self._daqp
-        d.update(f=c, bupper=hi, blower=lo, sense=self._sense)
+        flag = d.update(f=c, bupper=hi, blower=lo, sense=self._sense)
+        if flag < 0:  # inconsistent bounds (u_prev outside [u_min, u_max] by more than du_max)
+            self._sense[:] = 0
+            return None, _DAQP_STATUS.get(flag, NUMERICS), 0, 0
         dv, _, flag, info = d.solve()
         lam = info["lam"]
         if flag not in DAQP_OPTIMAL or not np.isfinite(dv).all():

@@ -121,6 +121,18 @@ def test_state_copy_and_reset_repeat_a_run_bit_for_bit(lib, design, measurements
     np.testing.assert_array_equal(tail["Vm"], first["Vm"][1500:])
 
 
+def test_infeasible_qp_takes_the_same_fallback_as_python(lib, design):
+    """u starts at 0 V, below u_min = 3 V by more than du_max: the QP is infeasible (status 2 | 16) and
+    both walk into the box at du_max a sample, with the same cost, then solve normally."""
+    py = PendulumController(P, Tuning(u_min=3.0, u_max=4.0), start_mode=BALANCE)
+    c = NativeController(lib, design, u_min=3.0, u_max=4.0, start_mode=BALANCE)
+    outs = [(py.step(0.0, 0.01, 0.0), c.step(0.0, 0.01, 0.0)) for _ in range(6)]
+    assert [b.qp_status for _, b in outs] == [18, 18, 0, 0, 0, 0]
+    assert [b.Vm for _, b in outs] == [1.0, 2.0, 3.0, 3.0, 3.0, 3.0]
+    for a, b in outs:
+        assert (a.qp_status, a.Vm, a.cost) == (b.qp_status, b.Vm, b.cost)
+
+
 def test_fault_messages_and_never_nan(lib, design):
     c = NativeController(lib, design, start_mode=BALANCE)
     for _ in range(50):

@@ -97,7 +97,8 @@ class NativeController:
         self._rt_arg = ct.c_void_p(self._rt)
 
     def step(self, theta: float, alpha: float, theta_ref: float) -> Output:
-        return self._step(self._rt_arg, theta, alpha, theta_ref).contents
+        """One sample; a copy of the runtime's output (its own struct is overwritten by the next step)."""
+        return Output.from_buffer_copy(self._step(self._rt_arg, theta, alpha, theta_ref).contents)
 
     def reset(self):
         self.lib.ihmpc_reset(self._rt_arg)

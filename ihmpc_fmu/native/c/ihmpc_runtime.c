@@ -533,12 +533,10 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     /* DAQP set up once, as ihmpc_fmu.ihmpc.IHMPC does with daqp.Model: H and the rows fixed, f and the bounds
      * updated per sample */
     memset(rt->f, 0, (size_t)nv * sizeof(double));
-    for (int i = 0; i < nc; i++) {
-        rt->lo[i] = i < nv ? -s.du_max : rt->umin_qp;
-        rt->hi[i] = i < nv ? s.du_max : rt->umax_qp;
+    for (int i = 0; i < nc; i++) { /* bounds that always hold (the moves' box, free sums): each solve sets its own */
+        rt->lo[i] = i < nv ? -s.du_max : -INF_BOUND;
+        rt->hi[i] = i < nv ? s.du_max : INF_BOUND;
     }
-    rt->lo[0] = rt->lo[0] >= rt->umin_qp ? rt->lo[0] : rt->umin_qp;
-    rt->hi[0] = rt->hi[0] <= rt->umax_qp ? rt->hi[0] : rt->umax_qp;
     rt->qp.n = nv;
     rt->qp.m = nc;
     rt->qp.ms = nv;
@@ -557,7 +555,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     c_float setup_time = 0;
     int flag = setup_daqp_main(&rt->qp, &rt->work, &setup_time, 0);
     if (flag < 0) {
-        snprintf(err, errlen, "DAQP setup failed (exit flag %d): is qp_H positive definite?", flag);
+        snprintf(err, errlen, "DAQP refused the QP (exit flag %d): qp_H is not positive definite", flag);
         free(rt->block);
         free(rt->qsense);
         free(rt);
