@@ -1,81 +1,29 @@
-#define _POSIX_C_SOURCE 199309L
+#include "ihmpc_arith.h" /* first: it defines _POSIX_C_SOURCE */
 #include "ihmpc_runtime.h"
 
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <time.h>
 
-#include "api.h"
-#include "utils.h"
+#include "ihmpc_qp.h"
 
-#define INF_BOUND 1e30 /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
+#define INF_BOUND 1e30       /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
 #define PI 3.141592653589793 /* Python's math.pi */
-#define LAM_ZERO 1e-12 /* |lambda| above which a row counts as active (DAQP's daqp_dual_init_active) */
 
 struct ihmpc_runtime {
-    int nx, ny, m, nv, nc, nz, nr, ns, horizon;
+    int nx, horizon;
     double dt;
     double *kf_correct, *kf_predict; /* Kalman: x(k|k) = [IKC K] [x; y], x(k+1|k) = [A B] [x; du] */
-    double *H, *Agen;                /* QP: 1/2 du' H du + c' du, rows [I; Agen] du within the bounds */
-    double *Mz, *Mdu; /* [c; slacks; residual; d0; G d0] = Mz [x; y_sp] + [0; Mdu du; 0; 0] (ihmpc.py) */
-    double *G, *PG, *GPG; /* rows [I; Agen]; P^-1 G'; G P^-1 G' */
-    double *Ad, *Bd, *hmap;                 /* catch-time estimator: linear model and least-squares map */
-    double pa, pb, pc, pd, pe, pf;          /* the chapter's constants a..f of the controller's model */
-    double primal_tol;
-    int iter_limit;
+    double *Ad, *Bd, *hmap;          /* catch-time estimator: linear model and least-squares map */
+    double *scratch;
+    double pa, pb, pc, pd, pe, pf; /* the chapter's constants a..f of the controller's model */
     ihmpc_settings s;
-    double k_vel, umin_qp, umax_qp;
-    DAQPProblem qp;
-    DAQPWorkspace work;
-    double *f, *lo, *hi, *xsol, *lam, *z, *dv, *scratch, *S, *L, *Sinv, *W;
-    int* qsense;
+    double k_vel;
+    ihmpc_qp q;
     ihmpc_state st;
-    double* block; /* one allocation for every array above */
+    double* block; /* one allocation for every array */
 };
-
-static double now(void) {
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
-}
-
-static double clamp(double v, double lo, double hi) {
-    v = v < hi ? v : hi; /* Python's max(lo, min(hi, v)) for finite values */
-    return lo > v ? lo : v;
-}
-
-/* numpy's pairwise summation of n values (pairwise_sum in numpy/_core/src/umath/loops_utils.h.src) */
-static double pairwise_sum(const double* a, int n) {
-    if (n < 8) {
-        double res = 0.;
-        for (int i = 0; i < n; i++) res += a[i];
-        return res;
-    }
-    if (n <= 128) {
-        double r[8];
-        int i;
-        for (int j = 0; j < 8; j++) r[j] = a[j];
-        for (i = 8; i < n - (n % 8); i += 8)
-            for (int j = 0; j < 8; j++) r[j] += a[i + j];
-        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
-        for (; i < n; i++) res += a[i];
-        return res;
-    }
-    int n2 = n / 2;
-    n2 -= n2 % 8;
-    return pairwise_sum(a, n2) + pairwise_sum(a + n2, n - n2);
-}
-
-/* y = M x (M rows x cols, row-major) as ihmpc_fmu.ihmpc.rowsum: (M * x).sum(axis=1), bit for bit */
-static void rowsum(const double* M, const double* x, double* y, int rows, int cols) {
-    double p[256];
-    for (int i = 0; i < rows; i++) {
-        for (int j = 0; j < cols; j++) p[j] = M[i * cols + j] * x[j];
-        y[i] = pairwise_sum(p, cols);
-    }
-}
 
 /* Python's (angle + pi) % (2 pi) - pi: the pendulum angle from upright in [-pi, pi) */
 static double wrap_angle(double angle) {
@@ -149,171 +97,8 @@ static void kalman_predict(ihmpc_runtime* rt, double du) {
     rowsum(rt->kf_predict, xu, rt->st.x, rt->nx, rt->nx + 1);
 }
 
-/* IHMPC.fallback: hold u, or walk back into [u_min, u_max] within the rate limit */
-static void fallback(const ihmpc_runtime* rt, double u, double* dv) {
-    for (int j = 0; j < rt->m; j++) {
-        double target = clamp(u, rt->s.u_min, rt->s.u_max);
-        dv[j] = clamp(target - u, -rt->s.du_max, rt->s.du_max);
-        u = u + dv[j];
-    }
-}
-
-/* ihmpc_fmu.ihmpc.active_set_gain: W = P^-1 G_A' (G_A P^-1 G_A')^-1 (nv x k) in the same scalar order;
- * -1 when the rows are dependent */
-static int active_set_gain(ihmpc_runtime* rt, const int* idx, int k, double* W) {
-    double *S = rt->S, *L = rt->L, *Sinv = rt->Sinv, y[256];
-    for (int i = 0; i < k; i++)
-        for (int j = 0; j < k; j++) {
-            S[i * k + j] = rt->GPG[idx[i] * rt->nc + idx[j]];
-            L[i * k + j] = 0.0;
-            Sinv[i * k + j] = 0.0;
-        }
-    for (int j = 0; j < k; j++) {
-        double d = S[j * k + j];
-        for (int p = 0; p < j; p++) d -= L[j * k + p] * L[j * k + p];
-        if (!(d > 1e-12 * S[j * k + j])) return -1;
-        L[j * k + j] = sqrt(d);
-        for (int i = j + 1; i < k; i++) {
-            double v = S[i * k + j];
-            for (int p = 0; p < j; p++) v -= L[i * k + p] * L[j * k + p];
-            L[i * k + j] = v / L[j * k + j];
-        }
-    }
-    for (int c = 0; c < k; c++) { /* column c of S^-1: L y = e_c, L' x = y */
-        for (int i = 0; i < k; i++) {
-            double v = i == c ? 1.0 : 0.0;
-            for (int p = 0; p < i; p++) v -= L[i * k + p] * y[p];
-            y[i] = v / L[i * k + i];
-        }
-        for (int i = k - 1; i >= 0; i--) {
-            double v = y[i];
-            for (int p = i + 1; p < k; p++) v -= L[p * k + i] * Sinv[p * k + c];
-            Sinv[i * k + c] = v / L[i * k + i];
-        }
-    }
-    for (int r = 0; r < rt->nv; r++)
-        for (int c = 0; c < k; c++) {
-            double acc = 0.0;
-            for (int p = 0; p < k; p++) acc += rt->PG[r * rt->nc + idx[p]] * Sinv[p * k + c];
-            W[r * k + c] = acc;
-        }
-    return 0;
-}
-
-/* the optimum on the active set from the unconstrained optimum rt->dv, one refinement step (IHMPC._solve_daqp) */
-static void active_set_moves(ihmpc_runtime* rt) {
-    const int nv = rt->nv;
-    int idx[IHMPC_MAX_NC], k = 0;
-    for (int i = 0; i < rt->nc; i++)
-        if (rt->st.sense[i]) idx[k++] = i;
-    if (k == 0) return;
-    if (k > nv || active_set_gain(rt, idx, k, rt->W) < 0) {
-        memcpy(rt->dv, rt->xsol, (size_t)nv * sizeof(double)); /* dependent rows: DAQP's own answer */
-        return;
-    }
-    double bA[IHMPC_MAX_NC], r[IHMPC_MAX_NC], t[IHMPC_MAX_NC], corr[256];
-    for (int p = 0; p < k; p++) bA[p] = rt->st.sense[idx[p]] == 1 ? rt->hi[idx[p]] : rt->lo[idx[p]];
-    for (int pass = 0; pass < 2; pass++) {
-        for (int p = 0; p < k; p++) rowsum(rt->G + (size_t)idx[p] * nv, rt->dv, &t[p], 1, nv);
-        for (int p = 0; p < k; p++) r[p] = bA[p] - t[p];
-        rowsum(rt->W, r, corr, nv, k);
-        for (int i = 0; i < nv; i++) rt->dv[i] = rt->dv[i] + corr[i];
-    }
-}
-
-static int daqp_status(int flag) {
-    if (flag == DAQP_EXIT_INFEASIBLE) return IHMPC_QP_INFEASIBLE;
-    if (flag == DAQP_EXIT_ITERLIMIT) return IHMPC_QP_MAX_ITER;
-    return IHMPC_QP_NUMERICS;
-}
-
-/* slacks (Eqs. 8-10) = SD du + SZ z and cost J = |Lw du + KZ z|^2 at the moves rt->dv, as IHMPC.solve */
-static void slacks_and_cost(ihmpc_runtime* rt, const double* cz, ihmpc_output* out) {
-    const int nv = rt->nv;
-    double q[256];
-    const double *sz = cz + nv, *kz = cz + nv + rt->ns;
-    rowsum(rt->Mdu, rt->dv, q, rt->ns + rt->nr, nv);
-    double sl[5];
-    for (int i = 0; i < 5; i++) sl[i] = q[i] + sz[i];
-    out->delta_y[0] = sl[0];
-    out->delta_y[1] = sl[1];
-    out->delta_un[0] = sl[2];
-    out->delta_un[1] = sl[3];
-    out->delta_i[0] = sl[4];
-    double rr[256];
-    for (int i = 0; i < rt->nr; i++) {
-        double r = q[rt->ns + i] + kz[i];
-        rr[i] = r * r;
-    }
-    double cost = pairwise_sum(rr, rt->nr);
-    out->cost = cost;
-}
-
-/* IHMPC.solve at the estimate st.x, input u, set point (theta_ref, 0): moves in rt->dv */
-static void solve_qp(ihmpc_runtime* rt, double u, double theta_ref, ihmpc_output* out) {
-    const int nv = rt->nv, nc = rt->nc, nz = rt->nz;
-    double* z = rt->z;
-    memcpy(z, rt->st.x, (size_t)rt->nx * sizeof(double));
-    z[rt->nx] = theta_ref;
-    z[rt->nx + 1] = 0.0;
-    double cz[512];
-    rowsum(rt->Mz, z, cz, nv + rt->ns + rt->nr + nv + nc, nz);
-    memcpy(rt->f, cz, (size_t)nv * sizeof(double));
-    /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
-    double du_max = rt->s.du_max, lo_u = rt->umin_qp - u, hi_u = rt->umax_qp - u;
-    for (int i = 0; i < nv; i++) {
-        rt->lo[i] = -du_max;
-        rt->hi[i] = du_max;
-    }
-    rt->lo[0] = rt->lo[0] >= lo_u ? rt->lo[0] : lo_u;
-    rt->hi[0] = rt->hi[0] <= hi_u ? rt->hi[0] : hi_u;
-    for (int i = nv; i < nc; i++) {
-        rt->lo[i] = lo_u;
-        rt->hi[i] = hi_u;
-    }
-    /* the unconstrained optimum is the answer when it meets every row: DAQP not called */
-    const double* g0 = cz + 2 * nv + rt->ns + rt->nr; /* the rows of the unconstrained optimum d0 */
-    memcpy(rt->dv, cz + nv + rt->ns + rt->nr, (size_t)nv * sizeof(double));
-    int feasible = 1;
-    for (int i = 0; i < nc; i++) feasible = feasible && g0[i] >= rt->lo[i] && g0[i] <= rt->hi[i];
-    DAQPResult res;
-    memset(&res, 0, sizeof res);
-    res.x = rt->xsol;
-    res.lam = rt->lam;
-    if (feasible) {
-        memset(rt->st.sense, 0, (size_t)nc * sizeof(int));
-        out->qp_status = IHMPC_QP_SOLVED;
-        out->qp_iterations = 0;
-        slacks_and_cost(rt, cz, out);
-        return;
-    }
-    memcpy(rt->qsense, rt->st.sense, (size_t)nc * sizeof(int));
-    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_sense, &rt->work, &rt->qp);
-    if (flag >= 0) {
-        double td = now();
-        daqp_solve(&res, &rt->work);
-        out->daqp_time = now() - td;
-        flag = res.exitflag;
-    }
-    int finite = 1;
-    for (int i = 0; i < nv; i++) finite = finite && isfinite(rt->xsol[i]);
-    if ((flag == DAQP_EXIT_OPTIMAL || flag == DAQP_EXIT_OPTIMAL_INEXACT) && finite) {
-        for (int i = 0; i < nc; i++)
-            rt->st.sense[i] = rt->lam[i] > LAM_ZERO ? 1 : (rt->lam[i] < -LAM_ZERO ? 3 : 0);
-        active_set_moves(rt);
-        for (int i = 0; i < nv; i++) rt->dv[i] = clamp(rt->dv[i], rt->lo[i], rt->hi[i]);
-        out->qp_status = IHMPC_QP_SOLVED;
-    } else {
-        memset(rt->st.sense, 0, (size_t)nc * sizeof(int));
-        fallback(rt, u, rt->dv);
-        out->qp_status = (flag >= 0 ? IHMPC_QP_NUMERICS : daqp_status(flag)) | IHMPC_QP_FALLBACK;
-    }
-    out->qp_iterations = res.iter;
-    slacks_and_cost(rt, cz, out);
-}
-
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
-    double t0 = now();
+    double t0 = ihmpc_now();
     ihmpc_state* st = &rt->st;
     const ihmpc_settings* s = &rt->s;
     const double du_max = s->du_max;
@@ -361,15 +146,15 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
             st->started_balance = 1;
         }
         kalman_correct(rt, theta, alpha_w);
-        double tq = now();
-        solve_qp(rt, st->u, theta_ref, &out);
-        out.solve_time = now() - tq;
-        double du = rt->dv[0];
+        double tq = ihmpc_now();
+        ihmpc_qp_solve(&rt->q, st->x, st->u, theta_ref, st->sense, &out);
+        out.solve_time = ihmpc_now() - tq;
+        double du = rt->q.dv[0];
         st->u += du;
         kalman_predict(rt, du);
     }
     out.Vm = st->u;
-    out.step_time = now() - t0;
+    out.step_time = ihmpc_now() - t0;
     st->last = out;
     return &st->last;
 }
@@ -490,74 +275,50 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
         if (!(src[k] = entry(d, want[k].name, want[k].rows, want[k].cols, err, errlen))) return NULL;
         total += (size_t)want[k].rows * want[k].cols;
     }
-    /* scratch: f lo hi xsol lam z dv ys S L Sinv W */
+    /* work arrays: f lo hi xsol lam z dv S L Sinv W, then the estimator's ys */
     size_t extra = (size_t)nv + nc + nc + nv + nc + nz + nv + (size_t)ny * horizon + 4 * (size_t)nv * nv;
     ihmpc_runtime* rt = calloc(1, sizeof *rt);
-    if (!rt || !(rt->block = malloc((total + extra) * sizeof(double))) || !(rt->qsense = calloc(nc, sizeof(int)))) {
+    if (!rt || !(rt->block = malloc((total + extra) * sizeof(double))) || !(rt->q.qsense = calloc(nc, sizeof(int)))) {
         if (rt) free(rt->block);
         free(rt);
         snprintf(err, errlen, "out of memory");
         return NULL;
     }
+    ihmpc_qp* q = &rt->q;
     double* p = rt->block;
-    double** dst[N_WANT] = {&rt->kf_correct, &rt->kf_predict, &rt->H, &rt->Agen, &rt->Mz, &rt->Mdu, &rt->G,
-                            &rt->PG, &rt->GPG, &rt->Ad, &rt->Bd, &rt->hmap};
+    double** dst[N_WANT] = {&rt->kf_correct, &rt->kf_predict, &q->H, &q->Agen, &q->Mz, &q->Mdu, &q->G,
+                            &q->PG, &q->GPG, &rt->Ad, &rt->Bd, &rt->hmap};
     for (int k = 0; k < N_WANT; k++) {
         size_t n = (size_t)want[k].rows * want[k].cols;
         memcpy(p, src[k], n * sizeof(double));
         *dst[k] = p;
         p += n;
     }
-    rt->f = p, p += nv;
-    rt->lo = p, p += nc;
-    rt->hi = p, p += nc;
-    rt->xsol = p, p += nv;
-    rt->lam = p, p += nc;
-    rt->z = p, p += nz;
-    rt->dv = p, p += nv;
-    rt->scratch = p, p += ny * horizon;
-    rt->S = p, p += nv * nv;
-    rt->L = p, p += nv * nv;
-    rt->Sinv = p, p += nv * nv;
-    rt->W = p;
-    rt->nx = nx, rt->ny = ny, rt->m = m, rt->nv = nv, rt->nc = nc, rt->nz = nz, rt->nr = nr, rt->ns = ns;
+    q->f = p, p += nv;
+    q->lo = p, p += nc;
+    q->hi = p, p += nc;
+    q->xsol = p, p += nv;
+    q->lam = p, p += nc;
+    q->z = p, p += nz;
+    q->dv = p, p += nv;
+    q->S = p, p += nv * nv;
+    q->L = p, p += nv * nv;
+    q->Sinv = p, p += nv * nv;
+    q->W = p, p += nv * nv;
+    rt->scratch = p;
+    q->nx = nx, q->nv = nv, q->nc = nc, q->nz = nz, q->nr = nr, q->ns = ns;
+    q->du_max = s.du_max, q->u_min = s.u_min, q->u_max = s.u_max;
+    q->umin_qp = isfinite(s.u_min) ? s.u_min : -INF_BOUND;
+    q->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
+    rt->nx = nx;
     rt->horizon = horizon;
     rt->dt = dt[0];
     rt->pa = model[0], rt->pb = model[1], rt->pc = model[2], rt->pd = model[3], rt->pe = model[4], rt->pf = model[5];
-    rt->primal_tol = dq[0];
-    rt->iter_limit = (int)dq[1];
     rt->s = s;
     rt->k_vel = 1.0 - exp(-s.velocity_cutoff * rt->dt); /* VelocityEstimator.k */
-    rt->umin_qp = isfinite(s.u_min) ? s.u_min : -INF_BOUND;
-    rt->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
-    /* DAQP set up once, as ihmpc_fmu.ihmpc.IHMPC does with daqp.Model: H and the rows fixed, f and the bounds
-     * updated per sample */
-    memset(rt->f, 0, (size_t)nv * sizeof(double));
-    for (int i = 0; i < nc; i++) { /* bounds that always hold (the moves' box, free sums): each solve sets its own */
-        rt->lo[i] = i < nv ? -s.du_max : -INF_BOUND;
-        rt->hi[i] = i < nv ? s.du_max : INF_BOUND;
-    }
-    rt->qp.n = nv;
-    rt->qp.m = nc;
-    rt->qp.ms = nv;
-    rt->qp.H = rt->H;
-    rt->qp.f = rt->f;
-    rt->qp.A = rt->Agen;
-    rt->qp.bupper = rt->hi;
-    rt->qp.blower = rt->lo;
-    rt->qp.sense = rt->qsense;
-    rt->qp.break_points = NULL;
-    rt->qp.nh = 0;
-    rt->qp.problem_type = 0;
-    allocate_daqp_settings(&rt->work);
-    rt->work.settings->primal_tol = rt->primal_tol;
-    rt->work.settings->iter_limit = rt->iter_limit;
-    c_float setup_time = 0;
-    int flag = setup_daqp_main(&rt->qp, &rt->work, &setup_time, 0);
-    if (flag < 0) {
-        snprintf(err, errlen, "DAQP refused the QP (exit flag %d): qp_H is not positive definite", flag);
+    if (ihmpc_qp_setup(q, dq[0], (int)dq[1], err, errlen) < 0) {
         free(rt->block);
-        free(rt->qsense);
+        free(q->qsense);
         free(rt);
         return NULL;
     }
@@ -567,10 +328,8 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
 
 void ihmpc_free(ihmpc_runtime* rt) {
     if (!rt) return;
-    free_daqp_workspace(&rt->work);
-    free_daqp_ldp(&rt->work);
+    ihmpc_qp_free(&rt->q);
     free(rt->block);
-    free(rt->qsense);
     free(rt);
 }
 
