@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from ihmpc_fmu.controller import PendulumController
-from ihmpc_fmu.native.design import DIM_FIELDS, design_arrays, pack, read_design, unpack, write_design
+from ihmpc_fmu.native.design import (
+    DIM_FIELDS,
+    PARAMETER_FIELDS,
+    design_arrays,
+    pack,
+    read_design,
+    unpack,
+    write_design,
+)
 from ihmpc_fmu.tuning import Tuning
 from plant_fmu import PendulumParameters
 
@@ -27,6 +35,9 @@ def test_file_round_trips_every_constant_exactly(tmp_path):
     np.testing.assert_array_equal(back["kf_correct"][:, :9], ctrl.kf._IKC)
     np.testing.assert_array_equal(back["Qbar"], ctrl.mpc.Qbar)
     assert back["limits"][0].tolist() == [-12.0, 12.0, 1.0]
+    np.testing.assert_array_equal(back["tuning_Sun"], np.diag([1e6, 1e8]))  # what it was made from
+    np.testing.assert_array_equal(back["tuning_Qk"], Tuning().Qk)
+    assert back["model_params"][0].tolist() == [getattr(P, f) for f in PARAMETER_FIELDS]
 
 
 def test_bad_images_are_refused_naming_the_cause():

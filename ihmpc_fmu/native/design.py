@@ -21,7 +21,8 @@ Layout (all little-endian; version 1)::
 
 Integers (sizes, counts, modes) are stored as exactly representable doubles.  ``limits``,
 ``swing`` and ``start_mode`` are defaults: the runtime lets the host override them at
-initialization; everything else is structural.
+initialization; everything else is structural.  ``A B C Qbar``, the ``tuning_*`` weights and
+``model_params`` record what the design was made from; the runtime does not read them.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ SWING_FIELDS = ("mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref", "ca
                 "fall_angle", "velocity_cutoff", "max_bad_samples")
 #: order of the values in the ``dims`` entry
 DIM_FIELDS = ("nx", "ny", "nu", "m", "nst", "nun", "ni", "nc", "horizon")
+#: order of the values in the ``model_params`` entry (PendulumParameters fields; informational)
+PARAMETER_FIELDS = ("Rm", "kt", "km", "Kg", "eta_g", "eta_m", "Jeq", "Beq", "mp", "Lp", "r", "g")
 
 
 def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
@@ -72,6 +75,11 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "swing": [getattr(s, f) for f in SWING_FIELDS],
         "start_mode": [c.supervisor.start_mode],
         "daqp": [DAQP_SETTINGS["primal_tol"], DAQP_SETTINGS["iter_limit"]],
+        # what the design was made from (the runtime does not read these): for modelDescription and reports
+        "tuning_Qy": mpc.Qy, "tuning_R": mpc.R, "tuning_Sy": mpc.Sy, "tuning_Sun": mpc.Sun, "tuning_Si": mpc.Si,
+        "tuning_Qk": kf.Qk if kf.Qk.shape == (md.nx, md.nx) else kf.Qk[0, 0] * np.eye(md.nx),
+        "tuning_Rk": kf.Rk,
+        "model_params": [getattr(p, f) for f in PARAMETER_FIELDS],
     }
     out = {}
     for name, v in arrays.items():
