@@ -352,8 +352,8 @@ class IHMPC:
         self._solver = piqp.DenseSolver()
         s = self._solver.settings
         s.max_iter = 200
-        # 1e-9 residuals leave the cost up to about 1e-5 above the optimum (cond(P) = 3.7e8); tighter
-        # settings stall on small cases
+        # 1e-9 residuals leave the cost up to about 1e-5 above the optimum, 2e-3 on small costs (cond(P) =
+        # 3.7e8); tighter settings stall on small cases
         s.eps_abs = 1e-9
         s.eps_rel = 1e-10
         s.compute_timings = False
