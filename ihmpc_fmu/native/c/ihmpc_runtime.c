@@ -1,0 +1,355 @@
+#include "ihmpc_arith.h" /* first: it defines _POSIX_C_SOURCE */
+#include "ihmpc_runtime.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "ihmpc_qp.h"
+
+#define INF_BOUND 1e30       /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
+#define PI 3.141592653589793 /* Python's math.pi */
+
+struct ihmpc_runtime {
+    int nx, horizon;
+    double dt;
+    double *kf_correct, *kf_predict; /* Kalman: x(k|k) = [IKC K] [x; y], x(k+1|k) = [A B] [x; du] */
+    double *Ad, *Bd, *hmap;          /* catch-time estimator: linear model and least-squares map */
+    double *scratch;
+    double pa, pb, pc, pd, pe, pf; /* the chapter's constants a..f of the controller's model */
+    ihmpc_settings s;
+    double k_vel;
+    ihmpc_qp q;
+    ihmpc_state st;
+    double* block; /* one allocation for every array */
+};
+
+/* Python's (angle + pi) % (2 pi) - pi: the pendulum angle from upright in [-pi, pi) */
+static double wrap_angle(double angle) {
+    const double w = 2.0 * PI;
+    double r = fmod(angle + PI, w);
+    if (r != 0.0) {
+        if (r < 0.0) r += w;
+    } else {
+        r = 0.0;
+    }
+    return r - PI;
+}
+
+static double velocity_update(double angle, int* has_last, double* last, double* rate, double k, double dt) {
+    if (*has_last) {
+        double raw = (angle - *last) / dt;
+        *rate += k * (raw - *rate);
+    }
+    *has_last = 1;
+    *last = angle;
+    return *rate;
+}
+
+/* ihmpc_fmu.supervisor.swing_up_voltage: Astrom-Furuta energy law on seed Eq. 1 */
+static double swing_up_voltage(const ihmpc_runtime* rt, double theta, double alpha, double theta_dot,
+                               double alpha_dot) {
+    const ihmpc_settings* s = &rt->s;
+    double E = 0.5 * rt->pc * pow(alpha_dot, 2.0) + rt->pd * (cos(alpha) - 1.0);
+    double pump = alpha_dot * cos(alpha);
+    double direction = pump >= 0.0 ? 1.0 : -1.0;
+    double acc = clamp(s->mu * (s->E_ref - E) / (2.0 * rt->pd) * direction, -s->acc_max, s->acc_max);
+    acc -= s->k_theta * theta + s->k_theta_dot * theta_dot;
+    /* seed Eq. 1, first line, solved for Vm (voltage_for_arm_acceleration) */
+    double sa = sin(alpha), ca = cos(alpha);
+    double det = rt->pa * rt->pc - pow(rt->pb * ca, 2.0);
+    double v = (acc * det / rt->pc + rt->pe * theta_dot + rt->pb * sa * pow(alpha_dot, 2.0) -
+                rt->pb * rt->pd * ca * sa / rt->pc) / rt->pf;
+    return clamp(v, -s->v_max, s->v_max);
+}
+
+/* PendulumController.opom_state: OPOM state whose free response is the linear pendulum's from z
+ * with u held (least-squares map over `horizon` samples) */
+static void opom_state(ihmpc_runtime* rt, const double z0[4], double u, double* x) {
+    double z[4], forced[4] = {0, 0, 0, 0}, t[4], bu[4];
+    double* ys = rt->scratch;
+    memcpy(z, z0, sizeof z);
+    for (int i = 0; i < 4; i++) bu[i] = rt->Bd[i] * u;
+    for (int k = 0; k < rt->horizon; k++) {
+        ys[2 * k] = z[0] + forced[0];
+        ys[2 * k + 1] = z[1] + forced[1];
+        rowsum(rt->Ad, z, t, 4, 4);
+        memcpy(z, t, sizeof z);
+        rowsum(rt->Ad, forced, t, 4, 4);
+        for (int i = 0; i < 4; i++) forced[i] = t[i] + bu[i];
+    }
+    rowsum(rt->hmap, ys, x, rt->nx, 2 * rt->horizon);
+}
+
+static void kalman_correct(ihmpc_runtime* rt, double theta, double alpha) {
+    double xy[IHMPC_MAX_NX + 2];
+    memcpy(xy, rt->st.x, (size_t)rt->nx * sizeof(double));
+    xy[rt->nx] = theta;
+    xy[rt->nx + 1] = alpha;
+    rowsum(rt->kf_correct, xy, rt->st.x, rt->nx, rt->nx + 2);
+}
+
+static void kalman_predict(ihmpc_runtime* rt, double du) {
+    double xu[IHMPC_MAX_NX + 1];
+    memcpy(xu, rt->st.x, (size_t)rt->nx * sizeof(double));
+    xu[rt->nx] = du;
+    rowsum(rt->kf_predict, xu, rt->st.x, rt->nx, rt->nx + 1);
+}
+
+const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
+    double t0 = ihmpc_now();
+    ihmpc_state* st = &rt->st;
+    const ihmpc_settings* s = &rt->s;
+    const double du_max = s->du_max;
+    int finite = isfinite(theta) && isfinite(alpha) && isfinite(theta_ref);
+    double alpha_w = finite ? wrap_angle(alpha) : NAN, theta_dot = NAN, alpha_dot = NAN;
+    if (finite) {
+        theta_dot = velocity_update(theta, &st->theta_has_last, &st->theta_last, &st->theta_rate, rt->k_vel, rt->dt);
+        alpha_dot = velocity_update(alpha, &st->alpha_has_last, &st->alpha_last, &st->alpha_rate, rt->k_vel, rt->dt);
+    }
+    /* Supervisor.next_mode */
+    int before = st->mode;
+    if (st->mode != IHMPC_FAULT) {
+        if (!finite) {
+            st->bad_samples++;
+            if (st->bad_samples > s->max_bad_samples) st->mode = IHMPC_FAULT;
+        } else {
+            st->bad_samples = 0;
+            if (st->mode == IHMPC_SWING_UP && fabs(alpha_w) < s->catch_angle && fabs(alpha_dot) < s->catch_rate) {
+                st->mode = IHMPC_BALANCE;
+                st->catches++;
+            } else if (st->mode == IHMPC_BALANCE && fabs(alpha_w) > s->fall_angle) {
+                st->mode = IHMPC_SWING_UP;
+                st->falls++;
+            }
+        }
+    }
+    ihmpc_output out;
+    memset(&out, 0, sizeof out);
+    out.mode = st->mode;
+    out.qp_status = IHMPC_QP_NOT_RUN;
+    if (st->mode == IHMPC_FAULT) {
+        st->u -= clamp(st->u, -du_max, du_max); /* ramp to 0 V within the rate limit */
+        out.fault = (!finite || before != IHMPC_FAULT) ? IHMPC_FAULT_LATCHED : st->last.fault;
+    } else if (!finite) {
+        out.fault = IHMPC_FAULT_HELD;
+        if (before == IHMPC_BALANCE) kalman_predict(rt, 0.0); /* open-loop prediction over the missing sample */
+    } else if (st->mode == IHMPC_SWING_UP) {
+        double target = swing_up_voltage(rt, theta - theta_ref, alpha_w, theta_dot, alpha_dot);
+        target = clamp(target, s->u_min, s->u_max);
+        st->u += clamp(target - st->u, -du_max, du_max);
+    } else {
+        if (before != IHMPC_BALANCE || !st->started_balance) {
+            double z[4] = {theta, alpha_w, theta_dot, alpha_dot};
+            opom_state(rt, z, st->u, st->x); /* bumpless catch */
+            st->started_balance = 1;
+        }
+        kalman_correct(rt, theta, alpha_w);
+        double tq = ihmpc_now();
+        ihmpc_qp_solve(&rt->q, st->x, st->u, theta_ref, st->sense, &out);
+        out.solve_time = ihmpc_now() - tq;
+        double du = rt->q.dv[0];
+        st->u += du;
+        kalman_predict(rt, du);
+    }
+    out.Vm = st->u;
+    out.step_time = ihmpc_now() - t0;
+    st->last = out;
+    return &st->last;
+}
+
+static int check_settings(const ihmpc_settings* s, char* err, size_t errlen) {
+    const struct { const char* name; double v; } positive[] = {
+        {"mu", s->mu}, {"acc_max", s->acc_max}, {"v_max", s->v_max}, {"catch_angle", s->catch_angle},
+        {"catch_rate", s->catch_rate}, {"fall_angle", s->fall_angle}, {"velocity_cutoff", s->velocity_cutoff},
+        {"du_max", s->du_max}};
+    for (size_t i = 0; i < sizeof positive / sizeof positive[0]; i++) {
+        if (!(isfinite(positive[i].v) && positive[i].v > 0)) {
+            snprintf(err, errlen, "setting '%s' = %g must be a finite number > 0", positive[i].name, positive[i].v);
+            return -1;
+        }
+    }
+    if (!(isfinite(s->k_theta) && s->k_theta >= 0) || !(isfinite(s->k_theta_dot) && s->k_theta_dot >= 0)) {
+        snprintf(err, errlen, "settings 'k_theta' = %g and 'k_theta_dot' = %g must be finite numbers >= 0",
+                 s->k_theta, s->k_theta_dot);
+        return -1;
+    }
+    if (!isfinite(s->E_ref)) {
+        snprintf(err, errlen, "setting 'E_ref' = %g must be finite", s->E_ref);
+        return -1;
+    }
+    if (!(s->fall_angle > s->catch_angle) || !(s->catch_angle < PI / 2)) {
+        snprintf(err, errlen, "settings need catch_angle (%g rad) < fall_angle (%g rad) and catch_angle < pi/2",
+                 s->catch_angle, s->fall_angle);
+        return -1;
+    }
+    if (s->max_bad_samples < 0) {
+        snprintf(err, errlen, "setting 'max_bad_samples' = %d must be >= 0", s->max_bad_samples);
+        return -1;
+    }
+    if (s->start_mode != IHMPC_SWING_UP && s->start_mode != IHMPC_BALANCE) {
+        snprintf(err, errlen, "setting 'start_mode' = %d must be 0 (swing-up) or 1 (balance)", s->start_mode);
+        return -1;
+    }
+    if (isnan(s->u_min) || isnan(s->u_max) || !(s->u_min < s->u_max)) {
+        snprintf(err, errlen, "settings need u_min (%g V) < u_max (%g V)", s->u_min, s->u_max);
+        return -1;
+    }
+    return 0;
+}
+
+static const double* entry(const ihmpc_data* d, const char* name, int rows, int cols, char* err, size_t errlen) {
+    int r = 0, c = 0;
+    const double* v = ihmpc_data_get(d, name, &r, &c);
+    if (!v) {
+        snprintf(err, errlen, "design data has no entry '%s'", name);
+        return NULL;
+    }
+    if (r != rows || c != cols) {
+        snprintf(err, errlen, "design entry '%s' is %dx%d, expected %dx%d", name, r, c, rows, cols);
+        return NULL;
+    }
+    return v;
+}
+
+int ihmpc_default_settings(const ihmpc_data* d, ihmpc_settings* s, char* err, size_t errlen) {
+    const double *lim = entry(d, "limits", 1, 3, err, errlen), *sw = lim ? entry(d, "swing", 1, 11, err, errlen) : NULL;
+    const double* sm = sw ? entry(d, "start_mode", 1, 1, err, errlen) : NULL;
+    if (!sm) return -1;
+    s->u_min = lim[0];
+    s->u_max = lim[1];
+    s->du_max = lim[2];
+    s->mu = sw[0];
+    s->acc_max = sw[1];
+    s->k_theta = sw[2];
+    s->k_theta_dot = sw[3];
+    s->v_max = sw[4];
+    s->E_ref = sw[5];
+    s->catch_angle = sw[6];
+    s->catch_rate = sw[7];
+    s->fall_angle = sw[8];
+    s->velocity_cutoff = sw[9];
+    s->max_bad_samples = (int)sw[10];
+    s->start_mode = (int)sm[0];
+    return 0;
+}
+
+ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings, char* err, size_t errlen) {
+    const double* dims = entry(d, "dims", 1, 9, err, errlen);
+    if (!dims) return NULL;
+    int nx = (int)dims[0], ny = (int)dims[1], nu = (int)dims[2], m = (int)dims[3], nst = (int)dims[4];
+    int nun = (int)dims[5], ni = (int)dims[6], nc = (int)dims[7], horizon = (int)dims[8];
+    if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 || nc != 2 * m - 1 ||
+        nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 || m + 5 + (2 * m + nst + m + 5) + m + nc > 512) {
+        snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d are not a pendulum design "
+                 "(nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 <= %d)", nx, ny, nu, m, nun, ni, nc,
+                 IHMPC_MAX_NX, IHMPC_MAX_NC);
+        return NULL;
+    }
+    int nv = m, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
+    ihmpc_settings s;
+    if (settings) {
+        s = *settings;
+    } else if (ihmpc_default_settings(d, &s, err, errlen) < 0) {
+        return NULL;
+    }
+    if (check_settings(&s, err, errlen) < 0) return NULL;
+    const double* dt = entry(d, "dt", 1, 1, err, errlen);
+    const double* model = dt ? entry(d, "model", 1, 6, err, errlen) : NULL;
+    const double* dq = model ? entry(d, "daqp", 1, 2, err, errlen) : NULL;
+    if (!dq) return NULL;
+    if (!(dt[0] > 0) || !(model[3] != 0 && model[2] != 0 && model[5] != 0)) {
+        snprintf(err, errlen, "design data: dt and the model constants c, d, f must be nonzero");
+        return NULL;
+    }
+    struct { const char* name; int rows, cols; } want[] = {
+        {"kf_correct", nx, nx + ny}, {"kf_predict", nx, nx + 1}, {"qp_H", nv, nv}, {"qp_A", nc - nv, nv},
+        {"qp_Mz", nv + ns + nr + nv + nc, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv},
+        {"qp_PG", nv, nc}, {"qp_GPG", nc, nc}, {"ho_Ad", 4, 4}, {"ho_Bd", 4, 1},
+        {"ho_map", nx, ny * horizon}};
+    enum { N_WANT = sizeof want / sizeof want[0] };
+    const double* src[N_WANT];
+    size_t total = 0;
+    for (int k = 0; k < N_WANT; k++) {
+        if (!(src[k] = entry(d, want[k].name, want[k].rows, want[k].cols, err, errlen))) return NULL;
+        total += (size_t)want[k].rows * want[k].cols;
+    }
+    /* work arrays: f lo hi xsol lam z dv S L Sinv W, then the estimator's ys */
+    size_t extra = (size_t)nv + nc + nc + nv + nc + nz + nv + (size_t)ny * horizon + 4 * (size_t)nv * nv;
+    ihmpc_runtime* rt = calloc(1, sizeof *rt);
+    if (!rt || !(rt->block = malloc((total + extra) * sizeof(double))) || !(rt->q.qsense = calloc(nc, sizeof(int)))) {
+        if (rt) free(rt->block);
+        free(rt);
+        snprintf(err, errlen, "out of memory");
+        return NULL;
+    }
+    ihmpc_qp* q = &rt->q;
+    double* p = rt->block;
+    double** dst[N_WANT] = {&rt->kf_correct, &rt->kf_predict, &q->H, &q->Agen, &q->Mz, &q->Mdu, &q->G,
+                            &q->PG, &q->GPG, &rt->Ad, &rt->Bd, &rt->hmap};
+    for (int k = 0; k < N_WANT; k++) {
+        size_t n = (size_t)want[k].rows * want[k].cols;
+        memcpy(p, src[k], n * sizeof(double));
+        *dst[k] = p;
+        p += n;
+    }
+    q->f = p, p += nv;
+    q->lo = p, p += nc;
+    q->hi = p, p += nc;
+    q->xsol = p, p += nv;
+    q->lam = p, p += nc;
+    q->z = p, p += nz;
+    q->dv = p, p += nv;
+    q->S = p, p += nv * nv;
+    q->L = p, p += nv * nv;
+    q->Sinv = p, p += nv * nv;
+    q->W = p, p += nv * nv;
+    rt->scratch = p;
+    q->nx = nx, q->nv = nv, q->nc = nc, q->nz = nz, q->nr = nr, q->ns = ns;
+    q->du_max = s.du_max, q->u_min = s.u_min, q->u_max = s.u_max;
+    q->umin_qp = isfinite(s.u_min) ? s.u_min : -INF_BOUND;
+    q->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
+    rt->nx = nx;
+    rt->horizon = horizon;
+    rt->dt = dt[0];
+    rt->pa = model[0], rt->pb = model[1], rt->pc = model[2], rt->pd = model[3], rt->pe = model[4], rt->pf = model[5];
+    rt->s = s;
+    rt->k_vel = 1.0 - exp(-s.velocity_cutoff * rt->dt); /* VelocityEstimator.k */
+    if (ihmpc_qp_setup(q, dq[0], (int)dq[1], err, errlen) < 0) {
+        free(rt->block);
+        free(q->qsense);
+        free(rt);
+        return NULL;
+    }
+    ihmpc_reset(rt);
+    return rt;
+}
+
+void ihmpc_free(ihmpc_runtime* rt) {
+    if (!rt) return;
+    ihmpc_qp_free(&rt->q);
+    free(rt->block);
+    free(rt);
+}
+
+void ihmpc_reset(ihmpc_runtime* rt) {
+    memset(&rt->st, 0, sizeof rt->st);
+    rt->st.mode = rt->s.start_mode;
+    rt->st.last.mode = rt->s.start_mode;
+    rt->st.last.qp_status = IHMPC_QP_NOT_RUN;
+}
+
+void ihmpc_get_state(const ihmpc_runtime* rt, ihmpc_state* state) { *state = rt->st; }
+
+void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state) { rt->st = *state; }
+
+const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt) { return &rt->s; }
+
+const char* ihmpc_fault_message(int fault) {
+    switch (fault) {
+        case IHMPC_FAULT_HELD: return "non-finite measurement or set point: input held";
+        case IHMPC_FAULT_LATCHED: return "too many non-finite measurements";
+        default: return "";
+    }
+}
