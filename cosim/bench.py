@@ -53,11 +53,13 @@ import numpy as np
 from .errors import UserError
 
 TARGETS = {  # name: (comparison, value) - goals of the project, not tests
-    "rtf": (">=", 40.0),
-    "controller_step_p99_us": ("<=", 200.0),
+    "rtf": (">=", 100.0),
+    "controller_step_p50_us": ("<=", 10.0),
+    "controller_step_p99_us": ("<=", 25.0),
     "ratio_vs_libcosim": (">=", 2.0),
     "ratio_vs_fmpy_ssp": (">=", 1.0),
 }
+BALANCE_MIN = 0.9  # an engine that balanced less of the comparison run than this makes no ratio
 _PRELOAD = ("numpy", "scipy", "scipy.linalg", "piqp", "control")  # the controller FMU's imports
 _SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -119,7 +121,8 @@ def _child_ours(spec, ssp_equiv: bool, lean: bool = False) -> dict:
            "steps": int(res.n_rows),
            "controller_doStep": _stats_us(res.step_times.get("controller", [])),
            "plant_doStep": _stats_us(res.step_times.get("plant", [])),
-           "final": {c: float(res[c][-1]) for c in ("theta_true", "alpha_true") if c in res}}
+           "final": {c: float(res[c][-1]) for c in ("theta_true", "alpha_true") if c in res},
+           "balance_fraction": float(np.mean(res["mode"] == 1)) if "mode" in res and res.n_rows else None}
     if not ssp_equiv and not lean and spec.get("record_npz"):
         cols = {c: res[c] for c in ("theta", "alpha", "theta_ref", "Vm", "mode") if c in res}
         np.savez(spec["record_npz"], doStep=res.step_times["controller"], **cols)
@@ -136,6 +139,16 @@ def _child_libcosim(spec) -> dict:
     ex = CosimExecution.from_ssp_file(str(Path(spec["ssp"]).resolve()))
     obs = CosimObserver.create_last_value()
     ex.add_observer(obs)
+    n_steps = int(round(spec["duration"] / spec["step"]))
+    series = CosimObserver.create_time_series(buffer_size=n_steps + 10)  # the controller's mode, every step
+    ex.add_observer(series)
+    mode_ref = None
+    for info in ex.slave_infos():
+        if info.name.decode() == "controller":
+            for v in ex.slave_variables(info.index):
+                if v.name.decode() == "mode" and v.type == CosimVariableType.INTEGER.value:
+                    mode_ref = (info.index, v.reference)
+                    series.start_time_series(info.index, v.reference, CosimVariableType.INTEGER)
     t1 = time.perf_counter()
     # to t_N - h, where our master's last recorded row is (the state compared), then the last step
     h_ns = int(round(spec["step"] * 1e9))
@@ -155,8 +168,12 @@ def _child_libcosim(spec) -> dict:
     if not ok:
         raise RuntimeError("libcosim: simulate_until failed")
     sim = ex.status().current_time * 1e-9
+    fraction = None
+    if mode_ref is not None:
+        _times, _steps, modes = series.time_series_integer_samples(*mode_ref, from_step=0, sample_count=n_steps + 10)
+        fraction = float(np.mean(np.asarray(modes) == 1)) if len(modes) else None
     return {"engine": "libcosim", "sim_time": sim, "total_s": t2 - t0, "setup_s": t1 - t0, "loop_s": t2 - t1,
-            "rtf": sim / (t2 - t1), "rtf_total": sim / (t2 - t0), "final": final,
+            "rtf": sim / (t2 - t1), "rtf_total": sim / (t2 - t0), "final": final, "balance_fraction": fraction,
             "note": "loop_s includes the FMUs' initialization (libcosim initializes on the first step)"}
 
 
@@ -171,8 +188,9 @@ def _child_fmpy(spec) -> dict:
     sim = float(r["time"][-1]) if r.size else 0.0
     i = int(np.argmin(np.abs(r["time"] - (spec["duration"] - spec["step"])))) if r.size else -1
     final = {c: float(r[f"plant.{c}"][i]) for c in ("theta_true", "alpha_true") if f"plant.{c}" in r.dtype.names}
+    fraction = float(np.mean(r["controller.mode"] == 1)) if "controller.mode" in (r.dtype.names or ()) else None
     return {"engine": "fmpy_ssp", "sim_time": spec["duration"], "last_time": sim, "total_s": total,
-            "rtf_total": spec["duration"] / total, "final": final,
+            "rtf_total": spec["duration"] / total, "final": final, "balance_fraction": fraction,
             "note": "one call (load, instantiate, initialize, step, free): no separate loop time"}
 
 
@@ -493,7 +511,8 @@ def _cpu_model() -> str:
 def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper", duration: float | None = None,
               overrides=(), fmu_dir: str | Path = "build", auto_build: bool = True, cpu: int | None = None,
               qp_samples: int = 3000, repeat: int = 3,
-              engines=("ours", "ours_lean", "ours_ssp", "libcosim", "fmpy_ssp"), log=print) -> dict:
+              engines=("ours", "ours_lean", "ours_ssp", "libcosim", "fmpy_ssp"), log=print,
+              controllers=("native", "python"), compare: str = "balance") -> dict:
     """Run the benchmark (see the module doc); returns the contents of ``bench.json``.  Each engine
     runs ``repeat`` times (in rotating order); the fastest run of each is reported."""
     from . import scenario as scenario_mod
@@ -521,80 +540,114 @@ def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper",
             raise UserError(f"--duration {duration:g}: {e}") from None
     ov = list(overrides) + ([f"scenario.duration={duration!r}"] if duration is not None else [])
     scn = scenario_mod.load(scenario, ov)
-    if "controller" not in scn.instances or "plant" not in scn.instances:
-        raise UserError(f"{scenario}: the benchmark needs the instances 'controller' and 'plant'")
-    paths = resolve_fmus(scn, fmu_dir, auto_build)
+    cmp_scn = scenario_mod.load(compare, ov)
+    for sc in (scn, cmp_scn):
+        if "controller" not in sc.instances or "plant" not in sc.instances:
+            raise UserError(f"{sc.name}: the benchmark needs the instances 'controller' and 'plant'")
+    for c in controllers:
+        if c not in ("native", "python"):
+            raise UserError(f"unknown controller {c!r} (native, python)")
     if cpu is None and hasattr(os, "sched_getaffinity"):
         cpus = sorted(os.sched_getaffinity(0))
         cpu = cpus[-1] if cpus else None
     notes = []
+    timed = [e for e in engines if e in ("ours", "ours_lean")]  # on the scenario
+    compared = [e for e in engines if e not in timed]  # on the comparison's SSP system
+    eng: dict[str, dict[str, dict]] = {}
+    breakdown: dict = {"error": "needs the Python controller's 'ours' run"}
     with tempfile.TemporaryDirectory(prefix="cosim_bench_") as tmp:
         work = Path(tmp)
-        ssp, ssp_notes = export_ssp(scn, paths, work / f"{scn.name}.ssp")
-        spec = {"scenario": str(scenario), "overrides": ov,
-                "fmus": {n: str(Path(p).resolve()) for n, p in paths.items()},
-                "ssp": str(ssp), "duration": scn.duration, "step": scn.step, "cpu": cpu,
-                "record_npz": str(work / "ours.npz"), "qp_samples": qp_samples, "work": str(work)}
-        runs: dict[str, list[dict]] = {name: [] for name in engines}
-        engines = list(engines)
-        for r in range(repeat):
-            for name in engines[r % len(engines):] + engines[:r % len(engines)]:  # rotate: spread the noise
-                log(f"cosim bench: run {r + 1}/{repeat}: {name} ...")
-                env = python_fmu_host_env() if name == "libcosim" else None
-                sp_r = dict(spec, record_npz=str(work / f"ours_{r}.npz"))
-                res_r = _spawn(name, sp_r, work, env)
-                if name == "ours" and "error" not in res_r:
-                    res_r["_npz"] = sp_r["record_npz"]
-                runs[name].append(res_r)
-        eng: dict[str, dict] = {}
-        for name, rs in runs.items():
-            ok = [x for x in rs if "error" not in x]
-            eng[name] = dict(min(ok, key=lambda x: x["total_s"])) if ok else rs[-1]
-            if ok:
-                eng[name]["repeats_total_s"] = [x["total_s"] for x in ok]
-        log("cosim bench: controller step breakdown and QP solvers ...")
-        if "error" not in eng.get("ours", {"error": 1}):  # replay the fastest 'ours' run
-            breakdown = _spawn("breakdown", dict(spec, record_npz=eng["ours"].pop("_npz")), work)
-        else:
-            breakdown = {"error": "needs the 'ours' run"}
-        for e in eng.values():
-            e.pop("_npz", None)
-    notes += [f"SSP: {n}" for n in ssp_notes]
-    ours, ref = eng.get("ours", {}), eng.get("ours_ssp", {})
+        for ctl in controllers:
+            paths = resolve_fmus(scn, fmu_dir, auto_build, controller=ctl)
+            cmp_paths = resolve_fmus(cmp_scn, fmu_dir, auto_build, controller=ctl)
+            ssp, ssp_notes = export_ssp(cmp_scn, cmp_paths, work / f"{cmp_scn.name}_{ctl}.ssp")
+            notes += [f"SSP ({ctl}): {n}" for n in ssp_notes]
+            base = {"overrides": ov, "duration": scn.duration, "step": scn.step, "cpu": cpu,
+                    "qp_samples": qp_samples, "work": str(work)}
+            spec = dict(base, scenario=str(scenario), fmus={n: str(Path(p).resolve()) for n, p in paths.items()},
+                        ssp=str(ssp), record_npz=str(work / f"ours_{ctl}.npz"))
+            spec_cmp = dict(base, scenario=str(compare), duration=cmp_scn.duration,
+                            fmus={n: str(Path(p).resolve()) for n, p in cmp_paths.items()}, ssp=str(ssp))
+            runs: dict[str, list[dict]] = {name: [] for name in engines}
+            order = timed + compared
+            for r in range(repeat):
+                for name in order[r % len(order):] + order[:r % len(order)]:  # rotate: spread the noise
+                    log(f"cosim bench: {ctl} controller, run {r + 1}/{repeat}: {name} ...")
+                    env = python_fmu_host_env() if name == "libcosim" and ctl == "python" else None
+                    sp_r = dict(spec if name in timed else spec_cmp, record_npz=str(work / f"ours_{ctl}_{r}.npz"))
+                    res_r = _spawn(name, sp_r, work, env)
+                    if name == "ours" and "error" not in res_r:
+                        res_r["_npz"] = sp_r["record_npz"]
+                    runs[name].append(res_r)
+            eng[ctl] = {}
+            for name, rs in runs.items():
+                ok = [x for x in rs if "error" not in x]
+                eng[ctl][name] = dict(min(ok, key=lambda x: x["total_s"])) if ok else rs[-1]
+                if ok:
+                    eng[ctl][name]["repeats_total_s"] = [x["total_s"] for x in ok]
+            if ctl == "python" and "error" not in eng[ctl].get("ours", {"error": 1}):
+                log("cosim bench: the Python controller's step breakdown and QP solvers ...")
+                breakdown = _spawn("breakdown", dict(spec, record_npz=eng[ctl]["ours"]["_npz"]), work)
+            for e in eng[ctl].values():
+                e.pop("_npz", None)
+    main = controllers[0]
+    summary = {"scenario": scn.name, "comparison_scenario": cmp_scn.name, "duration": scn.duration,
+               "comparison_duration": cmp_scn.duration, "step": scn.step, "controllers": list(controllers)}
 
-    def ratio(name):
-        o = eng.get(name, {})
-        if "total_s" in o and "total_s" in ref:
-            return o["total_s"] / ref["total_s"]
-        return None
+    def ratio(ctl, name):
+        o, ref = eng[ctl].get(name, {}), eng[ctl].get("ours_ssp", {})
+        if "total_s" not in o or "total_s" not in ref:
+            return None
+        unbalanced = {n: e.get("balance_fraction") for n, e in eng[ctl].items()
+                      if n in compared and (e.get("balance_fraction") or 0.0) < BALANCE_MIN}
+        if unbalanced:
+            notes.append(f"{ctl}: no ratio vs {name}: an engine did not balance the comparison system "
+                         f"(balance fraction {unbalanced}; at least {BALANCE_MIN:g} needed)")
+            return None
+        return o["total_s"] / ref["total_s"]
 
-    ctl = ours.get("controller_doStep", {})
-    summary = {
-        "scenario": scn.name, "duration": scn.duration, "step": scn.step,
+    for ctl in controllers:
+        ours = eng[ctl].get("ours", {})
+        st = ours.get("controller_doStep", {})
+        summary[f"rtf_{ctl}"] = ours.get("rtf")
+        summary[f"rtf_total_{ctl}"] = ours.get("rtf_total")
+        summary[f"controller_step_{ctl}_p50_us"] = st.get("p50_us")
+        summary[f"controller_step_{ctl}_p99_us"] = st.get("p99_us")
+        plant_us = ours.get("plant_doStep", {}).get("mean_us", 0.0)
+        summary[f"master_overhead_per_step_{ctl}_us"] = (
+            ours["loop_s"] / ours["steps"] * 1e6 - st.get("mean_us", 0.0) - plant_us if ours.get("steps") else None)
+        sfx = "" if ctl == main else f"_{ctl}"
+        summary[f"ratio_vs_libcosim{sfx}"] = ratio(ctl, "libcosim")
+        summary[f"ratio_vs_fmpy_ssp{sfx}"] = ratio(ctl, "fmpy_ssp")
+        if "ecos" in eng[ctl]:
+            summary[f"ratio_vs_ecos{sfx}"] = ratio(ctl, "ecos")
+        summary[f"balance_fraction{sfx}"] = {n: e.get("balance_fraction") for n, e in eng[ctl].items()}
+    ours = eng[main].get("ours", {})
+    summary.update({
         "rtf": ours.get("rtf"), "rtf_total": ours.get("rtf_total"),
-        "rtf_lean_record": eng.get("ours_lean", {}).get("rtf"),
-        "ratio_vs_libcosim": ratio("libcosim"), "ratio_vs_fmpy_ssp": ratio("fmpy_ssp"),
-        "ratio_vs_libcosim_loop": (eng["libcosim"]["loop_s"] / ref["loop_s"]
-                                   if "loop_s" in eng.get("libcosim", {}) and "loop_s" in ref else None),
-        "controller_step_p99_us": ctl.get("p99_us"),
-        "master_overhead_per_step_us": ((ours["loop_s"] / ours["steps"] * 1e6 - ctl.get("mean_us", 0.0)
-                                         - ours.get("plant_doStep", {}).get("mean_us", 0.0))
-                                        if ours.get("steps") else None),
-        "controller_step_p50_us": ctl.get("p50_us"),
+        "rtf_lean_record": eng[main].get("ours_lean", {}).get("rtf"),
+        "controller_step_p50_us": summary[f"controller_step_{main}_p50_us"],
+        "controller_step_p99_us": summary[f"controller_step_{main}_p99_us"],
+        "master_overhead_per_step_us": summary[f"master_overhead_per_step_{main}_us"],
         "plant_step_p99_us": ours.get("plant_doStep", {}).get("p99_us"),
-        "engines": eng,
+        "engines": eng[main],
+        "engines_by_controller": eng,
         "controller": {k: v for k, v in breakdown.items() if k != "qp_solvers"},
         "plant": {"fmu_doStep": ours.get("plant_doStep")},
         "qp_solvers": breakdown.get("qp_solvers"),
         "repeat": repeat,
-        "comparison": ("ratios: like with like, the SSP's system (time signals constant at their start values, "
-                       "Jacobi order) in all three engines; rtf: our master on the scenario with its signals, "
-                       "Gauss-Seidel"),
+        "comparison": (f"ratios: like with like, the SSP's system of the {cmp_scn.name!r} scenario (time signals "
+                       "constant at their start values, Jacobi order; it balances, so the MPC runs in the timed "
+                       "part) in every engine; rtf: our master on the scenario with its signals, Gauss-Seidel"),
         "machine": {"cpu": _cpu_model(), "pinned_cpu": cpu, "python": platform.python_version(),
                     "platform": platform.platform()},
-    }
+    })
+    try:
+        import ecospy  # noqa: F401
+    except ImportError:
+        notes.append("ecospy (the ecos C++ engine) is not installed: no ecos comparison")
     # agreement of the engines' final states (same system, same FMUs)
-    fin = {k: v.get("final") for k, v in eng.items() if v.get("final")}
+    fin = {k: v.get("final") for k, v in eng[main].items() if v.get("final")}
     if "ours_ssp" in fin:
         summary["final_state_diff_vs_ours_ssp"] = {
             k: max(abs(v[c] - fin["ours_ssp"][c]) for c in v if c in fin["ours_ssp"]) for k, v in fin.items()
@@ -627,7 +680,6 @@ def _explain(s: dict) -> list[str]:
     """What bounds each missed target, from the measured numbers."""
     notes = []
     t = s["targets"]
-    ctl = s.get("controller", {})
     fmu = (s["engines"].get("ours", {}).get("controller_doStep") or {})
     plant = (s["engines"].get("ours", {}).get("plant_doStep") or {})
     ours = s["engines"].get("ours", {})
@@ -635,23 +687,18 @@ def _explain(s: dict) -> list[str]:
         step_us = s["step"] * 1e6
         per = ours["loop_s"] / ours["steps"] * 1e6
         master = s.get("master_overhead_per_step_us") or 0.0
-        notes.append(f"rtf {s['rtf']:.1f} < 40: a {step_us / 1e3:g} ms step costs {per:.0f} us of wall time (rtf 40 "
-                     f"needs <= {step_us / 40:.0f} us): the controller FMU's doStep {fmu.get('mean_us', 0):.0f} us "
-                     f"on average (in-process PendulumController.step "
-                     f"{(ctl.get('step_inprocess') or {}).get('mean_us', float('nan')):.0f} us: QP "
-                     f"{(ctl.get('qp_balance') or {}).get('mean_us', float('nan')):.0f} us, estimator "
-                     f"{(ctl.get('estimator_balance') or {}).get('mean_us', float('nan')):.0f} us, rest "
-                     f"{(ctl.get('rest_balance') or {}).get('mean_us', float('nan')):.0f} us in balance; pythonfmu "
-                     f"adds {(ctl.get('fmu_overhead') or {}).get('mean_us', float('nan')):.0f} us), the plant's "
-                     f"{plant.get('mean_us', 0):.1f} us, and {master:.0f} us of work outside the doSteps: input and "
-                     f"output transfer (the pythonfmu controller's fmi2Get/Set calls run Python; the scenario "
-                     f"records {ours.get('recorded_controller_outputs', 0)} of its variables), recording and timing. "
-                     f"Recording only {', '.join(LEAN_RECORD)}: rtf {s.get('rtf_lean_record') or float('nan'):.1f}.")
-    if t["controller_step_p99_us"]["met"] is False:
-        qp = ctl.get("qp_balance") or {}
-        notes.append(f"controller doStep p99 {s['controller_step_p99_us']:.0f} us > 200 us: the tail is the QP "
-                     f"(p99 {qp.get('p99_us', float('nan')):.0f} us in balance; samples where the active-set fast "
-                     f"path fails fall back to piqp: methods {ctl.get('qp_methods')}).")
+        goal = TARGETS["rtf"][1]
+        notes.append(f"rtf {s['rtf']:.1f} < {goal:g}: a {step_us / 1e3:g} ms step costs {per:.1f} us of wall time "
+                     f"(rtf {goal:g} needs <= {step_us / goal:.0f} us): the controller FMU's doStep "
+                     f"{fmu.get('mean_us', 0):.1f} us on average, the plant's {plant.get('mean_us', 0):.1f} us, and "
+                     f"{master:.1f} us of the master's own work outside the doSteps (input and output transfer "
+                     f"through fmpy's ctypes calls, recording {ours.get('recorded', 0)} columns, timing). Recording "
+                     f"only {', '.join(LEAN_RECORD)}: rtf {s.get('rtf_lean_record') or float('nan'):.1f}.")
+    for key in ("controller_step_p50_us", "controller_step_p99_us"):
+        if t[key]["met"] is False:
+            notes.append(f"controller doStep {key.split('_')[2]} {s[key]:.1f} us > {TARGETS[key][1]:g} us (through "
+                         "fmpy's ctypes call, about 1 us of which is the call itself; preemption on a shared VM "
+                         "shows in the tail)")
     if t["ratio_vs_libcosim"]["met"] is False:
         notes.append("ratio vs libcosim < 2: both engines spend most of the time inside the same controller FMU; "
                      "the ratio is bounded by (controller + plant step) / (that + libcosim's per-step overhead).")
@@ -733,7 +780,8 @@ def _cli(args) -> int:
     out = Path(args.out)
     s = run_bench(out, scenario=args.scenario, duration=args.duration, overrides=args.set, fmu_dir=args.fmu_dir,
                   auto_build=not args.no_build, cpu=args.cpu, qp_samples=args.qp_samples, repeat=args.repeat,
-                  log=(lambda m: print(m, file=sys.stderr)) if not args.quiet else (lambda m: None))
+                  log=(lambda m: print(m, file=sys.stderr)) if not args.quiet else (lambda m: None),
+                  controllers=("native", "python") if args.controller == "native" else ("python",))
     print(format_table(s))
     print(f"wrote {out / 'bench.json'}")
     failed = [n for n, e in s["engines"].items() if "error" in e]

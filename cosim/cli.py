@@ -61,9 +61,12 @@ def _build(args) -> int:
 
     out = Path(args.out)
     built = []
-    for name in (fmus.PLANT_FMU, fmus.CONTROLLER_FMU):
-        if args.only and not name.lower().startswith({"plant": "rotary", "controller": "ihmpc"}[args.only]):
-            continue
+    if args.set:
+        return _build_variant(args, out)
+    wanted = {None: (fmus.PLANT_FMU, fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU), "plant": (fmus.PLANT_FMU,),
+              "controller": (fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU), "native": (fmus.CONTROLLER_FMU,),
+              "python": (fmus.CONTROLLER_PY_FMU,)}[args.only]
+    for name in wanted:
         if not fmus.builder_available(name):
             print(f"cosim build: note: the builder of {name} ({fmus.BUILDERS[name][2]}) is not available yet; "
                   "skipped", file=sys.stderr)
@@ -73,6 +76,28 @@ def _build(args) -> int:
         print(f"wrote {path}")
     if not built:
         raise UserError("nothing was built")
+    return 0
+
+
+def _build_variant(args, out: Path) -> int:
+    """``cosim build --set controller.m=12 ...``: the native controller FMU of that design, as
+    ``OUT/IHMPCController.fmu``, for an FMI tool."""
+    from ihmpc_fmu.native.fmu import build_native_fmu
+
+    from .scenario import parse_value
+
+    values = {}
+    for item in args.set:
+        name, sep, text = item.partition("=")
+        inst, dot, var = name.strip().partition(".")
+        if not sep or not dot or inst != "controller" or not var:
+            raise UserError(f"--set {item}: expected controller.NAME=VALUE (a native controller variant)")
+        values[var] = parse_value(text)
+    try:
+        path = build_native_fmu(out, values)
+    except ValueError as e:
+        raise UserError(f"--set: controller: {e}") from None
+    print(f"wrote {path}")
     return 0
 
 
@@ -86,7 +111,7 @@ def _run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / scn.name
     res, summary = run_scenario(scn, out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
                                 progress=not args.quiet, figures=not args.no_figures, realtime=args.realtime,
-                                fmu_log=args.fmu_log, stop=args.stop)
+                                fmu_log=args.fmu_log, stop=args.stop, controller=args.controller)
     tm = summary.get("timing", {})
     ctl = tm.get("controller", {})
     if not args.quiet:
@@ -118,7 +143,7 @@ def _ssp(args) -> int:
     from .ssp import export_ssp
 
     scn = scenario_mod.load(args.scenario, args.set)
-    paths = resolve_fmus(scn, args.fmu_dir, auto_build=not args.no_build)
+    paths = resolve_fmus(scn, args.fmu_dir, auto_build=not args.no_build, controller=args.controller)
     path, notes = export_ssp(scn, paths, args.out)
     print(f"wrote {path}")
     for n in notes:
@@ -143,7 +168,12 @@ def add_fmu_options(p: argparse.ArgumentParser, set_help: str | None = None) -> 
                                     "repeatable")
     p.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default: build/); missing project "
                                                       "FMUs are built there")
-    p.add_argument("--no-build", action="store_true", help="do not build missing FMUs: fail instead")
+    p.add_argument("--no-build", action="store_true", help="do not build missing shipped FMUs: fail instead "
+                                                          "(controller variants are still built from their design)")
+    p.add_argument("--controller", choices=("native", "python"), default="native",
+                   help="the controller FMU: native (IHMPCController.fmu, C with DAQP; default) or python "
+                        "(IHMPCControllerPy.fmu, the pythonfmu reference); on the native one, structural values "
+                        "(--set controller.m=12, weights, model) build a variant, cached in FMU_DIR/variants/")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -158,9 +188,14 @@ def parser() -> argparse.ArgumentParser:
     ap = OneLineParser(prog="cosim", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
-    b = sub.add_parser("build", help="build the FMUs (RotaryPendulum.fmu, IHMPCController.fmu) into a folder")
+    b = sub.add_parser("build", help="build the FMUs (RotaryPendulum.fmu, IHMPCController.fmu native, "
+                                     "IHMPCControllerPy.fmu) into a folder")
     b.add_argument("--out", default="build", help="output folder (default: build/)")
-    b.add_argument("--only", choices=("plant", "controller"), help="build only one of the FMUs")
+    b.add_argument("--only", choices=("plant", "controller", "native", "python"),
+                   help="build only the plant, both controllers, or one controller")
+    b.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
+                   help="a native controller variant: structural values (controller.m=12, controller.R=0.2, "
+                        "controller.preset=qube-servo2) are built in, others become start values; repeatable")
     b.set_defaults(func=_build)
 
     r = sub.add_parser("run", help="run a scenario: result.csv, summary.json, figures")

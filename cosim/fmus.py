@@ -1,8 +1,12 @@
 """Where the project's FMUs come from: their builders, run in a subprocess.
 
-The controller FMU is a pythonfmu FMU: building it imports its slave script, and loading it
-later in the same process would bind to that already-imported module.  So every build runs in
-a fresh ``python`` subprocess, and the master process never imports a slave script.
+Three FMUs: the plant, the native controller (the default, C with DAQP, no Python at run time)
+and the Python controller (pythonfmu: the reference, for users who change the algorithm).
+Building the Python one imports its slave script, and loading it later in the same process would
+bind to that already-imported module.  So every build runs in a fresh ``python`` subprocess, and
+the master process never imports a slave script.  A native controller with other structural
+values (m, weights, model) is a *variant*, built on demand and cached by its design's hash
+(:func:`controller_variant`).
 """
 
 from __future__ import annotations
@@ -16,12 +20,31 @@ from pathlib import Path
 from .errors import UserError
 
 PLANT_FMU = "RotaryPendulum.fmu"
-CONTROLLER_FMU = "IHMPCController.fmu"
+CONTROLLER_FMU = "IHMPCController.fmu"  # native
+CONTROLLER_PY_FMU = "IHMPCControllerPy.fmu"  # pythonfmu
+CONTROLLERS = {"native": CONTROLLER_FMU, "python": CONTROLLER_PY_FMU}
 # FMU file name -> (package, module path relative to the package, module to run)
 BUILDERS = {
     PLANT_FMU: ("plant_fmu", "build.py", "plant_fmu.build"),
-    CONTROLLER_FMU: ("ihmpc_fmu", "fmu/build.py", "ihmpc_fmu.fmu.build"),
+    CONTROLLER_FMU: ("ihmpc_fmu", "native/fmu.py", "ihmpc_fmu.native.fmu"),
+    CONTROLLER_PY_FMU: ("ihmpc_fmu", "fmu/build.py", "ihmpc_fmu.fmu.build"),
 }
+
+
+def controller_variant(fmu_dir: str | Path, structural: dict, auto_build: bool = True) -> Path | None:
+    """The native controller FMU built for ``structural`` parameter values (cached in
+    ``fmu_dir/variants/`` by the design's hash), or None when they make the shipped design; bad
+    values are a UserError naming them."""
+    from ihmpc_fmu.native import fmu as native
+
+    try:
+        if native.is_default_design(structural):
+            return None
+        return native.variant(fmu_dir, structural, auto_build)
+    except ValueError as e:
+        raise UserError(f"controller: {e}") from None
+    except FileNotFoundError as e:
+        raise UserError(f"{e}; run without --no-build to build it") from None
 _BUILD_CODE = "import sys\nfrom {module} import build_fmu\nprint(build_fmu(sys.argv[1]))\n"
 
 

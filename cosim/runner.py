@@ -28,13 +28,63 @@ def _test_pause(point: str, stop) -> None:
         time.sleep(0.01)
 
 
-def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=()) -> dict[str, Path]:
-    """instance -> FMU file (missing project FMUs built into ``fmu_dir`` when ``auto_build``)."""
-    return {name: fmus.resolve(inst.fmu, fmu_dir, auto_build) for name, inst in scn.instances.items()
-            if name not in skip}
+CONTROLLER_CHOICES = tuple(fmus.CONTROLLERS)
 
 
-CONTROLLER_FMUS = (fmus.CONTROLLER_FMU, "IHMPCControllerPy.fmu")
+def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=(),
+                 controller: str = "native") -> dict[str, Path]:
+    """instance -> FMU file (missing project FMUs built into ``fmu_dir`` when ``auto_build``).
+
+    ``controller``: ``native`` (the default) or ``python``: which controller FMU an instance of
+    ``IHMPCController.fmu`` uses.  On the native one, structural parameters (m, weights, model,
+    preset, tuning, terminal) select a variant built for them (and cached by its design's hash)."""
+    if controller not in fmus.CONTROLLERS:
+        raise UserError(f"--controller {controller!r}: choose {' or '.join(fmus.CONTROLLERS)}")
+    out: dict[str, Path] = {}
+    for name, inst in scn.instances.items():
+        if name in skip:
+            continue
+        fmu = inst.fmu
+        if fmu == fmus.CONTROLLER_FMU and controller == "python":
+            fmu = fmus.CONTROLLER_PY_FMU
+        if fmu == fmus.CONTROLLER_FMU:
+            from ihmpc_fmu.fmu.interface import parameter_table
+            from ihmpc_fmu.native.fmu import SETTABLE
+
+            given = _typed({k: p.value for k, p in inst.parameters.items()}, parameter_table())
+            structural = {k: v for k, v in (given or {}).items() if k not in SETTABLE}
+            if structural:
+                _check_controller(given, lambda k, inst=inst: inst.parameters[k].origin)
+                path = fmus.controller_variant(fmu_dir, structural)  # built when missing, even with --no-build
+                if path is not None:
+                    out[name] = path
+                    continue
+        out[name] = fmus.resolve(fmu, fmu_dir, auto_build)
+    return out
+
+
+CONTROLLER_FMUS = (fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU)
+
+
+def _typed(values: dict, table) -> dict | None:
+    """``values`` of the controller's parameters converted to their FMI types (as the master will),
+    unknown names dropped; None if one does not convert (the master reports it, naming the --set)."""
+    types = {row[0]: row[1] for row in table}
+    out = {}
+    for k, v in values.items():
+        t = types.get(k)
+        try:
+            if t == "Integer":
+                if isinstance(v, float) and not v.is_integer():
+                    return None
+                out[k] = int(v)
+            elif t == "Real":
+                out[k] = float(v)
+            elif t == "String":
+                out[k] = str(v)
+        except (TypeError, ValueError):
+            return None
+    return out
 
 
 def _range_ok(v: float, lo: float, hi: float, lo_incl: bool, hi_incl: bool) -> bool:
@@ -97,7 +147,7 @@ def check_physics(scn, values: dict[str, dict]) -> None:
 def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = None,
                  fmu_dir: str | Path = "build", auto_build: bool = True, progress: bool = False,
                  figures: bool = True, plant: Unit | None = None, realtime: float | None = None,
-                 fmu_log: bool = False, stop=None) -> tuple[Result, dict]:
+                 fmu_log: bool = False, stop=None, controller: str = "native") -> tuple[Result, dict]:
     """Run a :class:`~cosim.scenario.Scenario` (or a scenario name/path) and, if ``out_dir`` is
     given, write ``result.csv``, ``summary.json``, ``scenario.toml`` (as resolved) and the figures.
 
@@ -121,7 +171,7 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
-    paths = resolve_fmus(scn, fmu_dir, auto_build, skip=("plant",) if plant is not None else ())
+    paths = resolve_fmus(scn, fmu_dir, auto_build, skip=("plant",) if plant is not None else (), controller=controller)
     master = build_master(scn, paths, order=order, clock=clock, plant=plant,
                           log_to=sys.stderr if fmu_log else None)
     try:

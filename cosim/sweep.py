@@ -439,7 +439,8 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
               duration: float | None = None, out: str | Path = "sweep", workers: int | None = None,
               scheduler: str | None = None, overrides=(), fmu_dir: str | Path = "build", auto_build: bool = True,
               progress: bool = True, figures: bool = True, transient: float = DEFAULT_TRANSIENT,
-              fall_angle_deg: float = DEFAULT_FALL_DEG, retry_failed: bool = False) -> SweepResult:
+              fall_angle_deg: float = DEFAULT_FALL_DEG, retry_failed: bool = False,
+              controller: str = "native") -> SweepResult:
     """Run the sweep; ``grid``: [(name, values)], ``random``: [(name, Dist)] (see
     :func:`parse_grid`, :func:`parse_random`).  Returns a :class:`SweepResult`; writes ``out``."""
     from .fmu import read_fmu_description
@@ -471,7 +472,9 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise UserError(f"{path}: a sweep needs the columns {', '.join(REQUIRED)} in [record]; "
                         f"missing {', '.join(missing)}")
     scn_points = [(p, scenario_mod.from_dict(raw, path, base + p.overrides())) for p in points]
-    fmu_paths = resolve_fmus(scn0, fmu_dir, auto_build)
+    fmu_paths = resolve_fmus(scn0, fmu_dir, auto_build, controller=controller)
+    # a point that sets structural controller values (m, weights) runs its own native variant
+    point_paths = {p.id: resolve_fmus(s, fmu_dir, auto_build, controller=controller) for p, s in scn_points}
     mds = {n: {v.name: v for v in read_fmu_description(p, n).modelVariables} for n, p in fmu_paths.items()}
     _validate([(None, scn0), *scn_points], mds)
     for p, s in scn_points:  # a point may not change the FMU files
@@ -534,10 +537,13 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
 
     write_all(csv_path)
 
+    def fmu_files(paths: dict) -> dict:
+        return {n: {"name": Path(q).name, "sha": _sha256(q), "path": str(Path(q).resolve())} for n, q in paths.items()}
+
     tasks = []
     for p in todo:
         tasks.append({"id": p.id, "key": p.key, "raw": raw, "source": str(path), "base": base,
-                      "overrides": p.overrides(), "fmus": fmus, "transient": float(transient),
+                      "overrides": p.overrides(), "fmus": fmu_files(point_paths[p.id]), "transient": float(transient),
                       "fall_angle": math.radians(fall_angle_deg)})
     bar = SweepProgress(f"sweep {scn0.name}", len(todo)) if progress and todo else None
     if progress and records:
@@ -674,7 +680,7 @@ def _run_dask(address: str, tasks: list[dict], fmu_paths: dict, fmus: dict, fini
             client.wait_for_workers(1, timeout=60)
         except TimeoutError:
             raise UserError(f"no Dask worker connected to {address} within 60 s") from None
-        blobs = {f["sha"]: Path(fmu_paths[n]).read_bytes() for n, f in fmus.items()}
+        blobs = {f["sha"]: Path(f["path"]).read_bytes() for t in tasks for f in t["fmus"].values()}
         [blob_future] = client.scatter([blobs], broadcast=True, hash=False)
         futs = {}
         for t in tasks:
@@ -717,7 +723,7 @@ def _cli_sweep(args) -> int:
                     duration=args.duration, out=out, workers=args.workers, scheduler=args.scheduler,
                     overrides=args.set, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
                     progress=not args.quiet, figures=not args.no_figures, transient=args.transient,
-                    fall_angle_deg=args.fall_angle, retry_failed=args.retry_failed)
+                    fall_angle_deg=args.fall_angle, retry_failed=args.retry_failed, controller=args.controller)
     n = len(res.points)
     print(f"cosim sweep: {n} points: {res.ran} run, {res.skipped} already done, {res.failed} failed, "
           f"{res.fell} fell; {res.wall_time:.1f} s", file=sys.stderr)

@@ -8,7 +8,7 @@ from ihmpc_fmu.fmu.build import build_fmu
 
 @pytest.fixture(scope="session")
 def controller_fmu(tmp_path_factory):
-    """IHMPCController.fmu, built once per test session (in a child process)."""
+    """IHMPCControllerPy.fmu, built once per test session (in a child process)."""
     return build_fmu(tmp_path_factory.mktemp("controller_fmu"))
 
 

@@ -23,8 +23,14 @@ def test_bench_short_run(fmus, tmp_path):
                   log=lambda m: None)
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["rtf"] == s["rtf"]
-    for key in ("rtf", "ratio_vs_libcosim", "ratio_vs_fmpy_ssp", "controller_step_p99_us"):
+    for key in ("rtf", "ratio_vs_libcosim", "ratio_vs_fmpy_ssp", "controller_step_p99_us", "rtf_native", "rtf_python",
+                "controller_step_native_p50_us", "controller_step_native_p99_us", "controller_step_python_p50_us",
+                "controller_step_python_p99_us", "ratio_vs_libcosim_python", "ratio_vs_fmpy_ssp_python"):
         assert isinstance(data[key], float) and data[key] > 0, (key, data["engines"])
+    assert data["rtf"] == data["rtf_native"] and data["controllers"] == ["native", "python"]
+    # the comparison system balances in every engine (else no ratio is made)
+    for name in ("ours_ssp", "libcosim", "fmpy_ssp"):
+        assert data["balance_fraction"][name] == 1.0 and data["balance_fraction_python"][name] == 1.0, name
     for name in ("ours", "ours_ssp", "libcosim", "fmpy_ssp"):
         e = data["engines"][name]
         assert "error" not in e and e["total_s"] > 0, e

@@ -1,4 +1,4 @@
-"""IHMPCController.fmu: the library behind FMI, loaded by fmpy in this process."""
+"""IHMPCControllerPy.fmu: the library behind FMI, loaded by fmpy in this process."""
 
 import math
 from pathlib import Path

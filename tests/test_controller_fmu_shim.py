@@ -1,4 +1,4 @@
-"""IHMPCController.fmu's C shim (ihmpc_fmu/fmu/shim.c) in front of pythonfmu's binary.
+"""IHMPCControllerPy.fmu's C shim (ihmpc_fmu/fmu/shim.c) in front of pythonfmu's binary.
 
 - a Python exception is fmi2Error (pythonfmu says fmi2Fatal), the instance is refused afterwards
   and fmi2FreeInstance never crashes the host (pythonfmu's own free segfaults);
@@ -58,8 +58,8 @@ def test_fmu_layout(controller_fmu):
     with zipfile.ZipFile(controller_fmu) as z:
         names = set(z.namelist())
         runtime = dict(line.split("=", 1) for line in z.read("resources/python_runtime.txt").decode().splitlines())
-    assert {"binaries/linux64/IHMPCController.so", f"binaries/linux64/{INNER_LIBRARY}",
-            "binaries/win64/IHMPCController.dll", "sources/shim.c", "sources/README.txt",
+    assert {"binaries/linux64/IHMPCControllerPy.so", f"binaries/linux64/{INNER_LIBRARY}",
+            "binaries/win64/IHMPCControllerPy.dll", "sources/shim.c", "sources/README.txt",
             "sources/fmi2Functions.h"} <= names
     assert set(runtime) == {"libpython", "home", "path"}
     assert runtime["home"] == sys.base_prefix
@@ -73,7 +73,7 @@ def test_fmu_layout(controller_fmu):
 def test_shim_exports_every_fmi2_function(controller_unzipped):
     import ctypes
 
-    lib = ctypes.CDLL(str(controller_unzipped / "binaries" / "linux64" / "IHMPCController.so"))
+    lib = ctypes.CDLL(str(controller_unzipped / "binaries" / "linux64" / "IHMPCControllerPy.so"))
     names = """GetTypesPlatform GetVersion SetDebugLogging Instantiate FreeInstance SetupExperiment
         EnterInitializationMode ExitInitializationMode Terminate Reset GetReal GetInteger GetBoolean GetString
         SetReal SetInteger SetBoolean SetString GetFMUstate SetFMUstate FreeFMUstate SerializedFMUstateSize
@@ -188,7 +188,7 @@ def _bare_env():
 
 
 def _host_args(host, controller_unzipped, md, vr, *params):
-    lib = controller_unzipped / "binaries" / "linux64" / "IHMPCController.so"
+    lib = controller_unzipped / "binaries" / "linux64" / "IHMPCControllerPy.so"
     return [str(host), str(lib), md.guid, (controller_unzipped / "resources").resolve().as_uri(),
             f"{vr['theta']},{vr['alpha']},{vr['theta_ref']}", str(vr["Vm"]), *params]
 

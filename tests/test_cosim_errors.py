@@ -191,9 +191,12 @@ def test_controller_error_at_initialization_names_the_controller(fmus, tmp_path,
     scn = tmp_path / "balance.toml"
     scn.write_text((SCENARIO_DIR / "balance.toml").read_text().replace(
         'fmu = "IHMPCController.fmu"', f'fmu = "{_renamed(fmus["controller"], tmp_path, "Other.fmu")}"'))
-    rc, _, err = run_cli(capsys, "run", scn, "-q", "--fmu-dir", fmu_dir, "--out", out, "--set", "controller.m=0")
+    # settable limits that the controller refuses when it initializes (u_min above u_max); a renamed FMU is
+    # not the project's, so cosim cannot check them before the run
+    rc, _, err = run_cli(capsys, "run", scn, "-q", "--fmu-dir", fmu_dir, "--out", out, "--set", "controller.u_min=3",
+                         "--set", "controller.u_max=-3")
     # the controller's own log message is routed to it (fmpy's logger proxy is one per process)
-    assert_one_line_error(rc, err, "controller: fmi2ExitInitializationMode failed at t = 0 s", "IHMPCController",
+    assert_one_line_error(rc, err, "controller: fmi2ExitInitializationMode failed at t = 0 s", "u_min",
                           code=1)
     assert "plant:" not in err
     assert read_csv(out / "result.csv")["time"].size == 0

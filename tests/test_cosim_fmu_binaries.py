@@ -67,8 +67,8 @@ def test_truncated_library_is_named_in_one_line(plant_fmu, tmp_path, keep, words
 
 
 def test_truncated_library_behind_the_controller_shim_is_named(controller_fmu, tmp_path):
-    member = "binaries/linux64/IHMPCController_pythonfmu.so"
-    bad = _with_truncated(controller_fmu, member, 0.5, tmp_path / "IHMPCController.fmu")
+    member = "binaries/linux64/IHMPCControllerPy_pythonfmu.so"
+    bad = _with_truncated(controller_fmu, member, 0.5, tmp_path / "IHMPCControllerPy.fmu")
     res = _load(bad)
     assert res.returncode == 2, (res.returncode, res.stderr[-2000:])
     assert f"{member} is truncated or damaged: its " in res.stdout, res.stdout

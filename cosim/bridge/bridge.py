@@ -295,6 +295,28 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     return outcome
 
 
+def default_controller(controller: str, overrides: list[str], fmu_dir, auto_build: bool = True) -> Path:
+    """The controller FMU of ``--controller`` (native or python); on the native one, structural
+    ``--set controller.NAME=VALUE`` values select the variant built for them."""
+    from ihmpc_fmu.fmu.interface import parameter_table
+    from ihmpc_fmu.native.fmu import SETTABLE
+
+    from .. import fmus
+    from ..scenario import parse_value
+
+    if controller == "python":
+        return fmus.resolve(fmus.CONTROLLER_PY_FMU, fmu_dir, auto_build)
+    known = {row[0] for row in parameter_table()}
+    structural = {}
+    for ov in overrides:
+        name, sep, text = ov.partition("=")
+        var = name.strip().split(".", 1)[-1]
+        if sep and var in known and var not in SETTABLE:
+            structural[var] = parse_value(text)
+    path = fmus.controller_variant(fmu_dir, structural) if structural else None
+    return path or fmus.resolve(fmus.CONTROLLER_FMU, fmu_dir, auto_build)
+
+
 def parse_cpus(text: str) -> list[int]:
     """``--cpu`` "1" or "0,1" -> [CPU numbers], each one this process may run on."""
     try:
@@ -317,9 +339,7 @@ def main_bridge(args, fast_exit: bool = True) -> int:
                   priority=args.priority)
     fmu = args.fmu
     if fmu is None:
-        from .. import fmus
-
-        fmu = fmus.resolve(fmus.CONTROLLER_FMU, args.fmu_dir, auto_build=not args.no_build)
+        fmu = default_controller(args.controller, args.set, args.fmu_dir, auto_build=not args.no_build)
     o = run_bridge(args.hardware, fmu, duration=args.duration, out_dir=args.out, overrides=args.set, rig=args.rig,
                    v_max=args.v_max, theta_limit_deg=args.theta_limit, alpha_limit_deg=args.alpha_limit,
                    timeout=args.timeout, watchdog=args.watchdog, spin=spin, priority=args.priority,

@@ -26,7 +26,10 @@ def register(sub) -> None:
                    help="udp://HOST:PORT (a custom rig or `cosim emulate`) or quanser:BOARD:ID "
                         "(quanser:q8_usb:0, quanser:qube_servo2_usb:0; options ?enable_do=N&reset=0)")
     b.add_argument("--fmu", metavar="PATH", help="the controller FMU (default: FMU_DIR/IHMPCController.fmu, "
-                                                 "built if missing)")
+                                                 "native, built if missing)")
+    b.add_argument("--controller", choices=("native", "python"), default="native",
+                   help="without --fmu: the native controller (default; structural --set values build a "
+                        "variant) or the Python one (IHMPCControllerPy.fmu)")
     b.add_argument("--duration", type=float, default=60.0, metavar="S", help="seconds to run (default 60)")
     b.add_argument("--out", default="results/bridge", metavar="DIR",
                    help="folder of bridge.csv and bridge_summary.json (default results/bridge)")

@@ -30,6 +30,13 @@ UNITS = {
     "m/s^2": dict(m=1, s=-2),
     "N.m/V": dict(s=1, A=1),
     "J": dict(kg=1, m=2, s=-2),
+    # the controller's spellings (ihmpc_fmu.fmu.interface) and weights
+    "kg.m2": dict(kg=1, m=2),
+    "m/s2": dict(m=1, s=-2),
+    "1/s": dict(s=-1),
+    "1/s2": dict(s=-2),
+    "1/rad2": dict(rad=-2),
+    "1/V2": dict(kg=-2, m=-4, s=6, A=2),
 }
 
 

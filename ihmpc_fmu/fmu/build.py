@@ -1,9 +1,9 @@
-"""Build IHMPCController.fmu with pythonfmu: ``python -m ihmpc_fmu.fmu.build [--out DIR]``.
+"""Build IHMPCControllerPy.fmu with pythonfmu: ``python -m ihmpc_fmu.fmu.build [--out DIR]``.
 
 The FMU carries the project's own packages (``ihmpc_fmu``, ``plant_fmu``) in its resources,
 so it runs from any folder with only the third-party packages (numpy, scipy, piqp) installed.
-On Linux, ``binaries/linux64/IHMPCController.so`` is a small C shim (``shim.c``) in front of
-pythonfmu's binary (renamed ``IHMPCController_pythonfmu.so``): it turns pythonfmu's fmi2Fatal on
+On Linux, ``binaries/linux64/IHMPCControllerPy.so`` is a small C shim (``shim.c``) in front of
+pythonfmu's binary (renamed ``IHMPCControllerPy_pythonfmu.so``): it turns pythonfmu's fmi2Fatal on
 a Python exception into fmi2Error without crashing the host, and loads the build machine's
 Python (``resources/python_runtime.txt``) into C/C++ hosts.  ``binaries/win64`` is pythonfmu's
 binary as shipped, without the shim.
@@ -29,8 +29,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 PACKAGES = ("ihmpc_fmu", "plant_fmu")
-FMU_NAME = "IHMPCController.fmu"
-MODEL_IDENTIFIER = "IHMPCController"
+FMU_NAME = "IHMPCControllerPy.fmu"
+MODEL_IDENTIFIER = "IHMPCControllerPy"
 SHIM_SOURCE = HERE / "shim.c"
 INNER_LIBRARY = f"{MODEL_IDENTIFIER}_pythonfmu.so"  # pythonfmu's binary, behind the shim
 SHIM_CFLAGS = ("-O2", "-fPIC", "-shared", "-pthread")
@@ -186,7 +186,7 @@ def build_in_process(out_dir: Path) -> Path:
 
 
 def build_fmu(out_dir: str | Path = "build") -> Path:
-    """Build ``OUT/IHMPCController.fmu`` in a child process and return its path."""
+    """Build ``OUT/IHMPCControllerPy.fmu`` in a child process and return its path."""
     out_dir = Path(out_dir).resolve()
     proc = subprocess.run(
         [sys.executable, "-m", "ihmpc_fmu.fmu.build", "--out", str(out_dir), "--in-process"],

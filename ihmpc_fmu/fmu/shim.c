@@ -1,5 +1,5 @@
-/* IHMPCController.fmu, binaries/linux64/IHMPCController.so: a forwarding shim in front of
- * pythonfmu's binary (IHMPCController_pythonfmu.so, next to this library).
+/* IHMPCControllerPy.fmu, binaries/linux64/IHMPCControllerPy.so: a forwarding shim in front of
+ * pythonfmu's binary (IHMPCControllerPy_pythonfmu.so, next to this library).
  *
  * Why: pythonfmu turns every Python exception into fmi2Fatal, and its exception handler
  * (handle_py_exception) already releases the slave's Python objects without clearing the
@@ -15,7 +15,7 @@
  * - checks what pythonfmu does not before forwarding: fmuType, GUID (compiled in from
  *   shim_guid.h), that fmuResourceLocation is a file: URI of a folder holding the slave (pythonfmu
  *   segfaults otherwise), finite doStep arguments, valid UTF-8 in fmi2SetString;
- * - maps an inner fmi2Fatal to fmi2Error, logs "IHMPCController: Python error in <function>;
+ * - maps an inner fmi2Fatal to fmi2Error, logs "IHMPCControllerPy: Python error in <function>;
  *   instance unusable until fmi2Reset or fmi2SetFMUstate" (category logStatusError) and poisons
  *   the instance: every later call returns fmi2Error without reaching Python, except fmi2Reset
  *   and fmi2SetFMUstate, which recover (FMI 2.0 section 2.1.3), and the other FMU state functions
@@ -32,7 +32,7 @@
  * - releases pythonfmu's interpreter guard from an exit handler that runs before the inner
  *   library's static destructors (see release_python_state).
  *
- * Build: cc -O2 -fPIC -shared -pthread -I<FMI 2.0 headers> -I<folder of shim_guid.h> -o IHMPCController.so
+ * Build: cc -O2 -fPIC -shared -pthread -I<FMI 2.0 headers> -I<folder of shim_guid.h> -o IHMPCControllerPy.so
  *        shim.c -ldl
  */
 #define _GNU_SOURCE
@@ -51,7 +51,7 @@
 #include "shim_guid.h" /* #define SHIM_GUID "{...}": the GUID of the FMU built with this shim */
 
 #ifndef SHIM_INNER_LIBRARY
-#define SHIM_INNER_LIBRARY "IHMPCController_pythonfmu.so"
+#define SHIM_INNER_LIBRARY "IHMPCControllerPy_pythonfmu.so"
 #endif
 #define SHIM_RUNTIME_FILE "python_runtime.txt"
 #define SHIM_MAGIC 0x1c0a7e11u
@@ -145,7 +145,7 @@ static void poison(Shim *s, const char *function)
     s->poisoned = function;
     s->inner_failed = 1;
     snprintf(msg, sizeof msg,
-             "IHMPCController: Python error in %s; instance unusable until fmi2Reset or fmi2SetFMUstate", function);
+             "IHMPCControllerPy: Python error in %s; instance unusable until fmi2Reset or fmi2SetFMUstate", function);
     shim_log(s->logger, s->env, s->name, fmi2Error, msg);
 }
 
@@ -156,7 +156,7 @@ static int refuse(Shim *s, const char *function)
     if (!s || s->magic != SHIM_MAGIC) return 1;
     if (s->poisoned) {
         snprintf(msg, sizeof msg,
-                 "IHMPCController: %s refused: the instance is unusable after a Python error in %s; call "
+                 "IHMPCControllerPy: %s refused: the instance is unusable after a Python error in %s; call "
                  "fmi2Reset or fmi2SetFMUstate, or free it",
                  function, s->poisoned);
         shim_log(s->logger, s->env, s->name, fmi2Error, msg);
@@ -168,7 +168,7 @@ static int refuse(Shim *s, const char *function)
 static fmi2Status missing(Shim *s, const char *function)
 {
     char msg[SHIM_MSG];
-    snprintf(msg, sizeof msg, "IHMPCController: %s is not supported (co-simulation FMU)", function);
+    snprintf(msg, sizeof msg, "IHMPCControllerPy: %s is not supported (co-simulation FMU)", function);
     shim_log(s->logger, s->env, s->name, fmi2Error, msg);
     return fmi2Error;
 }
@@ -371,7 +371,7 @@ static int elf_complete(const char *lib, char *err, size_t n)
     }
     fclose(f);
     if (!ok)
-        snprintf(err, n, "IHMPCController: cannot load %s: the file is truncated or damaged (%lld bytes; its ELF "
+        snprintf(err, n, "IHMPCControllerPy: cannot load %s: the file is truncated or damaged (%lld bytes; its ELF "
                  "headers and loadable segments do not fit)", lib, (long long)st.st_size);
     return ok ? 0 : -1;
 }
@@ -385,7 +385,7 @@ static int load_inner(const char *resources, char *err, size_t n)
 
     char here[PATH_MAX], lib[PATH_MAX + 64], note[2 * PATH_MAX] = "";
     if (own_folder(here, sizeof here) != 0) {
-        snprintf(err, n, "IHMPCController: cannot find the folder of the FMU's shim library");
+        snprintf(err, n, "IHMPCControllerPy: cannot find the folder of the FMU's shim library");
         rc = -1;
         goto done;
     }
@@ -399,7 +399,7 @@ static int load_inner(const char *resources, char *err, size_t n)
     void *h = dlopen(lib, RTLD_NOW | RTLD_LOCAL);
     if (!h) {
         const char *e = dlerror();
-        snprintf(err, n, "IHMPCController: cannot load %s: %s%s", lib, e ? e : "unknown error", note);
+        snprintf(err, n, "IHMPCControllerPy: cannot load %s: %s%s", lib, e ? e : "unknown error", note);
         rc = -1;
         goto done;
     }
@@ -407,7 +407,7 @@ static int load_inner(const char *resources, char *err, size_t n)
     SHIM_FUNCTIONS(SHIM_LOAD)
 #undef SHIM_LOAD
     if (!inner.fmi2Instantiate || !inner.fmi2FreeInstance) {
-        snprintf(err, n, "IHMPCController: %s exports no fmi2Instantiate/fmi2FreeInstance", lib);
+        snprintf(err, n, "IHMPCControllerPy: %s exports no fmi2Instantiate/fmi2FreeInstance", lib);
         rc = -1;
         goto done;
     }
@@ -427,19 +427,19 @@ static int resolve_resources(const char *uri, char *out, size_t n, char *err, si
     if (!uri || !*uri) {
         char here[PATH_MAX];
         if (own_folder(here, sizeof here) != 0) {
-            snprintf(err, en, "IHMPCController: fmuResourceLocation is empty and the FMU's folder is unknown");
+            snprintf(err, en, "IHMPCControllerPy: fmuResourceLocation is empty and the FMU's folder is unknown");
             return -1;
         }
         snprintf(file, sizeof file, "%s/../../resources", here); /* binaries/linux64/ -> resources/ */
         if (!realpath(file, path)) snprintf(path, sizeof path, "%s", file);
     } else if (strncasecmp(uri, "file:", 5) != 0 || uri_to_path(uri, path, sizeof path) != 0 ||
                path[0] != '/') {
-        snprintf(err, en, "IHMPCController: fmuResourceLocation '%s' is not a file: URI of the FMU's resources "
+        snprintf(err, en, "IHMPCControllerPy: fmuResourceLocation '%s' is not a file: URI of the FMU's resources "
                  "folder (e.g. file:///path/to/unzipped/resources)", uri);
         return -1;
     }
     if (!is_file(path, 1)) {
-        snprintf(err, en, "IHMPCController: fmuResourceLocation '%s': folder %s does not exist", uri ? uri : "",
+        snprintf(err, en, "IHMPCControllerPy: fmuResourceLocation '%s': folder %s does not exist", uri ? uri : "",
                  path);
         return -1;
     }
@@ -454,10 +454,10 @@ static int resolve_resources(const char *uri, char *out, size_t n, char *err, si
     if (!f || !module[0] || !is_file(file, 0)) {
         snprintf(file, sizeof file, "%s/resources/slavemodule.txt", path);
         if (is_file(file, 0))
-            snprintf(err, en, "IHMPCController: fmuResourceLocation '%s' is the FMU's unzip folder, not its "
+            snprintf(err, en, "IHMPCControllerPy: fmuResourceLocation '%s' is the FMU's unzip folder, not its "
                      "resources folder: pass %s/resources", uri ? uri : "", path);
         else
-            snprintf(err, en, "IHMPCController: fmuResourceLocation '%s': %s holds no controller slave "
+            snprintf(err, en, "IHMPCControllerPy: fmuResourceLocation '%s': %s holds no controller slave "
                      "(slavemodule.txt and the module it names)", uri ? uri : "", path);
         return -1;
     }
@@ -491,13 +491,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     fmi2CallbackLogger logger = functions ? functions->logger : NULL;
     fmi2ComponentEnvironment env = functions ? functions->componentEnvironment : NULL;
     if (fmuType != fmi2CoSimulation) {
-        snprintf(err, sizeof err, "IHMPCController: fmi2Instantiate: fmuType %d refused: this FMU supports "
+        snprintf(err, sizeof err, "IHMPCControllerPy: fmi2Instantiate: fmuType %d refused: this FMU supports "
                  "co-simulation only", (int)fmuType);
         shim_log(logger, env, instanceName, fmi2Error, err);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, SHIM_GUID) != 0) {
-        snprintf(err, sizeof err, "IHMPCController: fmi2Instantiate: GUID '%s' does not match this binary's '%s'",
+        snprintf(err, sizeof err, "IHMPCControllerPy: fmi2Instantiate: GUID '%s' does not match this binary's '%s'",
                  fmuGUID ? fmuGUID : "(null)", SHIM_GUID);
         shim_log(logger, env, instanceName, fmi2Error, err);
         return NULL;
@@ -512,7 +512,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     int host_memory = functions && functions->allocateMemory && functions->freeMemory;
     Shim *s = host_memory ? functions->allocateMemory(1, size) : calloc(1, size);
     if (!s) {
-        shim_log(logger, env, name, fmi2Error, "IHMPCController: out of memory");
+        shim_log(logger, env, name, fmi2Error, "IHMPCControllerPy: out of memory");
         return NULL;
     }
     memset(s, 0, size);
@@ -533,7 +533,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     s->inner = inner.fmi2Instantiate(instanceName, fmuType, fmuGUID, s->location, &s->to_inner, visible, fmi2True);
     if (!s->inner) {
         shim_log(logger, env, name, fmi2Error,
-                 "IHMPCController: fmi2Instantiate failed in Python (see the messages above)");
+                 "IHMPCControllerPy: fmi2Instantiate failed in Python (see the messages above)");
         s->magic = 0;
         s->free_memory(s);
         return NULL;
@@ -551,7 +551,7 @@ static int renew_inner(Shim *s, const char *function)
     fmi2Component fresh = inner.fmi2Instantiate(s->name, fmi2CoSimulation, SHIM_GUID, s->location, &s->to_inner,
                                                 s->visible, fmi2True);
     if (!fresh) {
-        snprintf(msg, sizeof msg, "IHMPCController: %s: a new Python instance could not be made (see the messages "
+        snprintf(msg, sizeof msg, "IHMPCControllerPy: %s: a new Python instance could not be made (see the messages "
                  "above); the instance stays unusable after the Python error in %s", function, s->poisoned);
         shim_log(s->logger, s->env, s->name, fmi2Error, msg);
         return -1;
@@ -588,7 +588,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     char msg[SHIM_MSG];
     if (refuse(s, "fmi2SetupExperiment")) return fmi2Error;
     if (!isfinite(startTime)) {
-        snprintf(msg, sizeof msg, "IHMPCController: fmi2SetupExperiment: startTime = %g s must be finite", startTime);
+        snprintf(msg, sizeof msg, "IHMPCControllerPy: fmi2SetupExperiment: startTime = %g s must be finite", startTime);
         shim_log(s->logger, s->env, s->name, fmi2Error, msg);
         return fmi2Error;
     }
@@ -674,7 +674,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     if (refuse(s, "fmi2SetString")) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) {
         if (!vr || !value || !value[i] || !valid_utf8((const unsigned char *)value[i])) {
-            snprintf(msg, sizeof msg, "IHMPCController: fmi2SetString: the value for value reference %u is %s",
+            snprintf(msg, sizeof msg, "IHMPCControllerPy: fmi2SetString: the value for value reference %u is %s",
                      vr ? (unsigned)vr[i] : 0u, value && value[i] ? "not valid UTF-8" : "NULL");
             shim_log(s->logger, s->env, s->name, fmi2Error, msg);
             return fmi2Error;
@@ -802,7 +802,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     char msg[SHIM_MSG];
     if (refuse(s, "fmi2DoStep")) return fmi2Error;
     if (!isfinite(currentCommunicationPoint) || !isfinite(communicationStepSize) || !(communicationStepSize > 0)) {
-        snprintf(msg, sizeof msg, "IHMPCController: fmi2DoStep: currentCommunicationPoint = %g s and "
+        snprintf(msg, sizeof msg, "IHMPCControllerPy: fmi2DoStep: currentCommunicationPoint = %g s and "
                  "communicationStepSize = %g s must be finite, the step > 0", currentCommunicationPoint,
                  communicationStepSize);
         shim_log(s->logger, s->env, s->name, fmi2Error, msg);

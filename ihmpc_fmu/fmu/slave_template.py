@@ -1,4 +1,4 @@
-"""pythonfmu slave of IHMPCController.fmu: a thin adapter over ihmpc_fmu.fmu.interface.
+"""pythonfmu slave of IHMPCControllerPy.fmu: a thin adapter over ihmpc_fmu.fmu.interface.
 
 The build copies this file into the FMU under a name unique to its content, because pythonfmu
 imports the slave by module name and a process may load two different builds.  The project
@@ -60,7 +60,7 @@ def _jsonable(value):
     return value
 
 
-class IHMPCController(Fmi2Slave):
+class IHMPCControllerPy(Fmi2Slave):
     author = "ihmpc-pendulum"
     description = "Stabilizing infinite-horizon MPC (IHMPC) with swing-up for a rotary inverted pendulum"
     default_experiment = DefaultExperiment(start_time=0.0, step_size=0.002)
@@ -102,7 +102,7 @@ class IHMPCController(Fmi2Slave):
     def _parameter_setter(self, name):
         def setter(value):
             if self._phase not in ("instantiated", "init"):
-                self._error(f"IHMPCController: parameter {name!r} is fixed; it can be set only before "
+                self._error(f"IHMPCControllerPy: parameter {name!r} is fixed; it can be set only before "
                             f"fmi2ExitInitializationMode (now {_PHASE_NAMES[self._phase]})")
             setattr(self, name, value)
             self._overridden.add(name)
@@ -110,7 +110,7 @@ class IHMPCController(Fmi2Slave):
 
     def _refused_setter(self, name, what):
         def setter(value):
-            self._error(f"IHMPCController: {name!r} is {what} and cannot be set")
+            self._error(f"IHMPCControllerPy: {name!r} is {what} and cannot be set")
         return setter
 
     def _error(self, message):
@@ -126,7 +126,7 @@ class IHMPCController(Fmi2Slave):
         try:
             self._ctrl = self._iface.make_controller(values, self._overridden)
         except ValueError as e:
-            self._error(f"IHMPCController: bad parameter: {e}")
+            self._error(f"IHMPCControllerPy: bad parameter: {e}")
         self._built_from = values
 
     def enter_initialization_mode(self):
@@ -135,7 +135,7 @@ class IHMPCController(Fmi2Slave):
     def exit_initialization_mode(self):
         self._make_controller()
         self._phase = "step"
-        self.log(f"IHMPCController: controller code loaded from {self.bundle_path}", Fmi2Status.ok)
+        self.log(f"IHMPCControllerPy: controller code loaded from {self.bundle_path}", Fmi2Status.ok)
         self._publish(self._ctrl.last)
 
     def terminate(self):
@@ -143,34 +143,34 @@ class IHMPCController(Fmi2Slave):
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         if not math.isfinite(start_time):
-            self._error(f"IHMPCController: fmi2SetupExperiment: startTime = {start_time!r} s is not finite")
+            self._error(f"IHMPCControllerPy: fmi2SetupExperiment: startTime = {start_time!r} s is not finite")
         self._t = float(start_time)
 
     def do_step(self, current_time, step_size):
         if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0):
-            self._error(f"IHMPCController: doStep at t = {current_time!r} s of {step_size!r} s: both must be "
+            self._error(f"IHMPCControllerPy: doStep at t = {current_time!r} s of {step_size!r} s: both must be "
                         "finite, the step > 0")
         if self._ctrl is None:
-            self._error(f"IHMPCController: doStep at t = {current_time:g} s before initialization succeeded"
+            self._error(f"IHMPCControllerPy: doStep at t = {current_time:g} s before initialization succeeded"
                         + (f" ({self._failed})" if self._failed else ""))
         Ts, t = self._ctrl.tuning.dt, self._t
         step_tol = max(_STEP_REL_TOL * Ts, _STEP_ULPS * math.ulp(max(1.0, abs(t))))
         if not abs(step_size - Ts) <= step_tol:
-            self._error(f"IHMPCController: doStep of {step_size!r} s at t = {current_time!r} s; the controller "
+            self._error(f"IHMPCControllerPy: doStep of {step_size!r} s at t = {current_time!r} s; the controller "
                         f"samples every Ts = {Ts!r} s and needs that step (tolerance {step_tol:.3g} s)")
         time_tol = max(_TIME_REL_TOL * max(1.0, abs(t)), _TIME_STEP_TOL * step_size)
         if not abs(current_time - t) <= time_tol:
-            self._error(f"IHMPCController: doStep at t = {current_time!r} s, expected t = {t!r} s (the FMU's "
+            self._error(f"IHMPCControllerPy: doStep at t = {current_time!r} s, expected t = {t!r} s (the FMU's "
                         f"time; tolerance {time_tol:.3g} s): steps must be consecutive")
         try:
             out = self._ctrl.step(float(self.theta), float(self.alpha), float(self.theta_ref))
         except Exception as e:  # a bug must reach the host as fmi2Error with its message
-            self._error(f"IHMPCController: controller failed at t = {current_time:g} s: {type(e).__name__}: {e}")
+            self._error(f"IHMPCControllerPy: controller failed at t = {current_time:g} s: {type(e).__name__}: {e}")
         if not math.isfinite(out.Vm):
-            self._error(f"IHMPCController: non-finite voltage at t = {current_time:g} s")
+            self._error(f"IHMPCControllerPy: non-finite voltage at t = {current_time:g} s")
         self._publish(out)
         if out.fault and out.mode == 2:
-            self.log(f"IHMPCController: fault at t = {current_time:g} s: {out.fault}", Fmi2Status.warning)
+            self.log(f"IHMPCControllerPy: fault at t = {current_time:g} s: {out.fault}", Fmi2Status.warning)
         self._t = current_time + step_size
         return True
 
@@ -198,7 +198,7 @@ class IHMPCController(Fmi2Slave):
             if phase not in _PHASE_NAMES or set(state) != names or not overridden <= names:
                 raise ValueError("unknown fields or phase")
         except (TypeError, KeyError, ValueError) as e:
-            self._error(f"IHMPCController: fmi2SetFMUstate: not a state of this FMU ({type(e).__name__}: {e})")
+            self._error(f"IHMPCControllerPy: fmi2SetFMUstate: not a state of this FMU ({type(e).__name__}: {e})")
         for name, value in state.items():
             setattr(self, name, value)
         self._t, self._phase, self._overridden = t, phase, overridden

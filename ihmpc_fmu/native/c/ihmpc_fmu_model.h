@@ -1,0 +1,24 @@
+/* The native controller FMU's model struct (ihmpc_fmu_model.c): the instance's own part first, then
+ * the FMU state: every variable of the table (ihmpc_variables.h, generated) and the runtime's state.
+ * SPDX-License-Identifier: MIT
+ */
+#ifndef IHMPC_FMU_MODEL_H
+#define IHMPC_FMU_MODEL_H
+
+#include "fmukit.h"
+#include "ihmpc_runtime.h"
+#include "ihmpc_variables.h"
+
+typedef struct {
+    ihmpc_data *data;   /* the design, read once per instance */
+    ihmpc_runtime *rt;  /* made at initialization from the design and the settings */
+    /* the FMU state from here on */
+    IHMPCVariables v;
+    ihmpc_state rs;
+} IHMPCModel;
+
+extern const char ihmpc_guid[];
+extern const FKVariable ihmpc_variables[];
+extern const FKModel IHMPCController_model;
+
+#endif

@@ -1,0 +1,204 @@
+"""``IHMPCController.fmu``, native: the controller designed here in Python and run in C.
+
+``build_native_fmu(out_dir, overrides)`` makes the controller the Python FMU would make for the same
+parameters (:func:`ihmpc_fmu.fmu.interface.make_controller`), writes its design data
+(:mod:`.design`) into ``resources/``, generates the variable table (the Python FMU's names, units
+and meanings; structural values shown as built) and compiles the runtime, DAQP and the generic
+FMI 2.0 glue (:mod:`cosim.fmukit`) with the system compiler.  The FMU needs nothing at run time
+beyond libc and libm.
+
+A variant (another m, weights, model, preset, tuning) is another build; its GUID and
+:func:`design_key` are a hash of the design, so variants can be cached by it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tempfile
+import uuid
+from pathlib import Path
+
+from cosim import fmukit
+from cosim.fmukit import Var
+from cosim.fmukit.build import KIT_DIR
+
+from ..fmu import interface as I
+from . import build as runtime_build
+from . import design
+
+MODEL_IDENTIFIER = "IHMPCController"
+FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
+DESIGN_FILE = "ihmpc_design.bin"
+C_DIR = Path(__file__).with_name("c")
+MODEL_SOURCES = ("ihmpc_fmu_model.c",)
+MODEL_HEADERS = ("ihmpc_fmu_model.h",)
+
+#: what a native FMU lets a host set before initialization (the rest is structural)
+SETTABLE = ("start_mode", "u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_swing", "E_ref",
+            "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff", "max_bad_samples")
+
+
+def _field(name: str) -> str:
+    return name.replace("[", "_").replace("]", "")
+
+
+def _unit(unit: str) -> str | None:
+    return None if unit in ("", "-") else unit
+
+
+def split_overrides(values: dict) -> tuple[dict, dict]:
+    """(structural, settable) parts of FMU parameter ``values``; an unknown name is a ValueError."""
+    known = {row[0] for row in I.parameter_table()}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"IHMPCController has no parameter {unknown[0]!r}")
+    structural = {k: v for k, v in values.items() if k not in SETTABLE}
+    return structural, {k: v for k, v in values.items() if k in SETTABLE}
+
+
+def _controller(structural: dict):
+    table = {row[0]: row[2] for row in I.parameter_table()}
+    values = {**table, **structural}
+    return I.make_controller(values, set(structural)), values
+
+
+def _built_values(controller, values: dict) -> dict:
+    """Every parameter's value in this build (what the controller really uses)."""
+    out = {"preset": values["preset"], "tuning": values["tuning"], "terminal": values["terminal"],
+           "start_mode": controller.supervisor.start_mode}
+    out.update(I.tuning_scalars(controller.tuning))
+    out.update(I.swing_scalars(controller.swing))
+    for name in (row[0] for row in I.parameter_table()):
+        if name not in out:
+            out[name] = getattr(controller.params, name)
+    return out
+
+
+def variables(built: dict) -> list[Var]:
+    """The native FMU's table: inputs, outputs, then parameters in the Python FMU's order."""
+    rows: list[Var] = []
+    for name, unit, desc in I.INPUTS:
+        rows.append(Var(name, "Real", "input", 0.0, _unit(unit), desc))
+    for name, typ, unit, desc in I.OUTPUTS:
+        rows.append(Var(name, typ, "output", None, _unit(unit), desc))
+    for name, typ, _start, unit, desc in I.parameter_table():
+        value = built[name]
+        if typ == "Integer":
+            value = int(value)
+        elif typ == "Real":
+            value = float(value)
+        settable = name in SETTABLE
+        lo, hi, lo_in, hi_in = -math.inf, math.inf, False, False
+        if name == "start_mode":
+            lo, hi, lo_in, hi_in = 0, 1, True, True
+        elif name == "max_bad_samples":
+            lo, hi, lo_in, hi_in = 1, 1000000, True, True
+        rows.append(Var(name, typ, "parameter", value, _unit(unit), desc, lo, hi, lo_in, hi_in,
+                        structural=not settable, field=_field(name)))
+    return rows
+
+
+def design_key(structural: dict) -> str:
+    """A hash of the design ``structural`` values make (and of the runtime's sources): equal keys,
+    equal FMUs.  Cheap: the controller is designed, not compiled.  Settable values are not part of it."""
+    structural, _settable = split_overrides(dict(structural))
+    controller, values = _controller(structural)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / DESIGN_FILE
+        design.write_design(path, controller)
+        data = path.read_bytes()
+    return _key(data, _built_values(controller, values))
+
+
+def _key(data: bytes, built: dict) -> str:
+    h = hashlib.sha256(data)
+    h.update(repr(sorted(built.items())).encode())
+    for path in _all_sources():
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _all_sources() -> list[Path]:
+    files = [C_DIR / n for n in (*MODEL_SOURCES, *MODEL_HEADERS)]
+    files += [C_DIR / n for n in runtime_build.RUNTIME_SOURCES]
+    files += sorted(C_DIR.glob("*.h"))
+    files += runtime_build.daqp_sources() + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
+    files += [KIT_DIR / n for n in ("fmi2_glue.c", "fmukit.h")]
+    return files
+
+
+def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = None,
+                     name: str | None = None) -> Path:
+    """Build the native controller FMU for parameter ``overrides`` (structural ones make a variant;
+    settable ones become its start values) into ``out_dir/name`` (default IHMPCController.fmu)."""
+    from cosim.fmukit import build as kit
+
+    structural, settable = split_overrides(dict(overrides or {}))
+    controller, values = _controller(structural)
+    built = _built_values(controller, values)
+    built.update(settable)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / DESIGN_FILE
+        design.write_design(path, controller)
+        data = path.read_bytes()
+    key = _key(data, built)
+    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
+    table = variables(built)
+    generated = {
+        "ihmpc_variables.c": fmukit.variables_c(table, prefix="ihmpc", struct="IHMPCModel", header="ihmpc_fmu_model.h",
+                                                guid=guid, member="v."),
+        "ihmpc_variables.h": fmukit.variables_h(table, prefix="ihmpc", struct="IHMPCVariables",
+                                                defines={"IHMPC_DESIGN_FILE": f'"{DESIGN_FILE}"'}),
+    }
+    daqp = runtime_build.daqp_sources()
+    sources = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)] + daqp
+    headers = [C_DIR / n for n in MODEL_HEADERS] + sorted(p for p in C_DIR.glob("*.h") if p.name not in MODEL_HEADERS)
+    headers += sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
+    flags = {p.name: (*runtime_build.DAQP_FLAGS, "-D_POSIX_C_SOURCE=200809L") for p in daqp}  # C99 + clock_gettime
+    # the runtime repeats the Python controller bit for bit only with its own flags (no fused
+    # multiply-add, no builtin pow): ihmpc_fmu/native/build.py
+    flags.update({n: tuple(f for f in runtime_build.RUNTIME_FLAGS if f not in ("-Wall", "-Wextra"))
+                  for n in runtime_build.RUNTIME_SOURCES})
+    desc = (f"Stabilizing infinite-horizon MPC (IHMPC, the chapter's Problem 1) for the rotary pendulum, native: "
+            f"m = {built['m']}, tuning {built['tuning']}, preset {built['preset']}; design key {key[:16]}")
+    md = fmukit.model_description(table, identifier=MODEL_IDENTIFIER, guid=guid, description=desc,
+                                  sources=["fmi2_glue.c", *(p.name for p in sources), "ihmpc_variables.c"],
+                                  generation_tool="ihmpc_fmu.native.fmu", step_size=float(built["Ts"]))
+    fmu = kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description=md, sources=sources, headers=headers,
+                        generated=generated, resources={DESIGN_FILE: data}, flags=flags,
+                        extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})
+    path = kit.build_native(fmu, out_dir)
+    if name and name != path.name:
+        target = path.with_name(name)
+        path.replace(target)
+        path = target
+    return path
+
+
+def build_fmu(out_dir: str | Path = "build") -> Path:
+    """The shipped build: ``out_dir/IHMPCController.fmu`` with the default design (what ``cosim build`` runs)."""
+    return build_native_fmu(out_dir)
+
+
+_DEFAULT_KEY: list[str] = []
+
+
+def is_default_design(structural: dict) -> bool:
+    """Do ``structural`` values make the shipped design (e.g. a scenario that sets the default preset)?"""
+    if not _DEFAULT_KEY:
+        _DEFAULT_KEY.append(design_key({}))
+    return design_key(structural) == _DEFAULT_KEY[0]
+
+
+def variant(fmu_dir: str | Path, structural: dict, auto_build: bool = True) -> Path:
+    """The native FMU for ``structural`` values (m, weights, model, preset, tuning, terminal),
+    built once into ``fmu_dir/variants/`` and found there again by its design key."""
+    key = design_key(structural)
+    path = Path(fmu_dir) / "variants" / f"{MODEL_IDENTIFIER}-{key[:16]}.fmu"
+    if not path.is_file():
+        if not auto_build:
+            raise FileNotFoundError(f"the controller variant {path} is not built (its design: {structural})")
+        build_native_fmu(path.parent, structural, name=path.name)
+    return path
