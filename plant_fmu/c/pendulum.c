@@ -25,22 +25,6 @@ void pendulum_reset(PendulumModel *m)
     m->spare = 0.0;
 }
 
-static int in_range(double v, double lo, double hi, int lo_incl, int hi_incl)
-{
-    if (!isfinite(v)) return 0;
-    if (lo_incl ? v < lo : v <= lo) return 0;
-    if (hi_incl ? v > hi : v >= hi) return 0;
-    return 1;
-}
-
-static void range_text(char *buf, size_t n, double lo, double hi, int lo_incl, int hi_incl)
-{
-    if (isinf(hi))
-        snprintf(buf, n, "%s%g, inf)", lo_incl ? "[" : "(", lo);
-    else
-        snprintf(buf, n, "%s%g, %g%s", lo_incl ? "[" : "(", lo, hi, hi_incl ? "]" : ")");
-}
-
 int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
 {
     char range[64];
@@ -48,8 +32,8 @@ int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
         const RPPhysical *p = &rp_physical[i];
         double nominal = CFIELD(m, p->nominal, double), scale = CFIELD(m, p->scale, double);
         double value = nominal * scale;
-        if (!in_range(value, p->lo, p->hi, p->lo_incl, p->hi_incl)) {
-            range_text(range, sizeof range, p->lo, p->hi, p->lo_incl, p->hi_incl);
+        if (!fk_in_range(value, p->lo, p->hi, p->lo_incl, p->hi_incl)) {
+            fk_range_text(range, sizeof range, p->lo, p->hi, p->lo_incl, p->hi_incl);
             snprintf(msg, n,
                      "effective parameter '%s' = %s * %s_scale = %.17g * %.17g = %.17g %s is outside its "
                      "allowed range %s", p->name, p->name, p->name, nominal, scale, value, p->unit, range);

@@ -134,22 +134,6 @@ static void set_start_values(char *m)
     if (MODEL->reset) MODEL->reset(m);
 }
 
-static int in_range(double v, double lo, double hi, int lo_incl, int hi_incl)
-{
-    if (!isfinite(v)) return 0;
-    if (lo_incl ? v < lo : v <= lo) return 0;
-    if (hi_incl ? v > hi : v >= hi) return 0;
-    return 1;
-}
-
-static void range_text(char *buf, size_t n, double lo, double hi, int lo_incl, int hi_incl)
-{
-    if (isinf(hi))
-        snprintf(buf, n, "%s%g, inf)", lo_incl ? "[" : "(", lo);
-    else
-        snprintf(buf, n, "%s%g, %g%s", lo_incl ? "[" : "(", lo, hi, hi_incl ? "]" : ")");
-}
-
 /* 0 if every parameter is in its range and the model's own checks pass, else -1 and a message. */
 static int validate(const char *m, char *msg, size_t n)
 {
@@ -158,8 +142,8 @@ static int validate(const char *m, char *msg, size_t n)
         const FKVariable *v = &MODEL->variables[i];
         if (v->causality != FK_PARAMETER || v->type == FK_STRING) continue;
         double value = v->type == FK_REAL ? FIELD(m, v->offset, double) : (double)FIELD(m, v->offset, int);
-        if (!in_range(value, v->lo, v->hi, v->lo_incl, v->hi_incl)) {
-            range_text(range, sizeof range, v->lo, v->hi, v->lo_incl, v->hi_incl);
+        if (!fk_in_range(value, v->lo, v->hi, v->lo_incl, v->hi_incl)) {
+            fk_range_text(range, sizeof range, v->lo, v->hi, v->lo_incl, v->hi_incl);
             snprintf(msg, n, "parameter '%s' = %.17g %s is outside its allowed range %s", v->name, value,
                      v->unit, range);
             return -1;

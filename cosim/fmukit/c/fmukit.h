@@ -10,7 +10,9 @@
 #ifndef FMUKIT_H
 #define FMUKIT_H
 
+#include <math.h>
 #include <stddef.h>
+#include <stdio.h>
 
 typedef enum { FK_REAL, FK_INTEGER, FK_STRING } FKType;
 typedef enum { FK_INPUT, FK_OUTPUT, FK_PARAMETER, FK_CALCULATED } FKCausality;
@@ -54,5 +56,23 @@ typedef struct {
     int (*restored)(void *m, int mode, char *msg, size_t n);
     void (*free_instance)(void *m);  /* release what instantiate took (NULL: nothing) */
 } FKModel;
+
+/* Is v in the range (lo_incl: [lo, else (lo; hi_incl likewise)?  NaN and inf never are. */
+static inline int fk_in_range(double v, double lo, double hi, int lo_incl, int hi_incl)
+{
+    if (!isfinite(v)) return 0;
+    if (lo_incl ? v < lo : v <= lo) return 0;
+    if (hi_incl ? v > hi : v >= hi) return 0;
+    return 1;
+}
+
+/* The range as text, "[0, 1]" or "(0, inf)", for messages. */
+static inline void fk_range_text(char *buf, size_t n, double lo, double hi, int lo_incl, int hi_incl)
+{
+    if (isinf(hi))
+        snprintf(buf, n, "%s%g, inf)", lo_incl ? "[" : "(", lo);
+    else
+        snprintf(buf, n, "%s%g, %g%s", lo_incl ? "[" : "(", lo, hi, hi_incl ? "]" : ")");
+}
 
 #endif
