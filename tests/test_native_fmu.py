@@ -239,3 +239,26 @@ def test_closed_loop_in_a_c_host_without_python(native_dir, plant_fmu, tmp_path)
     assert rows.shape == (5000, 5)
     assert set(rows[:, 4].astype(int).tolist()) == {1}
     assert np.max(np.abs(rows[2500:, 2])) < np.radians(3) and np.max(np.abs(rows[:, 3])) <= 12.0
+
+
+def test_both_source_fmus_link_into_one_binary(native_dir, plant_fmu, tmp_path):
+    """FMI2_FUNCTION_PREFIX (FMI 2.0 section 2.1.1): the plant's and the controller's shipped sources,
+    each compiled with its modelIdentifier as prefix, link into one library without a clash."""
+    plant_dir = unzip(plant_fmu, tmp_path / "plant")
+    objs = []
+    for name, d in (("RotaryPendulum", plant_dir), ("IHMPCController", native_dir)):
+        src = d / "sources"
+        for c in sorted(src.glob("*.c")):
+            obj = tmp_path / f"{name}_{c.stem}.o"
+            r = subprocess.run([find_compiler(), "-std=c99", "-O2", "-fPIC", "-ffp-contract=off", "-fno-builtin",
+                                "-D_POSIX_C_SOURCE=200809L", f"-DFMI2_FUNCTION_PREFIX={name}_", "-I", str(src), "-c",
+                                str(c), "-o", str(obj)], capture_output=True, text=True)
+            assert r.returncode == 0, r.stderr
+            objs.append(str(obj))
+    lib = tmp_path / "both.so"
+    r = subprocess.run([find_compiler(), "-shared", "-o", str(lib), *objs, "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    syms = subprocess.run(["nm", "-D", "--defined-only", str(lib)], capture_output=True, text=True).stdout
+    names = {line.split()[-1] for line in syms.splitlines()}
+    assert {"RotaryPendulum_fmi2DoStep", "IHMPCController_fmi2DoStep"} <= names
+    assert not {n for n in names if n.startswith("fmi2")}
