@@ -99,7 +99,17 @@ def variables(built: dict) -> list[Var]:
     return rows
 
 
+_KEYS: dict[str, str] = {}  # design keys already computed in this process (a sweep asks once per point)
+
+
 def design_key(structural: dict) -> str:
+    memo = repr(sorted(dict(structural).items()))
+    if memo not in _KEYS:
+        _KEYS[memo] = _design_key(structural)
+    return _KEYS[memo]
+
+
+def _design_key(structural: dict) -> str:
     """A hash of the design ``structural`` values make (and of the runtime's sources): equal keys,
     equal FMUs.  Cheap: the controller is designed, not compiled.  Settable values are not part of it."""
     structural, _settable = split_overrides(dict(structural))
