@@ -225,27 +225,33 @@ def _after_gap(path: Path, gap: float) -> tuple[list[float], dict]:
     return wall[i:], col
 
 
-def test_a_stall_is_cut_by_the_rig_watchdog_and_never_replayed(fmu_dir, tmp_path):
-    """SIGSTOP the bridge for 300 ms: the rig's 50 ms watchdog cuts to 0 V, the bridge sees the
-    watchdog flag at its next read and ends (exit 4) without replaying the missed samples."""
+def _stalled_bridge(fmu_dir, tmp_path, *, watchdog: float, stall: float, duration: float) -> tuple[int, str]:
+    """A balancing bridge against the emulator, SIGSTOPped for ``stall`` s once 500 rows are logged;
+    returns its exit code and stderr."""
     emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
-    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 30.0, ["controller.start_mode=1"],
-                      ["--watchdog", "0.05", "--timeout", "0.1", *RT])
+    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", duration, ["controller.start_mode=1"],
+                      ["--watchdog", str(watchdog), "--timeout", "0.1", *RT])
     try:
         assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
         br.send_signal(signal.SIGSTOP)
-        time.sleep(0.3)
+        time.sleep(stall)
         br.send_signal(signal.SIGCONT)
-        _out, err = br.communicate(timeout=20)
+        _out, err = br.communicate(timeout=30)
     finally:
         emu.stop()
         if br.poll() is None:
             br.kill()
-    assert br.returncode == 4, err
+    return br.returncode, err
+
+
+def test_a_stall_is_cut_by_the_rig_watchdog_and_never_replayed(fmu_dir, tmp_path):
+    """SIGSTOP the bridge for 300 ms: the rig's 50 ms watchdog cuts to 0 V, the bridge sees the
+    watchdog flag at its next read and ends (exit 4) without replaying the missed samples."""
+    rc, err = _stalled_bridge(fmu_dir, tmp_path, watchdog=0.05, stall=0.3, duration=30.0)
+    assert rc == 4, err
     assert "hardware fault" in err and "watchdog expired" in err
     after, _col = _after_gap(tmp_path / "b" / "bridge.csv", 0.2)
     assert len(after) <= 2, (after, err)  # no catch-up burst
-    print(err)
     status = _status(tmp_path / "emu.json")
     assert status["watchdog_trips"] == 1 and status["voltage_at_disable"] == 0.0 and status["voltage_applied"] == 0.0
 
@@ -253,20 +259,8 @@ def test_a_stall_is_cut_by_the_rig_watchdog_and_never_replayed(fmu_dir, tmp_path
 def test_missed_deadlines_are_skipped_not_replayed(fmu_dir, tmp_path):
     """SIGSTOP the bridge for 100 ms under a 1 s watchdog: the loop resumes at the next deadline of
     the wall clock with a fresh sample; the skipped deadlines are counted."""
-    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
-    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 4.0, ["controller.start_mode=1"],
-                      ["--watchdog", "1.0", "--timeout", "0.1", *RT])
-    try:
-        assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
-        br.send_signal(signal.SIGSTOP)
-        time.sleep(0.1)
-        br.send_signal(signal.SIGCONT)
-        _out, err = br.communicate(timeout=30)
-    finally:
-        emu.stop()
-        if br.poll() is None:
-            br.kill()
-    assert br.returncode == 0, err
+    rc, err = _stalled_bridge(fmu_dir, tmp_path, watchdog=1.0, stall=0.1, duration=4.0)
+    assert rc == 0, err
     header, rows = read_log(tmp_path / "b" / "bridge.csv")
     late = [r[header.index("lateness_us")] for r in rows]
     # no burst: a replay would run ~50 cycles in a row more than a step after their deadlines; an
