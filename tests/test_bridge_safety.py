@@ -392,3 +392,17 @@ def test_emulator_refuses_what_it_cannot_serve(controller_fmu, tmp_path, capsys)
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and message in err, (argv, err)
+
+
+def test_the_native_controller_follows_the_rig(tmp_path):
+    """On a QUBE the bridge sets the controller's preset to qube-servo2: a structural value of the native
+    FMU, so the bridge takes the variant built for it (the shipped build is the SRV02's)."""
+    from fmpy import read_model_description
+
+    from cosim.bridge.bridge import default_controller
+
+    path = default_controller("native", [], tmp_path, preset="qube-servo2")
+    assert path.parent.name == "variants"
+    starts = {v.name: v.start for v in read_model_description(str(path)).modelVariables}
+    assert starts["preset"] == "qube-servo2"
+    assert default_controller("native", [], tmp_path, preset="qube-servo2") == path  # cached

@@ -295,9 +295,10 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     return outcome
 
 
-def default_controller(controller: str, overrides: list[str], fmu_dir, auto_build: bool = True) -> Path:
-    """The controller FMU of ``--controller`` (native or python); on the native one, structural
-    ``--set controller.NAME=VALUE`` values select the variant built for them."""
+def default_controller(controller: str, overrides: list[str], fmu_dir, auto_build: bool = True,
+                       preset: str = "srv02-rotpen") -> Path:
+    """The controller FMU of ``--controller`` (native or python); on the native one, the rig's
+    ``preset`` and structural ``--set controller.NAME=VALUE`` values select the variant built for them."""
     from ihmpc_fmu.fmu.interface import parameter_table
     from ihmpc_fmu.native.fmu import SETTABLE
 
@@ -307,7 +308,7 @@ def default_controller(controller: str, overrides: list[str], fmu_dir, auto_buil
     if controller == "python":
         return fmus.resolve(fmus.CONTROLLER_PY_FMU, fmu_dir, auto_build)
     known = {row[0] for row in parameter_table()}
-    structural = {}
+    structural = {"preset": preset}  # the bridge sets the rig's preset on the controller
     for ov in overrides:
         name, sep, text = ov.partition("=")
         var = name.strip().split(".", 1)[-1]
@@ -339,7 +340,8 @@ def main_bridge(args, fast_exit: bool = True) -> int:
                   priority=args.priority)
     fmu = args.fmu
     if fmu is None:
-        fmu = default_controller(args.controller, args.set, args.fmu_dir, auto_build=not args.no_build)
+        fmu = default_controller(args.controller, args.set, args.fmu_dir, auto_build=not args.no_build,
+                                 preset=args.rig or rig_preset_for(args.hardware))
     o = run_bridge(args.hardware, fmu, duration=args.duration, out_dir=args.out, overrides=args.set, rig=args.rig,
                    v_max=args.v_max, theta_limit_deg=args.theta_limit, alpha_limit_deg=args.alpha_limit,
                    timeout=args.timeout, watchdog=args.watchdog, spin=spin, priority=args.priority,
