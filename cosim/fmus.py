@@ -31,20 +31,15 @@ BUILDERS = {
 }
 
 
-def controller_variant(fmu_dir: str | Path, structural: dict, auto_build: bool = True) -> Path | None:
+def controller_variant(fmu_dir: str | Path, structural: dict) -> Path | None:
     """The native controller FMU built for ``structural`` parameter values (cached in
-    ``fmu_dir/variants/`` by the design's hash), or None when they make the shipped design; bad
-    values are a UserError naming them."""
+    ``fmu_dir/variants/`` by the design's hash, built when missing), or None when they make the
+    shipped design.  Bad values raise the library's ValueError naming them."""
     from ihmpc_fmu.native import fmu as native
 
-    try:
-        if native.is_default_design(structural):
-            return None
-        return native.variant(fmu_dir, structural, auto_build)
-    except ValueError as e:
-        raise UserError(f"controller: {e}") from None
-    except FileNotFoundError as e:
-        raise UserError(f"{e}; run without --no-build to build it") from None
+    if native.is_default_design(structural):
+        return None
+    return native.variant(fmu_dir, structural)
 _BUILD_CODE = "import sys\nfrom {module} import build_fmu\nprint(build_fmu(sys.argv[1]))\n"
 
 

@@ -28,9 +28,6 @@ def _test_pause(point: str, stop) -> None:
         time.sleep(0.01)
 
 
-CONTROLLER_CHOICES = tuple(fmus.CONTROLLERS)
-
-
 def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=(),
                  controller: str = "native") -> dict[str, Path]:
     """instance -> FMU file (missing project FMUs built into ``fmu_dir`` when ``auto_build``).
@@ -48,19 +45,31 @@ def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, sk
         if fmu == fmus.CONTROLLER_FMU and controller == "python":
             fmu = fmus.CONTROLLER_PY_FMU
         if fmu == fmus.CONTROLLER_FMU:
-            from ihmpc_fmu.fmu.interface import parameter_table
-            from ihmpc_fmu.native.fmu import SETTABLE
-
-            given = _typed({k: p.value for k, p in inst.parameters.items()}, parameter_table())
-            structural = {k: v for k, v in (given or {}).items() if k not in SETTABLE}
-            if structural:
-                _check_controller(given, lambda k, inst=inst: inst.parameters[k].origin)
-                path = fmus.controller_variant(fmu_dir, structural)  # built when missing, even with --no-build
-                if path is not None:
-                    out[name] = path
-                    continue
+            path = native_controller({k: p.value for k, p in inst.parameters.items()}, fmu_dir,
+                                     lambda k, inst=inst: inst.parameters[k].origin)
+            if path is not None:
+                out[name] = path
+                continue
         out[name] = fmus.resolve(fmu, fmu_dir, auto_build)
     return out
+
+
+def native_controller(values: dict, fmu_dir: str | Path, origin) -> Path | None:
+    """The native controller variant for controller parameter ``values`` (name -> value; its
+    structural ones select it; built when missing, even with --no-build, which concerns the shipped
+    FMUs), or None for the shipped design (or when a value does not convert: the master reports it).
+    A bad value is a UserError naming where it came from (``origin(name)``)."""
+    from ihmpc_fmu.fmu.interface import parameter_table
+    from ihmpc_fmu.native.fmu import SETTABLE
+
+    given = _typed(values, parameter_table())
+    structural = {k: v for k, v in (given or {}).items() if k not in SETTABLE}
+    if not structural:
+        return None
+    try:
+        return fmus.controller_variant(fmu_dir, structural)
+    except ValueError as e:
+        raise _controller_error(e, given, origin) from None
 
 
 CONTROLLER_FMUS = (fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU)
@@ -120,9 +129,14 @@ def _check_controller(given: dict, origin) -> None:
     try:
         make_controller(values, set(given))
     except ValueError as e:
-        named = [k for k in given if f"'{k}'" in str(e) or str(e).startswith(f"unknown {k} ")]
-        who = origin(named[0]) if named else "the controller's parameters"
-        raise UserError(f"{who}: controller: {e}") from None
+        raise _controller_error(e, given, origin) from None
+
+
+def _controller_error(e: ValueError, given: dict, origin) -> UserError:
+    """The library's complaint about controller values, blamed on where the value named came from."""
+    named = [k for k in given if f"'{k}'" in str(e) or str(e).startswith(f"unknown {k} ")]
+    who = origin(named[0]) if named else "the controller's parameters"
+    return UserError(f"{who}: controller: {e}")
 
 
 def check_physics(scn, values: dict[str, dict]) -> None:

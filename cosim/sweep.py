@@ -498,8 +498,15 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
             diff = sorted(k for k in identity if old.get(k) != identity[k])
             raise UserError(f"{out} holds a sweep with other settings ({', '.join(diff)} differ); "
                             "use another --out folder or delete that one")
-    shas = {n: _sha256(p) for n, p in fmu_paths.items()}
-    fmus = {n: {"name": p.name, "sha": shas[n], "path": str(Path(p).resolve())} for n, p in fmu_paths.items()}
+    files: dict[Path, dict] = {}  # FMU file -> its task entry, hashed once however many points use it
+
+    def fmu_files(paths: dict) -> dict:
+        for q in paths.values():
+            if q not in files:
+                files[q] = {"name": Path(q).name, "sha": _sha256(q), "path": str(Path(q).resolve())}
+        return {n: files[q] for n, q in paths.items()}
+
+    fmus = fmu_files(fmu_paths)
     names = [n for n, _ in grid] + [n for n, _ in random]
     has_sample = bool(random)
     manifest = {"identity": identity, "scenario": scn0.name, "grid": [[n, v] for n, v in grid],
@@ -537,9 +544,6 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
 
     write_all(csv_path)
 
-    def fmu_files(paths: dict) -> dict:
-        return {n: {"name": Path(q).name, "sha": _sha256(q), "path": str(Path(q).resolve())} for n, q in paths.items()}
-
     tasks = []
     for p in todo:
         tasks.append({"id": p.id, "key": p.key, "raw": raw, "source": str(path), "base": base,
@@ -569,7 +573,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     try:
         if tasks:
             if scheduler:
-                _run_dask(scheduler, tasks, fmu_paths, fmus, finished)
+                _run_dask(scheduler, tasks, finished)
             else:
                 _run_local(tasks, workers, finished)
     except KeyboardInterrupt:
@@ -665,7 +669,7 @@ def _raise_interrupt(signum, _frame) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
-def _run_dask(address: str, tasks: list[dict], fmu_paths: dict, fmus: dict, finished) -> None:
+def _run_dask(address: str, tasks: list[dict], finished) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -680,7 +684,8 @@ def _run_dask(address: str, tasks: list[dict], fmu_paths: dict, fmus: dict, fini
             client.wait_for_workers(1, timeout=60)
         except TimeoutError:
             raise UserError(f"no Dask worker connected to {address} within 60 s") from None
-        blobs = {f["sha"]: Path(f["path"]).read_bytes() for t in tasks for f in t["fmus"].values()}
+        files = {f["sha"]: f["path"] for t in tasks for f in t["fmus"].values()}  # each FMU (or variant) once
+        blobs = {sha: Path(path).read_bytes() for sha, path in files.items()}
         [blob_future] = client.scatter([blobs], broadcast=True, hash=False)
         futs = {}
         for t in tasks:

@@ -225,23 +225,31 @@ def _after_gap(path: Path, gap: float) -> tuple[list[float], dict]:
     return wall[i:], col
 
 
-def _stalled_bridge(fmu_dir, tmp_path, *, watchdog: float, stall: float, duration: float) -> tuple[int, str]:
-    """A balancing bridge against the emulator, SIGSTOPped for ``stall`` s once 500 rows are logged;
-    returns its exit code and stderr."""
+def _bridge_under(fmu_dir, tmp_path, action, *, extra: list[str], duration: float, rows: int = 500):
+    """A balancing bridge against the emulator; ``action(bridge_process)`` once ``rows`` rows are
+    logged; returns the bridge's exit code and stderr."""
     emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
-    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", duration, ["controller.start_mode=1"],
-                      ["--watchdog", str(watchdog), "--timeout", "0.1", *RT])
+    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", duration, ["controller.start_mode=1"], extra)
     try:
-        assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
-        br.send_signal(signal.SIGSTOP)
-        time.sleep(stall)
-        br.send_signal(signal.SIGCONT)
+        assert wait_rows(tmp_path / "b" / "bridge.csv", rows, 30) >= rows
+        action(br)
         _out, err = br.communicate(timeout=30)
     finally:
         emu.stop()
         if br.poll() is None:
             br.kill()
     return br.returncode, err
+
+
+def _stalled_bridge(fmu_dir, tmp_path, *, watchdog: float, stall: float, duration: float) -> tuple[int, str]:
+    """The bridge SIGSTOPped for ``stall`` s mid-run."""
+    def stall_it(br):
+        br.send_signal(signal.SIGSTOP)
+        time.sleep(stall)
+        br.send_signal(signal.SIGCONT)
+
+    return _bridge_under(fmu_dir, tmp_path, stall_it, extra=["--watchdog", str(watchdog), "--timeout", "0.1", *RT],
+                         duration=duration)
 
 
 def test_a_stall_is_cut_by_the_rig_watchdog_and_never_replayed(fmu_dir, tmp_path):
@@ -379,17 +387,9 @@ def test_sigterm_while_loading_leaves_no_temporary_folders(fmu_dir, tmp_path):
 
 def test_sighup_stops_the_bridge_at_zero(fmu_dir, tmp_path):
     """The terminal or ssh session closes (SIGHUP): handled like SIGINT and SIGTERM."""
-    emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
-    br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 30.0, ["controller.start_mode=1"], ROBUST)
-    try:
-        assert wait_rows(tmp_path / "b" / "bridge.csv", 300, 30) >= 300
-        br.send_signal(signal.SIGHUP)
-        _out, err = br.communicate(timeout=20)
-    finally:
-        emu.stop()
-        if br.poll() is None:
-            br.kill()
-    assert br.returncode == 130, err
+    rc, err = _bridge_under(fmu_dir, tmp_path, lambda br: br.send_signal(signal.SIGHUP), extra=ROBUST,
+                            duration=30.0, rows=300)
+    assert rc == 130, err
     assert "stopped by SIGHUP" in err and "0 V confirmed by the rig, amplifier disabled" in err
     status = _status(tmp_path / "emu.json")
     assert status["voltage_at_disable"] == 0.0 and status["enabled"] is False

@@ -35,6 +35,10 @@ class BackendTimeout(BackendError):
     pass
 
 
+class BackendRefused(BackendError):
+    """Nothing listens at the rig's address any more (the kernel says connection refused)."""
+
+
 class BackendWatchdog(BackendError):
     """The rig's watchdog expired: it cut the voltage because no valid command arrived in time."""
 
@@ -196,7 +200,7 @@ class UDPBackend(Backend):
         try:
             self.sock.send(data)
         except ConnectionRefusedError:
-            raise BackendError(f"{self.uri}: the rig is not listening (connection refused)") from None
+            raise BackendRefused(f"{self.uri}: the rig is not listening (connection refused)") from None
         except OSError as e:
             raise BackendError(f"{self.uri}: send failed: {e.strerror or e}") from None
 
@@ -217,7 +221,7 @@ class UDPBackend(Backend):
                 continue
             except ConnectionRefusedError:
                 self.failed = True
-                raise BackendError(f"{self.uri}: the rig stopped answering (connection refused: "
+                raise BackendRefused(f"{self.uri}: the rig stopped answering (connection refused: "
                                    "nothing listens on that port any more)") from None
             except OSError as e:
                 raise BackendError(f"{self.uri}: receive failed: {e.strerror or e}") from None
@@ -318,11 +322,11 @@ class UDPBackend(Backend):
                 self._send(P.pack(request, self.session, seq))
                 if confirmed(self._await_state(seq, wait)):
                     return True
-            except BackendError as e:
-                last = str(e)
-                if "connection refused" in last:
-                    problems.append(f"{what}: the rig is gone ({last})")
-                    return False
+            except BackendRefused as e:
+                problems.append(f"{what}: the rig is gone ({e})")
+                return False
+            except BackendError:
+                pass  # no answer in time: send again
             if time.perf_counter() >= t_end:
                 problems.append(f"{what}: no confirmation from the rig after {tries} tries in {budget * 1e3:.0f} ms")
                 return False
@@ -406,9 +410,12 @@ class QuanserBackend(Backend):
         self._wd_pending = False
         self.counts = (0, 0)
 
+    @staticmethod
+    def _hil_message(e) -> str:
+        return e.get_error_message() if hasattr(e, "get_error_message") else str(e)
+
     def _hil_error(self, what: str, e) -> BackendError:
-        msg = e.get_error_message() if hasattr(e, "get_error_message") else str(e)
-        return BackendError(f"{self.uri}: {what}: {msg}")
+        return BackendError(f"{self.uri}: {what}: {self._hil_message(e)}")
 
     def open(self) -> None:
         HIL, HILError, self._DigitalState = import_hil()
@@ -487,7 +494,7 @@ class QuanserBackend(Backend):
             try:
                 fn()
             except self._HILError as e:
-                errors.append(f"{what}: {e.get_error_message() if hasattr(e, 'get_error_message') else e}")
+                errors.append(f"{what}: {self._hil_message(e)}")
         self._wd_running = False
         self.enabled = False
         if errors:

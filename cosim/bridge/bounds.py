@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from ..errors import UserError
+from . import protocol as P
 
 MAX_VOLTAGE = 12.0  # V: the largest amplifier output of the supported rigs (SRV02 + VoltPAQ, QUBE: 10 V)
 
@@ -17,7 +18,7 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "emulate_duration": (0.0, 7 * 86400.0, "s"),
     "step": (1e-4, 0.01, "s"),
     "timeout": (1e-3, 1.0, "s"),
-    "watchdog": (5e-3, 1.0, "s"),
+    "watchdog": (*P.WATCHDOG_RANGE, "s"),  # what a rig accepts at ENABLE
     "max_age": (1e-3, 1.0, "s"),
     "spin": (0.0, 2000.0, "us"),
     "v_max": (0.0, MAX_VOLTAGE, "V"),

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..cli import STOP_SIGNALS
 from ..errors import SimulationError, UserError
 from ..master import build_master
 from ..runner import check_physics
@@ -99,9 +100,6 @@ class ReservedJSON:
             os.replace(tmp, self.path)
         finally:
             tmp.unlink(missing_ok=True)
-
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def claim_output(out: Path, log_path: Path):
@@ -299,22 +297,19 @@ def default_controller(controller: str, overrides: list[str], fmu_dir, auto_buil
                        preset: str = "srv02-rotpen") -> Path:
     """The controller FMU of ``--controller`` (native or python); on the native one, the rig's
     ``preset`` and structural ``--set controller.NAME=VALUE`` values select the variant built for them."""
-    from ihmpc_fmu.fmu.interface import parameter_table
-    from ihmpc_fmu.native.fmu import SETTABLE
-
     from .. import fmus
+    from ..runner import native_controller
     from ..scenario import parse_value
 
     if controller == "python":
         return fmus.resolve(fmus.CONTROLLER_PY_FMU, fmu_dir, auto_build)
-    known = {row[0] for row in parameter_table()}
-    structural = {"preset": preset}  # the bridge sets the rig's preset on the controller
+    values, origins = {"preset": preset}, {"preset": "--rig"}  # the bridge sets the rig's preset on the controller
     for ov in overrides:
         name, sep, text = ov.partition("=")
-        var = name.strip().split(".", 1)[-1]
-        if sep and var in known and var not in SETTABLE:
-            structural[var] = parse_value(text)
-    path = fmus.controller_variant(fmu_dir, structural) if structural else None
+        if sep:
+            var = name.strip().split(".", 1)[-1]
+            values[var], origins[var] = parse_value(text), f"--set {ov}"
+    path = native_controller(values, fmu_dir, lambda k: origins[k])
     return path or fmus.resolve(fmus.CONTROLLER_FMU, fmu_dir, auto_build)
 
 

@@ -69,23 +69,21 @@ class RealtimeClock(WallClock):
         target = self._t0 + t_rel + self.skipped * step
         now = time.perf_counter()
         stalled = False
-        while now >= target + step:  # also when preempted while waiting: check again after the wait
-            missed = int((now - target) // step) + 1
-            self.skipped += missed
-            stalled = True
-            target += missed * step
+        while True:
+            if now >= target + step:  # the next deadline has passed too: skip to the one ahead
+                missed = int((now - target) // step) + 1
+                self.skipped += missed
+                stalled = True
+                target += missed * step
             if now < target - self.spin:
                 time.sleep(target - self.spin - now)
             now = time.perf_counter()
             while now < target:
                 now = time.perf_counter()
+            if now < target + step:  # else preempted while waiting: check again
+                break
         if stalled:
             self.skip_events += 1
-        if now < target - self.spin:
-            time.sleep(target - self.spin - now)
-        now = time.perf_counter()
-        while now < target:
-            now = time.perf_counter()
         late = now - target
         if late > 1e-4:
             self.overruns += 1

@@ -30,16 +30,14 @@ class NativeFMU:
     """What goes into one native FMU.
 
     ``sources``/``headers``: the model's files (paths); ``generated``: file name -> text written into
-    ``sources/`` (the variable table); ``defines``: preprocessor definitions for every source (the
-    glue's ``FK_MODEL``); ``resources``: file name -> bytes for ``resources/``; ``libs``: libraries to
-    link (``m``)."""
+    ``sources/`` (the variable table); ``resources``: file name -> bytes for ``resources/``;
+    ``libs``: libraries to link (``m``)."""
 
     identifier: str
     model_description: str
     sources: list[pathlib.Path]
     headers: list[pathlib.Path] = field(default_factory=list)
     generated: dict[str, str] = field(default_factory=dict)
-    defines: dict[str, str] = field(default_factory=dict)
     resources: dict[str, bytes] = field(default_factory=dict)
     extra_sources: dict[str, bytes] = field(default_factory=dict)  # e.g. licenses, shipped in sources/
     libs: tuple[str, ...] = ("m",)
@@ -111,7 +109,7 @@ def build_description(fmu: NativeFMU) -> str:
     for src in fmu.all_sources():
         sets.setdefault(fmu.flags.get(src, ()), []).append(src)
     for extra, names in sets.items():
-        options = " ".join(["-ffp-contract=off", *(f"-D{k}={v}" for k, v in fmu.defines.items()), *extra])
+        options = " ".join(["-ffp-contract=off", *extra])
         fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99", "compilerOptions": options})
         for src in names:
             ET.SubElement(fs, "SourceFile", {"name": src})
@@ -165,8 +163,8 @@ def build_native(fmu: NativeFMU, out_dir: str | os.PathLike) -> pathlib.Path:
         for name in fmu.all_sources():
             obj = stage / f"{name}.o"
             lang = LANG_FLAGS.get(pathlib.Path(name).suffix, ("-std=c99",))
-            cmd = [cc, *lang, *CFLAGS, *fmu.flags.get(name, ()), *(f"-D{k}={v}" for k, v in fmu.defines.items()),
-                   "-I", str(src), "-c", str(src / name), "-o", str(obj)]
+            cmd = [cc, *lang, *CFLAGS, *fmu.flags.get(name, ()), "-I", str(src), "-c", str(src / name), "-o",
+                   str(obj)]
             _run(cmd, fmu.identifier)
             objs.append(str(obj))
         _run([cc, "-shared", "-o", str(lib), *objs, *(f"-l{x}" for x in fmu.libs)], fmu.identifier)

@@ -113,12 +113,18 @@ def _design_key(structural: dict) -> str:
     """A hash of the design ``structural`` values make (and of the runtime's sources): equal keys,
     equal FMUs.  Cheap: the controller is designed, not compiled.  Settable values are not part of it."""
     structural, _settable = split_overrides(dict(structural))
+    built, data = _design(structural)
+    return _key(data, built)
+
+
+def _design(structural: dict) -> tuple[dict, bytes]:
+    """(every parameter's value in the build, the design data file's bytes) for ``structural`` values."""
     controller, values = _controller(structural)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / DESIGN_FILE
         design.write_design(path, controller)
         data = path.read_bytes()
-    return _key(data, _built_values(controller, values))
+    return _built_values(controller, values), data
 
 
 def _key(data: bytes, built: dict) -> str:
@@ -131,9 +137,8 @@ def _key(data: bytes, built: dict) -> str:
 
 
 def _all_sources() -> list[Path]:
-    files = [C_DIR / n for n in (*MODEL_SOURCES, *MODEL_HEADERS)]
-    files += [C_DIR / n for n in runtime_build.RUNTIME_SOURCES]
-    files += sorted(C_DIR.glob("*.h"))
+    files = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)]
+    files += sorted(C_DIR.glob("*.h"))  # the model's header and the runtime's
     files += runtime_build.daqp_sources() + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
     files += [KIT_DIR / n for n in ("fmi2_glue.c", "fmukit.h")]
     return files
@@ -146,13 +151,8 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     from cosim.fmukit import build as kit
 
     structural, settable = split_overrides(dict(overrides or {}))
-    controller, values = _controller(structural)
-    built = _built_values(controller, values)
+    built, data = _design(structural)
     built.update(settable)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / DESIGN_FILE
-        design.write_design(path, controller)
-        data = path.read_bytes()
     key = _key(data, built)
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
     table = variables(built)
@@ -164,8 +164,7 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     }
     daqp = runtime_build.daqp_sources()
     sources = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)] + daqp
-    headers = [C_DIR / n for n in MODEL_HEADERS] + sorted(p for p in C_DIR.glob("*.h") if p.name not in MODEL_HEADERS)
-    headers += sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
+    headers = sorted(C_DIR.glob("*.h")) + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
     flags = {p.name: (*runtime_build.DAQP_FLAGS, "-D_POSIX_C_SOURCE=200809L") for p in daqp}  # C99 + clock_gettime
     # the runtime repeats the Python controller bit for bit only with its own flags (no fused
     # multiply-add, no builtin pow): ihmpc_fmu/native/build.py
@@ -192,23 +191,16 @@ def build_fmu(out_dir: str | Path = "build") -> Path:
     return build_native_fmu(out_dir)
 
 
-_DEFAULT_KEY: list[str] = []
-
-
 def is_default_design(structural: dict) -> bool:
     """Do ``structural`` values make the shipped design (e.g. a scenario that sets the default preset)?"""
-    if not _DEFAULT_KEY:
-        _DEFAULT_KEY.append(design_key({}))
-    return design_key(structural) == _DEFAULT_KEY[0]
+    return design_key(structural) == design_key({})
 
 
-def variant(fmu_dir: str | Path, structural: dict, auto_build: bool = True) -> Path:
+def variant(fmu_dir: str | Path, structural: dict) -> Path:
     """The native FMU for ``structural`` values (m, weights, model, preset, tuning, terminal),
     built once into ``fmu_dir/variants/`` and found there again by its design key."""
     key = design_key(structural)
     path = Path(fmu_dir) / "variants" / f"{MODEL_IDENTIFIER}-{key[:16]}.fmu"
     if not path.is_file():
-        if not auto_build:
-            raise FileNotFoundError(f"the controller variant {path} is not built (its design: {structural})")
         build_native_fmu(path.parent, structural, name=path.name)
     return path
