@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ihmpc_fmu.outputs import BALANCE, SWING_UP
+from ihmpc_fmu.outputs import SLACK_NAMES as SLACKS
+
 from .master import Result
 
-SLACKS = ("delta_y_theta", "delta_y_alpha", "delta_un_1", "delta_un_2", "delta_i")
 INTEGER_COLUMNS = {"mode", "qp_status", "qp_iterations"}
-BALANCE, SWING_UP = 1, 0
 ANGLE_COLUMNS = ("alpha", "alpha_true")  # pendulum angles: wrapped to (-pi, pi] for the summary and figures
 
 

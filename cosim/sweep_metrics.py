@@ -44,9 +44,10 @@ import math
 
 import numpy as np
 
+from ihmpc_fmu.outputs import BALANCE
+
 from .results import wrap
 
-BALANCE = 1
 REQUIRED = ("theta", "alpha", "theta_ref", "Vm", "mode")
 
 ANGLE_METRICS = ("alpha_rms", "alpha_p2p", "alpha_max", "alpha_max_all", "theta_err_rms", "theta_err_p2p")

@@ -22,8 +22,7 @@ from dataclasses import dataclass
 
 from plant_fmu.parameters import PendulumParameters
 
-SWING_UP, BALANCE, FAULT = 0, 1, 2
-MODE_NAMES = {SWING_UP: "swing-up", BALANCE: "balance", FAULT: "fault"}
+from .outputs import BALANCE, FAULT, MODE_NAMES, SWING_UP  # noqa: F401 - the codes, re-exported
 
 
 def wrap_angle(angle: float) -> float:
