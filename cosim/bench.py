@@ -792,7 +792,7 @@ def _cli(args) -> int:
 
 def register(sub) -> None:
     """Add ``cosim bench`` to the CLI's subparsers."""
-    from .cli import add_fmu_options
+    from .options import add_fmu_options
 
     b = sub.add_parser("bench", help="time our master against libcosim and fmpy.ssp; controller step breakdown")
     b.add_argument("--out", default="results/bench", help="output folder for bench.json (default results/bench/)")

@@ -9,47 +9,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 from pathlib import Path
 
 from .errors import SimulationError, UserError
+from .options import OneLineParser, add_fmu_options
+from .stopping import STOP_SIGNALS, StopRequest
 
-__all__ = ["UserError", "main", "parser"]
-
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or ssh session closed
-
-
-class StopRequest:
-    """A stop flag set by SIGINT/SIGTERM.  The handler only records the signal: the master polls
-    the flag once per step, so the interrupt never lands inside an FMU (the Python controller
-    FMU runs in this interpreter) nor in the middle of writing the results."""
-
-    def __init__(self):
-        self.signal: str | None = None
-        self._old: dict = {}
-
-    def __call__(self) -> bool:
-        return self.signal is not None
-
-    def _handler(self, signum, _frame) -> None:
-        self.signal = signal.Signals(signum).name
-
-    def install(self) -> StopRequest:
-        for s in STOP_SIGNALS:
-            if signal.getsignal(s) is signal.SIG_IGN:  # ignored by whoever started us (nohup, a background job)
-                continue
-            try:
-                self._old[s] = signal.signal(s, self._handler)
-            except ValueError:  # not the main thread (main() called from a thread): signals stay as they are
-                break
-        return self
-
-    def restore(self) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
-        self._old.clear()
+__all__ = ["STOP_SIGNALS", "StopRequest", "UserError", "add_fmu_options", "main", "parser"]
 
 
 def _one_line(e: BaseException) -> str:
@@ -158,30 +125,6 @@ def _scenarios(args) -> int:
         scn = scenario_mod.load(name)
         print(f"{name:12s} {scn.duration:6g} s  {scn.description}")
     return 0
-
-
-def add_fmu_options(p: argparse.ArgumentParser, set_help: str | None = None) -> None:
-    """``--set``, ``--fmu-dir`` and ``--no-build``: the options of every command that runs the FMUs."""
-    p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
-                   help=set_help or "override a parameter (controller.m=12, plant.Beq_scale=1.5), a scenario key "
-                                    "(scenario.duration=10) or a signal field (signal.theta_ref.amplitude=0.2); "
-                                    "repeatable")
-    p.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default: build/); missing project "
-                                                      "FMUs are built there")
-    p.add_argument("--no-build", action="store_true", help="do not build missing shipped FMUs: fail instead "
-                                                          "(controller variants are still built from their design)")
-    p.add_argument("--controller", choices=("native", "python"), default="native",
-                   help="the controller FMU: native (IHMPCController.fmu, C with DAQP; default) or python "
-                        "(IHMPCControllerPy.fmu, the pythonfmu reference); on the native one, structural values "
-                        "(--set controller.m=12, weights, model) build a variant, cached in FMU_DIR/variants/")
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """Bad options are one line (and exit 2), like every other bad input: the usage is one
-    ``--help`` away."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def parser() -> argparse.ArgumentParser:

@@ -742,7 +742,7 @@ def _cli_sweep(args) -> int:
 
 def register(sub) -> None:
     """Add ``cosim sweep`` to the CLI's subparsers."""
-    from .cli import add_fmu_options
+    from .options import add_fmu_options
 
     s = sub.add_parser("sweep", help="run a scenario many times: parameter grid x Monte Carlo, local pool or Dask",
                        description="Each point is one full co-simulation with --set-style overrides. "

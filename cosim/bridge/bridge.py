@@ -16,11 +16,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..cli import STOP_SIGNALS
 from ..errors import SimulationError, UserError
 from ..master import build_master
 from ..runner import check_physics
 from ..scenario import from_dict
+from ..stopping import STOP_SIGNALS
 from . import bounds
 from .backends import BackendError, EncoderMap, open_backend, rig_preset_for
 from .hardware import (

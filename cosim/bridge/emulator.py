@@ -406,7 +406,7 @@ def run_emulator(args) -> int:
     emu = Emulator(fmu, host, port, parameters=params, encoder=enc, step=args.step, watchdog=args.watchdog,
                    max_age=args.max_age, v_max=rig.v_max if args.v_max is None else args.v_max,
                    session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr)
-    from ..cli import STOP_SIGNALS
+    from ..stopping import STOP_SIGNALS
 
     for sig in STOP_SIGNALS:
         signal.signal(sig, emu.request_stop)

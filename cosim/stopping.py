@@ -1,0 +1,38 @@
+"""Stop requests: SIGINT, SIGTERM and SIGHUP become a flag that a run polls between steps."""
+
+from __future__ import annotations
+
+import signal
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or ssh session closed
+
+
+class StopRequest:
+    """A stop flag set by SIGINT/SIGTERM.  The handler only records the signal: the master polls
+    the flag once per step, so the interrupt never lands inside an FMU (the Python controller
+    FMU runs in this interpreter) nor in the middle of writing the results."""
+
+    def __init__(self):
+        self.signal: str | None = None
+        self._old: dict = {}
+
+    def __call__(self) -> bool:
+        return self.signal is not None
+
+    def _handler(self, signum, _frame) -> None:
+        self.signal = signal.Signals(signum).name
+
+    def install(self) -> StopRequest:
+        for s in STOP_SIGNALS:
+            if signal.getsignal(s) is signal.SIG_IGN:  # ignored by whoever started us (nohup, a background job)
+                continue
+            try:
+                self._old[s] = signal.signal(s, self._handler)
+            except ValueError:  # not the main thread (main() called from a thread): signals stay as they are
+                break
+        return self
+
+    def restore(self) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old.clear()
