@@ -16,7 +16,11 @@ DAQP_DIR = C_DIR / "daqp"
 RUNTIME_SOURCES = ("ihmpc_runtime.c", "ihmpc_qp.c", "ihmpc_data.c")
 #: DAQP's flags as the daqp 0.11.0 wheel builds it (its setup.py), so that both solve alike
 DAQP_FLAGS = ("-O3", "-DPROFILING", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math")
-RUNTIME_FLAGS = ("-O2", "-std=c99", "-ffp-contract=off", "-fno-builtin", "-Wall", "-Wextra")
+#: the runtime's: -O3 vectorizes rowsum_t's loops over rows (no sum reordered: no -ffast-math); no fused
+#: multiply-add, and -fno-builtin keeps pow(x, 2.0) a call to libm as Python's x**2 is
+RUNTIME_FLAGS = ("-O3", "-std=c99", "-ffp-contract=off", "-fno-builtin", "-Wall", "-Wextra")
+#: RUNTIME_FLAGS plus this times daqp_solve alone (ihmpc_output.daqp_time): two clock reads more per QP
+TIME_DAQP = "-DIHMPC_TIME_DAQP"
 
 
 def daqp_sources() -> list[Path]:
@@ -30,15 +34,17 @@ def compiler() -> str:
     return cc
 
 
-def build_shared_library(out_dir, name: str = "libihmpc_runtime.so") -> Path:
-    """Compile into ``out_dir``/``name``; raises RuntimeError with the compiler's message on failure."""
+def build_shared_library(out_dir, name: str = "libihmpc_runtime.so", extra_flags: tuple = ()) -> Path:
+    """Compile into ``out_dir``/``name`` (the runtime's sources with ``extra_flags`` too, e.g. TIME_DAQP);
+    raises RuntimeError with the compiler's message on failure."""
     out_dir = Path(out_dir)
     obj_dir = out_dir / "obj"
     obj_dir.mkdir(parents=True, exist_ok=True)
     cc = compiler()
     include = ["-I", str(DAQP_DIR / "include"), "-I", str(C_DIR)]
     objects = []
-    jobs = [(src, DAQP_FLAGS) for src in daqp_sources()] + [(C_DIR / s, RUNTIME_FLAGS) for s in RUNTIME_SOURCES]
+    jobs = [(src, DAQP_FLAGS) for src in daqp_sources()] + [(C_DIR / s, (*RUNTIME_FLAGS, *extra_flags))
+                                                                  for s in RUNTIME_SOURCES]
     for src, flags in jobs:
         obj = obj_dir / (src.stem + ".o")
         _run([cc, *flags, "-fPIC", *include, "-c", str(src), "-o", str(obj)])

@@ -48,4 +48,62 @@ static inline void rowsum(const double* M, const double* x, double* y, int rows,
     }
 }
 
+/* rowsum_t for 1 to 15 columns, in pairwise_sum's order: under 8, ((0 + p0) + p1) + ...; else the 8
+ * accumulators are the first 8 products, then the rest added in order.  Called with a constant `cols`, so
+ * that the compiler unrolls the loop over columns and vectorizes the one over rows. */
+static inline void rowsum_t15(const double* restrict Mt, int ld, const double* restrict x, double* restrict y,
+                              int rows, const int cols) {
+    for (int i = 0; i < rows; i++) {
+        const double* m = Mt + i;
+        double s = 0.0;
+        int j = 0;
+        if (cols >= 8) {
+            s = ((m[0] * x[0] + m[ld] * x[1]) + (m[2 * ld] * x[2] + m[3 * ld] * x[3])) +
+                ((m[4 * ld] * x[4] + m[5 * ld] * x[5]) + (m[6 * ld] * x[6] + m[7 * ld] * x[7]));
+            j = 8;
+        }
+        for (; j < cols; j++) s += m[j * ld] * x[j];
+        y[i] = s;
+    }
+}
+
+#define IHMPC_ROWSUM_CASE(n) \
+    case n: rowsum_t15(Mt, ld, x, y, rows, n); return;
+
+/* rowsum from the transpose: Mt[j * ld + i] = M[i][j] (cols <= 128, ld >= rows), the same sums in the same
+ * order, evaluated for many rows at once (the loops over rows vectorize; no sum is reordered) */
+static inline void rowsum_t(const double* restrict Mt, int ld, const double* restrict x, double* restrict y,
+                            int rows, int cols) {
+    switch (cols) {
+        IHMPC_ROWSUM_CASE(1) IHMPC_ROWSUM_CASE(2) IHMPC_ROWSUM_CASE(3) IHMPC_ROWSUM_CASE(4) IHMPC_ROWSUM_CASE(5)
+        IHMPC_ROWSUM_CASE(6) IHMPC_ROWSUM_CASE(7) IHMPC_ROWSUM_CASE(8) IHMPC_ROWSUM_CASE(9) IHMPC_ROWSUM_CASE(10)
+        IHMPC_ROWSUM_CASE(11) IHMPC_ROWSUM_CASE(12) IHMPC_ROWSUM_CASE(13) IHMPC_ROWSUM_CASE(14)
+        IHMPC_ROWSUM_CASE(15)
+        default: break;
+    }
+    const int blocks = cols - cols % 8;
+    enum { CHUNK = 16 };
+    for (int i0 = 0; i0 < rows; i0 += CHUNK) {
+        const int n = rows - i0 < CHUNK ? rows - i0 : CHUNK;
+        const double* restrict m = Mt + i0;
+        double r[8][CHUNK];
+        for (int j = 0; j < 8; j++)
+            for (int i = 0; i < n; i++) r[j][i] = m[j * ld + i] * x[j];
+        for (int b = 8; b < blocks; b += 8)
+            for (int j = 0; j < 8; j++)
+                for (int i = 0; i < n; i++) r[j][i] += m[(b + j) * ld + i] * x[b + j];
+        double* restrict out = y + i0;
+        for (int i = 0; i < n; i++)
+            out[i] = ((r[0][i] + r[1][i]) + (r[2][i] + r[3][i])) + ((r[4][i] + r[5][i]) + (r[6][i] + r[7][i]));
+        for (int j = blocks; j < cols; j++)
+            for (int i = 0; i < n; i++) out[i] += m[j * ld + i] * x[j];
+    }
+}
+
+/* Mt (cols x rows, leading dimension ld) = the transpose of M (rows x cols, row-major) */
+static inline void transpose(const double* M, int rows, int cols, double* Mt, int ld) {
+    for (int i = 0; i < rows; i++)
+        for (int j = 0; j < cols; j++) Mt[j * ld + i] = M[i * cols + j];
+}
+
 #endif

@@ -62,23 +62,50 @@ static int active_set_gain(ihmpc_qp* q, const int* idx, int k, double* W) {
     return 0;
 }
 
+static uint64_t mix(uint64_t h) { /* splitmix64's finalizer */
+    h = (h ^ (h >> 30)) * 0xbf58476d1ce4e5b9u;
+    h = (h ^ (h >> 27)) * 0x94d049bb133111ebu;
+    return h ^ (h >> 31);
+}
+
+/* the cached gain of the active rows idx (k of them, bits `mask`), computed on the first sample with them */
+static const ihmpc_gain* gain_of(ihmpc_qp* q, const int* idx, int k, const uint64_t mask[2]) {
+    const int nv = q->nv;
+    ihmpc_gain* g = &q->gains[mix(mask[0] ^ mix(mask[1])) % IHMPC_GAIN_SLOTS];
+    if (g->k == k && g->mask[0] == mask[0] && g->mask[1] == mask[1]) return g;
+    g->k = k;
+    g->mask[0] = mask[0];
+    g->mask[1] = mask[1];
+    g->dependent = k > nv || active_set_gain(q, idx, k, q->W) < 0;
+    if (g->dependent) return g;
+    transpose(q->W, nv, k, g->Wt, nv);
+    for (int p = 0; p < k; p++)
+        for (int j = 0; j < nv; j++) g->GAt[j * k + p] = q->G[idx[p] * nv + j];
+    return g;
+}
+
 /* the optimum on the active set from the unconstrained optimum q->dv, one refinement step (IHMPC._solve_daqp) */
 static void active_set_moves(ihmpc_qp* q, const int* sense) {
     const int nv = q->nv;
     int idx[IHMPC_MAX_NC], k = 0;
+    uint64_t mask[2] = {0, 0};
     for (int i = 0; i < q->nc; i++)
-        if (sense[i]) idx[k++] = i;
+        if (sense[i]) {
+            idx[k++] = i;
+            mask[i >> 6] |= (uint64_t)1 << (i & 63);
+        }
     if (k == 0) return;
-    if (k > nv || active_set_gain(q, idx, k, q->W) < 0) {
+    const ihmpc_gain* g = gain_of(q, idx, k, mask);
+    if (g->dependent) {
         memcpy(q->dv, q->xsol, (size_t)nv * sizeof(double)); /* dependent rows: DAQP's own answer */
         return;
     }
-    double bA[IHMPC_MAX_NC], r[IHMPC_MAX_NC], t[IHMPC_MAX_NC], corr[256];
+    double bA[IHMPC_MAX_NC], r[IHMPC_MAX_NC], corr[IHMPC_MAX_NC];
     for (int p = 0; p < k; p++) bA[p] = sense[idx[p]] == 1 ? q->hi[idx[p]] : q->lo[idx[p]];
     for (int pass = 0; pass < 2; pass++) {
-        for (int p = 0; p < k; p++) rowsum(q->G + (size_t)idx[p] * nv, q->dv, &t[p], 1, nv);
-        for (int p = 0; p < k; p++) r[p] = bA[p] - t[p];
-        rowsum(q->W, r, corr, nv, k);
+        rowsum_t(g->GAt, k, q->dv, r, k, nv);
+        for (int p = 0; p < k; p++) r[p] = bA[p] - r[p];
+        rowsum_t(g->Wt, nv, r, corr, nv, k);
         for (int i = 0; i < nv; i++) q->dv[i] = q->dv[i] + corr[i];
     }
 }
@@ -94,7 +121,7 @@ static void slacks_and_cost(ihmpc_qp* q, const double* cz, ihmpc_output* out) {
     const int nv = q->nv;
     double sr[256]; /* [SD du; Lw du] */
     const double *sz = cz + nv, *kz = cz + nv + q->ns;
-    rowsum(q->Mdu, q->dv, sr, q->ns + q->nr, nv);
+    rowsum_t(q->Mdut, q->ns + q->nr, q->dv, sr, q->ns + q->nr, nv);
     double sl[5];
     for (int i = 0; i < 5; i++) sl[i] = sr[i] + sz[i];
     out->delta_y[0] = sl[0];
@@ -118,9 +145,9 @@ void ihmpc_qp_solve(ihmpc_qp* q, const double* x, double u, double theta_ref, in
     memcpy(z, x, (size_t)q->nx * sizeof(double));
     z[q->nx] = theta_ref;
     z[q->nx + 1] = 0.0;
+    const int nmz = nv + q->ns + q->nr + nv + nc; /* rows of Mz: [c; slacks; residual; d0; G d0] */
     double cz[512];
-    rowsum(q->Mz, z, cz, nv + q->ns + q->nr + nv + nc, nz);
-    memcpy(q->f, cz, (size_t)nv * sizeof(double));
+    rowsum_t(q->Mzt + nv, nmz, z, cz + nv, nmz - nv, nz); /* c only when DAQP runs */
     /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
     double du_max = q->du_max, lo_u = q->umin_qp - u, hi_u = q->umax_qp - u;
     for (int i = 0; i < nv; i++) {
@@ -149,12 +176,17 @@ void ihmpc_qp_solve(ihmpc_qp* q, const double* x, double u, double theta_ref, in
         slacks_and_cost(q, cz, out);
         return;
     }
+    rowsum_t(q->Mzt, nmz, z, q->f, nv, nz);
     memcpy(q->qsense, sense, (size_t)nc * sizeof(int));
     int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_sense, &q->work, &q->qp);
     if (flag >= 0) {
+#ifdef IHMPC_TIME_DAQP /* benchmarks only: two clock reads */
         double td = ihmpc_now();
         daqp_solve(&res, &q->work);
         out->daqp_time = ihmpc_now() - td;
+#else
+        daqp_solve(&res, &q->work);
+#endif
         flag = res.exitflag;
     }
     int finite = 1;
@@ -175,8 +207,23 @@ void ihmpc_qp_solve(ihmpc_qp* q, const double* x, double u, double theta_ref, in
 }
 
 
-int ihmpc_qp_setup(ihmpc_qp* q, double primal_tol, int iter_limit, char* err, size_t errlen) {
-    const int nv = q->nv, nc = q->nc;
+size_t ihmpc_qp_work_size(int nz, int nv, int ns, int nr, int nc) {
+    size_t nmz = (size_t)nv + ns + nr + nv + nc;
+    return nmz * nz + (size_t)(ns + nr) * nv + (size_t)IHMPC_GAIN_SLOTS * 2 * nv * nv;
+}
+
+int ihmpc_qp_setup(ihmpc_qp* q, double* work, double primal_tol, int iter_limit, char* err, size_t errlen) {
+    const int nv = q->nv, nc = q->nc, nmz = nv + q->ns + q->nr + nv + nc;
+    q->Mzt = work;
+    q->Mdut = q->Mzt + (size_t)nmz * q->nz;
+    q->gain_values = q->Mdut + (size_t)(q->ns + q->nr) * nv;
+    transpose(q->Mz, nmz, q->nz, q->Mzt, nmz);
+    transpose(q->Mdu, q->ns + q->nr, nv, q->Mdut, q->ns + q->nr);
+    for (int s = 0; s < IHMPC_GAIN_SLOTS; s++) {
+        q->gains[s].k = -1;
+        q->gains[s].Wt = q->gain_values + (size_t)s * 2 * nv * nv;
+        q->gains[s].GAt = q->gains[s].Wt + (size_t)nv * nv;
+    }
     /* as ihmpc_fmu.ihmpc.IHMPC does with daqp.Model: H and the rows fixed, f and the bounds updated per sample */
     memset(q->f, 0, (size_t)nv * sizeof(double));
     for (int i = 0; i < nc; i++) { /* bounds that always hold (the moves' box, free sums): each solve sets its own */

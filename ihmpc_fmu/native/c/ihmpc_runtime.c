@@ -15,6 +15,7 @@ struct ihmpc_runtime {
     int nx, horizon;
     double dt;
     double *kf_correct, *kf_predict; /* Kalman: x(k|k) = [IKC K] [x; y], x(k+1|k) = [A B] [x; du] */
+    double *kf_correct_t, *kf_predict_t; /* their transposes, as rowsum_t reads them */
     double *Ad, *Bd, *hmap;          /* catch-time estimator: linear model and least-squares map */
     double *scratch;
     double pa, pb, pc, pd, pe, pf; /* the chapter's constants a..f of the controller's model */
@@ -87,18 +88,18 @@ static void kalman_correct(ihmpc_runtime* rt, double theta, double alpha) {
     memcpy(xy, rt->st.x, (size_t)rt->nx * sizeof(double));
     xy[rt->nx] = theta;
     xy[rt->nx + 1] = alpha;
-    rowsum(rt->kf_correct, xy, rt->st.x, rt->nx, rt->nx + 2);
+    rowsum_t(rt->kf_correct_t, rt->nx, xy, rt->st.x, rt->nx, rt->nx + 2);
 }
 
 static void kalman_predict(ihmpc_runtime* rt, double du) {
     double xu[IHMPC_MAX_NX + 1];
     memcpy(xu, rt->st.x, (size_t)rt->nx * sizeof(double));
     xu[rt->nx] = du;
-    rowsum(rt->kf_predict, xu, rt->st.x, rt->nx, rt->nx + 1);
+    rowsum_t(rt->kf_predict_t, rt->nx, xu, rt->st.x, rt->nx, rt->nx + 1);
 }
 
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
-    double t0 = ihmpc_now();
+    double t0 = ihmpc_now(), tq = -1.0;
     ihmpc_state* st = &rt->st;
     const ihmpc_settings* s = &rt->s;
     const double du_max = s->du_max;
@@ -146,15 +147,16 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
             st->started_balance = 1;
         }
         kalman_correct(rt, theta, alpha_w);
-        double tq = ihmpc_now();
+        tq = ihmpc_now();
         ihmpc_qp_solve(&rt->q, st->x, st->u, theta_ref, st->sense, &out);
-        out.solve_time = ihmpc_now() - tq;
         double du = rt->q.dv[0];
         st->u += du;
         kalman_predict(rt, du);
     }
     out.Vm = st->u;
-    out.step_time = ihmpc_now() - t0;
+    double t1 = ihmpc_now(); /* one clock read ends both */
+    out.step_time = t1 - t0;
+    if (tq >= 0.0) out.solve_time = t1 - tq;
     st->last = out;
     return &st->last;
 }
@@ -275,8 +277,10 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
         if (!(src[k] = entry(d, want[k].name, want[k].rows, want[k].cols, err, errlen))) return NULL;
         total += (size_t)want[k].rows * want[k].cols;
     }
-    /* work arrays: f lo hi xsol lam z dv S L Sinv W, then the estimator's ys */
-    size_t extra = (size_t)nv + nc + nc + nv + nc + nz + nv + (size_t)ny * horizon + 4 * (size_t)nv * nv;
+    /* work arrays: f lo hi xsol lam z dv S L Sinv W, the Kalman transposes, the QP's, then the estimator's ys */
+    size_t qp_work = ihmpc_qp_work_size(nz, nv, ns, nr, nc);
+    size_t extra = (size_t)nv + nc + nc + nv + nc + nz + nv + 4 * (size_t)nv * nv + (size_t)(2 * nx + 3) * nx +
+                   qp_work + (size_t)ny * horizon;
     ihmpc_runtime* rt = calloc(1, sizeof *rt);
     if (!rt || !(rt->block = malloc((total + extra) * sizeof(double))) || !(rt->q.qsense = calloc(nc, sizeof(int)))) {
         if (rt) free(rt->block);
@@ -305,6 +309,12 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     q->L = p, p += nv * nv;
     q->Sinv = p, p += nv * nv;
     q->W = p, p += nv * nv;
+    rt->kf_correct_t = p, p += (nx + 2) * nx;
+    rt->kf_predict_t = p, p += (nx + 1) * nx;
+    transpose(rt->kf_correct, nx, nx + 2, rt->kf_correct_t, nx);
+    transpose(rt->kf_predict, nx, nx + 1, rt->kf_predict_t, nx);
+    double* qp_block = p;
+    p += qp_work;
     rt->scratch = p;
     q->nx = nx, q->nv = nv, q->nc = nc, q->nz = nz, q->nr = nr, q->ns = ns;
     q->du_max = s.du_max, q->u_min = s.u_min, q->u_max = s.u_max;
@@ -316,7 +326,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     rt->pa = model[0], rt->pb = model[1], rt->pc = model[2], rt->pd = model[3], rt->pe = model[4], rt->pf = model[5];
     rt->s = s;
     rt->k_vel = 1.0 - exp(-s.velocity_cutoff * rt->dt); /* VelocityEstimator.k */
-    if (ihmpc_qp_setup(q, dq[0], (int)dq[1], err, errlen) < 0) {
+    if (ihmpc_qp_setup(q, qp_block, dq[0], (int)dq[1], err, errlen) < 0) {
         free(rt->block);
         free(q->qsense);
         free(rt);

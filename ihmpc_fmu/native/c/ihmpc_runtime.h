@@ -46,10 +46,11 @@ typedef struct {
     double delta_y[2], delta_un[2], delta_i[1];
     double cost;
     int qp_status, qp_iterations;
-    double solve_time; /* s, the QP (vector update, DAQP, moves on its active set, slacks, cost), CLOCK_MONOTONIC */
+    double solve_time; /* s, the QP (vector update, DAQP, moves on its active set, slacks, cost) and the
+                          estimator's prediction with its move, CLOCK_MONOTONIC */
     int fault;         /* IHMPC_FAULT_* */
     double step_time;  /* s, the whole step (for benchmarks) */
-    double daqp_time;  /* s, daqp_solve alone (for benchmarks) */
+    double daqp_time;  /* s, daqp_solve alone (benchmarks: only when built with IHMPC_TIME_DAQP, else 0) */
 } ihmpc_output;
 
 /* Everything that evolves between samples: plain data, copy it with memcpy (FMU get/set state). */
