@@ -24,7 +24,7 @@ import numpy as np
 
 from ihmpc_fmu.closed_loop import simulate, square_wave
 from ihmpc_fmu.controller import PendulumController
-from ihmpc_fmu.native.build import build_shared_library
+from ihmpc_fmu.native.build import TIME_DAQP, build_shared_library
 from ihmpc_fmu.native.design import write_design
 from ihmpc_fmu.native.runtime import NativeController, load_library
 from ihmpc_fmu.supervisor import BALANCE
@@ -56,6 +56,15 @@ def native_pass(ctrl, seq):
     return t, vm, mode
 
 
+def timed_passes(ctrl, seq, repeat):
+    """(times, Vm, mode) of ``repeat`` passes after a warm-up, each time the per-sample minimum"""
+    native_pass(ctrl, seq[:500])
+    t, vm, mode = native_pass(ctrl, seq)
+    for _ in range(repeat - 1):
+        t = {k: np.minimum(v, native_pass(ctrl, seq)[0][k]) for k, v in t.items()}
+    return t, vm, mode
+
+
 def python_pass(p, seq):
     ctrl, n = PendulumController(p), len(seq)
     t, vm = np.zeros(n), np.zeros(n)
@@ -78,13 +87,13 @@ def main(argv=None):
     args = ap.parse_args(argv)
     p = PendulumParameters.preset("srv02-rotpen")
     with tempfile.TemporaryDirectory() as tmp:
-        lib = load_library(build_shared_library(Path(tmp)))
-        ctrl = NativeController(lib, write_design(Path(tmp) / "ihmpc.dat", PendulumController(p)))
+        design = write_design(Path(tmp) / "ihmpc.dat", PendulumController(p))
+        ctrl = NativeController(load_library(build_shared_library(Path(tmp) / "fmu")), design)
+        probed = NativeController(load_library(build_shared_library(Path(tmp) / "probed", extra_flags=(TIME_DAQP,))),
+                                  design)
         seq = record(p, args.duration)
-        native_pass(ctrl, seq[:500])  # warm up
-        t, vm, mode = native_pass(ctrl, seq)
-        for _ in range(args.repeat - 1):
-            t = {k: np.minimum(v, native_pass(ctrl, seq)[0][k]) for k, v in t.items()}
+        t, vm, mode = timed_passes(ctrl, seq, args.repeat)
+        t["daqp"] = timed_passes(probed, seq, args.repeat)[0]["daqp"]
         tp, vm_py = python_pass(p, seq)
         for _ in range(args.repeat - 1):
             tp = np.minimum(tp, python_pass(p, seq)[0])

@@ -37,6 +37,7 @@ typedef struct {
     double time;
     char *resource_dir;
     char *m; /* the model struct, MODEL->size bytes */
+    int validated; /* the parameters passed validate() and none was set since (doStep checks them once) */
 } Instance;
 
 typedef struct {
@@ -317,6 +318,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     if (validate(inst->m, msg, sizeof msg) != 0) return fail(inst, 1, "fmi2ExitInitializationMode: %s", msg);
     if (MODEL->initialize && MODEL->initialize(inst->m, inst->time, msg, sizeof msg) != 0)
         return fail(inst, 1, "fmi2ExitInitializationMode: %s", msg);
+    inst->validated = 1;
     inst->mode = FK_MODE_STEP;
     log_event(inst, "fmi2ExitInitializationMode: t = %g s", inst->time);
     return fmi2OK;
@@ -335,6 +337,7 @@ fmi2Status fmi2Reset(fmi2Component c)
 {
     CHECK_INSTANCE(c);
     set_start_values(inst->m);
+    inst->validated = 0;
     inst->mode = FK_MODE_INSTANTIATED;
     inst->time = 0.0;
     log_event(inst, "fmi2Reset");
@@ -379,6 +382,7 @@ static fmi2Status check_set(Instance *inst, const char *fn, const FKVariable *v)
         mode != FK_MODE_INIT)
         return fail(inst, 0, "%s: parameter '%s' is fixed; it can be set only before "
                              "fmi2ExitInitializationMode (now %s)", fn, v->name, mode_name(mode));
+    if (v->causality == FK_PARAMETER) inst->validated = 0; /* the next doStep validates again */
     return fmi2OK;
 }
 
@@ -587,6 +591,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     if (!s) return fail(inst, 0, "fmi2SetFMUstate: NULL state");
     if (check_saved(inst, s, msg, sizeof msg) != 0) return fail(inst, 0, "fmi2SetFMUstate: %s", msg);
     memcpy(inst->m + MODEL->state_offset, (const char *)(s + 1), state_bytes());
+    inst->validated = 0;
     inst->mode = s->mode;
     inst->time = s->time;
     if (MODEL->restored && MODEL->restored(inst->m, s->mode, msg, sizeof msg) != 0)
@@ -749,7 +754,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         return fail(inst, 0, "fmi2DoStep: currentCommunicationPoint out of order: expected %.17g s (the FMU's "
                              "time), got %.17g s (tolerance %g s); steps must be consecutive",
                     t, currentCommunicationPoint, tol);
-    if (validate(inst->m, msg, sizeof msg) != 0) return fail(inst, 1, "fmi2DoStep: %s", msg);
+    if (!inst->validated) {
+        if (validate(inst->m, msg, sizeof msg) != 0) return fail(inst, 1, "fmi2DoStep: %s", msg);
+        inst->validated = 1;
+    }
     if (MODEL->step(inst->m, currentCommunicationPoint, h, msg, sizeof msg) != 0)
         return fail(inst, 1, "fmi2DoStep: %s", msg);
     inst->time = currentCommunicationPoint + h;
