@@ -197,3 +197,17 @@ def test_runtime_refuses_data_without_an_entry_or_with_a_wrong_shape(lib, tmp_pa
     with pytest.raises(NativeError, match="design entry 'qp_H' is 9x8, expected 9x9"):
         NativeController(lib, tmp_path / "b.dat")
     assert HEADER.size == 32 and ctypes.sizeof(State) > 0
+
+
+def test_a_longer_horizon_agrees_bit_for_bit(lib, measurements, tmp_path):
+    """m = 17: the products with 17 and more terms (moves, active sets of 16 rows and more) take
+    rowsum_t's blocked branch, m = 9 never does; C and Python give the same Vm, cost and DAQP
+    iterations at every sample."""
+    ctrl = PendulumController(P, Tuning(m=17))
+    design = write_design(tmp_path / "m17.dat", ctrl)
+    seq = measurements[:4000]
+    py, c = replay(ctrl, seq), replay(NativeController(lib, design), seq)
+    assert np.count_nonzero(py["mode"] == BALANCE) > 2000
+    np.testing.assert_array_equal(c["Vm"], py["Vm"])
+    np.testing.assert_array_equal(c["cost"], py["cost"])
+    np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])

@@ -113,6 +113,7 @@ static int initialize(void *mm, double start_time, char *msg, size_t n)
     IHMPCModel *m = (IHMPCModel *)mm;
     if (make_runtime(m, msg, n) != 0) return -1;
     ihmpc_get_state(m->rt, &m->rs);
+    ihmpc_attach_state(m->rt, &m->rs); /* each step updates the saved bytes in place */
     idle_outputs(&m->v);
     return 0;
 }
@@ -127,7 +128,6 @@ static int step(void *mm, double t, double h, char *msg, size_t n)
     }
     const ihmpc_output *o = ihmpc_step(m->rt, m->v.theta, m->v.alpha, m->v.theta_ref);
     outputs_of(&m->v, o);
-    ihmpc_get_state(m->rt, &m->rs);
     return 0;
 }
 
@@ -156,7 +156,7 @@ static int restored(void *mm, int mode, char *msg, size_t n)
     IHMPCModel *m = (IHMPCModel *)mm;
     if (mode != FK_MODE_STEP && mode != FK_MODE_TERMINATED) return 0; /* initialization makes the runtime */
     if (!m->rt && make_runtime(m, msg, n) != 0) return -1;
-    ihmpc_set_state(m->rt, &m->rs);
+    ihmpc_attach_state(m->rt, &m->rs); /* the restored bytes are the runtime's state */
     return 0;
 }
 

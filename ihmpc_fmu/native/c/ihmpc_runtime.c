@@ -22,7 +22,8 @@ struct ihmpc_runtime {
     ihmpc_settings s;
     double k_vel;
     ihmpc_qp q;
-    ihmpc_state st;
+    ihmpc_state* st; /* &own, or the caller's (ihmpc_attach_state) */
+    ihmpc_state own;
     double* block; /* one allocation for every array */
 };
 
@@ -85,22 +86,22 @@ static void opom_state(ihmpc_runtime* rt, const double z0[4], double u, double* 
 
 static void kalman_correct(ihmpc_runtime* rt, double theta, double alpha) {
     double xy[IHMPC_MAX_NX + 2];
-    memcpy(xy, rt->st.x, (size_t)rt->nx * sizeof(double));
+    memcpy(xy, rt->st->x, (size_t)rt->nx * sizeof(double));
     xy[rt->nx] = theta;
     xy[rt->nx + 1] = alpha;
-    rowsum_t(rt->kf_correct_t, rt->nx, xy, rt->st.x, rt->nx, rt->nx + 2);
+    rowsum_t(rt->kf_correct_t, rt->nx, xy, rt->st->x, rt->nx, rt->nx + 2);
 }
 
 static void kalman_predict(ihmpc_runtime* rt, double du) {
     double xu[IHMPC_MAX_NX + 1];
-    memcpy(xu, rt->st.x, (size_t)rt->nx * sizeof(double));
+    memcpy(xu, rt->st->x, (size_t)rt->nx * sizeof(double));
     xu[rt->nx] = du;
-    rowsum_t(rt->kf_predict_t, rt->nx, xu, rt->st.x, rt->nx, rt->nx + 1);
+    rowsum_t(rt->kf_predict_t, rt->nx, xu, rt->st->x, rt->nx, rt->nx + 1);
 }
 
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
     double t0 = ihmpc_now(), tq = -1.0;
-    ihmpc_state* st = &rt->st;
+    ihmpc_state* st = rt->st;
     const ihmpc_settings* s = &rt->s;
     const double du_max = s->du_max;
     int finite = isfinite(theta) && isfinite(alpha) && isfinite(theta_ref);
@@ -332,6 +333,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
         free(rt);
         return NULL;
     }
+    rt->st = &rt->own;
     ihmpc_reset(rt);
     return rt;
 }
@@ -344,15 +346,17 @@ void ihmpc_free(ihmpc_runtime* rt) {
 }
 
 void ihmpc_reset(ihmpc_runtime* rt) {
-    memset(&rt->st, 0, sizeof rt->st);
-    rt->st.mode = rt->s.start_mode;
-    rt->st.last.mode = rt->s.start_mode;
-    rt->st.last.qp_status = IHMPC_QP_NOT_RUN;
+    memset(rt->st, 0, sizeof *rt->st);
+    rt->st->mode = rt->s.start_mode;
+    rt->st->last.mode = rt->s.start_mode;
+    rt->st->last.qp_status = IHMPC_QP_NOT_RUN;
 }
 
-void ihmpc_get_state(const ihmpc_runtime* rt, ihmpc_state* state) { *state = rt->st; }
+void ihmpc_get_state(const ihmpc_runtime* rt, ihmpc_state* state) { *state = *rt->st; }
 
-void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state) { rt->st = *state; }
+void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state) { *rt->st = *state; }
+
+void ihmpc_attach_state(ihmpc_runtime* rt, ihmpc_state* state) { rt->st = state ? state : &rt->own; }
 
 const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt) { return &rt->s; }
 

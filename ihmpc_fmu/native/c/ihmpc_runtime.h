@@ -79,6 +79,9 @@ void ihmpc_reset(ihmpc_runtime* rt);
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref);
 void ihmpc_get_state(const ihmpc_runtime* rt, ihmpc_state* state);
 void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state);
+/* The runtime's state lives in *state from now on, as it is (not copied: a state of this runtime, e.g. from
+ * ihmpc_get_state), so that the caller saves and restores it in place; NULL: back to the runtime's own. */
+void ihmpc_attach_state(ihmpc_runtime* rt, ihmpc_state* state);
 const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt);
 const char* ihmpc_fault_message(int fault);
 
