@@ -199,7 +199,7 @@ class Port:
         for i, n in enumerate(names):
             t = comp.variable(n).type
             groups.setdefault("Real" if t == "Real" else "Integer" if t != "Boolean" else "Boolean", []).append(i)
-        self._groups = []
+        self.groups = []
         fmu = comp.fmu
         for t, idx in groups.items():
             ctype = ctypes.c_double if t == "Real" else ctypes.c_int
@@ -207,15 +207,15 @@ class Port:
             buf = (ctype * len(idx))()
             fn = getattr(fmu, f"fmi2{'Get' if direction == 'get' else 'Set'}{t}")
             view = np.frombuffer(buf, dtype=np.float64 if t == "Real" else np.int32)
-            self._groups.append((fn, vrs, len(idx), buf, view, np.array(idx), t, [names[i] for i in idx]))
+            self.groups.append((fn, vrs, len(idx), buf, view, np.array(idx), t, [names[i] for i in idx]))
         # fast path: a single Real group whose view *is* the value vector
-        self._direct = len(self._groups) == 1 and self._groups[0][6] == "Real"
+        self._direct = len(self.groups) == 1 and self.groups[0][6] == "Real"
         if self._direct:
-            self.values = self._groups[0][4]
+            self.values = self.groups[0][4]
 
     def get(self) -> np.ndarray:
         c = self.comp.component
-        for fn, vrs, n, buf, view, idx, _t, names in self._groups:
+        for fn, vrs, n, buf, view, idx, _t, names in self.groups:
             try:
                 fn(c, vrs, n, buf)
             except Exception as e:  # noqa: BLE001
@@ -226,7 +226,7 @@ class Port:
 
     def set(self) -> None:
         c = self.comp.component
-        for fn, vrs, n, buf, view, idx, t, names in self._groups:
+        for fn, vrs, n, buf, view, idx, t, names in self.groups:
             if not self._direct:
                 if t == "Real":
                     view[:] = self.values[idx]

@@ -1,10 +1,9 @@
 """The co-simulation master: fixed communication step, connections by name, two orders.
 
-Data path (DESIGN.md section 2): scenario signals -> controller -> plant -> measurement ->
-controller.  Every block is a :class:`Unit` with a small interface (start values, initialize,
-write inputs, ``step(t, h)``, read outputs).  :class:`FMUUnit` wraps an FMI 2.0 CS FMU; a hardware
-backend (the bridge) implements the same interface and steps on a wall clock, so real-time
-operation is this same master with a :class:`WallClock`, not a second loop.
+Data path (docs/architecture.md): scenario signals -> controller -> plant -> measurement ->
+controller.  Every block is a :class:`~cosim.units.Unit` (start values, initialize, write inputs,
+``step(t, h)``, read outputs).  A hardware backend (the bridge) implements the same interface and the
+loop is paced by a clock, so real-time operation is this same master, not a second loop.
 
 Orders (``order=``):
 
@@ -19,136 +18,55 @@ Orders (``order=``):
 Recording: row k of the result is communication point t_k = t0 + k h (k = 0 .. N-1), taken
 after the last input transfer of step k and before the last unit steps: the plant's outputs at
 t_k, the controller's outputs that drive [t_k, t_k + h], and the signals at t_k.
+
+Loops: a run of FMUs with no clock and no observers steps in C (:mod:`cosim.fastloop`: the same
+transfers through the FMUs' own FMI functions, the same numbers bit for bit); any other run steps in
+Python, calling each observer once per sample.
 """
 
 from __future__ import annotations
 
 import math
 import time as _time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from . import fastloop
 from .errors import SimulationError, UserError
-from .fmu import FMUComponent, coerce
+from .result import Result, communication_points
 from .scenario import ORDERS, Parameter, steps_for
 from .signals import Signal
+from .units import FMUUnit, Unit
+
+__all__ = ["FMUUnit", "Master", "Observer", "Result", "RunStopped", "Unit", "WallClock", "build_master",
+           "communication_points"]
+
+LOOPS = ("auto", "c", "python")
 
 
-# ---------------------------------------------------------------- units
-class Unit:
-    """A block of the loop (an FMU, or a hardware backend).
+class Observer:
+    """Watches a run: :meth:`Master.run` calls ``start`` after initialization, ``sample`` once per
+    step k right after row k is recorded (``result.data[k]`` at ``result.time[k]``; the doStep times
+    of step k-1 in ``result.step_times``), and ``finish`` on every exit path, after the units are
+    closed.  Raising :class:`RunStopped` from ``sample`` ends the run at once."""
 
-    The master calls, in this order: ``check_*`` (validation, before anything runs), ``bind``,
-    ``setup``, ``enter_initialization``, ``read_outputs``/``write_inputs`` (initial exchange),
-    ``exit_initialization``, then per step ``write_inputs`` (after filling ``in_values``),
-    ``step(t, h)``, ``read_outputs`` (refreshes ``out_values``), and finally ``close``.
-    """
-
-    name: str
-    in_values: np.ndarray
-    out_values: np.ndarray
-
-    def describe(self) -> str:
-        return self.name
-
-    def check_input(self, var: str) -> None:
-        raise NotImplementedError
-
-    def check_output(self, var: str) -> None:
-        raise NotImplementedError
-
-    def check_parameter(self, var: str, value, origin: str):
-        """Validate (and return, converted) a start value."""
-        raise NotImplementedError
-
-    def bind(self, inputs: list[str], outputs: list[str]) -> None:
-        raise NotImplementedError
-
-    def setup(self, start: float, stop: float, parameters: dict[str, object]) -> None:
-        raise NotImplementedError
-
-    def enter_initialization(self) -> None:
+    def start(self, result: Result) -> None:
         pass
 
-    def exit_initialization(self) -> None:
+    def sample(self, k: int, result: Result) -> None:
         pass
 
-    def write_inputs(self) -> None:
-        raise NotImplementedError
-
-    def sample(self, k: int, t: float) -> np.ndarray:
-        """Outputs measured at communication point ``k`` (time ``t``), for a unit that samples a
-        real process (the bridge's hardware): the master calls it at the top of each step, right
-        after the clock releases it.  Units that compute their outputs in ``step`` (FMUs) do not
-        override it and are not called."""
-        raise NotImplementedError
-
-    def step(self, t: float, h: float) -> None:
-        raise NotImplementedError
-
-    def read_outputs(self) -> np.ndarray:
-        raise NotImplementedError
-
-    def close(self) -> None:
+    def finish(self, result: Result) -> None:
         pass
 
 
-class FMUUnit(Unit):
-    """An FMI 2.0 co-simulation FMU as a unit of the loop."""
-
-    def __init__(self, name: str, path: str | Path, log_to=None, logging_on: bool = False):
-        self.name = name
-        self.comp = FMUComponent(path, name, log_to=log_to)
-        self.logging_on = logging_on
-        self._inputs: list[str] = []
-        self._outputs: list[str] = []
-
-    def describe(self) -> str:
-        return self.comp.label
-
-    def check_input(self, var: str) -> None:
-        self.comp.check(var, ("input",), "an input")
-
-    def check_output(self, var: str) -> None:
-        self.comp.check(var, ("output",), "an output")
-
-    def check_parameter(self, var: str, value, origin: str):
-        v = self.comp.check(var, ("parameter", "input"), "a parameter (or an input start value)")
-        return coerce(v, value, origin)
-
-    def bind(self, inputs: list[str], outputs: list[str]) -> None:
-        self._inputs, self._outputs = list(inputs), list(outputs)
-
-    def setup(self, start: float, stop: float, parameters: dict[str, object]) -> None:
-        c = self.comp
-        c.instantiate(logging_on=self.logging_on)
-        c.setup_experiment(start, stop)
-        for name, value in parameters.items():
-            c.set_value(name, value)
-        self._in = c.port(self._inputs, "set")
-        self._out = c.port(self._outputs, "get")
-        self.in_values, self.out_values = self._in.values, self._out.values
-        self._step = c.make_stepper()
-        self.write_inputs = self._in.set
-        self.read_outputs = self._out.get
-
-    def enter_initialization(self) -> None:
-        self.comp.enter_initialization_mode()
-
-    def exit_initialization(self) -> None:
-        self.comp.exit_initialization_mode()
-
-    def step(self, t: float, h: float) -> None:
-        self._step(t, h)
-
-    def close(self) -> None:
-        self.comp.close()
+class RunStopped(Exception):
+    """Raised by a unit or an observer to end a run at once (no further unit steps).
+    :meth:`Master.run` returns the result with ``result.stopped`` set to it."""
 
 
-# ---------------------------------------------------------------- clocks
 class WallClock:
     """Paces the loop on the wall clock: step k starts no earlier than ``(t_k - t0) / speed``.
 
@@ -176,54 +94,6 @@ class WallClock:
             self.max_late = max(self.max_late, late)
 
 
-# ---------------------------------------------------------------- result
-@dataclass
-class Result:
-    """What a run recorded (``data[:n_rows]`` are valid), plus timing and the error if any."""
-
-    columns: list[str]
-    refs: list[str]
-    time: np.ndarray
-    data: np.ndarray
-    n_rows: int = 0
-    step: float = 0.002
-    order: str = "gauss-seidel"
-    error: SimulationError | None = None
-    interrupted: bool = False
-    step_times: dict[str, np.ndarray] = field(default_factory=dict)
-    wall_time: float = 0.0
-    setup_time: float = 0.0
-    loop_time: float = 0.0
-    clock: WallClock | None = None
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        if name == "time":
-            return self.time[: self.n_rows]
-        return self.data[: self.n_rows, self.columns.index(name)]
-
-    def __contains__(self, name: str) -> bool:
-        return name == "time" or name in self.columns
-
-    @property
-    def sim_time(self) -> float:
-        """Simulated seconds completed."""
-        return self.n_rows * self.step
-
-    def as_dict(self) -> dict[str, np.ndarray]:
-        return {"time": self["time"], **{c: self[c] for c in self.columns}}
-
-
-# ---------------------------------------------------------------- master
-def communication_points(t0: float, h: float, n: int) -> np.ndarray:
-    """t_k = t0 + k h, k = 0 .. n-1, computed in integer nanoseconds when t0 and h are whole
-    nanoseconds (as libcosim does), so each t_k is the double nearest to the exact decimal time
-    and no round-off accumulates; else t0 + k * h."""
-    h_ns, t0_ns = round(h * 1e9), round(t0 * 1e9)
-    if h_ns > 0 and abs(h_ns * 1e-9 - h) <= 1e-12 * h and abs(t0_ns * 1e-9 - t0) <= 1e-12 * max(1.0, abs(t0)):
-        return (t0_ns + h_ns * np.arange(n, dtype=np.int64)) / 1e9
-    return t0 + h * np.arange(n)
-
-
 class _Stopped(Exception):
     """The ``stop`` callback of :meth:`Master.run` asked to end the run."""
 
@@ -245,7 +115,7 @@ class Master:
     def __init__(self, units: dict[str, Unit], *, connections=(), signals: dict[str, Signal] | None = None,
                  record: dict[str, str] | None = None, parameters: dict[str, dict[str, Parameter]] | None = None,
                  step: float = 0.002, order: str = "gauss-seidel", sequence: list[str] | None = None,
-                 start: float = 0.0, clock: WallClock | None = None):
+                 start: float = 0.0, clock=None):
         if order not in ORDERS:
             raise UserError(f"unknown order {order!r}; choose {' or '.join(ORDERS)}")
         if not (math.isfinite(step) and step > 0):
@@ -363,103 +233,53 @@ class Master:
 
     # ---- run
     def run(self, duration: float, progress: Callable[[int, int], None] | None = None,
-            stop: Callable[[], bool] | None = None) -> Result:
+            stop: Callable[[], bool] | None = None, observers: Sequence[Observer] = (),
+            loop: str = "auto") -> Result:
         """Initialize and step for ``duration`` s.  FMU failures end the run early; the result
         then holds the rows recorded so far and ``error``.  A :class:`UserError` propagates.
-        ``stop``: polled before each unit's setup and once per step; when it returns True the run
-        ends as interrupted after the last whole step (how SIGINT/SIGTERM reach the loop without
-        raising inside an FMU).  Every unit is closed on every exit path."""
+        ``stop``: polled before each unit's setup and between steps (between chunks of steps in the
+        C loop, at most :data:`cosim.fastloop.CHUNK` steps apart); when it returns True the run ends as
+        interrupted after the last whole step (how SIGINT/SIGTERM reach the loop without raising inside
+        an FMU).  ``observers``: see :class:`Observer`.  ``loop``: ``"auto"`` (C when it can serve the
+        run), ``"c"`` (C or a UserError saying why not) or ``"python"``.  Every unit is closed on every
+        exit path."""
         t_start_wall = _time.perf_counter()
-        h, t0 = self.step, self.start
         units = [self.units[name] for name in self.sequence]
+        observers = list(observers)
         opened: list[Unit] = []
         res = None
         stopped = False
         try:
+            if loop not in LOOPS:
+                raise UserError(f"unknown loop {loop!r}; choose {', '.join(LOOPS)}")
             n = steps_for(duration, self.step)
-            self._layout(n, t0)
+            self._layout(n, self.start)
             cols = list(self.record)
             res = Result(columns=cols, refs=[self.record[c] for c in cols], time=self._times.copy(),
-                         data=np.full((n, len(cols)), np.nan), step=h, order=self.order, clock=self.clock)
+                         data=np.full((n, len(cols)), np.nan), step=self.step, order=self.order, clock=self.clock)
             res.step_times = {name: np.zeros(n) for name in self.units}
-            names = list(self.sequence)
-            ins = [self._in_src[nm] for nm in names]
-            outs = [self._out_slices[nm] for nm in names]
-            bus, sig_values, sig_slice, rec_idx = self.bus, self._sig_values, self._sig_slice, self._rec_idx
-            data = res.data
             try:
-                t_stop = t0 + n * h
-                for u in units:
-                    if stop is not None and stop():
-                        raise _Stopped
-                    opened.append(u)
-                    u.setup(t0, t_stop, self.parameters.get(u.name, {}))
-                if n:
-                    bus[sig_slice] = sig_values[0]
-                for u in units:
-                    u.enter_initialization()
-                for u, sl in zip(units, outs, strict=True):
-                    bus[sl] = u.read_outputs()
-                for u, src in zip(units, ins, strict=True):
-                    u.in_values[:] = bus[src]
-                    u.write_inputs()
-                for u in units:
-                    u.exit_initialization()
-                for u, sl in zip(units, outs, strict=True):
-                    bus[sl] = u.read_outputs()
+                self._initialize(units, opened, n, stop)
                 res.setup_time = _time.perf_counter() - t_start_wall
+                why_not = fastloop.unavailable(units, self.clock, observers) if loop != "python" else "asked"
+                if loop == "c" and why_not:
+                    raise UserError(f"the C loop cannot run this: {why_not}")
                 t_loop = _time.perf_counter()
-                clock = self.clock
-                if clock is not None:
-                    clock.start()
-                every = max(1, n // 200)
-                perf = _time.perf_counter_ns
-                steps = [res.step_times[nm] for nm in names]
-                last = len(units) - 1
-                seq = list(zip(units, ins, outs, steps, strict=True))
-                gauss = self.order == "gauss-seidel"
-                samplers = [(u, sl) for u, sl in zip(units, outs, strict=True)
-                            if getattr(type(u), "sample", Unit.sample) is not Unit.sample]
-                tk, hk = self._times.tolist(), self._steps.tolist()
-                for k in range(n):
-                    if stop is not None and stop():
+                for ob in observers:
+                    ob.start(res)
+                if why_not:
+                    self._loop_python(units, res, n, progress, stop, observers)
+                else:
+                    res.loop = "c"
+                    if not fastloop.run(self, units, res, n, progress, stop):
                         raise _Stopped
-                    t, h = tk[k], hk[k]
-                    if clock is not None:
-                        clock.wait(t - t0)
-                    for u, sl in samplers:
-                        bus[sl] = u.sample(k, t)
-                    bus[sig_slice] = sig_values[k]
-                    if gauss:
-                        for j, (u, src, sl, st) in enumerate(seq):
-                            u.in_values[:] = bus[src]
-                            u.write_inputs()
-                            if j == last:
-                                data[k] = bus[rec_idx]
-                                res.n_rows = k + 1
-                            a = perf()
-                            u.step(t, h)
-                            st[k] = (perf() - a) * 1e-9
-                            bus[sl] = u.read_outputs()
-                    else:
-                        for u, src, _sl, _st in seq:
-                            u.in_values[:] = bus[src]
-                            u.write_inputs()
-                        data[k] = bus[rec_idx]
-                        res.n_rows = k + 1
-                        for u, _src, _sl, st in seq:
-                            a = perf()
-                            u.step(t, h)
-                            st[k] = (perf() - a) * 1e-9
-                        for u, _src, sl, _st in seq:
-                            bus[sl] = u.read_outputs()
-                    if progress is not None and (k % every == 0 or k == n - 1):
-                        progress(k + 1, n)
                 res.loop_time = _time.perf_counter() - t_loop
             except SimulationError as e:
                 res.error = e
             except _Stopped:
                 res.interrupted = stopped = True
+            except RunStopped as e:
+                res.stopped = e
             except KeyboardInterrupt:
                 res.interrupted = True
         finally:
@@ -470,17 +290,96 @@ class Master:
                 if u in opened or isinstance(u, FMUUnit):
                     u.close()
             if res is not None:
-                whole = res.error is None and (stopped or not res.interrupted)
+                whole = res.error is None and res.stopped is None and (stopped or not res.interrupted)
                 done = res.n_rows if whole else max(0, res.n_rows - 1)
                 for name in res.step_times:
                     res.step_times[name] = res.step_times[name][:done]
                 res.wall_time = _time.perf_counter() - t_start_wall
                 if not res.loop_time:
                     res.loop_time = max(0.0, res.wall_time - res.setup_time)
+                for ob in observers:
+                    ob.finish(res)
         return res
 
+    def _initialize(self, units: list[Unit], opened: list[Unit], n: int, stop) -> None:
+        """Set up every unit, then the initial exchange of FMI 2.0's initialization mode."""
+        t0, bus = self.start, self.bus
+        for u in units:
+            if stop is not None and stop():
+                raise _Stopped
+            opened.append(u)
+            u.setup(t0, t0 + n * self.step, self.parameters.get(u.name, {}))
+        if n:
+            bus[self._sig_slice] = self._sig_values[0]
+        for u in units:
+            u.enter_initialization()
+        self._read_all(units)
+        for u in units:
+            u.in_values[:] = bus[self._in_src[u.name]]
+            u.write_inputs()
+        for u in units:
+            u.exit_initialization()
+        self._read_all(units)
 
-def build_master(scn, fmu_paths: dict[str, Path], *, order: str | None = None, clock: WallClock | None = None,
+    def _read_all(self, units: list[Unit]) -> None:
+        for u in units:
+            self.bus[self._out_slices[u.name]] = u.read_outputs()
+
+    def _loop_python(self, units: list[Unit], res: Result, n: int, progress, stop, observers) -> None:
+        bus, sig_values, sig_slice, rec_idx, data = self.bus, self._sig_values, self._sig_slice, self._rec_idx, res.data
+        clock, t0 = self.clock, self.start
+        if clock is not None:
+            clock.start()
+        every = max(1, n // 200)
+        perf = _time.perf_counter_ns
+        last = len(units) - 1
+        seq = [(u, self._in_src[u.name], self._out_slices[u.name], res.step_times[u.name]) for u in units]
+        gauss = self.order == "gauss-seidel"
+        samplers = [(u, self._out_slices[u.name]) for u in units
+                    if getattr(type(u), "sample", Unit.sample) is not Unit.sample]
+        tk, hk = self._times.tolist(), self._steps.tolist()
+
+        def record(k: int) -> None:
+            data[k] = bus[rec_idx]
+            res.n_rows = k + 1
+            for ob in observers:
+                ob.sample(k, res)
+
+        for k in range(n):
+            if stop is not None and stop():
+                raise _Stopped
+            t, h = tk[k], hk[k]
+            if clock is not None:
+                clock.wait(t - t0)
+            for u, sl in samplers:
+                bus[sl] = u.sample(k, t)
+            bus[sig_slice] = sig_values[k]
+            if gauss:
+                for j, (u, src, sl, st) in enumerate(seq):
+                    u.in_values[:] = bus[src]
+                    u.write_inputs()
+                    if j == last:
+                        record(k)
+                    a = perf()
+                    u.step(t, h)
+                    st[k] = (perf() - a) * 1e-9
+                    bus[sl] = u.read_outputs()
+            else:
+                for u, src, _sl, _st in seq:
+                    u.in_values[:] = bus[src]
+                    u.write_inputs()
+                record(k)
+                for u, _src, _sl, st in seq:
+                    a = perf()
+                    u.step(t, h)
+                    st[k] = (perf() - a) * 1e-9
+                for u, _src, sl, _st in seq:
+                    bus[sl] = u.read_outputs()
+            if progress is not None and (k % every == 0 or k == n - 1):
+                progress(k + 1, n)
+
+
+def build_master(scn, fmu_paths: dict[str, Path], *, order: str | None = None, clock=None,
                  plant: Unit | None = None, log_to=None) -> Master:
     """A :class:`Master` for a :class:`~cosim.scenario.Scenario`.
 
