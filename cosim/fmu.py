@@ -29,8 +29,9 @@ def _one_line(e: BaseException) -> str:
     return text or type(e).__name__
 
 
-def read_fmu_description(path: str | Path, instance: str = ""):
-    """fmpy's ModelDescription of ``path``; a missing or corrupt file is a :class:`UserError`."""
+def read_fmu_description(path: str | Path, instance: str = "", unzipped: str | Path | None = None):
+    """fmpy's ModelDescription of ``path`` (read from its extracted folder ``unzipped`` if given); a
+    missing or corrupt file is a :class:`UserError`."""
     from fmpy import read_model_description
 
     path = Path(path)
@@ -40,7 +41,7 @@ def read_fmu_description(path: str | Path, instance: str = ""):
     if not zipfile.is_zipfile(path):
         raise UserError(f"{who}{path} is not an FMU (not a zip archive)")
     try:
-        md = read_model_description(str(path), validate=False)
+        md = read_model_description(str(unzipped or path), validate=False)
     except Exception as e:  # noqa: BLE001 - fmpy raises many kinds; all mean "bad FMU"
         raise UserError(f"{who}{path} is not a valid FMU: {_one_line(e)}") from None
     if md.fmiVersion != "2.0":
@@ -48,6 +49,22 @@ def read_fmu_description(path: str | Path, instance: str = ""):
     if md.coSimulation is None:
         raise UserError(f"{who}{path} does not support co-simulation")
     return md
+
+
+def extract_for_run(path: Path, instance: str) -> str:
+    """A temporary folder with what running ``path`` needs: modelDescription.xml, this platform's
+    binaries and the resources (not the sources or documentation)."""
+    from fmpy import extract, platform
+
+    if not path.is_file():
+        raise UserError(f"{instance}: FMU not found: {path}")
+    if not zipfile.is_zipfile(path):
+        raise UserError(f"{instance}: {path} is not an FMU (not a zip archive)")
+    wanted = ("modelDescription.xml", f"binaries/{platform}/", "resources/")
+    try:
+        return extract(str(path), include=lambda name: name.startswith(wanted))
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"{instance}: cannot extract {path}: {_one_line(e)}") from None
 
 
 def truncated_elf(path: Path) -> str:
@@ -242,16 +259,39 @@ class Port:
                 raise self.comp.error(fn.__name__, e, ",".join(names)) from None
 
 
+_SLAVE_CLASS: list = []
+
+
+def _slave_class():
+    """fmpy's ``FMU2Slave``, with its table of FMI functions (argument and result types, which fmpy
+    reads from its methods' signatures for every instance) worked out once per process."""
+    if not _SLAVE_CLASS:
+        from fmpy.fmi2 import FMU2Slave
+
+        class FMU2SlaveTypedOnce(FMU2Slave):  # fmpy picks the FMI version by the class name
+            table: list = []
+
+            def _loadFunctions(self) -> None:
+                cls = FMU2SlaveTypedOnce
+                if not cls.table or not isinstance(getattr(self, "_functions", None), dict):
+                    super()._loadFunctions()
+                    cls.table = [(n, f.argnames, f.argtypes, f.restype) for n, f in self._functions.items()]
+                    return
+                for name, argnames, argtypes, restype in cls.table:
+                    f = getattr(self.dll, name)
+                    f.argnames, f.argtypes, f.restype = argnames, argtypes, restype
+                    self._functions[name] = f
+
+        _SLAVE_CLASS.append(FMU2SlaveTypedOnce)
+    return _SLAVE_CLASS[0]
+
+
 class FMUComponent:
     """One instance of an FMI 2.0 CS FMU: load, set start values, initialize, step, free."""
 
     def __init__(self, path: str | Path, name: str, log_to=None):
-        from fmpy import extract
-        from fmpy.fmi2 import FMU2Slave
-
         self.path, self.name = Path(path), name
-        self.md = read_fmu_description(self.path, name)
-        self.variables = {v.name: v for v in self.md.modelVariables}
+        self._unzip = extract_for_run(self.path, name)
         self.time = 0.0
         self.component = None
         self.failed = False
@@ -260,12 +300,10 @@ class FMUComponent:
         self.messages: deque = deque(maxlen=50)
         self._log_to = log_to
         try:
-            self._unzip = extract(str(self.path))
-        except Exception as e:  # noqa: BLE001
-            raise UserError(f"{name}: cannot extract {self.path}: {_one_line(e)}") from None
-        try:
+            self.md = read_fmu_description(self.path, name, self._unzip)
+            self.variables = {v.name: v for v in self.md.modelVariables}
             check_binaries(self._unzip, self.path, name)
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
+            self.fmu = _slave_class()(guid=self.md.guid, unzipDirectory=self._unzip,
                                  modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         except UserError:
             shutil.rmtree(self._unzip, ignore_errors=True)
