@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from time import perf_counter
 
 import numpy as np
 from scipy.linalg import expm
@@ -163,8 +164,13 @@ class PendulumController:
         return rowsum(self._handover, ys)
 
     # ---------------------------------------------------------------- step
-    def step(self, theta: float, alpha: float, theta_ref: float) -> ControllerOutput:
-        """One sample: measured ``theta``, ``alpha`` (rad), set point ``theta_ref`` (rad)."""
+    def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
+        """One sample: measured ``theta``, ``alpha`` (rad), set point ``theta_ref`` (rad).
+
+        ``timings``: a dict to receive this sample's wall times in s, ``"estimator"`` (Kalman correct
+        and predict) and ``"qp"`` (``IHMPC.solve``), both 0.0 on a sample without a QP."""
+        if timings is not None:
+            timings["estimator"] = timings["qp"] = 0.0
         t = self.tuning
         du_max = float(t.du_max[0])
         u_min, u_max = float(t.u_min[0]), float(t.u_max[0])
@@ -194,11 +200,16 @@ class PendulumController:
             if before != BALANCE or not self._started_balance:
                 self.kf.x = self.opom_state([theta, alpha_w, theta_dot, alpha_dot], self.u)
                 self._started_balance = True
+            t0 = perf_counter()
             x = self.kf.correct(np.array([theta, alpha_w]))
+            t1 = perf_counter()
             sol = self.mpc.solve(x, np.array([self.u]), np.array([theta_ref, 0.0]))
+            t2 = perf_counter()
             du = float(sol.du[0, 0])
             self.u += du
             self.kf.predict(np.array([du]))
+            if timings is not None:
+                timings["estimator"], timings["qp"] = (t1 - t0) + (perf_counter() - t2), t2 - t1
             out.delta_y, out.delta_un, out.delta_i = sol.delta_y, sol.delta_un, sol.delta_i
             out.cost, out.qp_status, out.qp_iterations = float(sol.cost), int(sol.status), int(sol.iterations)
             out.solve_time = float(sol.solve_time)

@@ -18,7 +18,6 @@ DAQP fails; when that fails too, a safe fallback move is returned.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -27,11 +26,15 @@ import numpy as np
 import piqp
 import scipy.linalg
 
+from .condensing import QPData, condense, terminal_weight
+from .condensing import fit_matrix as _fit
+from .condensing import fit_vector as _fitv
+from .fixed_order import active_set_gain, rowsum
 from .opom import OPOM
 from .tuning import Tuning
 
-__all__ = ["IHMPC", "Solution", "SOLVED", "MAX_ITER", "INFEASIBLE", "NUMERICS", "FALLBACK",
-           "terminal_weight", "rowsum"]
+__all__ = ["IHMPC", "Solution", "QPData", "SOLVED", "MAX_ITER", "INFEASIBLE", "NUMERICS", "FALLBACK",
+           "DAQP_SETTINGS", "PIQP_SETTINGS", "terminal_weight", "rowsum", "active_set_gain"]
 
 SOLVED = 0  #: optimum found (status 0)
 MAX_ITER = 1  #: piqp hit its iteration limit
@@ -53,6 +56,9 @@ DAQP_OPTIMAL = (1, 4)  #: DAQP exit flags accepted as the optimum (optimal; opti
 _DAQP_STATUS = {-1: INFEASIBLE, -4: MAX_ITER}
 #: DAQP settings shared with the native runtime (ihmpc_fmu/native): primal feasibility to 1e-10 V
 DAQP_SETTINGS = {"primal_tol": 1e-10, "iter_limit": 1000}
+#: piqp's settings: 1e-9 residuals leave the cost up to about 1e-5 above the optimum, 2e-3 on small
+#: costs (cond(P) = 3.7e8); tighter settings stall on small cases
+PIQP_SETTINGS = {"max_iter": 200, "eps_abs": 1e-9, "eps_rel": 1e-10, "compute_timings": False}
 
 
 @dataclass
@@ -95,98 +101,6 @@ class Solution:
         return iter((self.du, self.delta_y, self.delta_un, self.delta_i, self.cost, self.status))
 
 
-def rowsum(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``M @ v`` as ``(M * v).sum(axis=1)``: products rounded one by one, each row summed by numpy's
-    pairwise summation (8 accumulators).  Unlike BLAS (blocking, FMA, CPU-dependent kernels) this order
-    is fixed, and the native runtime (``native/c/ihmpc_runtime.c``, ``rowsum``) repeats it bit for bit:
-    the controller without its plant is unstable, so a replay amplifies any round-off difference."""
-    return np.add.reduce(M * v, axis=1)
-
-
-def active_set_gain(PG: np.ndarray, GPG: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
-    """W = P^-1 G_A' (G_A P^-1 G_A')^-1 for the active rows ``idx`` (range-space method): the optimum on
-    the active set is ``d0 + W (b_A - G_A d0)`` from the unconstrained optimum ``d0``.  Cholesky of
-    S = G_A P^-1 G_A' and its inverse in scalar, sequential arithmetic (the order ``ihmpc_runtime.c``
-    repeats); None when the rows are (numerically) dependent."""
-    k = idx.size
-    S = [[float(GPG[i, j]) for j in idx] for i in idx]
-    L = [[0.0] * k for _ in range(k)]
-    for j in range(k):
-        d = S[j][j]
-        for p in range(j):
-            d -= L[j][p] * L[j][p]
-        if not d > 1e-12 * S[j][j]:
-            return None
-        L[j][j] = math.sqrt(d)
-        for i in range(j + 1, k):
-            v = S[i][j]
-            for p in range(j):
-                v -= L[i][p] * L[j][p]
-            L[i][j] = v / L[j][j]
-    Sinv = [[0.0] * k for _ in range(k)]
-    for c in range(k):  # column c of S^-1: L y = e_c, L' x = y
-        y = [0.0] * k
-        for i in range(k):
-            v = 1.0 if i == c else 0.0
-            for p in range(i):
-                v -= L[i][p] * y[p]
-            y[i] = v / L[i][i]
-        for i in reversed(range(k)):
-            v = y[i]
-            for p in range(i + 1, k):
-                v -= L[p][i] * Sinv[p][c]
-            Sinv[i][c] = v / L[i][i]
-    W = np.empty((PG.shape[0], k))
-    for r in range(PG.shape[0]):
-        row = [float(PG[r, i]) for i in idx]
-        for c in range(k):
-            acc = 0.0
-            for p in range(k):
-                acc += row[p] * Sinv[p][c]
-            W[r, c] = acc
-    return W
-
-
-def terminal_weight(model: OPOM, Qy) -> np.ndarray:
-    """Qbar of Eq. 12: Qbar = F_st' Psi_st' Qy Psi_st F_st + F_st' Qbar F_st, (nst, nst)."""
-    F, Psi = model.F_st, model.Psi_st
-    if F.shape[0] == 0:
-        return np.zeros((0, 0))
-    q = F.T @ Psi.T @ Qy @ Psi @ F
-    Qbar = scipy.linalg.solve_discrete_lyapunov(F.T, q)
-    return 0.5 * (Qbar + Qbar.T)
-
-
-def _sqrt_weight(W):
-    """Upper factor U with U'U = W (W symmetric PSD)."""
-    if W.shape[0] == 0:
-        return W
-    try:
-        return np.linalg.cholesky(W).T
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(W)
-        return (V * np.sqrt(np.clip(w, 0.0, None))).T
-
-
-def _fit(name, M, n):
-    """Tuning matrix ``M`` as (n, n): a 1x1 is broadcast to ``M[0,0] I``; else shape must match."""
-    M = np.asarray(M, dtype=float)
-    if M.shape == (n, n):
-        return M
-    if M.shape == (1, 1):
-        return M[0, 0] * np.eye(n)
-    raise ValueError(f"tuning field {name!r} has shape {M.shape}; the model needs ({n}, {n})")
-
-
-def _fitv(name, v, n):
-    v = np.asarray(v, dtype=float).ravel()
-    if v.shape == (n,):
-        return v
-    if v.size == 1:
-        return np.full(n, float(v[0]))
-    raise ValueError(f"tuning field {name!r} has length {v.size}; the model needs ({n},)")
-
-
 class IHMPC:
     """Problem 1 of the chapter for an :class:`OPOM` ``model`` and a :class:`Tuning`.
 
@@ -219,7 +133,7 @@ class IHMPC:
             raise ValueError(f"tuning field 'dt' = {tuning.dt} s differs from the model's dt = {model.dt} s")
         self.model, self.terminal, self.fast_path = model, terminal, bool(fast_path)
         ny, nu, nx = model.ny, model.nu, model.nx
-        nst, nun, ni = model.nst, model.nun, model.ni
+        nun, ni = model.nun, model.ni
         m = self.m = tuning.m
         self.Qy = _fit("Qy", tuning.Qy, ny)
         self.R = _fit("R", tuning.R, nu)
@@ -234,53 +148,10 @@ class IHMPC:
         self.tuning = tuning
         self.Qbar = terminal_weight(model, self.Qy)  # Eq. 12
 
-        A, B, C = model.A, model.B, model.C
-        bl = model.blocks
         nv = m * nu
-        # Predictions x(k+j) = Phi[j] x + Gam[j] du_vec, j = 0..m
-        Phi = [np.eye(nx)]
-        for _ in range(m):
-            Phi.append(A @ Phi[-1])
-        Gam = [np.zeros((nx, nv))]
-        for j in range(1, m + 1):
-            G = A @ Gam[-1]
-            G[:, (j - 1) * nu:j * nu] += B
-            Gam.append(G)
-        self._Phi_m, self._Gam_m = Phi[m], Gam[m]
-        I_nx = np.eye(nx)
-        Ss, Sst, Sun_, Si_ = (I_nx[bl[k]] for k in ("s", "st", "un", "i"))
-        Fun_inv = np.linalg.inv(model.F_un) if nun else np.zeros((0, 0))
-
-        rows_L, rows_Kx, rows_Ky, weights = [], [], [], []
-
-        def add(L, Kx, Ky, W):
-            rows_L.append(L)
-            rows_Kx.append(Kx)
-            rows_Ky.append(Ky)
-            weights.append(W)
-
-        zero_y = np.zeros((ny, ny))
-        for j in range(1, m + 1):
-            if terminal == "slacked":
-                # e_j = y(k+j) - y_sp - delta_y - Psi_un F_un^(j-m) delta_un - (j-m) dt Psi_i delta_i
-                #     = C x(k+j) - M_j x(k+m)   (y_sp cancels with delta_y from Eq. 8)
-                Fpow = np.linalg.matrix_power(Fun_inv, m - j) if nun else np.zeros((0, 0))
-                M = Ss + model.Psi_un @ Fpow @ Sun_ + (j - m) * model.dt * model.Psi_i @ Si_
-                add(C @ Gam[j] - M @ Gam[m], C @ Phi[j] - M @ Phi[m], zero_y, self.Qy)
-            else:
-                add(C @ Gam[j], C @ Phi[j], -np.eye(ny), self.Qy)
-        # terminal cost ||x_st(k+m)||^2_Qbar, Eq. 11-12
-        add(Sst @ Gam[m], Sst @ Phi[m], np.zeros((nst, ny)), self.Qbar)
-        # move weights
-        add(np.eye(nv), np.zeros((nv, nx)), np.zeros((nv, ny)), np.kron(np.eye(m), self.R))
-        if terminal == "slacked":
-            add(Ss @ Gam[m], Ss @ Phi[m], -np.eye(ny), self.Sy)  # delta_y, Eq. 8
-            add(Sun_ @ Gam[m], Sun_ @ Phi[m], np.zeros((nun, ny)), self.Sun)  # delta_un, Eq. 9
-            add(Si_ @ Gam[m], Si_ @ Phi[m], np.zeros((ni, ny)), self.Si)  # delta_i, Eq. 10
-        U = scipy.linalg.block_diag(*[_sqrt_weight(W) for W in weights])
-        self._Lw = U @ np.vstack(rows_L)
-        self._Kxw = U @ np.vstack(rows_Kx)
-        self._Kyw = U @ np.vstack(rows_Ky)
+        cd = condense(model, m, terminal, self.Qy, self.R, self.Sy, self.Sun, self.Si, self.Qbar)
+        self._Phi_m, self._Gam_m = cd.Phi_m, cd.Gam_m
+        self._Lw, self._Kxw, self._Kyw = cd.Lw, cd.Kxw, cd.Kyw
         # J = || Lw du + Kxw x + Kyw y_sp ||^2 ; QP: 1/2 du' P du + c' du
         self._P = 2.0 * self._Lw.T @ self._Lw
         self._P = 0.5 * (self._P + self._P.T)
@@ -288,17 +159,11 @@ class IHMPC:
         pinv = np.linalg.pinv(self._Lw, rcond=1e-15)
         self._Gx = -pinv @ self._Kxw
         self._Gy = -pinv @ self._Kyw
-        # terminal maps for the slacks
-        self._Es = Ss @ self._Gam_m, Ss @ self._Phi_m
-        self._Eun = Sun_ @ self._Gam_m, Sun_ @ self._Phi_m
-        self._Ei = Si_ @ self._Gam_m, Si_ @ self._Phi_m
+        self._Es, self._Eun, self._Ei = cd.Es, cd.Eun, cd.Ei  # terminal maps for the slacks
         # input constraints (14): u_min <= u_prev + T du <= u_max, |du| <= du_max
         self._T = np.kron(np.tril(np.ones((m, m))), np.eye(nu))
-        self._xl = -np.tile(self.du_max, m)
-        self._xu = np.tile(self.du_max, m)
         umin = np.where(np.isfinite(self.u_min), self.u_min, -_BIG)
         umax = np.where(np.isfinite(self.u_max), self.u_max, _BIG)
-        self._umin_t, self._umax_t = np.tile(umin, m), np.tile(umax, m)
 
         # ---- constant data of the hot path (contiguous arrays, built once) ----
         # Inequalities (14) as DAQP's two-sided rows: the nv moves are simple bounds (the bounds on
@@ -350,18 +215,12 @@ class IHMPC:
         self._sense = np.zeros(self._nc, dtype=np.intc)  # warm start: the last solve's active set
 
         self._solver = piqp.DenseSolver()
-        s = self._solver.settings
-        s.max_iter = 200
-        # 1e-9 residuals leave the cost up to about 1e-5 above the optimum, 2e-3 on small costs (cond(P) =
-        # 3.7e8); tighter settings stall on small cases
-        s.eps_abs = 1e-9
-        s.eps_rel = 1e-10
-        s.compute_timings = False
+        for k, v in PIQP_SETTINGS.items():
+            setattr(self._solver.settings, k, v)
         c0 = np.zeros(nv)
         P = np.asfortranarray(self._P)
         G = np.asfortranarray(self._G2)
-        hl0 = np.concatenate([self._xl, self._umin_t[nu:]])
-        hu0 = np.concatenate([self._xu, self._umax_t[nu:]])
+        hl0, hu0 = self._lo0, self._hi0  # the rows (14) at u_prev = 0
         if terminal == "hard":
             self._Eeq = np.asfortranarray(self._SD)
             self._solver.setup(P, c0, self._Eeq, np.zeros(self._SD.shape[0]), G, hl0, hu0)
@@ -422,6 +281,30 @@ class IHMPC:
         """J_k of Problem 1 (Eq. 3 finite form) at the stacked moves ``du_vec`` (m nu,)."""
         r = self._Lw @ du_vec + self._Kxw @ x + self._Kyw @ y_sp
         return float(r @ r)
+
+    def _sample(self, x, u_prev, y_sp):
+        """This sample's vectors: u_prev, the linear cost c, the slacks' offsets sz, the residual's offset
+        kz, the unconstrained optimum d0 and its rows g0, the rows' bounds lo, hi (one product: Mz z)."""
+        nz = self._nz
+        w = self._args(x, u_prev, y_sp)
+        z, up = w[:nz], w[nz:]
+        nv, ns = self.m * self.model.nu, self._ns[2]
+        cz = rowsum(self._Mz, z)
+        nr = self._KZ.shape[0]
+        c, sz, kz = cz[:nv], cz[nv:nv + ns], cz[nv + ns:nv + ns + nr]
+        d0, g0 = cz[nv + ns + nr:2 * nv + ns + nr], cz[2 * nv + ns + nr:]
+        lo, hi = self.bounds(up)
+        return up, c, sz, kz, d0, g0, lo, hi
+
+    def qp_data(self, x, u_prev, y_sp) -> QPData:
+        """The QP that :meth:`solve` solves at ``(x, u_prev, y_sp)`` (same arguments), as a :class:`QPData`:
+        any QP solver given it finds the same optimum (moves and cost)."""
+        up, c, sz, kz, *_, lo, hi = self._sample(x, u_prev, y_sp)
+        inf = np.abs(np.concatenate([lo, hi])) >= _BIG
+        lo, hi = np.where(inf[:lo.size], -np.inf, lo), np.where(inf[lo.size:], np.inf, hi)
+        hard = self.terminal == "hard"
+        return QPData(P=self._P.copy(), q=c.copy(), G=self._G2.copy(), lower=lo, upper=hi,
+                      A=self._SD.copy() if hard else None, b=-sz if hard else None, constant=float(kz @ kz))
 
     def fallback(self, u_prev) -> np.ndarray:
         """A move sequence (m, nu) meeting every input constraint: hold u, or walk back into the box."""
@@ -498,15 +381,8 @@ class IHMPC:
         ``ValueError`` naming the argument.
         """
         t0 = time.perf_counter()
-        nz = self._nz
-        w = self._args(x, u_prev, y_sp)
-        z, up = w[:nz], w[nz:]
+        up, c, sz, kz, d0, g0, lo, hi = self._sample(x, u_prev, y_sp)
         nv, (a, bb, ns) = self.m * self.model.nu, self._ns
-        cz = rowsum(self._Mz, z)
-        nr = self._KZ.shape[0]
-        c, sz, kz = cz[:nv], cz[nv:nv + ns], cz[nv + ns:nv + ns + nr]
-        d0, g0 = cz[nv + ns + nr:2 * nv + ns + nr], cz[2 * nv + ns + nr:]
-        lo, hi = self.bounds(up)
         dv, fast, method = None, False, "piqp"
         if self.terminal == "slacked" and self.fast_path:
             dv, status, iters, active = self._solve_daqp(c, lo, hi, d0, g0)
