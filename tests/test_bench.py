@@ -1,14 +1,17 @@
-"""``cosim bench`` on a short run: every engine runs, bench.json has the contract keys, and the
-in-process replay of the controller reproduces the FMU's voltage exactly."""
+"""``cosim bench`` on a short run: every engine runs, bench.json has the contract keys, the engines agree
+on the final state; ecos runs where ecospy loads and is otherwise skipped with a note."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import pytest
 from test_cosim_support import built_fmus, need_controller
 
 from cosim.bench import TARGETS, format_table, run_bench
+from cosim.bench.engines import ecos_unavailable
 from cosim.cli import main
 
 
@@ -19,35 +22,39 @@ def fmus(tmp_path_factory):
 
 def test_bench_short_run(fmus, tmp_path):
     need_controller(fmus)
-    s = run_bench(tmp_path, scenario="balance", duration=1.0, fmu_dir=fmus["dir"], repeat=1, qp_samples=100,
-                  log=lambda m: None)
+    s = run_bench(tmp_path, scenario="balance", duration=1.0, fmu_dir=fmus["dir"], repeat=1, log=lambda m: None)
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["rtf"] == s["rtf"]
     for key in ("rtf", "ratio_vs_libcosim", "ratio_vs_fmpy_ssp", "controller_step_p99_us", "rtf_native", "rtf_python",
                 "controller_step_native_p50_us", "controller_step_native_p99_us", "controller_step_python_p50_us",
-                "controller_step_python_p99_us", "ratio_vs_libcosim_python", "ratio_vs_fmpy_ssp_python"):
+                "controller_step_python_p99_us", "ratio_vs_libcosim_python", "ratio_vs_fmpy_ssp_python",
+                "master_overhead_per_step_us", "rtf_lean_record"):
         assert isinstance(data[key], float) and data[key] > 0, (key, data["engines"])
     assert data["rtf"] == data["rtf_native"] and data["controllers"] == ["native", "python"]
+    compared = ["ours_ssp", "libcosim", "fmpy_ssp"]
+    ecos_note = ecos_unavailable()
+    if ecos_note is None:
+        compared.append("ecos")
+        assert isinstance(data["ratio_vs_ecos"], float) and isinstance(data["ratio_vs_ecos_python"], float)
+    else:
+        assert "ratio_vs_ecos" not in data and f"{ecos_note}: no ecos comparison" in data["notes"]
     # the comparison system balances in every engine (else no ratio is made)
-    for name in ("ours_ssp", "libcosim", "fmpy_ssp"):
+    for name in compared:
         assert data["balance_fraction"][name] == 1.0 and data["balance_fraction_python"][name] == 1.0, name
-    for name in ("ours", "ours_ssp", "libcosim", "fmpy_ssp"):
+    for name in ["ours", "ours_lean", *compared]:
         e = data["engines"][name]
         assert "error" not in e and e["total_s"] > 0, e
-    assert data["engines"]["ours"]["steps"] == 500
-    # the same system: libcosim's state equals ours; fmpy.ssp's differs a little (it starts every
-    # connector at 0 instead of exchanging the initial outputs, so its first controller sample differs)
+    assert data["engines"]["ours"]["steps"] == 500 and data["engines"]["ours_lean"]["recorded"] == 5
+    # the same system: libcosim's (and ecos's) state equals ours; fmpy.ssp's differs a little (it starts
+    # every connector at 0 instead of exchanging the initial outputs, so its first controller sample differs)
     diffs = data["final_state_diff_vs_ours_ssp"]
     assert diffs["libcosim"] <= 1e-9 and diffs["fmpy_ssp"] < 0.05, diffs
-    c = data["controller"]
-    assert c["vm_max_abs_diff_vs_fmu"] == 0.0 and "NOT" not in c["code"]
-    assert c["qp_balance"]["n"] == c["balance_samples"] > 0
-    q = data["qp_solvers"]
-    assert q["qps"] > 0 and q["piqp_dense"]["not_solved"] == 0
-    assert q["piqp_sparse"]["max_rel_objective_diff_vs_piqp_dense"] < 1e-6
+    if ecos_note is None:
+        assert diffs["ecos"] <= 1e-9, diffs
+    assert "controller" not in data and "qp_solvers" not in data  # benchmarks/, not cosim bench
     assert set(data["targets"]) == set(TARGETS)
     text = format_table(data)
-    assert "libcosim" in text and "target rtf" in text
+    assert "libcosim" in text and "target rtf" in text and "python controller" in text
 
 
 def test_bench_bad_arguments_exit_2(capsys, tmp_path):
@@ -55,3 +62,9 @@ def test_bench_bad_arguments_exit_2(capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert err.startswith("cosim bench: error: ") and len(err.splitlines()) == 1
     assert main(["bench", "--out", str(tmp_path), "--scenario", "nosuch"]) == 2
+
+
+def test_bench_library_does_not_import_the_cli():
+    code = "import sys, cosim.bench, cosim.bench.child; print('cosim.cli' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "False"
