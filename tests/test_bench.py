@@ -3,16 +3,21 @@ on the final state; ecos runs where ecospy loads and is otherwise skipped with a
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from test_cosim_support import built_fmus, need_controller
 
+from cosim import scenario as scenario_mod
 from cosim.bench import TARGETS, format_table, run_bench
 from cosim.bench.engines import ecos_unavailable
 from cosim.cli import main
+from ihmpc_fmu import Tuning
+from plant_fmu import PendulumParameters
 
 
 @pytest.fixture(scope="session")
@@ -68,3 +73,43 @@ def test_bench_library_does_not_import_the_cli():
     code = "import sys, cosim.bench, cosim.bench.child; print('cosim.cli' in sys.modules)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "False"
+
+
+def _benchmark(name):
+    """A script of benchmarks/ as a module."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_controller_step_breakdown_replays_the_fmu(fmus):
+    """benchmarks/bench_controller_step.py: the controller the FMU's own parameter mapping builds, stepped
+    in-process through the measurements of the FMU run, gives the FMU's voltage exactly; every balance
+    sample has an estimator and a QP time."""
+    need_controller(fmus)
+    b = _benchmark("bench_controller_step")
+    scn = scenario_mod.load("balance", ["scenario.duration=1.0"])
+    run = b.fmu_run(scn, fmus["dir"])
+    c = b.breakdown(run, b.replay(b.controller_for(scn), run))
+    assert c["samples"] == 500 and c["balance_samples"] == 500
+    assert c["vm_max_abs_diff_vs_fmu"] == 0.0
+    assert c["qp_balance"]["n"] == c["estimator_balance"]["n"] == c["balance_samples"]
+    assert 0 < c["unconstrained_samples"] < c["balance_samples"]
+    assert "QP (IHMPC.solve)" in b.format_breakdown(c)
+
+
+def test_qp_solver_comparison_on_the_loops_qps():
+    """benchmarks/bench_solve.py --solvers: the loop's QPs (IHMPC.qp_data) solved by piqp dense and sparse,
+    DAQP and clarabel reach the same optimum."""
+    b = _benchmark("bench_solve")
+    qps = []
+    b.closed_loop_times(PendulumParameters.preset("srv02-rotpen"), Tuning(), 0.4, True, qps=qps)
+    q = b.compare_qp_solvers(qps)
+    assert q["qps"] == 200 and q["variables"] == 9 and q["constraints"] == 17
+    assert q["piqp_dense"]["not_solved"] == q["piqp_sparse"]["not_solved"] == q["daqp"]["not_solved"] == 0
+    assert q["piqp_sparse"]["max_rel_objective_diff_vs_piqp_dense"] < 1e-8
+    assert q["daqp"]["max_rel_objective_diff_vs_piqp_dense"] < 1e-4
+    assert q["clarabel"]["max_rel_objective_diff_vs_piqp_dense"] < 1e-2
+    assert "piqp_sparse" in b.format_solvers(q)

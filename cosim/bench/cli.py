@@ -11,7 +11,7 @@ from .run import run_bench
 
 def _cli(args) -> int:
     out = Path(args.out)
-    s = run_bench(out, scenario=args.scenario, duration=args.duration, overrides=args.set, fmu_dir=args.fmu_dir,
+    s = run_bench(out_dir=out, scenario=args.scenario, duration=args.duration, overrides=args.set, fmu_dir=args.fmu_dir,
                   auto_build=not args.no_build, cpu=args.cpu, repeat=args.repeat,
                   log=(lambda m: print(m, file=sys.stderr)) if not args.quiet else (lambda m: None),
                   controllers=("native", "python") if args.controller == "native" else ("python",))
