@@ -50,11 +50,11 @@ def test_bench_short_run(fmus, tmp_path):
         e = data["engines"][name]
         assert "error" not in e and e["total_s"] > 0, e
     assert data["engines"]["ours"]["steps"] == 500 and data["engines"]["ours_lean"]["recorded"] == 5
-    # the same system: libcosim's (and ecos's) state equals ours; fmpy.ssp's differs a little (it starts
+    # the same system: libcosim's state equals ours, ecos's to round-off; fmpy.ssp's differs a little (it starts
     # every connector at 0 instead of exchanging the initial outputs, so its first controller sample differs)
     diffs = data["final_state_diff_vs_ours_ssp"]
     assert diffs["libcosim"] <= 1e-9 and diffs["fmpy_ssp"] < 0.05, diffs
-    if ecos_note is None:
+    if ecos_note is None:  # ecos adds up its time in floating point: its state drifts from ours by round-off
         assert diffs["ecos"] <= 1e-9, diffs
     assert "controller" not in data and "qp_solvers" not in data  # benchmarks/, not cosim bench
     assert set(data["targets"]) == set(TARGETS)
