@@ -54,7 +54,7 @@ def test_bench_short_run(fmus, tmp_path):
     # every connector at 0 instead of exchanging the initial outputs, so its first controller sample differs)
     diffs = data["final_state_diff_vs_ours_ssp"]
     assert diffs["libcosim"] <= 1e-9 and diffs["fmpy_ssp"] < 0.05, diffs
-    if ecos_note is None:  # ecos adds up its time in floating point: its state drifts from ours by round-off
+    if ecos_note is None:  # ecos adds its time up in floating point: its plant steps differ in the last bits
         assert diffs["ecos"] <= 1e-9, diffs
     assert "controller" not in data and "qp_solvers" not in data  # benchmarks/, not cosim bench
     assert set(data["targets"]) == set(TARGETS)
