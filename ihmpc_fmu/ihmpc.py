@@ -13,7 +13,8 @@ Everything that does not depend on ``(x, u_prev, y_sp)`` is built in ``__init__`
 forms the linear cost term and the bounds, then runs DAQP (a dual active-set method, the same C
 code as the native runtime in :mod:`ihmpc_fmu.native`), warm-started from the previous sample's
 active set.  piqp (dense, set up once) solves the hard-terminal variant, and the slacked one when
-DAQP fails; when that fails too, a safe fallback move is returned.
+DAQP fails; when that fails too, a safe fallback move is returned.  The condensing is in
+:mod:`ihmpc_fmu.condensing`; :meth:`IHMPC.qp_data` hands one sample's QP to any other solver.
 """
 
 from __future__ import annotations
