@@ -18,14 +18,13 @@ from ihmpc_fmu.outputs import BALANCE, SWING_UP
 from ihmpc_fmu.outputs import SLACK_NAMES as SLACKS
 
 from .master import Result
+from .metrics import REQUIRED, computed_rows, event_times, run_metrics, summary_settings, wrap
+from .metrics import json_float as _f
+
+__all__ = ["ResultWriteError", "read_csv", "summarize", "wrap", "write_csv", "write_figures", "write_summary"]
 
 INTEGER_COLUMNS = {"mode", "qp_status", "qp_iterations"}
 ANGLE_COLUMNS = ("alpha", "alpha_true")  # pendulum angles: wrapped to (-pi, pi] for the summary and figures
-
-
-def wrap(a: np.ndarray) -> np.ndarray:
-    """Angle(s) wrapped to [-pi, pi): the pendulum's encoder counts whole turns, upright is any 2 pi k."""
-    return np.mod(np.asarray(a) + np.pi, 2 * np.pi) - np.pi
 
 
 # ---------------------------------------------------------------- CSV
@@ -102,14 +101,6 @@ def read_csv(path: str | Path) -> dict[str, np.ndarray]:
 
 
 # ---------------------------------------------------------------- summary
-def _f(x) -> float | None:
-    """JSON-safe float."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
 def _extremes(x: np.ndarray, deg: bool = False) -> dict:
     if x.size == 0:
         return {"min": None, "max": None, "abs_max": None}
@@ -125,10 +116,7 @@ def _pct(x: np.ndarray, q: float) -> float | None:
 
 def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
     """summary.json contents; see the README section for the meaning of each entry."""
-    cfg = dict(scn.summary) if scn is not None else {}
-    from .scenario import SUMMARY_DEFAULTS
-
-    cfg = {**SUMMARY_DEFAULTS, **cfg}
+    cfg = summary_settings(scn)
     n, h = res.n_rows, res.step
     t = res["time"]
     col = {c: (wrap(res[c]) if c in ANGLE_COLUMNS else res[c]) for c in res.columns}
@@ -143,6 +131,10 @@ def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
         "interrupted": res.interrupted,
         "error": str(res.error) if res.error is not None else ("interrupted" if res.interrupted else None),
     }
+    metrics = None
+    if all(c in res for c in REQUIRED):  # the metrics of a sweep point, by the same function (cosim.metrics)
+        metrics = run_metrics(res, h, scn, order=res.order, error=out["error"])
+    out["metrics"] = metrics
     mode = col.get("mode")
     balance = mode == BALANCE if mode is not None else np.ones(n, dtype=bool)
     # catch: first sample in balance mode after a swing-up sample (or the first balance sample)
@@ -159,9 +151,7 @@ def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
     # events: set-point changes and disturbance pulses
     t_end = t[-1] + h if n else 0.0
     ref_sig = scn.signals.get(cfg["reference"]) if scn is not None else None
-    dist_sig = scn.signals.get(cfg["disturbance"]) if scn is not None else None
-    ref_events = ref_sig.events(t_end) if ref_sig is not None else []
-    dist_events = dist_sig.events(t_end) if dist_sig is not None else []
+    ref_events, dist_events = event_times(scn, t_end)
     in_dist = np.zeros(n, dtype=bool)
     for t0 in dist_events:
         in_dist |= (t >= t0) & (t < t0 + cfg["disturbance_window"])
@@ -176,11 +166,10 @@ def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
             out[f"{name}_after_catch"] = _extremes(col[name][after_catch], deg=True)
             out[f"{name}_tracking"] = _extremes(col[name][track], deg=True)
             out[f"{name}_disturbed"] = _extremes(col[name][in_dist & balance], deg=True)
+    if metrics is not None:
+        out["theta_iae"], out["theta_iae_deg_s"] = metrics["theta_iae"], metrics["theta_iae_deg_s"]
     if "theta" in col and "theta_ref" in col:
         err = col["theta"] - col["theta_ref"]
-        m = after_catch & balance
-        out["theta_iae"] = _f(np.sum(np.abs(err[m])) * h)  # rad.s, over balance samples after the catch
-        out["theta_iae_deg_s"] = _f(math.degrees(out["theta_iae"])) if out["theta_iae"] is not None else None
         # set points: one entry per level of the reference after the catch
         levels = []
         bounds = sorted({*(e for e in ref_events if catch_time is not None and e > catch_time), t_end})
@@ -204,9 +193,7 @@ def summarize(res: Result, scn=None, wall_time: float | None = None) -> dict:
         out["du_balance"] = _extremes(du[bal_pairs])
     if "qp_status" in col and mode is not None:
         qs = col["qp_status"]
-        stepped = np.ones(n, dtype=bool)
-        if res.order == "jacobi" and n:
-            stepped[0] = False  # row 0 shows the controller's initial outputs: no sample computed yet
+        stepped = computed_rows(n, res.order)
         out["qp_failures"] = int(np.sum((qs != 0) & balance & stepped))
         out["qp_solved"] = int(np.sum((qs == 0) & balance & stepped))
         vals, counts = np.unique(qs[balance & stepped], return_counts=True)

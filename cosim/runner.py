@@ -10,7 +10,7 @@ from pathlib import Path
 
 from . import fmus
 from . import scenario as scenario_mod
-from .errors import UserError
+from .errors import UserError, did_you_mean
 from .master import FMUUnit, Result, Unit, WallClock, build_master
 from .progress import ProgressBar
 from .results import ResultWriteError, summarize, write_csv, write_figures, write_summary
@@ -158,6 +158,36 @@ def check_physics(scn, values: dict[str, dict]) -> None:
             _check_controller(given, origin)
 
 
+def check_parameters(scn, variables: dict[str, dict], seen: set | None = None) -> dict[str, dict]:
+    """Every start value of ``scn`` checked before anything runs, the same for ``cosim run`` and
+    each sweep point: known to its FMU (``variables``: instance -> {name: model variable}; the
+    instances listed are checked), settable (a parameter or an input start value), converted to
+    its FMI type (:func:`cosim.fmu.coerce`), then by the rules the project's FMUs apply at
+    initialization (:func:`check_physics`).  ``seen`` (kept across calls by the caller): the
+    values of an instance already checked there are not checked again.  Returns instance ->
+    {name: value}; bad input is a UserError naming where the value came from."""
+    from .fmu import coerce
+
+    values: dict[str, dict] = {}
+    for name, md in variables.items():
+        inst = scn.instances[name]
+        given = values[name] = {}
+        for k, p in inst.parameters.items():
+            v = md.get(k)
+            if v is None:
+                raise UserError(f"{p.origin}: {inst.fmu} has no variable {k!r}{did_you_mean(k, md)}")
+            if v.causality not in ("parameter", "input"):
+                raise UserError(f"{p.origin}: {name}.{k} is {v.causality}, not a parameter")
+            given[k] = coerce(v, p.value, p.origin)
+    for name, given in values.items():
+        key = repr((name, sorted(map(repr, given.items()))))
+        if seen is None or key not in seen:
+            check_physics(scn, {name: given})
+            if seen is not None:
+                seen.add(key)
+    return values
+
+
 def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = None,
                  fmu_dir: str | Path = "build", auto_build: bool = True, progress: bool = False,
                  figures: bool = True, plant: Unit | None = None, realtime: float | None = None,
@@ -189,7 +219,7 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
     master = build_master(scn, paths, order=order, clock=clock, plant=plant,
                           log_to=sys.stderr if fmu_log else None)
     try:
-        check_physics(scn, {k: v for k, v in master.parameters.items() if not (plant is not None and k == "plant")})
+        check_parameters(scn, {k: u.comp.variables for k, u in master.units.items() if isinstance(u, FMUUnit)})
     except BaseException:
         for u in master.units.values():
             if isinstance(u, FMUUnit):

@@ -16,8 +16,8 @@ from test_cosim_support import built_fmus, need_controller
 
 from cosim.cli import main
 from cosim.errors import UserError
+from cosim.metrics import METRICS
 from cosim.sweep import make_points, parse_grid, parse_random, read_sweep_csv, run_sweep
-from cosim.sweep_metrics import METRICS
 
 
 @pytest.fixture(scope="session")
@@ -221,14 +221,14 @@ def test_metrics_windows_and_falls():
     import numpy as np
 
     from cosim import scenario as scenario_mod
-    from cosim.sweep_metrics import point_metrics
+    from cosim.metrics import run_metrics
 
     scn = scenario_mod.load("balance", ["scenario.duration=10.0"])  # set-point changes at 2, 5, 8 s
     cols = _synthetic()
     t = cols["time"]
     cols["alpha"] = 0.01 * np.sin(2 * np.pi * 3 * t) + 2 * np.pi  # whole turns are upright too
     cols["alpha"][(t >= 2.0) & (t < 3.5)] = 0.2  # a transient after the step at 2 s: left out of "settled"
-    m = point_metrics(cols, 0.002, scn, transient=1.5)
+    m = run_metrics(cols, 0.002, scn, transient=1.5)
     assert m["fell"] == 0 and m["caught"] == 1 and m["catch_time"] == 0.0 and m["completed"] == 1
     # settled: [1, 2) + [3.5, 5) + [6.5, 8) + [9.5, 10) = 4.5 s (catch_settle = 1 s in balance.toml)
     assert m["settled_time"] == pytest.approx(4.5)
@@ -240,17 +240,17 @@ def test_metrics_windows_and_falls():
     # a fall past 45 deg at 6 s ends the windows there
     cols2 = _synthetic()
     cols2["alpha"][t >= 6.0] = math.radians(50)
-    m2 = point_metrics(cols2, 0.002, scn)
+    m2 = run_metrics(cols2, 0.002, scn)
     assert m2["fell"] == 1 and m2["fall_time"] == pytest.approx(6.0) and m2["energy"] == pytest.approx(6.0)
     # back to swing-up (mode 0) counts as a fall; QP failures are counted in balance only
     cols3 = _synthetic()
     cols3["mode"][t >= 4.0] = 0
     cols3["qp_status"][(t >= 1.0) & (t < 1.01)] = 3
     cols3["qp_status"][t >= 4.5] = 3
-    m3 = point_metrics(cols3, 0.002, scn)
+    m3 = run_metrics(cols3, 0.002, scn)
     assert m3["fell"] == 1 and m3["fall_time"] == pytest.approx(4.0) and m3["qp_failures"] == 5
     # an error is a failure, not a fall; a run with no balance sample is not caught
-    m4 = point_metrics({**_synthetic(), "mode": np.zeros(5000)}, 0.002, scn, error="boom")
+    m4 = run_metrics({**_synthetic(), "mode": np.zeros(5000)}, 0.002, scn, error="boom")
     assert m4["completed"] == 0 and m4["fell"] == 0 and m4["caught"] == 0 and m4["alpha_rms"] is None
-    m5 = point_metrics(_synthetic(), 0.002, scn, error="boom")
+    m5 = run_metrics(_synthetic(), 0.002, scn, error="boom")
     assert m5["completed"] == 0 and m5["fell"] == 0 and m5["fall_time"] is None

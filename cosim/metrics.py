@@ -1,6 +1,7 @@
-"""The metrics of one sweep point: a run's recorded columns -> one row of ``sweep.csv``.
+"""The metrics of one run, from its recorded columns: the ``metrics`` of ``summary.json``
+(:mod:`cosim.results`) and the metric columns of each row of ``sweep.csv`` (:mod:`cosim.sweep`).
 
-All angles in rad, with a ``_deg`` twin; times in s.  Windows (see :func:`point_metrics`):
+All angles in rad, with a ``_deg`` twin; times in s.  Windows (see :func:`run_metrics`):
 
 ``after catch``
     balance-mode samples (``mode == 1``) from the catch (the first balance sample) on, up to the
@@ -31,11 +32,13 @@ Metric columns (:data:`METRICS`):
 ``energy``           control energy sum Vm^2 dt over the "after catch" samples (V^2.s)
 ``du2``              sum of the squared input moves (Vm(k) - Vm(k-1))^2 over them (V^2)
 ``u_max``            max |Vm| over them (V)
-``qp_failures``      balance samples whose qp_status != 0 (the whole run)
+``qp_failures``      balance samples whose qp_status != 0 (the whole run), among the rows that
+                     show a computed sample (:func:`computed_rows`)
 ``settled_time``     length of the settled windows (s); 0 means the oscillation columns are empty
 ``sim_time``         simulated seconds completed
-``wall_time``, ``rtf``  the point's wall time (s, load + run) and sim_time / wall_time; these two
-                     depend on the machine and are not part of the reproducible result
+
+A sweep adds :data:`TIMING`: ``wall_time``, ``rtf``, the point's wall time (s, load + run) and
+sim_time / wall_time; these depend on the machine and are not part of the reproducible result.
 """
 
 from __future__ import annotations
@@ -46,9 +49,11 @@ import numpy as np
 
 from ihmpc_fmu.outputs import BALANCE
 
-from .results import wrap
+from .scenario import SUMMARY_DEFAULTS
 
-REQUIRED = ("theta", "alpha", "theta_ref", "Vm", "mode")
+REQUIRED = ("theta", "alpha", "theta_ref", "Vm", "mode")  # the columns the metrics need (and qp_status if recorded)
+DEFAULT_TRANSIENT = 1.5  # s excluded from the steady state after each set-point change
+DEFAULT_FALL_DEG = 45.0  # |alpha| after the catch that counts as fallen
 
 ANGLE_METRICS = ("alpha_rms", "alpha_p2p", "alpha_max", "alpha_max_all", "theta_err_rms", "theta_err_p2p")
 METRICS = (
@@ -60,46 +65,68 @@ TIMING = ("wall_time", "rtf")  # machine dependent: excluded when comparing runs
 INTEGER_METRICS = {"completed", "caught", "fell", "qp_failures"}
 
 
-def _f(x) -> float | None:
+def json_float(x) -> float | None:
+    """A float for JSON and CSV: None for a missing or non-finite value."""
     if x is None:
         return None
     x = float(x)
     return x if math.isfinite(x) else None
 
 
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angle(s) wrapped to [-pi, pi): the pendulum's encoder counts whole turns, upright is any 2 pi k."""
+    return np.mod(np.asarray(a) + np.pi, 2 * np.pi) - np.pi
+
+
+def summary_settings(scn) -> dict:
+    """The scenario's ``[summary]`` settings over :data:`cosim.scenario.SUMMARY_DEFAULTS` (the one
+    place their defaults, ``catch_settle`` among them, are defined)."""
+    return {**SUMMARY_DEFAULTS, **(scn.summary if scn is not None else {})}
+
+
+def computed_rows(n: int, order: str) -> np.ndarray:
+    """The rows whose controller outputs come from a sample the controller computed.  In the
+    Jacobi order row 0 shows the controller's start values (``qp_status`` -1, no QP solved yet:
+    every unit steps after the recording, cosim.master); in the Gauss-Seidel order the
+    controller steps before row 0 is recorded."""
+    rows = np.ones(n, dtype=bool)
+    if order == "jacobi" and n:
+        rows[0] = False
+    return rows
+
+
 def event_times(scn, t_end: float) -> tuple[list[float], list[float]]:
     """(set-point change times, disturbance pulse times) of the scenario's signals."""
-    cfg = scn.summary
-    ref = scn.signals.get(cfg.get("reference", "theta_ref"))
-    dist = scn.signals.get(cfg.get("disturbance", "tau_d"))
+    if scn is None:
+        return [], []
+    cfg = summary_settings(scn)
+    ref = scn.signals.get(cfg["reference"])
+    dist = scn.signals.get(cfg["disturbance"])
     return (list(ref.events(t_end)) if ref is not None else [],
             list(dist.events(t_end)) if dist is not None else [])
 
 
-def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str | None = None,
-                  transient: float = 1.5, fall_angle: float = math.radians(45.0)) -> dict:
-    """Metrics of one run from its recorded columns (``time`` and :data:`REQUIRED`, optionally
-    ``qp_status``); ``scn`` gives the events and ``summary`` settings.  ``error``: the run's
-    error message (the run then counts as failed, not fallen)."""
+def run_metrics(cols, step: float, scn, *, order: str = "gauss-seidel", error: str | None = None,
+                transient: float = DEFAULT_TRANSIENT, fall_angle: float = math.radians(DEFAULT_FALL_DEG)) -> dict:
+    """:data:`METRICS` of one run from its recorded columns (``cols[name]``: ``time`` and
+    :data:`REQUIRED`, ``qp_status`` if ``"qp_status" in cols``; a dict or a
+    :class:`cosim.master.Result`); ``scn`` gives the events and ``[summary]`` settings, ``order``
+    the rows that count for ``qp_failures``.  ``error``: the run's error message (the run then
+    counts as failed, not fallen)."""
     t = np.asarray(cols["time"], dtype=float)
     n = t.size
     h = float(step)
     out: dict = {k: None for k in METRICS}
     out["completed"] = int(error is None)
     out["sim_time"] = n * h
-    mode = np.asarray(cols["mode"]) if n else np.zeros(0)
-    bal = mode == BALANCE
+    bal = np.asarray(cols["mode"]) == BALANCE
     alpha = wrap(np.asarray(cols["alpha"], dtype=float))
     err = np.asarray(cols["theta"], dtype=float) - np.asarray(cols["theta_ref"], dtype=float)
     u = np.asarray(cols["Vm"], dtype=float)
-    if "qp_status" in cols:
-        qs = np.asarray(cols["qp_status"])
-        out["qp_failures"] = int(np.sum((qs != 0) & bal))
-    else:
-        out["qp_failures"] = 0
+    qs = np.asarray(cols["qp_status"]) if "qp_status" in cols else np.zeros(n)
+    out["qp_failures"] = int(np.sum((qs != 0) & bal & computed_rows(n, order)))
     out["caught"] = int(bool(np.any(bal)))
     fell, fall_time = False, None  # a run that failed is counted as failed (``completed`` 0), not as fallen
-    window = np.zeros(n, dtype=bool)
     if np.any(bal):
         i0 = int(np.argmax(bal))
         catch = float(t[i0])
@@ -111,16 +138,14 @@ def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str |
             fell, fall_time = True, float(t[i1])
             after &= np.arange(n) < i1
         window = after & bal
-        cfg = scn.summary
-        settle = float(cfg.get("catch_settle", 1.0))
-        t_end = float(t[-1] + h)
-        ref_ev, dist_ev = event_times(scn, t_end)
-        settled = window & (t >= catch + settle)
+        cfg = summary_settings(scn)
+        ref_ev, dist_ev = event_times(scn, float(t[-1] + h))
+        settled = window & (t >= catch + float(cfg["catch_settle"]))
         out["alpha_max_all"] = float(np.max(np.abs(alpha[settled]))) if np.any(settled) else None
         for e in ref_ev:
             settled &= ~((t >= e) & (t < e + transient))
         for e in dist_ev:
-            settled &= ~((t >= e) & (t < e + float(cfg.get("disturbance_window", 3.0))))
+            settled &= ~((t >= e) & (t < e + float(cfg["disturbance_window"])))
         out["settled_time"] = float(np.sum(settled) * h)
         if np.any(settled):
             a, e = alpha[settled], err[settled]
@@ -132,8 +157,7 @@ def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str |
         if np.any(window):
             out["theta_iae"] = float(np.sum(np.abs(err[window])) * h)
             out["energy"] = float(np.sum(u[window] ** 2) * h)
-            pairs = window[1:] & window[:-1]
-            du = np.diff(u)[pairs]
+            du = np.diff(u)[window[1:] & window[:-1]]
             out["du2"] = float(np.sum(du * du))
             out["u_max"] = float(np.max(np.abs(u[window])))
     else:
@@ -143,4 +167,4 @@ def point_metrics(cols: dict[str, np.ndarray], step: float, scn, *, error: str |
     for k in ANGLE_METRICS:
         out[k + "_deg"] = math.degrees(out[k]) if out[k] is not None else None
     out["theta_iae_deg_s"] = math.degrees(out["theta_iae"]) if out["theta_iae"] is not None else None
-    return {k: (_f(v) if k not in INTEGER_METRICS and v is not None else v) for k, v in out.items()}
+    return {k: (json_float(v) if k not in INTEGER_METRICS and v is not None else v) for k, v in out.items()}
