@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ihmpc_fmu.outputs import BALANCE, SWING_UP
+from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.outputs import SLACK_NAMES as SLACKS
 
 from .master import Result
@@ -278,7 +278,7 @@ def _phases(ax, t, mode, dist_events, catch_time):
             edges = np.flatnonzero(np.diff(np.r_[0, sw.astype(int), 0]))
             for a, b in zip(edges[::2], edges[1::2], strict=True):
                 ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.9", zorder=0, lw=0)
-        fault = mode == 2
+        fault = mode == FAULT
         if np.any(fault):
             edges = np.flatnonzero(np.diff(np.r_[0, fault.astype(int), 0]))
             for a, b in zip(edges[::2], edges[1::2], strict=True):
@@ -310,11 +310,7 @@ def write_figures(res: Result, out_dir: str | Path, scn=None, summary: dict | No
             a = col[c]
             i = int(np.searchsorted(t, catch)) if catch is not None else len(a) - 1
             col[c] = a - 2 * np.pi * np.round(a[min(i, len(a) - 1)] / (2 * np.pi))
-    dist_events = []
-    if scn is not None:
-        d = scn.signals.get(scn.summary.get("disturbance", "tau_d"))
-        if d is not None:
-            dist_events = d.events(t[-1] + res.step)
+    dist_events = event_times(scn, t[-1] + res.step)[1]
     title = f"{scn.name if scn else 'run'} ({res.order})"
     files = []
 
