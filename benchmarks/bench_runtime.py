@@ -28,7 +28,8 @@ from ihmpc_fmu.native.build import build_shared_library
 from ihmpc_fmu.native.design import write_design
 from ihmpc_fmu.native.runtime import NativeController, load_library
 from ihmpc_fmu.supervisor import BALANCE
-from plant_fmu import Mismatch, PendulumParameters
+from plant_fmu import PendulumParameters
+from plant_fmu.model import Mismatch
 
 
 def kicks(t: float) -> float:

@@ -8,7 +8,8 @@ import pytest
 from ihmpc_fmu.closed_loop import simulate
 from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.supervisor import BALANCE, FAULT, SWING_UP
-from plant_fmu import Mismatch, PendulumParameters
+from plant_fmu import PendulumParameters
+from plant_fmu.model import Mismatch
 
 DEG = math.pi / 180
 

@@ -3,7 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from plant_fmu import Mismatch, PendulumParameters, PendulumSimulator, model
+from plant_fmu import PendulumParameters, model
+from plant_fmu.model import Mismatch, PendulumSimulator
 
 P = PendulumParameters.preset()
 

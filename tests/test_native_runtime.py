@@ -15,7 +15,8 @@ from ihmpc_fmu.native.design import HEADER, pack, write_design
 from ihmpc_fmu.native.runtime import NativeController, NativeError, State, load_data, load_library
 from ihmpc_fmu.supervisor import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.tuning import Tuning
-from plant_fmu import Mismatch, PendulumParameters
+from plant_fmu import PendulumParameters
+from plant_fmu.model import Mismatch
 
 P = PendulumParameters.preset("srv02-rotpen")
 

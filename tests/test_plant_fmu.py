@@ -27,9 +27,9 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from scipy.integrate import solve_ivp
 
-from plant_fmu import Mismatch, PendulumParameters, PendulumSimulator
+from plant_fmu import PendulumParameters
 from plant_fmu.build import DEFAULT_SUBSTEPS, VARIABLES, VR, build_fmu
-from plant_fmu.model import derivatives, energy
+from plant_fmu.model import Mismatch, PendulumSimulator, derivatives, energy
 
 H = 0.002
 OUTPUTS = ("theta", "alpha", "theta_true", "alpha_true", "theta_dot", "alpha_dot")

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from xml.etree import ElementTree as ET
 
 TYPES = ("Real", "Integer", "String")
-CAUSALITIES = ("input", "output", "parameter", "calculatedParameter")
+CAUSALITIES = ("input", "output", "parameter", "calculatedParameter", "local")  # the C glue serves no local
 
 # unit -> SI base-unit exponents (FMI 2.0 section 2.2.2)
 UNITS = {
@@ -81,7 +81,8 @@ class Var:
 
     @property
     def initial(self) -> str | None:
-        return {"output": "calculated", "parameter": "exact", "calculatedParameter": "calculated"}.get(self.causality)
+        return {"output": "calculated", "parameter": "exact", "calculatedParameter": "calculated",
+                "local": "calculated"}.get(self.causality)
 
     def range_text(self) -> str:
         left = "[" if self.lo_incl else "("
@@ -113,6 +114,8 @@ def variables_c(variables, *, prefix: str, struct: str, header: str, guid: str, 
     """C source defining ``<prefix>_guid``, ``<prefix>_variables[]`` and ``<prefix>_n_variables``;
     each variable is the field ``member + field`` of ``struct``."""
     check_table(variables)
+    if any(v.causality == "local" for v in variables):
+        raise ValueError("the fmukit glue serves no local variables")
     typ = {"Real": "FK_REAL", "Integer": "FK_INTEGER", "String": "FK_STRING"}
     caus = {"input": "FK_INPUT", "output": "FK_OUTPUT", "parameter": "FK_PARAMETER",
             "calculatedParameter": "FK_CALCULATED"}
@@ -171,10 +174,18 @@ def _fmt_start(v: Var) -> str:
     return repr(float(v.start))
 
 
+LOG_CATEGORIES = {"logEvents": "initialization, reset", "logStatusError": "errors (always logged)"}
+
+
 def model_description(variables, *, identifier: str, guid: str, description: str, sources,
                       generation_tool: str, step_size: float, stop_time: float = 10.0,
-                      can_get_and_set_state: bool = True) -> str:
-    """modelDescription.xml (FMI 2.0 co-simulation) for ``variables`` (value reference = index)."""
+                      can_get_and_set_state: bool = True, co_simulation: dict | None = None,
+                      log_categories: dict | None = None) -> str:
+    """modelDescription.xml (FMI 2.0 co-simulation) for ``variables`` (value reference = index).
+
+    ``co_simulation``: attributes of ``<CoSimulation>`` other than the defaults of a native FMU
+    built by fmukit; ``log_categories``: name -> description (default :data:`LOG_CATEGORIES`);
+    no ``sources``: no ``<SourceFiles>``."""
     check_table(variables)
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0",
@@ -198,10 +209,12 @@ def model_description(variables, *, identifier: str, guid: str, description: str
         "canGetAndSetFMUstate": state,
         "canSerializeFMUstate": state,
         "providesDirectionalDerivative": "false",
+        **(co_simulation or {}),
     })
-    files = ET.SubElement(cs, "SourceFiles")
-    for src in sources:
-        ET.SubElement(files, "File", {"name": src})
+    if sources:
+        files = ET.SubElement(cs, "SourceFiles")
+        for src in sources:
+            ET.SubElement(files, "File", {"name": src})
     used = {v.unit for v in variables if v.unit}
     units = ET.SubElement(root, "UnitDefinitions")
     for name, exps in UNITS.items():
@@ -209,8 +222,8 @@ def model_description(variables, *, identifier: str, guid: str, description: str
             u = ET.SubElement(units, "Unit", {"name": name})
             ET.SubElement(u, "BaseUnit", {k: str(e) for k, e in exps.items()})
     cats = ET.SubElement(root, "LogCategories")
-    ET.SubElement(cats, "Category", {"name": "logEvents", "description": "initialization, reset"})
-    ET.SubElement(cats, "Category", {"name": "logStatusError", "description": "errors (always logged)"})
+    for name, text in (LOG_CATEGORIES if log_categories is None else log_categories).items():
+        ET.SubElement(cats, "Category", {"name": name, "description": text})
     ET.SubElement(root, "DefaultExperiment",
                   {"startTime": "0.0", "stopTime": repr(float(stop_time)), "stepSize": repr(float(step_size))})
     mvs = ET.SubElement(root, "ModelVariables")

@@ -1,14 +1,16 @@
 """Build IHMPCControllerPy.fmu with pythonfmu: ``python -m ihmpc_fmu.fmu.build [--out DIR]``.
 
-The FMU carries the project's own packages (``ihmpc_fmu``, ``plant_fmu``) in its resources,
-so it runs from any folder with only the third-party packages (numpy, scipy, piqp) installed.
+The FMU carries the project's modules the slave imports (``ihmpc_fmu.fmu.interface`` and what it
+imports, :mod:`.bundle`) in its resources, so it runs from any folder with only the third-party
+packages (numpy, scipy, piqp, daqp) installed.  Its ``modelDescription.xml`` is generated from the
+controllers' variable table (:mod:`.variables`), as the native FMU's is; pythonfmu's own is replaced.
 On Linux, ``binaries/linux64/IHMPCControllerPy.so`` is a small C shim (``shim.c``) in front of
 pythonfmu's binary (renamed ``IHMPCControllerPy_pythonfmu.so``): it turns pythonfmu's fmi2Fatal on
 a Python exception into fmi2Error without crashing the host, and loads the build machine's
 Python (``resources/python_runtime.txt``) into C/C++ hosts.  ``binaries/win64`` is pythonfmu's
 binary as shipped, without the shim.
 The build runs in a child process: pythonfmu imports the slave while building, and a process
-that has built a Python FMU should not load it (DESIGN.md section 6).
+that has built a Python FMU should not load it (it would bind to the slave module already imported).
 """
 
 from __future__ import annotations
@@ -22,9 +24,16 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import uuid
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
+
+from cosim import fmukit
+from cosim.fmukit import BuildError
+from cosim.fmukit.build import FMI_HEADERS, find_compiler, fmi_header_dir
+
+from . import bundle
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -45,17 +54,19 @@ binaries/win64 is pythonfmu's DLL without a shim.
 """
 
 
-class BuildError(RuntimeError):
-    """The FMU could not be built; the message says why."""
+SLAVE_IMPORTS = "ihmpc_fmu.fmu.interface"  # what the slave imports from the FMU's resources
 
 
-def _copy_package(src: Path, dst: Path):
-    for f in src.rglob("*.py"):
-        rel = f.relative_to(src)
-        if "__pycache__" in rel.parts or f.name in ("build.py", "slave_template.py"):
-            continue  # build tools are not needed at run time
-        (dst / rel).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(f, dst / rel)
+def bundled_files() -> list[Path]:
+    """The project's source files the FMU carries: the slave's imports and what they import."""
+    return sorted(bundle.module_file(m) for m in bundle.closure([SLAVE_IMPORTS], packages=PACKAGES))
+
+
+def _copy_bundle(stage: Path):
+    for f in bundled_files():
+        rel = f.relative_to(ROOT)
+        (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(f, stage / rel)
 
 
 def _source_hash(stage: Path) -> str:
@@ -66,30 +77,33 @@ def _source_hash(stage: Path) -> str:
     return h.hexdigest()[:10]
 
 
-def _add_units(fmu: Path):
-    """pythonfmu writes no units: add them (and UnitDefinitions) from the interface tables."""
-    from ihmpc_fmu.fmu import interface
+def _model_description(fmu: Path, stage: Path):
+    """Replace pythonfmu's modelDescription.xml by the one of the controllers' variable table (the
+    slave registered the same variables in the same order: checked here, value reference by value
+    reference); the GUID is a hash of the bundled code and the description."""
+    from pythonfmu.fmi2slave import Fmi2Slave
 
-    units = {name: unit for name, unit, _ in interface.INPUTS}
-    units.update({name: unit for name, _, unit, _ in interface.OUTPUTS})
-    units.update({name: unit for name, _, _, unit, _ in interface.parameter_table()})
+    from .variables import BUNDLE_PATH, variables
+
+    table = [*variables(), BUNDLE_PATH]
     with zipfile.ZipFile(fmu) as z:
         members = {n: z.read(n) for n in z.namelist()}
-    root = ET.fromstring(members["modelDescription.xml"])
-    used = set()
-    for sv in root.iter("ScalarVariable"):
-        real = sv.find("Real")
-        unit = units.get(sv.get("name"), "")
-        if real is not None and unit not in ("", "-"):
-            real.set("unit", unit)
-            used.add(unit)
-    defs = ET.Element("UnitDefinitions")
-    for unit in sorted(used):
-        ET.SubElement(defs, "Unit", name=unit)
-    cs = root.find("CoSimulation")
-    root.insert(list(root).index(cs) + 1, defs)
-    ET.indent(root)
-    members["modelDescription.xml"] = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    registered = [(sv.get("name"), int(sv.get("valueReference")))
+                  for sv in ET.fromstring(members["modelDescription.xml"]).iter("ScalarVariable")]
+    if registered != [(v.name, i) for i, v in enumerate(table)]:
+        raise BuildError("the slave's variables differ from the variable table (ihmpc_fmu/fmu/variables.py)")
+
+    def text(guid: str) -> str:
+        return fmukit.model_description(
+            table, identifier=MODEL_IDENTIFIER, guid=guid, sources=[], generation_tool="ihmpc_fmu.fmu.build",
+            description="Stabilizing infinite-horizon MPC (IHMPC) with swing-up for a rotary inverted pendulum "
+                        "(pythonfmu)", step_size=0.002, log_categories=Fmi2Slave.log_categories,
+            co_simulation={"needsExecutionTool": "true", "canHandleVariableCommunicationStepSize": "false",
+                           "canNotUseMemoryManagementFunctions": "true"})
+
+    key = hashlib.sha256((_source_hash(stage) + text("{}")).encode()).hexdigest()
+    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
+    members["modelDescription.xml"] = text(guid).encode()
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
         for name, data in members.items():
             z.writestr(name, data)
@@ -123,17 +137,14 @@ def _add_shim(fmu: Path):
     """Put the C shim in front of pythonfmu's linux64 binary (see shim.c)."""
     if not sys.platform.startswith("linux"):
         return  # the shim is an ELF library: built on Linux only
-    from plant_fmu.build import FMI_HEADERS, _fmi_header_dir, find_compiler
-    from plant_fmu.build import BuildError as PlantBuildError
-
     outer = f"binaries/linux64/{MODEL_IDENTIFIER}.so"
     with zipfile.ZipFile(fmu) as z:
         members = {n: z.read(n) for n in z.namelist()}
     if outer not in members:
         raise BuildError(f"pythonfmu wrote no {outer}")
     try:
-        cc, headers = find_compiler(), _fmi_header_dir()
-    except PlantBuildError as e:
+        cc, headers = find_compiler(), fmi_header_dir()
+    except BuildError as e:
         raise BuildError(f"cannot compile the FMU's shim: {e}") from e
     guid_header = f'#define SHIM_GUID "{ET.fromstring(members["modelDescription.xml"]).get("guid")}"\n'.encode()
     with tempfile.TemporaryDirectory(prefix="ihmpc_shim_") as tmp:
@@ -170,8 +181,7 @@ def build_in_process(out_dir: Path) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="ihmpc_fmu_build_") as tmp:
         stage = Path(tmp) / "stage"
-        for pkg in PACKAGES:
-            _copy_package(ROOT / pkg, stage / pkg)
+        _copy_bundle(stage)
         script = Path(tmp) / f"ihmpc_slave_{_source_hash(stage)}.py"
         shutil.copy2(HERE / "slave_template.py", script)
         target = out_dir / FMU_NAME
@@ -180,7 +190,7 @@ def build_in_process(out_dir: Path) -> Path:
             canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             canHandleVariableCommunicationStepSize=False,
         )
-    _add_units(target)
+        _model_description(target, stage)
     _add_shim(target)
     return target
 
@@ -193,8 +203,9 @@ def build_fmu(out_dir: str | Path = "build") -> Path:
         capture_output=True, text=True, cwd=str(ROOT),
     )
     if proc.returncode != 0:
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
-        raise BuildError(f"building {FMU_NAME} failed: {tail[0]}")
+        text = (proc.stderr or proc.stdout).strip()
+        said = text.rpartition("\nerror: ")[2] if "\nerror: " in text else text.removeprefix("error: ")
+        raise BuildError(f"building {FMU_NAME} failed: {said or 'no output'}")
     return out_dir / FMU_NAME
 
 
@@ -207,7 +218,7 @@ def main(argv=None) -> int:
         path = build_in_process(Path(args.out)) if args.in_process else build_fmu(args.out)
     except BuildError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
+        return 1
     print(f"wrote {path}")
     return 0
 

@@ -2,9 +2,9 @@
 
 ``build_native_fmu(out_dir, overrides)`` makes the controller the Python FMU would make for the same
 parameters (:func:`ihmpc_fmu.fmu.interface.make_controller`), writes its design data
-(:mod:`.design`) into ``resources/``, generates the variable table (the Python FMU's names, units
-and meanings; structural values shown as built) and compiles the runtime, DAQP and the generic
-FMI 2.0 glue (:mod:`cosim.fmukit`) with the system compiler.  The FMU needs nothing at run time
+(:mod:`.design`) into ``resources/``, generates the variable table (the one of both controller
+FMUs, :mod:`ihmpc_fmu.fmu.variables`; structural values shown as built) and compiles the runtime,
+DAQP and the generic FMI 2.0 glue (:mod:`cosim.fmukit`) with the system compiler.  The FMU needs nothing at run time
 beyond libc and libm.
 
 A variant (another m, weights, model, preset, tuning) is another build; its GUID and
@@ -14,16 +14,15 @@ A variant (another m, weights, model, preset, tuning) is another build; its GUID
 from __future__ import annotations
 
 import hashlib
-import math
 import tempfile
 import uuid
 from pathlib import Path
 
 from cosim import fmukit
-from cosim.fmukit import Var
 from cosim.fmukit.build import KIT_DIR
 
 from ..fmu import interface as I
+from ..fmu.variables import variables
 from . import build as runtime_build
 from . import design
 
@@ -37,14 +36,6 @@ MODEL_HEADERS = ("ihmpc_fmu_model.h",)
 #: what a native FMU lets a host set before initialization (the rest is structural)
 SETTABLE = ("start_mode", "u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_swing", "E_ref",
             "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff", "max_bad_samples")
-
-
-def _field(name: str) -> str:
-    return name.replace("[", "_").replace("]", "")
-
-
-def _unit(unit: str) -> str | None:
-    return None if unit in ("", "-") else unit
 
 
 def split_overrides(values: dict) -> tuple[dict, dict]:
@@ -73,30 +64,6 @@ def _built_values(controller, values: dict) -> dict:
         if name not in out:
             out[name] = getattr(controller.params, name)
     return out
-
-
-def variables(built: dict) -> list[Var]:
-    """The native FMU's table: inputs, outputs, then parameters in the Python FMU's order."""
-    rows: list[Var] = []
-    for name, unit, desc in I.INPUTS:
-        rows.append(Var(name, "Real", "input", 0.0, _unit(unit), desc))
-    for name, typ, unit, desc in I.OUTPUTS:
-        rows.append(Var(name, typ, "output", None, _unit(unit), desc))
-    for name, typ, _start, unit, desc in I.parameter_table():
-        value = built[name]
-        if typ == "Integer":
-            value = int(value)
-        elif typ == "Real":
-            value = float(value)
-        settable = name in SETTABLE
-        lo, hi, lo_in, hi_in = -math.inf, math.inf, False, False
-        if name == "start_mode":
-            lo, hi, lo_in, hi_in = 0, 1, True, True
-        elif name == "max_bad_samples":
-            lo, hi, lo_in, hi_in = 1, 1000000, True, True
-        rows.append(Var(name, typ, "parameter", value, _unit(unit), desc, lo, hi, lo_in, hi_in,
-                        structural=not settable, field=_field(name)))
-    return rows
 
 
 _KEYS: dict[str, str] = {}  # design keys already computed in this process (a sweep asks once per point)
@@ -155,7 +122,7 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     built.update(settable)
     key = _key(data, built)
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
-    table = variables(built)
+    table = variables(built, structural=[n for n in built if n not in SETTABLE])
     generated = {
         "ihmpc_variables.c": fmukit.variables_c(table, prefix="ihmpc", struct="IHMPCModel", header="ihmpc_fmu_model.h",
                                                 guid=guid, member="v."),
