@@ -1,95 +1,65 @@
-"""``cosim``: the command line.  Each subcommand maps onto one function of the package.
+"""``cosim``: the command line.  Each subcommand parses its options and calls one function of
+:mod:`cosim.api` (``build``, ``run``, ``ssp``, ``scenarios``; ``sweep``, ``bench``, ``bridge`` and
+``emulate`` register their own options).
 
 Errors a user can cause (a bad path, a bad value) end in one line on stderr and exit code 2.
 A run whose FMU fails ends with a one-line message naming the FMU, the call and the time, the
-results recorded so far written, and exit code 1.
+results recorded so far written, and exit code 1; so does a failed build, with the compiler's message.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
-from .errors import SimulationError, UserError
+from . import api
+from .errors import BuildError, SimulationError, UserError
 from .options import OneLineParser, add_fmu_options
-from .stopping import STOP_SIGNALS, StopRequest
+from .stopping import StopRequest
 
-__all__ = ["STOP_SIGNALS", "StopRequest", "UserError", "add_fmu_options", "main", "parser"]
+__all__ = ["main", "parser"]
 
 
 def _one_line(e: BaseException) -> str:
     return " ".join(line.strip() for line in str(e).splitlines() if line.strip())
 
 
-def _build(args) -> int:
-    from . import fmus
-
-    out = Path(args.out)
-    built = []
-    if args.set:
-        return _build_variant(args, out)
-    wanted = {None: (fmus.PLANT_FMU, fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU), "plant": (fmus.PLANT_FMU,),
-              "controller": (fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU), "native": (fmus.CONTROLLER_FMU,),
-              "python": (fmus.CONTROLLER_PY_FMU,)}[args.only]
-    for name in wanted:
-        if not fmus.builder_available(name):
-            print(f"cosim build: note: the builder of {name} ({fmus.BUILDERS[name][2]}) is not available yet; "
-                  "skipped", file=sys.stderr)
-            continue
-        path = fmus.build(name, out)
-        built.append(path)
-        print(f"wrote {path}")
-    if not built:
-        raise UserError("nothing was built")
-    return 0
-
-
-def _build_variant(args, out: Path) -> int:
-    """``cosim build --set controller.m=12 ...``: the native controller FMU of that design, as
-    ``OUT/IHMPCController.fmu``, for an FMI tool."""
-    from ihmpc_fmu.native.fmu import build_native_fmu
-
+def _variant(items: list[str]) -> dict:
+    """``--set controller.NAME=VALUE ...`` of ``cosim build`` -> {NAME: value}."""
     from .scenario import parse_value
 
     values = {}
-    for item in args.set:
+    for item in items:
         name, sep, text = item.partition("=")
         inst, dot, var = name.strip().partition(".")
         if not sep or not dot or inst != "controller" or not var:
             raise UserError(f"--set {item}: expected controller.NAME=VALUE (a native controller variant)")
         values[var] = parse_value(text)
+    return values
+
+
+def _build(args) -> int:
+    variant = _variant(args.set)
     try:
-        path = build_native_fmu(out, values)
-    except ValueError as e:
-        raise UserError(f"--set: controller: {e}") from None
-    print(f"wrote {path}")
+        paths = api.build(args.out, only=args.only, variant=variant)
+    except UserError as e:  # with a variant: its values
+        if variant:
+            raise UserError(f"--set: {e}") from None
+        raise
+    for path in paths:
+        print(f"wrote {path}")
     return 0
 
 
 def _run(args) -> int:
-    from . import scenario as scenario_mod
-    from .runner import run_scenario
-
-    if args.realtime is not None and not (math.isfinite(args.realtime) and args.realtime > 0):
-        raise UserError(f"--realtime {args.realtime:g}: the speed must be > 0 (1 = real time)")
-    scn = scenario_mod.load(args.scenario, args.set)
+    scn = api.load_scenario(args.scenario, args.set)
     out = Path(args.out) if args.out else Path("results") / scn.name
-    res, summary = run_scenario(scn, out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
-                                progress=not args.quiet, figures=not args.no_figures, realtime=args.realtime,
-                                fmu_log=args.fmu_log, stop=args.stop, controller=args.controller)
-    tm = summary.get("timing", {})
-    ctl = tm.get("controller", {})
+    res, summary = api.run(scn, out=out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
+                           progress=not args.quiet, figures=not args.no_figures, realtime=args.realtime,
+                           fmu_log=args.fmu_log, stop=args.stop, controller=args.controller)
     if not args.quiet:
-        parts = [f"{res.n_rows} rows ({res.sim_time:g} s) in {tm.get('wall_time_s') or 0:.2f} s wall"]
-        if tm.get("real_time_factor"):
-            parts.append(f"real-time factor {tm['real_time_factor']:.2f}")
-        if ctl:
-            parts.append(f"controller doStep p50 {ctl['doStep_p50_ms']:.3f} ms, p99 {ctl['doStep_p99_ms']:.3f} ms")
-        if summary.get("catch_time") is not None:
-            parts.append(f"catch at {summary['catch_time']:.3f} s")
-        print(f"cosim run: {scn.name}: " + "; ".join(parts), file=sys.stderr)
+        print(f"cosim run: {scn.name}: " + "; ".join(_timing(res, summary)), file=sys.stderr)
         print(f"wrote {out}/" + ", ".join(summary.get("files", [])))
     if summary.get("write_error"):
         saved = "summary.json written" if "summary.json" in summary.get("files", []) else "no summary.json"
@@ -104,14 +74,22 @@ def _run(args) -> int:
     return 0
 
 
-def _ssp(args) -> int:
-    from . import scenario as scenario_mod
-    from .runner import resolve_fmus
-    from .ssp import export_ssp
+def _timing(res, summary: dict) -> list[str]:
+    tm = summary.get("timing", {})
+    ctl = tm.get("controller", {})
+    parts = [f"{res.n_rows} rows ({res.sim_time:g} s) in {tm.get('wall_time_s') or 0:.2f} s wall"]
+    if tm.get("real_time_factor"):
+        parts.append(f"real-time factor {tm['real_time_factor']:.2f}")
+    if ctl:
+        parts.append(f"controller doStep p50 {ctl['doStep_p50_ms']:.3f} ms, p99 {ctl['doStep_p99_ms']:.3f} ms")
+    if summary.get("catch_time") is not None:
+        parts.append(f"catch at {summary['catch_time']:.3f} s")
+    return parts
 
-    scn = scenario_mod.load(args.scenario, args.set)
-    paths = resolve_fmus(scn, args.fmu_dir, auto_build=not args.no_build, controller=args.controller)
-    path, notes = export_ssp(scn, paths, args.out)
+
+def _ssp(args) -> int:
+    path, notes = api.ssp(args.scenario, out=args.out, overrides=args.set, fmu_dir=args.fmu_dir,
+                          auto_build=not args.no_build, controller=args.controller)
     print(f"wrote {path}")
     for n in notes:
         print(f"cosim ssp: note: {n}", file=sys.stderr)
@@ -119,10 +97,7 @@ def _ssp(args) -> int:
 
 
 def _scenarios(args) -> int:
-    from . import scenario as scenario_mod
-
-    for name in scenario_mod.shipped_scenarios():
-        scn = scenario_mod.load(name)
+    for name, scn in api.scenarios().items():
         print(f"{name:12s} {scn.duration:6g} s  {scn.description}")
     return 0
 
@@ -199,6 +174,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except SimulationError as e:  # outside a run (e.g. while exporting); runs report it themselves
         print(f"cosim {args.command}: error: {_one_line(e)}", file=sys.stderr)
+        return 1
+    except BuildError as e:  # the compiler's message as it gave it
+        print(f"cosim {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"cosim {args.command}: interrupted", file=sys.stderr)

@@ -11,23 +11,23 @@ values (m, weights, model) is a *variant*, built on demand and cached by its des
 
 from __future__ import annotations
 
-import importlib.util
+import functools
 import os
 import subprocess
 import sys
 from pathlib import Path
 
-from .errors import UserError
+from .errors import BuildError, UserError
 
 PLANT_FMU = "RotaryPendulum.fmu"
 CONTROLLER_FMU = "IHMPCController.fmu"  # native
 CONTROLLER_PY_FMU = "IHMPCControllerPy.fmu"  # pythonfmu
 CONTROLLERS = {"native": CONTROLLER_FMU, "python": CONTROLLER_PY_FMU}
-# FMU file name -> (package, module path relative to the package, module to run)
+# FMU file name -> (module whose build_fmu(out_dir) builds it, other modules that go into it)
 BUILDERS = {
-    PLANT_FMU: ("plant_fmu", "build.py", "plant_fmu.build"),
-    CONTROLLER_FMU: ("ihmpc_fmu", "native/fmu.py", "ihmpc_fmu.native.fmu"),
-    CONTROLLER_PY_FMU: ("ihmpc_fmu", "fmu/build.py", "ihmpc_fmu.fmu.build"),
+    PLANT_FMU: ("plant_fmu.build", ()),
+    CONTROLLER_FMU: ("ihmpc_fmu.native.fmu", ()),
+    CONTROLLER_PY_FMU: ("ihmpc_fmu.fmu.build", ("ihmpc_fmu.fmu.slave_template",)),
 }
 
 
@@ -40,26 +40,21 @@ def controller_variant(fmu_dir: str | Path, structural: dict) -> Path | None:
     if native.is_default_design(structural):
         return None
     return native.variant(fmu_dir, structural)
-_BUILD_CODE = "import sys\nfrom {module} import build_fmu\nprint(build_fmu(sys.argv[1]))\n"
-
-
-def builder_available(fmu_name: str) -> bool:
-    """True if the builder of ``fmu_name`` exists (checked by file, without importing it)."""
-    if fmu_name not in BUILDERS:
-        return False
-    package, rel, _module = BUILDERS[fmu_name]
-    spec = importlib.util.find_spec(package)
-    if spec is None or not spec.submodule_search_locations:
-        return False
-    return any((Path(loc) / rel).is_file() for loc in spec.submodule_search_locations)
+_BUILD_CODE = """import sys
+from cosim.fmukit import BuildError
+from {module} import build_fmu
+try:
+    print(build_fmu(sys.argv[1]))
+except BuildError as e:
+    sys.exit(f"BuildError: {{e}}")
+"""
 
 
 def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0) -> Path:
-    """Build ``fmu_name`` into ``out_dir`` in a subprocess; returns the FMU's path."""
+    """Build ``fmu_name`` into ``out_dir`` in a subprocess; returns the FMU's path.  A compiler (or
+    builder) failure is a :class:`BuildError` with its message; a bad folder a :class:`UserError`."""
     if fmu_name not in BUILDERS:
         raise UserError(f"no builder for {fmu_name!r} (buildable: {', '.join(BUILDERS)})")
-    if not builder_available(fmu_name):
-        raise UserError(f"cannot build {fmu_name}: its builder ({BUILDERS[fmu_name][2]}) is not available yet")
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -67,17 +62,17 @@ def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0) -> Path:
         raise UserError(f"cannot create the output folder {out}: {e.strerror or e}") from None
     if not os.access(out, os.W_OK):
         raise UserError(f"cannot write into the output folder {out} (read-only or no permission)")
-    code = _BUILD_CODE.format(module=BUILDERS[fmu_name][2])
-    env = dict(os.environ)
+    code = _BUILD_CODE.format(module=BUILDERS[fmu_name][0])
     try:
-        r = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True,
-                           timeout=timeout, env=env)
+        r = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
-        raise UserError(f"building {fmu_name} took longer than {timeout:g} s") from None
+        raise BuildError(f"building {fmu_name} took longer than {timeout:g} s") from None
     if r.returncode != 0:
-        lines = [ln for ln in (r.stderr or r.stdout).strip().splitlines() if ln.strip()]
-        last = lines[-1] if lines else f"exit code {r.returncode}"
-        raise UserError(f"building {fmu_name} failed: {last}")
+        text = (r.stderr or r.stdout).strip()
+        if "BuildError: " in text:  # the builder's own message (the compiler's, for a compile error)
+            raise BuildError(text.rpartition("BuildError: ")[2])
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        raise BuildError(f"building {fmu_name} failed: {lines[-1] if lines else f'exit code {r.returncode}'}")
     path = out / fmu_name
     printed = r.stdout.strip().splitlines()
     if printed and Path(printed[-1]).is_file():
@@ -87,19 +82,32 @@ def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0) -> Path:
     return path
 
 
+@functools.cache
+def sources_of(fmu_name: str) -> tuple[Path, ...]:
+    """Every project file that goes into ``fmu_name``: its builder, the modules it imports (and
+    what those import, :mod:`ihmpc_fmu.fmu.bundle`) and the C sources beside them (``*.c``, ``*.h``,
+    and a ``c/`` folder)."""
+    from ihmpc_fmu.fmu import bundle
+
+    module, extra = BUILDERS[fmu_name]
+    files = set()
+    for name in bundle.closure([module, *extra]):
+        path = bundle.module_file(name)
+        files.add(path)
+        for pattern in ("*.c", "*.h", "c/**/*.c", "c/**/*.h"):
+            files.update(path.parent.glob(pattern))
+    return tuple(sorted(files))
+
+
 def _warn_if_stale(fmu_name: str, path: Path) -> None:
-    """A note on stderr when the project's sources of ``fmu_name`` are newer than ``path``."""
+    """A note on stderr when a source of ``fmu_name`` is newer than ``path``."""
     if fmu_name not in BUILDERS:
         return
-    spec = importlib.util.find_spec(BUILDERS[fmu_name][0])
-    if spec is None or not spec.submodule_search_locations:
-        return
     try:
-        newest = max((f.stat().st_mtime for loc in spec.submodule_search_locations
-                      for f in Path(loc).rglob("*") if f.suffix in (".py", ".c", ".h")), default=0.0)
-        if newest > path.stat().st_mtime:
-            print(f"cosim: note: {path} is older than the sources of {BUILDERS[fmu_name][0]}/; "
-                  f"`cosim build --out {path.parent}` rebuilds it", file=sys.stderr)
+        newest = max(sources_of(fmu_name), key=lambda f: f.stat().st_mtime)
+        if newest.stat().st_mtime > path.stat().st_mtime:
+            print(f"cosim: note: {path} is older than {newest}; `cosim build --out {path.parent}` rebuilds it",
+                  file=sys.stderr)
     except OSError:
         pass
 
@@ -117,8 +125,6 @@ def resolve(fmu: str, fmu_dir: str | Path, auto_build: bool = True) -> Path:
         _warn_if_stale(fmu, path)
         return path
     if auto_build and fmu in BUILDERS:
-        if not builder_available(fmu):
-            raise UserError(f"FMU not found: {path}, and its builder ({BUILDERS[fmu][2]}) is not available yet")
         print(f"cosim: building {fmu} into {fmu_dir}/ ...", file=sys.stderr)
         return build(fmu, fmu_dir)
     raise UserError(f"FMU not found: {path}")

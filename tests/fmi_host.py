@@ -1,30 +1,20 @@
 """A small FMI 2.0 co-simulation host on fmpy's low-level API for tests: variables by name,
-the FMU's log captured (formatted through fmpy's logger proxy)."""
+the FMU's log captured through the master's logger (cosim/fmu.py: one long-lived callback
+routed by instance name, because fmpy's logger proxy calls the last logger registered)."""
 
 from __future__ import annotations
 
 import ctypes
+import itertools
 import zipfile
 from pathlib import Path
 
 from fmpy import read_model_description
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave
 
-# fmpy's logger proxy calls the last logger registered in the process, so every callback
-# structure (and the logger in it) is kept for the life of the process: a freed one would leave
-# the proxy pointing at a dead function.
-_KEEP: list = []
-_libc = ctypes.CDLL(None)
-_libc.calloc.restype = ctypes.c_void_p
-_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-_libc.free.argtypes = [ctypes.c_void_p]
+from cosim.fmu import _ROUTES, _shared_callbacks
+
+_NUMBERS = itertools.count()
 
 
 def unzip(fmu: Path, into: Path) -> Path:
@@ -36,19 +26,16 @@ def unzip(fmu: Path, into: Path) -> Path:
 class Instance:
     """One FMU instance: ``init(**params)``, ``set(**inputs)``, ``get(*names)``, ``step(h)``."""
 
-    def __init__(self, unzipped: Path, name: str = "instance", logging_on: bool = True, **instantiate):
-        """``instantiate``: ``guid``, ``fmu_type`` or ``resource_location`` (bytes) to pass instead of
-        the right ones; then a NULL instance raises RuntimeError with the log (the library stays loaded)."""
+    def __init__(self, unzipped: Path, name: str | None = None, logging_on: bool = True, **instantiate):
+        """``name``: the instance name (default unique: the log is routed by it).  ``instantiate``:
+        ``guid``, ``fmu_type`` or ``resource_location`` (bytes) to pass instead of the right ones;
+        then a NULL instance raises RuntimeError with the log (the library stays loaded)."""
         self.md = read_model_description(str(unzipped))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.log: list[str] = []
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(self._logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(lambda n, size: _libc.calloc(n, size))
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(lambda p: _libc.free(p))
-        addLoggerProxy(ctypes.byref(cb))
-        _KEEP.append(cb)
-        self._cb = cb
+        name = name or f"instance{next(_NUMBERS)}"
+        _ROUTES[name] = self
+        self._cb = cb = _shared_callbacks()
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzipped),
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         if instantiate:
@@ -66,8 +53,8 @@ class Instance:
         if self.fmu.component is None:
             raise RuntimeError(f"fmi2Instantiate returned NULL; log: {self.log}")
 
-    def _logger(self, env, instance, status, category, message):
-        self.log.append(f"{(category or b'').decode()}: {(message or b'').decode()}")
+    def _log(self, status: int, category: str, text: str) -> None:
+        self.log.append(f"{category}: {text}")
 
     def init(self, start_time: float = 0.0, **params):
         self.fmu.setupExperiment(startTime=start_time)
@@ -105,3 +92,5 @@ class Instance:
 
     def free(self):
         self.fmu.freeInstance()
+        if _ROUTES.get(self.fmu.instanceName) is self:
+            del _ROUTES[self.fmu.instanceName]

@@ -5,20 +5,11 @@ from __future__ import annotations
 
 import json
 
-import pytest
-from test_cosim_support import built_fmus, need_controller
-
 from cosim.bench import TARGETS, format_table, run_bench
 from cosim.cli import main
 
 
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
-
-
 def test_bench_short_run(fmus, tmp_path):
-    need_controller(fmus)
     s = run_bench(tmp_path, scenario="balance", duration=1.0, fmu_dir=fmus["dir"], repeat=1, qp_samples=100,
                   log=lambda m: None)
     data = json.loads((tmp_path / "bench.json").read_text())

@@ -20,19 +20,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def build_fmus(out: Path) -> Path:
-    out.mkdir(parents=True, exist_ok=True)
-    if not ((out / "RotaryPendulum.fmu").is_file() and (out / "IHMPCController.fmu").is_file()):
-        for _attempt in range(3):  # the controller FMU's build may be briefly broken while it is being worked on
-            r = subprocess.run([sys.executable, "-m", "cosim", "build", "--out", str(out)], cwd=ROOT,
-                               capture_output=True, text=True, timeout=300)
-            if r.returncode == 0:
-                break
-            time.sleep(20)
-        assert r.returncode == 0, r.stderr
-    return out
-
-
 class Emulator:
     def __init__(self, fmu_dir: Path, sets: list[str], status: Path | None = None, extra: list[str] | None = None):
         cmd = [sys.executable, "-m", "cosim", "emulate", "--listen", "udp://127.0.0.1:0",
@@ -92,11 +79,6 @@ STEP = 0.002
 # Long runs on a shared 2-core VM: tolerate host stalls, and take SCHED_FIFO where permitted (never required).
 RT = ["--priority", "50"]
 ROBUST = ["--timeout", "0.1", "--watchdog", "0.2", *RT]
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    return build_fmus(tmp_path_factory.mktemp("bridge_fmus"))
 
 
 def _wrap(a):

@@ -22,13 +22,6 @@ from cosim.bridge.emulator import Emulator
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def plant_fmu(tmp_path_factory):
-    from plant_fmu.build import build_fmu
-
-    return Path(build_fmu(tmp_path_factory.mktemp("plant")))
-
-
 # ---------------------------------------------------------------- encoding
 def test_roundtrip_and_layout():
     m = P.Message(P.Msg.STATE, 0xDEADBEEF, 7, 6, -123, 4567, 1.25, int(P.Flag.ENABLED | P.Flag.RUNNING))

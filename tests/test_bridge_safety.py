@@ -251,12 +251,8 @@ def test_bridge_options_out_of_range_are_one_line(tmp_path, capsys, extra, messa
     (["--session-timeout", "0"], "--session-timeout must be in"),
     (["--listen", "udp://127.0.0.1"], "no port"),
 ])
-def test_emulator_options_out_of_range_are_one_line(tmp_path, capsys, extra, message):
-    from plant_fmu.build import build_fmu
-
-    fmu = tmp_path / "plant" / "RotaryPendulum.fmu"
-    if not fmu.is_file():
-        fmu = build_fmu(tmp_path / "plant")
+def test_emulator_options_out_of_range_are_one_line(plant_fmu, capsys, extra, message):
+    fmu = plant_fmu
     before = set(os.listdir(tempfile.gettempdir()))
     assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0", *extra]) == 2
     err = capsys.readouterr().err
@@ -264,10 +260,8 @@ def test_emulator_options_out_of_range_are_one_line(tmp_path, capsys, extra, mes
     assert set(os.listdir(tempfile.gettempdir())) <= before  # nothing extracted is left behind
 
 
-def test_emulator_bad_set_and_status_leave_nothing_behind(tmp_path, capsys):
-    from plant_fmu.build import build_fmu
-
-    fmu = build_fmu(tmp_path / "plant")
+def test_emulator_bad_set_and_status_leave_nothing_behind(plant_fmu, tmp_path, capsys):
+    fmu = plant_fmu
     before = set(os.listdir(tempfile.gettempdir()))
     assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0", "--set", "no_such=1"]) == 2
     assert "no_such" in capsys.readouterr().err
@@ -375,10 +369,8 @@ def test_bad_controller_parameters_stop_the_bridge_before_the_rig(controller_fmu
     assert not (tmp_path / "o" / "bridge.csv").exists()
 
 
-def test_emulator_refuses_what_it_cannot_serve(controller_fmu, tmp_path, capsys):
-    from plant_fmu.build import build_fmu
-
-    plant = build_fmu(tmp_path / "plant")
+def test_emulator_refuses_what_it_cannot_serve(controller_fmu, plant_fmu, tmp_path, capsys):
+    plant = plant_fmu
     base = ["emulate", "--listen", "udp://127.0.0.1:0", "--duration", "0.1"]
     cases = [
         ([*base, "--fmu", str(plant), "--set", "theta0=1e20"], "do not fit the rig's 32-bit encoder counts"),

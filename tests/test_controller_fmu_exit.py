@@ -14,9 +14,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-from fmi_host import unzip
-
 RUNS, PARALLEL = 100, 4
 KEEP_FREED = Path(__file__).with_name("c_host") / "keep_freed.c"
 
@@ -43,13 +40,6 @@ for fmu in slaves:
     fmu.freeInstance()
 print("done")
 """
-
-
-@pytest.fixture(scope="module")
-def plant_unzipped(tmp_path_factory):
-    from plant_fmu.build import build_fmu
-
-    return unzip(build_fmu(tmp_path_factory.mktemp("exit_plant")), tmp_path_factory.mktemp("exit_plant_unzipped"))
 
 
 def test_python_hosts_never_abort_at_exit(controller_unzipped, plant_unzipped):

@@ -232,7 +232,7 @@ def test_c_host_exits_cleanly_every_time(host, controller_unzipped, md, vr):
 
 
 # ------------------------------------------------------------------ libcosim
-def test_libcosim_closed_loop_balances(controller_fmu, tmp_path_factory, vr):
+def test_libcosim_closed_loop_balances(controller_fmu, plant_fmu, vr):
     pytest.importorskip("libcosimpy")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -240,9 +240,7 @@ def test_libcosim_closed_loop_balances(controller_fmu, tmp_path_factory, vr):
     from libcosimpy.CosimSlave import CosimLocalSlave
 
     from plant_fmu.build import VR as PVR
-    from plant_fmu.build import build_fmu as build_plant
 
-    plant_fmu = build_plant(tmp_path_factory.mktemp("shim_plant"))
     log_output_level(CosimLogLevel.WARNING)
     ex = CosimExecution.from_step_size(step_size=int(round(H * 1e9)))
     c = ex.add_local_slave(CosimLocalSlave(fmu_path=str(controller_fmu), instance_name="controller"))

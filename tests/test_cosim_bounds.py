@@ -8,8 +8,8 @@ import subprocess
 import tempfile
 
 import pytest
+from support import mock_scenario
 from test_cosim_errors import assert_one_line_error, run_cli
-from test_cosim_support import built_fmus, mock_scenario, need_controller
 
 from cosim import scenario as scenario_mod
 from cosim.errors import UserError
@@ -18,11 +18,6 @@ from cosim.sweep import MAX_POINTS, make_points, parse_grid
 from ihmpc_fmu.closed_loop import simulate
 from ihmpc_fmu.tuning import M_MAX, Tuning
 from plant_fmu.parameters import PendulumParameters
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
 
 
 @pytest.fixture
@@ -35,7 +30,6 @@ def tmpdir_watch(tmp_path, monkeypatch):
 
 
 def run_balance(capsys, fmus, tmp_path, *sets, args=()):
-    need_controller(fmus)
     argv = ["run", "balance", "-q", "--no-figures", "--fmu-dir", fmus["dir"], "--no-build", "--out", tmp_path / "o"]
     for s in sets:
         argv += ["--set", s]
@@ -194,7 +188,6 @@ def read_only_dir(tmp_path):
 
 @pytest.mark.parametrize("where", ["x.ssp", "sub/x.ssp"])
 def test_ssp_out_read_only(fmus, read_only_dir, capsys, where):
-    need_controller(fmus)
     rc, _, err = run_cli(capsys, "ssp", "--scenario", "balance", "--fmu-dir", fmus["dir"], "--out",
                          read_only_dir / where)
     assert_one_line_error(rc, err, f"cannot write {read_only_dir / where}: Read-only file system")

@@ -1,31 +1,86 @@
-"""``cosim build`` and ``cosim scenarios``."""
+"""``cosim build`` and ``cosim scenarios``, the API under them (cosim/api.py), a failed build,
+and which sources the stale-FMU note watches."""
 
 from __future__ import annotations
 
+import os
+import shutil
+from pathlib import Path
+
 from fmpy import read_model_description
 
-from cosim import fmus
+from cosim import api
+from cosim import fmus as project
 from cosim.cli import main
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def test_build_writes_both_fmus(tmp_path, capsys):
-    rc = main(["build", "--out", str(tmp_path)])
-    out, err = capsys.readouterr()
-    assert rc == 0
-    assert (tmp_path / "RotaryPendulum.fmu").is_file()
-    names = {v.name for v in read_model_description(str(tmp_path / "RotaryPendulum.fmu")).modelVariables}
+
+def test_build_writes_the_three_fmus(fmus):  # the session fixture ran `cosim build --out DIR`
+    assert {p.name for p in fmus["dir"].glob("*.fmu")} == {"RotaryPendulum.fmu", "IHMPCController.fmu",
+                                                          "IHMPCControllerPy.fmu"}
+    names = {v.name for v in read_model_description(str(fmus["plant"])).modelVariables}
     assert {"Vm", "tau_d", "theta", "alpha", "theta_true", "alpha_true", "alpha0"} <= names
-    if fmus.builder_available(fmus.CONTROLLER_FMU):
-        md = read_model_description(str(tmp_path / "IHMPCController.fmu"))
+    for key in ("controller", "controller_py"):
+        md = read_model_description(str(fmus[key]))
         names = {v.name for v in md.modelVariables}
         assert {"theta", "alpha", "theta_ref", "Vm", "mode", "qp_status", "delta_y_theta", "delta_i",
-                "preset", "start_mode", "m"} <= names
-        assert "IHMPCController.fmu" in out
-    else:
-        assert "not available yet" in err
+                "preset", "start_mode", "m"} <= names, key
+
+
+def test_a_compiler_failure_exits_1_with_the_compilers_message(tmp_path, monkeypatch, capsys):
+    cc = tmp_path / "cc"
+    cc.write_text('#!/bin/sh\necho "pendulum.c:1:1: error: the compiler says no" >&2\nexit 1\n')
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    assert main(["build", "--only", "plant", "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("cosim build: error: compiling RotaryPendulum failed")
+    assert "pendulum.c:1:1: error: the compiler says no" in err and "Traceback" not in err
+    assert not (tmp_path / "out" / "RotaryPendulum.fmu").exists()
 
 
 def test_scenarios_lists_the_shipped_ones(capsys):
     assert main(["scenarios"]) == 0
     out = capsys.readouterr().out
     assert "paper" in out and "balance" in out
+    assert set(api.scenarios()) == {"paper", "balance"}
+    assert api.scenarios()["paper"].duration == 45.0
+
+
+def test_api_run_is_what_cosim_run_does(fmus, tmp_path):
+    res, summary = api.run("balance", overrides=["scenario.duration=0.5"], fmu_dir=fmus["dir"], auto_build=False)
+    assert res.error is None and res.n_rows == 250 and summary["rows"] == 250
+    assert summary["completed"] is True and not list(tmp_path.iterdir())  # out=None writes nothing
+
+
+def test_the_other_commands_are_their_modules_functions():
+    from cosim.bench import run_bench
+    from cosim.bridge.bridge import run_bridge
+    from cosim.bridge.emulator import Emulator
+    from cosim.sweep import run_sweep
+
+    assert (api.sweep, api.bench, api.bridge, api.emulate) == (run_sweep, run_bench, run_bridge, Emulator)
+
+
+def test_stale_note_watches_every_file_that_goes_into_an_fmu():
+    def rel(name):
+        return {p.relative_to(ROOT).as_posix() for p in project.sources_of(name)}
+
+    python, native, plant = rel(project.CONTROLLER_PY_FMU), rel(project.CONTROLLER_FMU), rel(project.PLANT_FMU)
+    assert {"plant_fmu/parameters.py", "ihmpc_fmu/fmu/interface.py", "ihmpc_fmu/fmu/slave_template.py",
+            "ihmpc_fmu/fmu/shim.c", "ihmpc_fmu/controller.py", "ihmpc_fmu/fmu/build.py"} <= python
+    assert not {"plant_fmu/model.py", "ihmpc_fmu/closed_loop.py", "ihmpc_fmu/native/fmu.py"} & python
+    assert {"plant_fmu/parameters.py", "ihmpc_fmu/native/c/ihmpc_runtime.c", "ihmpc_fmu/native/c/daqp/src/daqp.c",
+            "ihmpc_fmu/fmu/variables.py", "cosim/fmukit/c/fmi2_glue.c", "cosim/fmukit/variables.py"} <= native
+    assert {"plant_fmu/c/pendulum.c", "plant_fmu/parameters.py", "plant_fmu/build.py",
+            "cosim/fmukit/c/fmi2_glue.c"} <= plant
+    assert not any(f.startswith("ihmpc_fmu/") for f in plant)
+
+
+def test_stale_fmu_is_noted_with_the_newer_file(fmus, tmp_path, capsys):
+    fmu = shutil.copy(fmus["plant"], tmp_path / "RotaryPendulum.fmu")
+    os.utime(fmu, (0, 0))
+    assert project.resolve("RotaryPendulum.fmu", tmp_path, auto_build=False) == tmp_path / "RotaryPendulum.fmu"
+    err = capsys.readouterr().err
+    assert f"{fmu} is older than {ROOT}" in err and f"cosim build --out {tmp_path}" in err

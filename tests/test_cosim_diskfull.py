@@ -11,17 +11,12 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_cosim_support import built_fmus, mock_scenario
+from support import mock_scenario
 
 import cosim.results as results
 from cosim.cli import main
 from cosim.master import Result
 from cosim.results import ResultWriteError, read_csv, write_csv
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
 
 
 @pytest.fixture

@@ -10,16 +10,11 @@ import zipfile
 
 import numpy as np
 import pytest
-from test_cosim_support import built_fmus, mock_scenario
+from support import mock_scenario
 
 from cosim.cli import main
 from cosim.results import read_csv
 from cosim.scenario import SCENARIO_DIR
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
 
 
 def run_cli(capsys, *argv):
@@ -82,8 +77,6 @@ def test_bad_set(fmus, tmp_path, capsys, setting, needles):
 
 
 def test_bad_set_on_the_controller_fmu(fmus, tmp_path, capsys):
-    if "controller" not in fmus:
-        pytest.skip("IHMPCController.fmu not available yet")
     rc, _, err = run_cli(capsys, "run", "balance", "-q", "--fmu-dir", fmus["dir"], "--out", tmp_path / "o",
                          "--set", "controller.mm=3")
     assert_one_line_error(rc, err, "--set controller.mm=3", "IHMPCController.fmu", "no variable 'mm'")
@@ -182,8 +175,6 @@ def test_controller_exception_stops_the_run(fmus, tmp_path, capsys):
 
 
 def test_controller_error_at_initialization_names_the_controller(fmus, tmp_path, capsys):
-    if "controller" not in fmus:
-        pytest.skip("IHMPCController.fmu not available yet")
     out = tmp_path / "o"
     fmu_dir = tmp_path / "fmus"
     fmu_dir.mkdir()

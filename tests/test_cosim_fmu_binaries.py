@@ -11,8 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from plant_fmu.build import build_fmu as build_plant
-
 LOAD = """
 import sys
 from cosim.errors import UserError
@@ -24,11 +22,6 @@ except UserError as e:
     sys.exit(2)
 print("loaded")
 """
-
-
-@pytest.fixture(scope="module")
-def plant_fmu(tmp_path_factory):
-    return build_plant(tmp_path_factory.mktemp("binaries_plant"))
 
 
 def _with_truncated(fmu: Path, member: str, keep: float, out: Path) -> Path:

@@ -7,18 +7,13 @@ import tomllib
 
 import numpy as np
 import pytest
-from test_cosim_support import built_fmus, mock_scenario
+from support import mock_scenario
 
 from cosim import scenario as scenario_mod
 from cosim.errors import UserError
 from cosim.results import read_csv, wrap
 from cosim.runner import run_scenario
 from cosim.signals import Signal
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
 
 
 # ---------------------------------------------------------------- signals

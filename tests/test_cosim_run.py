@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from test_cosim_support import built_fmus, need_controller
 
 from cosim.cli import main
 from cosim.results import read_csv, wrap
@@ -17,13 +16,7 @@ COLUMNS = ("time theta alpha theta_ref Vm mode qp_status delta_y_theta delta_y_a
 SLACKS = ("delta_y_theta", "delta_y_alpha", "delta_un_1", "delta_un_2", "delta_i")
 
 
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
-
-
 def _run(fmus, tmp_path_factory, name, *extra):
-    need_controller(fmus)
     out = tmp_path_factory.mktemp(f"run_{name}")
     rc = main(["run", name, "--out", str(out), "--fmu-dir", str(fmus["dir"]), "-q", *extra])
     assert rc == 0

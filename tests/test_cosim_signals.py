@@ -17,23 +17,12 @@ import time
 from pathlib import Path
 
 import pytest
-from test_cosim_support import built_fmus, mock_scenario, need_controller
+from support import mock_scenario
 
 from cosim.results import read_csv
 from cosim.runner import TEST_PAUSE_ENV
 
 BALANCE_ROWS = 11500  # balance.toml: 23 s at 2 ms
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(fmus):
-    need_controller(fmus)
-    return fmus["dir"]
 
 
 def _start(argv, tmp_path: Path, pause: str | None = None) -> tuple[subprocess.Popen, Path]:

@@ -13,13 +13,11 @@ from fmpy.fmi1 import FMICallException
 
 from cosim.fmukit import Var, model_description, variables_c
 from cosim.fmukit.build import find_compiler, fmi_header_dir
-from plant_fmu.build import build_fmu
 
 
 @pytest.fixture(scope="module")
-def plant_dir(tmp_path_factory):
-    fmu = build_fmu(tmp_path_factory.mktemp("plant"))
-    return unzip(fmu, tmp_path_factory.mktemp("plant_unzipped"))
+def plant_dir(plant_fmu, tmp_path_factory):
+    return unzip(plant_fmu, tmp_path_factory.mktemp("plant_unzipped"))
 
 
 def _fails(inst: Instance, call, *args) -> str:

@@ -17,25 +17,14 @@ from cosim import scenario as scenario_mod
 from cosim.fmukit.build import find_compiler, fmi_header_dir
 from ihmpc_fmu.native.fmu import SETTABLE, build_native_fmu, design_key
 from plant_fmu.build import VR as PVR
-from plant_fmu.build import build_fmu as build_plant
 
 H = 0.002
 HOST_SRC = os.path.join(os.path.dirname(__file__), "c_host", "loop_host.c")
 
 
 @pytest.fixture(scope="module")
-def native_fmu(tmp_path_factory):
-    return build_native_fmu(tmp_path_factory.mktemp("native"))
-
-
-@pytest.fixture(scope="module")
 def native_dir(native_fmu, tmp_path_factory):
     return unzip(native_fmu, tmp_path_factory.mktemp("native_unzipped"))
-
-
-@pytest.fixture(scope="module")
-def plant_fmu(tmp_path_factory):
-    return build_plant(tmp_path_factory.mktemp("plant"))
 
 
 def _fails(inst: Instance, call, *args) -> str:
@@ -169,12 +158,12 @@ def test_cosim_run_builds_and_caches_a_variant(tmp_path):
 
 # ------------------------------------------------------------------ same answers as the Python FMU
 @pytest.fixture(scope="module")
-def paper_measurements(tmp_path_factory):
+def paper_measurements(fmu_dir):
     """The controller's inputs recorded by `cosim run paper` (swing-up, catch, tracking, kicks)."""
     from cosim.runner import run_scenario
 
     scn = scenario_mod.load("paper")
-    res, summary = run_scenario(scn, None, fmu_dir=tmp_path_factory.mktemp("paper_fmus"), figures=False)
+    res, summary = run_scenario(scn, None, fmu_dir=fmu_dir, figures=False)
     assert res.error is None and res.n_rows == 22500
     params = {k: p.value for k, p in scn.instances["controller"].parameters.items()}
     return np.column_stack([res["theta"], res["alpha"], res["theta_ref"]]), params, summary

@@ -39,8 +39,8 @@ P = PendulumParameters.preset("srv02-rotpen")
 
 # ------------------------------------------------------------------ fixtures and helpers
 @pytest.fixture(scope="session")
-def fmu_path(tmp_path_factory) -> pathlib.Path:
-    return build_fmu(tmp_path_factory.mktemp("plant_fmu"))
+def fmu_path(plant_fmu) -> pathlib.Path:
+    return plant_fmu
 
 
 @pytest.fixture(scope="session")

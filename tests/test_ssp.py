@@ -14,7 +14,6 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
-from test_cosim_support import built_fmus, need_controller
 
 from cosim import scenario as scenario_mod
 from cosim.cli import main
@@ -26,14 +25,8 @@ REFS = ["plant.theta_true", "plant.alpha_true", "plant.theta", "plant.alpha", "c
         "controller.delta_un_1", "controller.qp_status"]
 
 
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
-
-
 @pytest.fixture(scope="module")
 def ssp(fmus, tmp_path_factory):
-    need_controller(fmus)
     path = tmp_path_factory.mktemp("ssp") / "balance.ssp"
     rc = main(["ssp", "--scenario", "balance", "--out", str(path), "--fmu-dir", str(fmus["dir"]),
                "--set", f"scenario.duration={DURATION}"])
@@ -213,7 +206,7 @@ def test_c_host_plain_pythonfmu_needs_ld_preload_and_pythonpath(c_host, fmus, tm
     """What the README says for a plain pythonfmu FMU (here the tests' mock controller) in a C/C++
     host (a C program on libcosim's C API): it loads only with LD_PRELOAD of libpython and
     PYTHONPATH to the environment's site-packages (python_fmu_host_env)."""
-    from test_cosim_support import mock_scenario
+    from support import mock_scenario
 
     from cosim.ssp import export_ssp
 

@@ -12,23 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
-from test_cosim_support import built_fmus, need_controller
 
 from cosim.cli import main
 from cosim.errors import UserError
 from cosim.sweep import make_points, parse_grid, parse_random, read_sweep_csv, run_sweep
 from cosim.sweep_metrics import METRICS
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(fmus):
-    need_controller(fmus)
-    return fmus["dir"]
 
 
 # ---------------------------------------------------------------- syntax (no FMU needed)

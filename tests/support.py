@@ -1,9 +1,5 @@
-"""Shared helpers of the cosim tests: FMUs built once per session (in subprocesses).
-
-Not a test module by content (it defines no tests); named test_cosim_* to stay in the cosim
-test files.  ``built_fmus(tmp_path_factory)`` caches in this module, so every test module's
-session fixture shares one build.
-"""
+"""Helpers shared by the test modules (not a test module): the mock controller FMU and its
+scenario.  The project's FMUs are built once per session by the ``fmus`` fixture of conftest.py."""
 
 from __future__ import annotations
 
@@ -11,12 +7,6 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
-
-import pytest
-
-from cosim import fmus
-
-_CACHE: dict[str, Path] = {}
 
 # A trivial controller FMU for plumbing and error tests: Vm = kp (theta_ref - theta), mode 1;
 # outputs NaN from t >= nan_time; raises in doStep from t >= fail_time; sends its own process
@@ -74,7 +64,8 @@ MOCK_SCRIPT = textwrap.dedent('''
 ''')
 
 
-def _build_mock(out: Path) -> Path:
+def build_mock(out: Path) -> Path:
+    """CosimTestMock.fmu (MOCK_SCRIPT) built into ``out`` by pythonfmu in a subprocess."""
     src = out / "src"
     src.mkdir(parents=True, exist_ok=True)
     script = src / "cosim_test_mock_slave_v3.py"
@@ -84,24 +75,6 @@ def _build_mock(out: Path) -> Path:
     if r.returncode != 0:
         raise RuntimeError(f"building the mock FMU failed: {r.stderr[-2000:]}")
     return out / "CosimTestMock.fmu"
-
-
-def built_fmus(tmp_path_factory) -> dict[str, Path]:
-    """{"dir": folder, "plant": ..., "controller": ... (if its builder exists), "mock": ...}."""
-    if not _CACHE:
-        d = tmp_path_factory.mktemp("cosim_fmus")
-        _CACHE["dir"] = d
-        _CACHE["plant"] = fmus.build(fmus.PLANT_FMU, d)
-        if fmus.builder_available(fmus.CONTROLLER_FMU):
-            _CACHE["controller"] = fmus.build(fmus.CONTROLLER_FMU, d)
-        _CACHE["mock"] = _build_mock(tmp_path_factory.mktemp("cosim_mock"))
-    return _CACHE
-
-
-def need_controller(f: dict) -> Path:
-    if "controller" not in f:
-        pytest.skip("IHMPCController.fmu: its builder (ihmpc_fmu/fmu/build.py) is not available yet")
-    return f["controller"]
 
 
 MOCK_SCENARIO = textwrap.dedent('''
