@@ -1,11 +1,13 @@
 """IHMPCControllerPy.fmu: the library behind FMI, loaded by fmpy in this process."""
 
 import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fmi_host import Instance
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
@@ -194,3 +196,40 @@ def test_nan_measurement_holds_the_input_then_faults_to_zero(controller_unzipped
     np.testing.assert_array_equal(held[:5, 0], good[-1, 0])  # held for max_bad_samples samples
     assert held[4, 1] == 1 and held[5, 1] == 2  # then the fault latches
     assert held[-1, 0] == 0.0 and np.all(np.abs(np.diff(held[:, 0])) <= 1.0 + 1e-12)
+
+
+# ------------------------------------------------------------------ the variable table, the bundle
+def _declared(fmu_or_dir):
+    """(name, value reference, causality, variability, initial, unit, start, description) per variable."""
+    return [(v.name, v.valueReference, v.causality, v.variability, v.initial, v.unit, v.start, v.description)
+            for v in read_model_description(str(fmu_or_dir)).modelVariables]
+
+
+def test_both_controller_fmus_declare_the_one_variable_table(controller_fmu, native_fmu):
+    from ihmpc_fmu.fmu.variables import BUNDLE_PATH, variables
+    from ihmpc_fmu.native.fmu import SETTABLE
+
+    py, nat = _declared(controller_fmu), _declared(native_fmu)
+    table = variables()
+    assert [row[:2] for row in py] == [(v.name, i) for i, v in enumerate([*table, BUNDLE_PATH])]
+    assert [row[:2] for row in nat] == [(v.name, i) for i, v in enumerate(table)]
+    for p, n, v in zip(py, nat, table, strict=False):
+        assert p[2:6] == n[2:6] and (p[2], p[3], p[5]) == (v.causality, v.variability, v.unit), v.name
+        assert p[6] == n[6] or v.name not in SETTABLE, v.name  # the shipped design: the same start values
+        if v.name in SETTABLE or v.causality != "parameter":
+            assert p[7] == n[7], v.name
+        else:
+            assert n[7] == p[7] + "; structural: fixed when this FMU was built", v.name
+    assert dict((r[0], r[5]) for r in py)["Vm"] == "V" and py[-1][:5] == ("bundle_path", len(table), "local",
+                                                                         "fixed", "calculated")
+
+
+def test_the_fmu_carries_only_the_modules_its_slave_imports(controller_fmu):
+    with zipfile.ZipFile(controller_fmu) as z:
+        bundled = {n.removeprefix("resources/") for n in z.namelist()
+                   if n.startswith(("resources/ihmpc_fmu/", "resources/plant_fmu/"))}
+    assert {"ihmpc_fmu/fmu/interface.py", "ihmpc_fmu/controller.py", "ihmpc_fmu/ihmpc.py",
+            "plant_fmu/parameters.py", "plant_fmu/__init__.py"} <= bundled
+    assert not {"plant_fmu/model.py", "plant_fmu/build.py", "ihmpc_fmu/closed_loop.py", "ihmpc_fmu/fmu/build.py",
+                "ihmpc_fmu/fmu/variables.py", "ihmpc_fmu/fmu/bundle.py", "ihmpc_fmu/native/fmu.py"} & bundled
+    assert not any(n.endswith((".c", ".h")) for n in bundled)
