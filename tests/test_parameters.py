@@ -19,7 +19,7 @@ def test_srv02_constants_follow_quanser_form():
 
 
 def test_srv02_poles_match_design_notes():
-    # DESIGN.md section 4: roots near +7.6 (unstable), -5.1, -23 rad/s.
+    # README.md, the plant: roots near +7.6 (unstable), -5.1, -23 rad/s.
     np.testing.assert_allclose(PendulumParameters.preset().poles(), [-23.09, -5.08, 7.65], atol=0.01)
 
 

@@ -1,6 +1,8 @@
-"""The controller FMU's variables (DESIGN.md section 3) and their mapping onto the library.
+"""The controller FMUs' variables (the contract in README.md, "The controller FMUs") and their
+mapping onto the library.
 
-FMI-free: the slave script only copies values between FMI and these functions.
+FMI-free: the slave script only copies values between FMI and these functions; the variable
+table both FMUs are built from (``variables.py``) is made of these rows.
 """
 
 from __future__ import annotations
