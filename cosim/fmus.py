@@ -99,13 +99,23 @@ def sources_of(fmu_name: str) -> tuple[Path, ...]:
     return tuple(sorted(files))
 
 
+def _fmu_code() -> list[Path]:
+    """Every file that may go into one of the project's FMUs (a superset of each sources_of)."""
+    here = Path(__file__).parent
+    dirs = (here / "fmukit", here.parent / "ihmpc_fmu", here.parent / "plant_fmu")
+    return [here / "__init__.py", *(f for d in dirs for f in d.rglob("*") if f.suffix in (".py", ".c", ".h"))]
+
+
 def _warn_if_stale(fmu_name: str, path: Path) -> None:
     """A note on stderr when a source of ``fmu_name`` is newer than ``path``."""
     if fmu_name not in BUILDERS:
         return
     try:
+        built = path.stat().st_mtime
+        if all(f.stat().st_mtime <= built for f in _fmu_code()):
+            return  # nothing that can go into an FMU is newer: no need to find out what goes into this one
         newest = max(sources_of(fmu_name), key=lambda f: f.stat().st_mtime)
-        if newest.stat().st_mtime > path.stat().st_mtime:
+        if newest.stat().st_mtime > built:
             print(f"cosim: note: {path} is older than {newest}; `cosim build --out {path.parent}` rebuilds it",
                   file=sys.stderr)
     except OSError:

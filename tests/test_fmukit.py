@@ -30,8 +30,12 @@ def _fails(inst: Instance, call, *args) -> str:
 def test_table_errors_name_the_variable():
     with pytest.raises(ValueError, match="'x': unit 'furlong'"):
         Var("x", "Real", "parameter", 1.0, "furlong", "")
-    with pytest.raises(ValueError, match="'x': causality 'local'"):
-        Var("x", "Real", "local", 1.0, None, "")
+    with pytest.raises(ValueError, match="'x': causality 'independent'"):
+        Var("x", "Real", "independent", 1.0, None, "")
+    local = Var("x", "String", "local", None, None, "")  # in a modelDescription (the Python FMU's), not in C
+    assert (local.variability, local.initial) == ("fixed", "calculated")
+    with pytest.raises(ValueError, match="serves no local variables"):
+        variables_c([local], prefix="p", struct="S", header="h.h", guid="{}")
     twice = [Var("x", "Real", "input", 0.0, None, ""), Var("x", "Real", "output", None, None, "")]
     with pytest.raises(ValueError, match=r"declared twice: \['x'\]"):
         variables_c(twice, prefix="p", struct="S", header="h.h", guid="{}")

@@ -8,6 +8,7 @@ and ``a/b/__init__.py`` as well."""
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -28,6 +29,7 @@ def module_name(path: Path, root: Path = ROOT) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+@functools.cache
 def imports_of(name: str, root: Path = ROOT, packages=PACKAGES) -> set[str]:
     """The modules of ``packages`` that module ``name`` imports directly (``from p import m``
     names the submodule ``p.m`` when there is one, else ``p``)."""
