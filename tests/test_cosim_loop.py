@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_cosim_support import built_fmus, mock_scenario
+from support import mock_scenario
 
 from cosim import fastloop
 from cosim import scenario as scenario_mod
@@ -14,11 +14,6 @@ from cosim.master import Observer, RunStopped, WallClock, build_master
 from cosim.runner import resolve_fmus
 
 WALL_CLOCK_COLUMNS = {"solve_time"}  # the controller's own measurement of its QP time
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
 
 
 def _run(scn, fmus, loop, **kw):
