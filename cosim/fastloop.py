@@ -30,7 +30,7 @@ SOURCE = Path(__file__).with_name("c") / "master_loop.c"
 FLAGS = ("-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off")
 CHUNK = 256  #: steps per call into C; the stop request is polled between calls
 ML_REAL, ML_INT = 0, 1
-ML_SET, ML_STEP, ML_GET, ML_NONFINITE = 1, 2, 3, 4
+ML_OK, ML_SET, ML_STEP, ML_GET, ML_NONFINITE = 0, 1, 2, 3, 4
 
 _i64p = ct.POINTER(ct.c_int64)
 _f64p = ct.POINTER(ct.c_double)
@@ -50,8 +50,8 @@ class _Plan(ct.Structure):
     _fields_ = [("n_units", ct.c_int), ("units", ct.POINTER(_Unit)), ("gauss_seidel", ct.c_int),
                 ("bus", _f64p), ("n_signals", ct.c_int), ("signal_bus", _i64p), ("signal_values", _f64p),
                 ("n_record", ct.c_int), ("record_bus", _i64p), ("data", _f64p), ("t", _f64p), ("h", _f64p),
-                ("n_rows", ct.c_int64), ("fail_unit", ct.c_int), ("fail_where", ct.c_int),
-                ("fail_group", ct.c_int), ("fail_status", ct.c_int)]
+                ("n_rows", ct.c_int64), ("stop", ct.POINTER(ct.c_int)), ("fail_unit", ct.c_int),
+                ("fail_where", ct.c_int), ("fail_group", ct.c_int), ("fail_status", ct.c_int)]
 
 
 class _Status(Exception):
@@ -180,11 +180,17 @@ def _failure(master, units: list[FMUUnit], plan: _Plan, k: int) -> SimulationErr
 
 
 def run(master, units: list[FMUUnit], res, n: int, progress, stop) -> bool:
-    """Steps 0 .. n-1 in C.  Returns False when ``stop`` asked to end the run (after a whole chunk);
-    raises the failing FMU's :class:`SimulationError`."""
+    """Steps 0 .. n-1 in C.  Returns False when ``stop`` asked to end the run; raises the failing FMU's
+    :class:`SimulationError`.  ``stop`` is polled between chunks; a ``stop.flag`` (a ``ctypes.c_int``,
+    as :class:`cosim.stopping.StopRequest` has) is read by C before each step as well, so a signal
+    whose handler ran inside a step (a Python FMU's) stops the run after that step."""
     lib = library()
     keep: list = []
     plan = _plan(master, units, res, keep)
+    flag = getattr(stop, "flag", None)
+    if isinstance(flag, ct.c_int):
+        plan.stop = ct.pointer(flag)
+        keep.append(plan.stop)
     chunk = min(CHUNK, max(1, n // 200))
     k = 0
     while k < n:
@@ -193,6 +199,8 @@ def run(master, units: list[FMUUnit], res, n: int, progress, stop) -> bool:
         k1 = min(n, k + chunk)
         done = lib.ml_run(ct.byref(plan), k, k1)
         res.n_rows = int(plan.n_rows)
+        if done < k1 and plan.fail_where == ML_OK:
+            return False
         if done < k1:
             raise _failure(master, units, plan, int(done))
         k = k1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import signal
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or ssh session closed
@@ -10,10 +11,12 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the ter
 class StopRequest:
     """A stop flag set by SIGINT/SIGTERM.  The handler only records the signal: the master polls
     the flag once per step, so the interrupt never lands inside an FMU (the Python controller
-    FMU runs in this interpreter) nor in the middle of writing the results."""
+    FMU runs in this interpreter) nor in the middle of writing the results.  ``flag`` is the same
+    flag as a C int, which the master's C loop reads before each step."""
 
     def __init__(self):
         self.signal: str | None = None
+        self.flag = ctypes.c_int(0)
         self._old: dict = {}
 
     def __call__(self) -> bool:
@@ -21,6 +24,7 @@ class StopRequest:
 
     def _handler(self, signum, _frame) -> None:
         self.signal = signal.Signals(signum).name
+        self.flag.value = 1
 
     def install(self) -> StopRequest:
         for s in STOP_SIGNALS:

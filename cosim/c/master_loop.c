@@ -49,6 +49,7 @@ typedef struct {
     const double* t;
     const double* h;
     int64_t n_rows;                 /* rows recorded so far */
+    const volatile int* stop;       /* a stop request's flag (NULL: none), read before each step */
     int fail_unit, fail_where, fail_group, fail_status;
 } ml_plan;
 
@@ -121,10 +122,13 @@ static int do_step(ml_plan* p, int j, int64_t k) {
     return status > 1 ? fail(p, j, ML_STEP, 0, status) : 0;
 }
 
-/* Steps k0 .. k1-1.  Returns the first step not completed (k1 when all were), the failure in fail_*. */
+/* Steps k0 .. k1-1.  Returns the first step not completed (k1 when all were): a failure (in fail_*) or
+ * a stop request (fail_where ML_OK). */
 int64_t ml_run(ml_plan* p, int64_t k0, int64_t k1) {
     const int last = p->n_units - 1;
+    p->fail_where = ML_OK;
     for (int64_t k = k0; k < k1; k++) {
+        if (p->stop && *p->stop) return k;
         const double* sig = p->signal_values + k * p->n_signals;
         for (int i = 0; i < p->n_signals; i++) p->bus[p->signal_bus[i]] = sig[i];
         if (p->gauss_seidel) {
