@@ -198,7 +198,7 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
     A failing FMU does not raise: the result's ``error`` is set and the files hold the rows
     recorded so far.  Bad input raises :class:`UserError`.  ``realtime``: pace the loop on the
     wall clock at this speed (1.0 = real time).  ``plant``: a unit replacing the plant FMU.
-    ``stop``: a :class:`cosim.cli.StopRequest` (a callable, True once a stop is requested, and
+    ``stop``: a :class:`cosim.stopping.StopRequest` (a callable, True once a stop is requested, and
     ``.signal``, its name); once set, the run ends after the current step, the results
     so far are written (a write in progress completes) and the summary says ``interrupted``.
     A file that cannot be written (disk full) does not raise: ``summary["write_error"]`` says
