@@ -22,12 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ihmpc_fmu.closed_loop import simulate, square_wave
+from cosim.closed_loop import simulate
+from cosim.signals import square_wave
 from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.native.build import build_shared_library
 from ihmpc_fmu.native.design import write_design
 from ihmpc_fmu.native.runtime import NativeController, load_library
-from ihmpc_fmu.supervisor import BALANCE
+from ihmpc_fmu.outputs import BALANCE
 from plant_fmu import Mismatch, PendulumParameters
 
 

@@ -2,7 +2,9 @@
 
 A signal is defined in a scenario's ``[signals.NAME]`` table with a ``target`` (``instance.input``),
 a ``type`` and its fields (SI units, times in s).  The master evaluates each signal once on the
-whole time grid (vectorized), so a step only copies a number.
+whole time grid (vectorized), so a step only copies a number.  ``square_wave`` makes the square
+wave of the loops without FMUs and the studies (``cosim.closed_loop``); a ``Signal`` is also a
+function of one time, ``signal(t)``.
 """
 
 from __future__ import annotations
@@ -88,6 +90,10 @@ class Signal:
                 raise UserError(f"signal {n!r}: times must be increasing")
             self.initial = _num(n, "initial", f.get("initial", 0.0))
 
+    def __call__(self, t: float) -> float:
+        """The value at one time ``t`` (s)."""
+        return float(self.evaluate(np.asarray(t, dtype=float)))
+
     def evaluate(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         if self.type == "constant":
@@ -131,3 +137,11 @@ class Signal:
             return (self.start, min(self.stop, t_end))
         ev = self.events(t_end)
         return (ev[0], ev[-1]) if ev else None
+
+
+def square_wave(amplitude: float, period: float, start: float = 0.0, offset: float = 0.0,
+                stop: float = math.inf, target: str = "") -> Signal:
+    """``offset`` until ``start``, then ``offset + amplitude``, ``offset - amplitude``, ... each half
+    ``period`` until ``stop``, then ``offset`` again (units of ``amplitude``; times in s)."""
+    fields = dict(amplitude=amplitude, period=period, start=start, offset=offset, stop=stop)
+    return Signal("square", target, "square", fields)

@@ -6,6 +6,9 @@ import math
 
 import numpy as np
 
+from .outputs import BALANCE, ControllerOutput
+from .supervisor import VelocityEstimator
+
 __all__ = ["LQRBalance"]
 
 
@@ -18,8 +21,12 @@ class LQRBalance:
     saturation, V (default ``p.v_max``).
 
     Velocities are estimated as Quanser does, with the filtered derivative ``wc s / (s + wc)``
-    (``wc`` = 50 rad/s default) of each measured angle, discretized by backward Euler:
-    ``v(k) = (v(k-1) + wc (y(k) - y(k-1))) / (1 + wc dt)``.
+    (``wc`` = 50 rad/s default) of each measured angle, by the same ``VelocityEstimator`` as the
+    IHMPC controller's supervisor (its discretization is documented there).
+
+    ``step`` returns a ``ControllerOutput`` like every controller block: ``mode`` always
+    ``BALANCE``, ``qp_status`` ``QP_NOT_RUN`` (no QP), slacks, cost and iterations 0.  There is no
+    supervisor: a fallen pendulum is not detected and non-finite input is an error.
     """
 
     def __init__(self, p, dt: float = 0.002, Q=(5.0, 1.0, 1.0, 1.0), R=1.0, v_max=None, wc: float = 50.0):
@@ -46,23 +53,20 @@ class LQRBalance:
         K, _, _ = control.dlqr(Ad, Bd, Q, R)
         self.K = np.asarray(K, dtype=float).reshape(1, 4)
         self.Ad, self.Bd = Ad, Bd
+        self.vel_theta = VelocityEstimator(self.dt, self.wc)
+        self.vel_alpha = VelocityEstimator(self.dt, self.wc)
         self.reset()
 
     def reset(self, theta: float | None = None, alpha: float | None = None) -> None:
-        """Forget the derivative filters (the next ``step`` starts them at rest)."""
-        self._prev = None if theta is None else (float(theta), float(alpha))
-        self._vel = np.zeros(2)
+        """Forget the derivative filters; with ``theta``, ``alpha`` (rad) they start there at rest,
+        else the next ``step`` starts them at rest."""
+        self.vel_theta.reset(None if theta is None else float(theta))
+        self.vel_alpha.reset(None if alpha is None else float(alpha))
 
-    def step(self, theta: float, alpha: float, theta_ref: float = 0.0) -> float:
-        """Voltage (V) for measured ``theta``, ``alpha`` (rad) and arm set point ``theta_ref`` (rad)."""
+    def step(self, theta: float, alpha: float, theta_ref: float = 0.0) -> ControllerOutput:
+        """Voltage (``.Vm``, V) for measured ``theta``, ``alpha`` (rad) and arm set point ``theta_ref`` (rad)."""
         if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_ref)):
             raise ValueError(f"non-finite input theta={theta!r}, alpha={alpha!r}, theta_ref={theta_ref!r}")
-        y = np.array([theta, alpha], dtype=float)
-        if self._prev is None:
-            self._prev = (theta, alpha)
-        dy = y - np.asarray(self._prev)
-        self._vel = (self._vel + self.wc * dy) / (1.0 + self.wc * self.dt)
-        self._prev = (theta, alpha)
-        e = np.array([theta - theta_ref, alpha, self._vel[0], self._vel[1]])
+        e = np.array([theta - theta_ref, alpha, self.vel_theta.update(theta), self.vel_alpha.update(alpha)])
         u = -float(self.K[0] @ e)
-        return float(np.clip(u, -self.v_max, self.v_max))
+        return ControllerOutput(Vm=float(np.clip(u, -self.v_max, self.v_max)), mode=BALANCE)

@@ -2,13 +2,13 @@
 
 ``PendulumController.step(theta, alpha, theta_ref)`` takes the measured angles (rad) and the arm
 set point (rad) at a sampling instant and returns the voltage to hold until the next one, with
-the solver's report.  This is what the controller FMU wraps; it knows nothing of FMI.
+the solver's report (``ihmpc_fmu.outputs.ControllerOutput``).  This is what the controller FMU
+wraps; it knows nothing of FMI.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm
@@ -18,35 +18,9 @@ from plant_fmu.parameters import PendulumParameters
 from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
 from .opom import OPOM
-from .supervisor import (
-    BALANCE,
-    FAULT,
-    SWING_UP,
-    Supervisor,
-    SwingUpSettings,
-    VelocityEstimator,
-    swing_up_voltage,
-    wrap_angle,
-)
+from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
+from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, swing_up_voltage, wrap_angle
 from .tuning import Tuning
-
-QP_NOT_RUN = -1  # qp_status while no QP is solved (swing-up, fault, held input)
-
-
-@dataclass
-class ControllerOutput:
-    """What the controller reports each sample (SI units)."""
-
-    Vm: float = 0.0
-    mode: int = SWING_UP
-    delta_y: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    delta_un: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    delta_i: np.ndarray = field(default_factory=lambda: np.zeros(1))
-    cost: float = 0.0
-    qp_status: int = QP_NOT_RUN
-    qp_iterations: int = 0
-    solve_time: float = 0.0
-    fault: str = ""
 
 
 def physical_discretization(p: PendulumParameters, dt: float):
@@ -94,6 +68,11 @@ class PendulumController:
         self.vel_theta = VelocityEstimator(dt, swing.velocity_cutoff)
         self.vel_alpha = VelocityEstimator(dt, swing.velocity_cutoff)
         self.reset()
+
+    @property
+    def dt(self) -> float:
+        """Sample time, s."""
+        return self.tuning.dt
 
     # ---------------------------------------------------------------- state
     def reset(self):

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from plant_fmu.parameters import PendulumParameters
 
-from .outputs import BALANCE, FAULT, MODE_NAMES, SWING_UP  # noqa: F401 - the codes, re-exported
+from .outputs import BALANCE, FAULT, SWING_UP
 
 
 def wrap_angle(angle: float) -> float:

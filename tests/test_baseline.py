@@ -1,4 +1,4 @@
-"""The stock LQR balance controller baseline."""
+"""The stock LQR balance controller baseline, a controller block like the IHMPC's."""
 
 from __future__ import annotations
 
@@ -7,23 +7,14 @@ import math
 import numpy as np
 import pytest
 
+from cosim.closed_loop import simulate
 from ihmpc_fmu import LQRBalance
+from ihmpc_fmu.outputs import BALANCE, QP_NOT_RUN, ControllerOutput
 from plant_fmu import PendulumParameters
-from plant_fmu.model import Mismatch, PendulumSimulator
+from plant_fmu.model import Mismatch
 
 P = PendulumParameters.preset("srv02-rotpen")
-
-
-def run(ctrl, x0, ref, n, mismatch=None):
-    sim = PendulumSimulator(P, x0=x0, dt=ctrl.dt, mismatch=mismatch)
-    y = sim.measure()
-    xs, us = [], []
-    for k in range(n):
-        u = ctrl.step(y[0], y[1], ref(k * ctrl.dt))
-        y = sim.step(u)
-        xs.append(sim.x.copy())
-        us.append(u)
-    return np.array(xs), np.array(us)
+X0 = [0.0, math.radians(3.0), 0.0, 0.0]
 
 
 def test_lqr_gain_is_stabilizing():
@@ -36,22 +27,25 @@ def test_lqr_gain_is_stabilizing():
                                                                            scales={"Beq": 1.5})],
                          ids=["nominal", "mismatch"])
 def test_lqr_balances_nonlinear_plant_from_3_deg(mismatch):
-    c = LQRBalance(P, 0.002)
-    xs, us = run(c, [0.0, math.radians(3.0), 0.0, 0.0], lambda t: 0.0, 5000, mismatch)
-    assert np.max(np.abs(xs[:, 1])) < math.radians(6.0)
-    assert np.max(np.abs(xs[-500:, 1])) < math.radians(0.5)
-    assert np.max(np.abs(xs[-500:, 0])) < math.radians(5.0)
-    assert np.max(np.abs(us)) <= P.v_max
+    """Measured: |alpha| max 3.00 deg (the release); over the last second |alpha| <= 0.00 deg and
+    |theta| <= 0.00 deg nominal, 0.24 deg and 1.56 deg with the full mismatch; |u| <= 1.40 V."""
+    r = simulate(P, 10.0, controller=LQRBalance(P, 0.002), x0=X0, mismatch=mismatch)
+    alpha, theta, last = r["alpha_true"], r["theta_true"], r["time"] >= 9.0
+    assert np.max(np.abs(alpha)) < math.radians(3.1)
+    assert np.max(np.abs(alpha[last])) < math.radians(0.5)
+    assert np.max(np.abs(theta[last])) < math.radians(2.0 if mismatch else 0.01)
+    assert np.max(np.abs(r["Vm"])) < 1.5
+    assert np.all(r["mode"] == BALANCE) and np.all(r["qp_status"] == QP_NOT_RUN)
 
 
 def test_lqr_follows_arm_reference_and_saturates():
-    c = LQRBalance(P, 0.002, v_max=5.0)
-    xs, us = run(c, [0.0, math.radians(3.0), 0.0, 0.0], lambda t: math.radians(10.0) if t > 1 else 0.0, 4000)
-    assert abs(xs[-1, 0] - math.radians(10.0)) < math.radians(0.5)
-    assert np.max(np.abs(us)) <= 5.0
+    r = simulate(P, 8.0, controller=LQRBalance(P, 0.002, v_max=5.0), x0=X0,
+                 theta_ref=lambda t: math.radians(10.0) if t > 1 else 0.0)
+    assert abs(r["theta_true"][-1] - math.radians(10.0)) < math.radians(0.01)
+    assert np.max(np.abs(r["Vm"])) <= 5.0
 
 
-def test_lqr_validation_and_reset():
+def test_lqr_output_validation_and_reset():
     with pytest.raises(ValueError, match="dt"):
         LQRBalance(P, 0.0)
     with pytest.raises(ValueError, match="Q"):
@@ -59,9 +53,13 @@ def test_lqr_validation_and_reset():
     with pytest.raises(ValueError, match="R"):
         LQRBalance(P, 0.002, R=0.0)
     c = LQRBalance(P, 0.002)
-    c.step(0.0, 0.01)
-    c.step(0.0, 0.02)
+    out = c.step(0.0, 0.01)
+    assert isinstance(out, ControllerOutput) and out.mode == BALANCE and out.qp_status == QP_NOT_RUN
+    assert out.slacks() == (0.0,) * 5 and out.cost == 0.0
+    moving = c.step(0.0, 0.02).Vm
     c.reset()
-    assert c.step(0.0, 0.0) == 0.0
+    assert c.step(0.0, 0.0).Vm == 0.0  # the velocity filters start at rest again
+    c.reset(0.0, 0.01)
+    assert c.step(0.0, 0.02).Vm == pytest.approx(moving, rel=1e-12)  # started at 0.01 rad, at rest
     with pytest.raises(ValueError, match="non-finite"):
         c.step(float("nan"), 0.0)

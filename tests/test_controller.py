@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from ihmpc_fmu.closed_loop import simulate
+from cosim.closed_loop import simulate
 from ihmpc_fmu.controller import PendulumController
-from ihmpc_fmu.supervisor import BALANCE, FAULT, SWING_UP
+from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from plant_fmu import Mismatch, PendulumParameters
 
 DEG = math.pi / 180

@@ -9,8 +9,8 @@ from fmi_host import Instance
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from ihmpc_fmu.closed_loop import simulate as library_loop
-from ihmpc_fmu.closed_loop import square_wave
+from cosim.closed_loop import simulate as library_loop
+from cosim.signals import square_wave
 from plant_fmu import PendulumParameters
 
 H = 0.002

@@ -12,10 +12,10 @@ from test_cosim_errors import assert_one_line_error, run_cli
 from test_cosim_support import built_fmus, mock_scenario, need_controller
 
 from cosim import scenario as scenario_mod
+from cosim.closed_loop import simulate
 from cosim.errors import UserError
 from cosim.master import build_master
 from cosim.sweep import MAX_POINTS, make_points, parse_grid
-from ihmpc_fmu.closed_loop import simulate
 from ihmpc_fmu.tuning import M_MAX, Tuning
 from plant_fmu.parameters import PendulumParameters
 

@@ -10,8 +10,12 @@ import pytest
 import scipy.linalg
 import scipy.sparse as sp
 
+from cosim.closed_loop import simulate
+from cosim.signals import square_wave
 from ihmpc_fmu import IHMPC, OPOM, KalmanFilter, Solution, Tuning
+from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.ihmpc import FALLBACK, INFEASIBLE, SOLVED
+from ihmpc_fmu.outputs import BALANCE
 from plant_fmu import PendulumParameters
 from plant_fmu.model import Mismatch, PendulumSimulator
 
@@ -217,7 +221,7 @@ def test_daqp_serves_a_long_closed_loop_and_piqp_agrees(model):
     sim = PendulumSimulator(P_DEFAULT, x0=[0, math.radians(3.0), 0, 0], dt=DT, mismatch=RIG_MISMATCH)
     u_prev, y = np.zeros(1), sim.measure()
     worst_kkt, methods = 0.0, {}
-    ref = square_wave()
+    ref = square_wave(math.radians(20.0), 10.0)
     for k in range(3000):
         x, y_sp = kf.correct(y), np.array([ref(k * DT), 0.0])
         a, b = fast.solve(x, u_prev, y_sp), slow.solve(x, u_prev, y_sp)
@@ -375,73 +379,48 @@ def test_bad_terminal_and_args(model):
         ctrl.solve(np.zeros(9), [np.inf], [0.0, 0.0])
 
 
-# ------------------------------------------------------------ closed loop (test-local loop)
-def square_wave(amplitude=0.3490658503988659, period=10.0):  # 20 deg
-    return lambda t: amplitude if (t % period) < period / 2 else -amplitude
+# ------------------------------------------------------------ closed loop
+def balance_run(tuning, duration, period=10.0, mismatch=None):
+    """The controller block in balance mode from alpha = 3 deg, +-20 deg square wave of ``period`` s;
+    returns (the loop's record, the fall time (s) or None)."""
+    ctrl = PendulumController(P_DEFAULT, tuning, start_mode=BALANCE)
+    r = simulate(P_DEFAULT, duration, controller=ctrl, x0=[0, math.radians(3.0), 0, 0],
+                 theta_ref=square_wave(math.radians(20.0), period), mismatch=mismatch, stop_angle=math.radians(45.0))
+    return r, (r["time"][-1] + DT if len(r["time"]) < round(duration / DT) else None)
 
 
-def run_balance(p, tuning, x0, theta_ref_fn, duration, mismatch=None, m=None):
-    """Test-local copy of benchmarks/study_tuning.run_balance (minimal balance loop)."""
-    if m is not None:
-        tuning = tuning.replace(m=m)
-    model = OPOM.from_parameters(p, tuning.dt)
-    ctrl, kf = IHMPC(model, tuning), KalmanFilter(model, tuning.Qk, tuning.Rk)
-    sim = PendulumSimulator(p, x0=x0, dt=tuning.dt, mismatch=mismatch)
-    n = int(round(duration / tuning.dt))
-    log = {k: np.full(n, np.nan) for k in ("t", "theta", "alpha", "ref", "u", "du", "dun", "dy", "status")}
-    u_prev = np.zeros(1)
-    y = sim.measure()
-    for k in range(n):
-        t = k * tuning.dt
-        ref = theta_ref_fn(t)
-        sol = ctrl.solve(kf.correct(y), u_prev, np.array([ref, 0.0]))
-        du = sol.du[0]
-        u = u_prev + du
-        log["t"][k], log["theta"][k], log["alpha"][k], log["ref"][k] = t, sim.x[0], sim.x[1], ref
-        log["u"][k], log["du"][k], log["status"][k] = u[0], du[0], sol.status
-        log["dun"][k], log["dy"][k] = np.max(np.abs(sol.delta_un)), np.max(np.abs(sol.delta_y))
-        y = sim.step(float(u[0]))
-        kf.predict(du)
-        u_prev = u
-        if abs(sim.x[1]) > math.radians(45.0):
-            return log, k * tuning.dt
-    return log, None
+def arm_error(r):
+    return np.degrees(r["theta_true"] - r["theta_ref"])
 
 
-def half_period_errors(log, period=10.0):
+def half_period_errors(r, period=10.0):
     """Max |theta - ref| (deg) over the last 0.25 s of each half period."""
-    t, e = log["t"], np.degrees(log["theta"] - log["ref"])
-    out = []
-    for h in range(int(round(t[-1] / (period / 2)))):
-        w = (t >= (h + 1) * period / 2 - 0.25) & (t < (h + 1) * period / 2 - 0.01)
-        out.append(float(np.max(np.abs(e[w]))))
-    return out
+    t, e = r["time"], arm_error(r)
+    ends = [(h + 1) * period / 2 for h in range(int(round(t[-1] / (period / 2))))]
+    return [float(np.max(np.abs(e[(t >= a - 0.25) & (t < a - 0.01)]))) for a in ends]
+
+
+def mean_errors(r, period=10.0, window=2.0):
+    """Mean theta - ref (deg) over the last ``window`` s of each half period."""
+    t, e = r["time"], arm_error(r)
+    ends = [(h + 1) * period / 2 for h in range(int(round(t[-1] / (period / 2))))]
+    return [float(np.mean(e[(t >= a - window) & (t < a)])) for a in ends]
 
 
 def test_closed_loop_default_tracks_square_wave_nominal():
-    tun = Tuning()
-    log, fell = run_balance(P_DEFAULT, tun, [0, math.radians(3.0), 0, 0], square_wave(), 30.0)
+    r, fell = balance_run(Tuning(), 30.0)
     assert fell is None
-    assert np.all(log["status"] == SOLVED)
-    assert max(half_period_errors(log)) < 0.5
-    after = log["t"] > 1.0
-    assert np.max(np.abs(np.degrees(log["alpha"][after]))) < 2.0
-    assert np.max(np.abs(log["du"])) <= 1.0 + 1e-9 and np.max(np.abs(log["u"])) <= 12.0 + 1e-9
+    assert np.all(r["qp_status"] == SOLVED)
+    assert max(half_period_errors(r)) < 0.5
+    after = r["time"] > 1.0
+    assert np.max(np.abs(np.degrees(r["alpha_true"][after]))) < 2.0
+    assert np.max(np.abs(r["du"])) <= 1.0 + 1e-9 and np.max(np.abs(r["Vm"])) <= 12.0 + 1e-9
     # slacks go to about zero at the end of each half period
+    dun = np.maximum(np.abs(r["delta_un_1"]), np.abs(r["delta_un_2"]))
+    dy = np.maximum(np.abs(r["delta_y_theta"]), np.abs(r["delta_y_alpha"]))
     for h in range(6):
-        w = (log["t"] >= (h + 1) * 5 - 0.25) & (log["t"] < (h + 1) * 5 - 0.01)
-        assert np.max(log["dun"][w]) < 1e-4 * np.max(log["dun"]) and np.max(log["dy"][w]) < 1e-4
-
-
-
-def mean_errors(log, period=10.0, window=2.0):
-    """Mean theta - ref (deg) over the last ``window`` s of each half period."""
-    t, e = log["t"], np.degrees(log["theta"] - log["ref"])
-    out = []
-    for h in range(int(round(t[-1] / (period / 2)))):
-        w = (t >= (h + 1) * period / 2 - window) & (t < (h + 1) * period / 2)
-        out.append(float(np.mean(e[w])))
-    return out
+        w = (r["time"] >= (h + 1) * 5 - 0.25) & (r["time"] < (h + 1) * 5 - 0.01)
+        assert np.max(dun[w]) < 1e-4 * np.max(dun) and np.max(dy[w]) < 1e-4
 
 
 RIG_MISMATCH = Mismatch.rig_like(P_DEFAULT).replace(tau_coulomb=5e-3, V_deadzone=0.1, scales={"Beq": 1.5})
@@ -451,27 +430,24 @@ def test_closed_loop_default_with_rig_mismatch_stays_stable():
     """Quantization + half-count noise + 5e-3 N.m Coulomb + 0.1 V dead zone + 1.5 x Beq.
 
     Looser tolerance, measured: the loop limit-cycles (about 3 Hz, alpha std about 1.1 deg), the
-    mean arm error over the last 2 s of each half period stays below 2.5 deg (measured 1.3-1.8
-    over noise seeds: the friction-slowed approach, not an offset; see the next test)."""
-    log, fell = run_balance(P_DEFAULT, Tuning(), [0, math.radians(3.0), 0, 0], square_wave(), 20.0,
-                            mismatch=RIG_MISMATCH)
+    mean arm error over the last 2 s of each half period stays below 2.5 deg (measured 1.51 deg:
+    the friction-slowed approach, not an offset; see the next test)."""
+    r, fell = balance_run(Tuning(), 20.0, mismatch=RIG_MISMATCH)
     assert fell is None
-    assert np.all(log["status"] == SOLVED)
-    after = log["t"] > 1.0
-    assert np.max(np.abs(np.degrees(log["alpha"][after]))) < 4.0
-    assert max(abs(e) for e in mean_errors(log)) < 2.5
-    assert np.max(np.abs(log["du"])) <= 1.0 + 1e-9 and np.max(np.abs(log["u"])) <= 12.0 + 1e-9
+    assert np.all(r["qp_status"] == SOLVED)
+    after = r["time"] > 1.0
+    assert np.max(np.abs(np.degrees(r["alpha_true"][after]))) < 4.0
+    assert max(abs(e) for e in mean_errors(r)) < 2.5
+    assert np.max(np.abs(r["du"])) <= 1.0 + 1e-9 and np.max(np.abs(r["Vm"])) <= 12.0 + 1e-9
 
 
 def test_closed_loop_default_with_rig_mismatch_is_offset_free_on_average():
-    """Same full mismatch, +-20 deg steps 12 s apart.  Measured: the 40 deg step overshoots by
-    about 4 deg at 2.5-3.5 s (friction slows the approach) and settles into the stick-slip limit
-    cycle (alpha std about 1.1 deg, theta std about 1.3 deg) by about 4 s; from 5 s after each step
-    on, the mean arm error over every 2 s window is within +-0.2 deg: no offset, a limit cycle."""
-    log, fell = run_balance(P_DEFAULT, Tuning(), [0, math.radians(3.0), 0, 0], square_wave(period=24.0), 24.0,
-                            mismatch=RIG_MISMATCH)
+    """Same full mismatch, +-20 deg steps 12 s apart.  Measured: from 4 s after each step on the
+    loop is in its stick-slip limit cycle (alpha std 1.2 deg, theta std 1.3-1.4 deg); from 5 s
+    after each step on, the mean arm error over every 2 s window is within +-0.13 deg: no offset."""
+    r, fell = balance_run(Tuning(), 24.0, period=24.0, mismatch=RIG_MISMATCH)
     assert fell is None
-    t, e = log["t"], np.degrees(log["theta"] - log["ref"])
+    t, e = r["time"], arm_error(r)
     for h in range(2):
         for a in (5.0, 7.0, 9.0):
             w = (t >= 12.0 * h + a) & (t < 12.0 * h + a + 2.0)
@@ -480,18 +456,16 @@ def test_closed_loop_default_with_rig_mismatch_is_offset_free_on_average():
 
 def test_closed_loop_default_offset_free_with_parameter_mismatch():
     """Plant damping 1.5 x and Coulomb friction (no noise, no dead zone): offset-free."""
-    mm = Mismatch(tau_coulomb=5e-3, scales={"Beq": 1.5})
-    log, fell = run_balance(P_DEFAULT, Tuning(), [0, math.radians(3.0), 0, 0], square_wave(), 20.0,
-                            mismatch=mm)
+    r, fell = balance_run(Tuning(), 20.0, mismatch=Mismatch(tau_coulomb=5e-3, scales={"Beq": 1.5}))
     assert fell is None
-    assert max(abs(e) for e in mean_errors(log, window=1.0)) < 0.5
-    assert np.max(np.abs(np.degrees(log["alpha"][log["t"] > 1.0]))) < 2.5
+    assert max(abs(e) for e in mean_errors(r, window=1.0)) < 0.5
+    assert np.max(np.abs(np.degrees(r["alpha_true"][r["time"] > 1.0]))) < 2.5
 
 
 @pytest.mark.parametrize("m", [3, 9, 15])
 def test_paper_tuning_lets_the_pendulum_fall_on_our_model(m):
     """Measured: with the chapter's slack weights (S_un = diag(1e2, 6e4), S_i = 1e2) the nominal
-    nonlinear SRV02 + ROTPEN plant falls (|alpha| > 45 deg) within about 0.45-0.6 s from
+    nonlinear SRV02 + ROTPEN plant falls (|alpha| > 45 deg) within 0.44-0.60 s from
     alpha = 3 deg, for every m in 3..15; the default's larger slack weights balance it."""
-    log, fell = run_balance(P_DEFAULT, Tuning.paper(), [0, math.radians(3.0), 0, 0], square_wave(), 2.0, m=m)
+    _, fell = balance_run(Tuning.paper().replace(m=m), 2.0)
     assert fell is not None and fell < 1.0

@@ -8,12 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from ihmpc_fmu.closed_loop import simulate, square_wave
+from cosim.closed_loop import simulate
+from cosim.signals import square_wave
 from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.native.build import build_shared_library
 from ihmpc_fmu.native.design import HEADER, pack, write_design
 from ihmpc_fmu.native.runtime import NativeController, NativeError, State, load_data, load_library
-from ihmpc_fmu.supervisor import BALANCE, FAULT, SWING_UP
+from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.tuning import Tuning
 from plant_fmu import Mismatch, PendulumParameters
 

@@ -3,10 +3,8 @@ import math
 import numpy as np
 import pytest
 
+from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.supervisor import (
-    BALANCE,
-    FAULT,
-    SWING_UP,
     Supervisor,
     SwingUpSettings,
     VelocityEstimator,

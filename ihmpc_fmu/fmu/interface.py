@@ -11,8 +11,9 @@ import numpy as np
 
 from plant_fmu.parameters import PHYSICAL, PendulumParameters
 
-from ..controller import ControllerOutput, PendulumController
-from ..supervisor import BALANCE, SWING_UP, SwingUpSettings
+from ..controller import PendulumController
+from ..outputs import BALANCE, SWING_UP, ControllerOutput
+from ..supervisor import SwingUpSettings
 from ..tuning import Tuning
 
 # (name, unit, description)
