@@ -10,7 +10,8 @@ import pytest
 from cosim.closed_loop import COLUMNS, HANGING, ihmpc_controller, simulate
 from cosim.signals import square_wave
 from ihmpc_fmu import LQRBalance
-from ihmpc_fmu.outputs import BALANCE, SWING_UP, ControllerOutput
+from ihmpc_fmu.ihmpc import SOLVED
+from ihmpc_fmu.outputs import BALANCE, QP_NOT_RUN, SWING_UP, ControllerOutput
 from plant_fmu import PendulumParameters
 from plant_fmu.model import PendulumSimulator
 
@@ -65,7 +66,7 @@ def test_default_block_is_the_ihmpc_in_the_mode_its_start_asks_for():
     assert ihmpc_controller(P, HANGING).supervisor.mode == SWING_UP
     assert ihmpc_controller(P, (0.0, 2 * math.pi + 0.1, 0.0, 0.0)).supervisor.mode == BALANCE
     lqr, ihmpc = (simulate(P, 1.0, x0=UPRIGHT, controller=c) for c in (LQRBalance(P), None))
-    assert np.all(ihmpc["qp_status"] == 0) and np.all(lqr["qp_status"] == -1)  # one output type, both blocks
+    assert np.all(ihmpc["qp_status"] == SOLVED) and np.all(lqr["qp_status"] == QP_NOT_RUN)  # one output, both blocks
     assert np.max(np.abs(lqr["alpha_true"][-50:])) < math.radians(1.0) > np.max(np.abs(ihmpc["alpha_true"][-50:]))
 
 
