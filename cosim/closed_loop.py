@@ -29,6 +29,7 @@ HANGING = (0.0, math.pi, 0.0, 0.0)
 #: the recorded columns, each an array of one value per sample
 COLUMNS = ("time", "theta", "alpha", "theta_true", "alpha_true", "theta_ref", "tau_d", "Vm", "du", "mode",
            "qp_status", "cost", *SLACK_NAMES, "solve_time")
+_STEPPED = tuple(c for c in COLUMNS if c not in ("time", "theta_ref", "tau_d"))  # the rest is known up front
 
 
 def ihmpc_controller(params: PendulumParameters, x0=HANGING, **options) -> PendulumController:
@@ -92,7 +93,7 @@ def simulate(plant_params: PendulumParameters, duration: float, *, controller=No
                             "expected an ihmpc_fmu.outputs.ControllerOutput")
         row = (theta, alpha, sim.x[0], sim.x[1], out.Vm, out.Vm - u_last, out.mode, out.qp_status, out.cost,
                *out.slacks(), out.solve_time)
-        for key, v in zip(COLUMNS[1:5] + COLUMNS[7:], row, strict=True):
+        for key, v in zip(_STEPPED, row, strict=True):
             rec[key][k] = v
         u_last = out.Vm
         theta, alpha = sim.step(out.Vm, dist[k])

@@ -120,7 +120,11 @@ def swing_up_voltage(theta: float, alpha: float, theta_dot: float, alpha_dot: fl
 
 class VelocityEstimator:
     """Filtered backward difference of an angle: the derivative seen through a first-order
-    low-pass of bandwidth ``cutoff`` rad/s (Quanser's 50 s / (s + 50) in discrete form)."""
+    low-pass of bandwidth ``cutoff`` rad/s (Quanser's 50 s / (s + 50) in discrete form), the
+    low-pass discretized exactly for a held input (zero-order hold):
+    ``v(k) = v(k-1) + (1 - exp(-cutoff dt)) ((y(k) - y(k-1)) / dt - v(k-1))``; ``v`` starts at
+    rest, and the first ``update`` after a ``reset`` without an angle only stores the angle.
+    The velocity estimator of every controller block (supervisor and ``LQRBalance``)."""
 
     def __init__(self, dt: float, cutoff: float):
         self.dt = dt
