@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from plant_fmu.parameters import PendulumParameters
 
-from .outputs import BALANCE, FAULT, SWING_UP
+from .outputs import BALANCE, FAULT, MODE_NAMES, SWING_UP
 
 
 def wrap_angle(angle: float) -> float:
@@ -149,7 +149,8 @@ class Supervisor:
 
     def __init__(self, settings: SwingUpSettings, start_mode: int = SWING_UP):
         if start_mode not in (SWING_UP, BALANCE):
-            raise ValueError(f"start_mode must be {SWING_UP} (swing-up) or {BALANCE} (balance), got {start_mode!r}")
+            raise ValueError(f"start_mode must be {SWING_UP} ({MODE_NAMES[SWING_UP]}) or {BALANCE} "
+                             f"({MODE_NAMES[BALANCE]}), got {start_mode!r}")
         self.s = settings
         self.start_mode = start_mode
         self.reset()

@@ -12,12 +12,12 @@ import scipy.sparse as sp
 
 from cosim.closed_loop import simulate
 from cosim.signals import square_wave
-from ihmpc_fmu import IHMPC, OPOM, KalmanFilter, Solution, Tuning
+from ihmpc_fmu import IHMPC, OPOM, Solution, Tuning
 from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.ihmpc import FALLBACK, INFEASIBLE, SOLVED
 from ihmpc_fmu.outputs import BALANCE
 from plant_fmu import PendulumParameters
-from plant_fmu.model import Mismatch, PendulumSimulator
+from plant_fmu.model import Mismatch
 
 P_DEFAULT = PendulumParameters.preset("srv02-rotpen")
 DT = 0.002
@@ -210,31 +210,39 @@ def test_daqp_returns_the_optimum_and_piqp_agrees(model):
     assert active_set >= 5
 
 
+class BothSolvers:
+    """The controller block's QP solved by DAQP (the answer used) and by piqp alone, each sample."""
+
+    def __init__(self, model, tuning):
+        self.fast, self.slow = IHMPC(model, tuning), IHMPC(model, tuning, fast_path=False)
+        self.worst_kkt, self.methods = 0.0, {}
+
+    def reset(self):
+        self.fast.reset()
+        self.slow.reset()
+
+    def solve(self, x, u_prev, y_sp):
+        a, b = self.fast.solve(x, u_prev, y_sp), self.slow.solve(x, u_prev, y_sp)
+        assert a.status == SOLVED and b.status == SOLVED and b.method == "piqp"
+        self.worst_kkt = max(self.worst_kkt, *kkt_violation(self.fast, a, x, y_sp))
+        assert a.cost == pytest.approx(b.cost, rel=1e-2)
+        assert a.cost <= b.cost * (1 + 1e-12)
+        self.methods[a.method] = self.methods.get(a.method, 0) + 1
+        return a
+
+
 def test_daqp_serves_a_long_closed_loop_and_piqp_agrees(model):
     """6 s of the rig-like mismatch loop (limit cycle, both +-du_max saturated phases, a 40 deg
     step at 5 s): DAQP (warm-started from the previous active set) serves every sample and meets
     the KKT conditions at each; piqp alone on the same QPs is never lower and within 1e-2 (measured
-    1.7e-3 on a small cost: its interior-point moves sit up to about 0.01 V off, P has cond 3.7e8)."""
-    tun = Tuning()
-    fast, slow = IHMPC(model, tun), IHMPC(model, tun, fast_path=False)
-    kf = KalmanFilter(model, tun.Qk, tun.Rk)
-    sim = PendulumSimulator(P_DEFAULT, x0=[0, math.radians(3.0), 0, 0], dt=DT, mismatch=RIG_MISMATCH)
-    u_prev, y = np.zeros(1), sim.measure()
-    worst_kkt, methods = 0.0, {}
-    ref = square_wave(math.radians(20.0), 10.0)
-    for k in range(3000):
-        x, y_sp = kf.correct(y), np.array([ref(k * DT), 0.0])
-        a, b = fast.solve(x, u_prev, y_sp), slow.solve(x, u_prev, y_sp)
-        assert a.status == SOLVED and b.status == SOLVED and b.method == "piqp"
-        worst_kkt = max(worst_kkt, *kkt_violation(fast, a, x, y_sp))
-        assert a.cost == pytest.approx(b.cost, rel=1e-2)
-        assert a.cost <= b.cost * (1 + 1e-12)
-        methods[a.method] = methods.get(a.method, 0) + 1
-        u_prev = u_prev + a.du[0]
-        y = sim.step(float(u_prev[0]))
-        kf.predict(a.du[0])
-    assert worst_kkt <= 1e-9
-    assert methods.get("piqp", 0) == 0 and methods.get("active-set", 0) > 1000
+    7.6e-4: its interior-point moves sit up to 0.12 V off along the flat directions, P has cond 3.7e8)."""
+    ctrl = PendulumController(P_DEFAULT, Tuning(), start_mode=BALANCE)
+    ctrl.mpc = both = BothSolvers(model, ctrl.tuning)
+    r = simulate(P_DEFAULT, 6.0, controller=ctrl, x0=[0, math.radians(3.0), 0, 0],
+                 theta_ref=square_wave(math.radians(20.0), 10.0), mismatch=RIG_MISMATCH)
+    assert np.all(r["mode"] == BALANCE) and sum(both.methods.values()) == 3000
+    assert both.worst_kkt <= 1e-9
+    assert both.methods.get("piqp", 0) == 0 and both.methods.get("active-set", 0) > 1000
 
 
 def test_reset_forgets_the_warm_start_not_the_answer(model):

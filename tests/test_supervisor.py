@@ -88,4 +88,4 @@ def test_unknown_preset_and_start_mode():
     with pytest.raises(ValueError, match="unknown preset"):
         SwingUpSettings.preset("segway")
     with pytest.raises(ValueError, match="start_mode"):
-        Supervisor(SwingUpSettings(), start_mode=2)
+        Supervisor(SwingUpSettings(), start_mode=FAULT)
