@@ -35,7 +35,8 @@ from xml.etree import ElementTree as ET
 import numpy as np
 
 from .errors import UserError
-from .fmu import coerce, read_fmu_description
+from .fmu import coerce
+from .fmu_file import read_fmu_description
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",

@@ -37,7 +37,7 @@ def _load(fmu: Path):
 
 
 def test_complete_and_non_elf_files_pass(plant_fmu, tmp_path):
-    from cosim.fmu import truncated_elf
+    from cosim.fmu_file import truncated_elf
 
     with zipfile.ZipFile(plant_fmu) as z:
         z.extractall(tmp_path)

@@ -69,7 +69,7 @@ def _check_points(scn0, scn_points: list, fmu_paths: dict) -> None:
     """The start values of the scenario and of every point, by the checks of ``cosim run``
     (cosim.runner.check_parameters, on the FMUs' model descriptions: nothing is loaded), before
     any point runs; a point may not change the FMU files."""
-    from ..fmu import read_fmu_description
+    from ..fmu_file import read_fmu_description
     from ..runner import check_parameters
 
     mds = {n: {v.name: v for v in read_fmu_description(p, n).modelVariables} for n, p in fmu_paths.items()}
