@@ -81,7 +81,8 @@ def _timing(res, summary: dict) -> list[str]:
     if tm.get("real_time_factor"):
         parts.append(f"real-time factor {tm['real_time_factor']:.2f}")
     if ctl:
-        parts.append(f"controller doStep p50 {ctl['doStep_p50_ms']:.3f} ms, p99 {ctl['doStep_p99_ms']:.3f} ms")
+        p50, p99 = ctl["doStep_p50_ms"] * 1e3, ctl["doStep_p99_ms"] * 1e3
+        parts.append(f"controller doStep p50 {p50:.1f} us, p99 {p99:.1f} us")
     if summary.get("catch_time") is not None:
         parts.append(f"catch at {summary['catch_time']:.3f} s")
     return parts
