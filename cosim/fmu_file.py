@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import struct
+import tempfile
 import zipfile
 from pathlib import Path
 
@@ -36,9 +39,25 @@ def read_fmu_description(path: str | Path, instance: str = "", unzipped: str | P
     return md
 
 
+def scratch_dir() -> str | None:
+    """Where runs extract their FMUs: ``$COSIM_TMPDIR``, else ``/dev/shm`` when it is a writable RAM
+    file system that may hold programs (creating and removing a folder there costs microseconds, on
+    a disk's file system milliseconds), else the system's temporary folder (None)."""
+    env = os.environ.get("COSIM_TMPDIR")
+    if env:
+        return env
+    shm = "/dev/shm"
+    try:
+        ok = os.path.isdir(shm) and os.access(shm, os.W_OK | os.X_OK) and not (
+            os.statvfs(shm).f_flag & getattr(os, "ST_NOEXEC", 0))
+    except OSError:
+        ok = False
+    return shm if ok else None
+
+
 def extract_for_run(path: Path, instance: str) -> str:
-    """A temporary folder with what running ``path`` needs: modelDescription.xml, this platform's
-    binaries and the resources (not the sources or documentation)."""
+    """A temporary folder (in :func:`scratch_dir`) with what running ``path`` needs: modelDescription.xml,
+    this platform's binaries and the resources (not the sources or documentation)."""
     from fmpy import extract, platform
 
     if not path.is_file():
@@ -47,8 +66,13 @@ def extract_for_run(path: Path, instance: str) -> str:
         raise UserError(f"{instance}: {path} is not an FMU (not a zip archive)")
     wanted = ("modelDescription.xml", f"binaries/{platform}/", "resources/")
     try:
-        return extract(str(path), include=lambda name: name.startswith(wanted))
+        folder = tempfile.mkdtemp(prefix="cosim-fmu-", dir=scratch_dir())
+    except OSError as e:
+        raise UserError(f"{instance}: cannot create a folder to extract {path} into: {e.strerror or e}") from None
+    try:
+        return extract(str(path), unzipdir=folder, include=lambda name: name.startswith(wanted))
     except Exception as e:  # noqa: BLE001
+        shutil.rmtree(folder, ignore_errors=True)
         raise UserError(f"{instance}: cannot extract {path}: {_one_line(e)}") from None
 
 

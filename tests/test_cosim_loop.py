@@ -111,3 +111,22 @@ def test_loop_choices(fmus, tmp_path):
     master = build_master(scn, resolve_fmus(scn, fmus["dir"]))
     with pytest.raises(UserError, match="unknown loop 'fast'; choose auto, c, python"):
         master.run(scn.duration, loop="fast")
+
+
+def test_runs_extract_into_the_scratch_folder_and_remove_it(fmus, tmp_path, monkeypatch):
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setenv("COSIM_TMPDIR", str(scratch))
+    seen = []
+
+    class Look(Observer):
+        def sample(self, k, result):
+            if k == 0:
+                seen.extend(p.name for p in scratch.iterdir())
+
+    for fail_time in (1e9, 0.1):  # a whole run, and one whose controller fails
+        scn = scenario_mod.load(str(mock_scenario(tmp_path, fmus, duration=0.2, fail_time=fail_time)))
+        res = _run(scn, fmus, "auto", observers=[Look()])
+        assert (res.error is None) == (fail_time > 1)
+        assert list(scratch.iterdir()) == []
+    assert len(seen) == 4 and all(n.startswith("cosim-fmu-") for n in seen)  # two FMUs, extracted there

@@ -28,7 +28,7 @@ BALANCE_ROWS = 11500  # balance.toml: 23 s at 2 ms
 def _start(argv, tmp_path: Path, pause: str | None = None) -> tuple[subprocess.Popen, Path]:
     tmpdir = tmp_path / "tmpdir"
     tmpdir.mkdir()
-    env = {**os.environ, "TMPDIR": str(tmpdir)}
+    env = {**os.environ, "TMPDIR": str(tmpdir), "COSIM_TMPDIR": str(tmpdir)}  # where runs extract their FMUs
     env.pop(TEST_PAUSE_ENV, None)
     if pause:
         env[TEST_PAUSE_ENV] = pause
