@@ -1,5 +1,5 @@
-"""The safety supervisor and the hardware unit (in-process, with a fake backend), the real-time
-clock, and the bridge's command-line errors."""
+"""The safety supervisor, the hardware unit and the bridge's log (in-process, with a fake backend),
+the real-time clock, and the bridge's command-line errors."""
 
 from __future__ import annotations
 
@@ -14,9 +14,13 @@ import pytest
 
 from cosim.bridge.backends import Backend
 from cosim.bridge.hardware import HardwareUnit, SafetyTrip, StopRequested
-from cosim.bridge.realtime import RealtimeClock, deadline_stats, format_stats
+from cosim.bridge.log import DONE, BridgeLog, LogWriteError
 from cosim.bridge.safety import SafetyLimits, wrap
+from cosim.bridge.stats import deadline_stats, format_stats
 from cosim.cli import main
+from cosim.clock import RealtimeClock
+from cosim.errors import UserError
+from cosim.master import Result
 
 
 def test_limits():
@@ -67,18 +71,45 @@ class FakeBackend(Backend):
         self.log.append("close")
 
 
-def _unit(tmp_path, angles=(0.0, 0.0), n=10):
-    b = FakeBackend(angles)
-    u = HardwareUnit(b, SafetyLimits(v_max=12.0, theta_limit=math.radians(30)), n=n, log_path=tmp_path / "log.csv",
-                     flush_rows=3)
-    u.bind(["Vm", "mode"], ["theta", "alpha"])
-    clock = RealtimeClock(0.002, n, freeze_gc=False)
-    clock.start()
-    u.clock = clock
-    u.setup(0.0, 1.0, {})
-    assert b.log == []  # the rig is acquired only once every other unit is initialized
-    u.exit_initialization()
-    return u, b, clock
+class Stop:
+    signal = None
+
+    def __call__(self):
+        return self.signal is not None
+
+
+class Loop:
+    """What the master does with the hardware unit and the log, one sample at a time: the clock
+    releases the step, the rig is sampled, the row recorded, the rig steps."""
+
+    def __init__(self, tmp_path, angles=(0.0, 0.0), n=10, log_path=None):
+        self.backend = FakeBackend(angles)
+        self.stop = Stop()
+        self.hw = HardwareUnit(self.backend, SafetyLimits(v_max=12.0, theta_limit=math.radians(30)), stop=self.stop)
+        self.hw.bind(["Vm", "mode"], ["theta", "alpha"])
+        self.log = BridgeLog(log_path or tmp_path / "log.csv", self.hw, n, flush_rows=3)
+        self.clock = RealtimeClock(step=0.002, idle=self.log.idle)
+        cols = ["theta", "alpha", "Vm", "mode"]
+        self.res = Result(columns=cols, refs=cols, time=0.002 * np.arange(n), data=np.full((n, 4), np.nan),
+                          clock=self.clock, step_times={"controller": np.full(n, 5e-6)})
+        self.log.open()
+        self.hw.setup(0.0, 1.0, {})
+        assert self.backend.log == []  # the rig is acquired only once every other unit is initialized
+        self.hw.exit_initialization()
+        self.log.start(self.res)
+        self.clock.start()
+
+    def step(self, k, vm, mode=1):
+        self.clock.wait(k * 0.002)
+        theta, alpha = self.hw.sample(k, k * 0.002)
+        self.res.data[k] = (theta, alpha, vm, mode)
+        self.res.n_rows = k + 1
+        self.hw.in_values[:] = [vm, mode]
+        self.hw.step(k * 0.002, 0.002)
+
+    def finish(self):
+        self.hw.close()
+        self.log.finish(self.res)
 
 
 def _rows(path):
@@ -87,64 +118,91 @@ def _rows(path):
 
 
 def test_unit_clips_logs_and_flushes(tmp_path):
-    u, b, clock = _unit(tmp_path)
+    loop = Loop(tmp_path)
+    b = loop.backend
     assert b.log == ["open", "enable", "read"]
-    for k in range(4):
-        clock.wait(k * 0.002)
-        u.sample(k, k * 0.002)
-        u.in_values[:] = [20.0, 1]
-        u.step(k * 0.002, 0.002)
+    for k in range(5):
+        loop.step(k, 20.0)
     assert b.log[-1] == ("write", 12.0)  # clipped to v_max
     rows = _rows(tmp_path / "log.csv")
-    assert len(rows) == 3  # flushed every 3 rows; the 4th is buffered
+    assert len(rows) == 3  # a row is whole once its voltage is written; flushed every 3 rows
     assert float(rows[0]["Vm"]) == 12.0 and float(rows[0]["Vm_cmd"]) == 20.0 and rows[0]["mode"] == "1"
-    u.close()
-    assert len(_rows(tmp_path / "log.csv")) == 4
+    assert float(rows[2]["time"]) == 0.004 and float(rows[0]["controller_us"]) == 5.0
+    loop.finish()
+    rows = _rows(tmp_path / "log.csv")
+    assert len(rows) == 5 and loop.log.rows == 5 and loop.log.cycles == 5
     assert b.log[-3:] == [("write", 0.0), "disable", "close"]
+    t = loop.log.timing
+    assert np.all(t[:5, DONE] > 0) and np.all(np.diff(t[:5, DONE]) > 0)
+    assert loop.log.stats(0.002)["cycles"] == 5
 
 
 def test_unit_trips_to_zero_and_fault_mode(tmp_path):
-    u, b, clock = _unit(tmp_path, angles=(math.radians(35), 0.0))
-    clock.wait(0.0)
-    u.sample(0, 0.0)
-    u.in_values[:] = [5.0, 1]
+    loop = Loop(tmp_path, angles=(math.radians(35), 0.0))
     with pytest.raises(SafetyTrip, match="theta"):
-        u.step(0.0, 0.002)
+        loop.step(0, 5.0)
+    b = loop.backend
     assert ("write", 5.0) not in b.log and b.log[-1] == ("write", 0.0)
-    row = _rows(tmp_path / "log.csv")[-1]  # flushed at once
-    assert row["fault"] == "1" and row["mode"] == "2" and float(row["Vm"]) == 0.0
-    u.close()
+    loop.finish()
+    row = _rows(tmp_path / "log.csv")[-1]
+    assert row["fault"] == "1" and row["mode"] == "2" and float(row["Vm"]) == 0.0 and float(row["Vm_cmd"]) == 5.0
 
 
 def test_unit_stop_request_writes_zero(tmp_path):
-    u, b, clock = _unit(tmp_path)
-    clock.wait(0.0)
-    u.sample(0, 0.0)
-    u.in_values[:] = [5.0, 1]
-    u.stop_signal = "SIGINT"
+    loop = Loop(tmp_path)
+    loop.stop.signal = "SIGINT"
     with pytest.raises(StopRequested):
-        u.step(0.0, 0.002)
+        loop.step(0, 5.0)
+    b = loop.backend
     assert ("write", 5.0) not in b.log and b.log[-1] == ("write", 0.0)
-    u.close()
+    loop.finish()
+    assert float(_rows(tmp_path / "log.csv")[-1]["Vm"]) == 0.0
+
+
+def _released(clock, times):
+    """(deadline, woke) of each step released at ``times`` (s after the start)."""
+    out = []
+    for t in times:
+        clock.wait(t)
+        out.append((clock.deadline, clock.woke))
+    return np.array(out)
 
 
 def test_realtime_clock_paces_and_restores_gc():
     import gc
 
     was = gc.isenabled()
-    c = RealtimeClock(0.002, 50)
+    idle = []
+    c = RealtimeClock(step=0.002, spin=3e-4, strict=True, idle=lambda: idle.append(1))
     c.start()
     assert not gc.isenabled()
-    for k in range(50):
-        c.wait(k * 0.002)
+    dw = _released(c, [k * 0.002 for k in range(50)])
     elapsed = time.perf_counter() - c.t0
     c.restore()
-    assert gc.isenabled() == was
-    assert c.k == 49
+    assert gc.isenabled() == was and len(idle) == 50
     assert elapsed >= 0.098
-    assert np.all(c.woke[:50] >= c.deadline[:50] - 1e-9)  # never early: sleep, then spin to the deadline
-    s = deadline_stats(0.002, c.woke, c.deadline, c.woke[:50], np.zeros(50), np.zeros(50), c.woke[:50] + 1e-4)
-    assert s["cycles"] == 50 and "misses" in format_stats(s)
+    assert np.all(dw[:, 1] >= dw[:, 0] - 1e-9)  # never early: sleep, then spin to the deadline
+    grid = dw[:, 0] / 0.002  # on the grid of the step, in order (a stall of the host may skip some)
+    assert np.allclose(grid, np.round(grid)) and np.all(np.diff(grid) > 1 - 1e-6)
+    timing = np.column_stack([dw, dw[:, 1], np.zeros(50), np.zeros(50), dw[:, 1] + 1e-4])
+    s = deadline_stats(0.002, timing)
+    late = dw[:, 1] - dw[:, 0]
+    assert s["cycles"] == 50 and s["misses"] == np.count_nonzero(late + 1e-4 > 0.002)
+    assert s["wake_late_max_us"] == pytest.approx(late.max() * 1e6) and "misses" in format_stats(s)
+
+
+def test_realtime_clock_at_a_speed_catches_up_without_skipping():
+    """``cosim run --realtime 2``: half the wall time per step; late steps run at once, none skipped."""
+    c = RealtimeClock(2.0)
+    c.start()
+    dw = _released(c, [0.0, 0.01])
+    assert dw[1, 0] == pytest.approx(0.005) and dw[1, 1] >= 0.005
+    time.sleep(0.03)
+    dw = _released(c, [0.02, 0.03])
+    assert c.skipped == 0 and c.overruns >= 2 and c.max_late > 0.01
+    assert dw[:, 0] == pytest.approx([0.01, 0.015])
+    with pytest.raises(UserError, match="speed must be > 0"):
+        RealtimeClock(0.0)
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
@@ -163,47 +221,42 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 
 
 def test_realtime_clock_skips_missed_deadlines_after_a_stall():
-    c = RealtimeClock(0.002, 20, freeze_gc=False)
+    c = RealtimeClock(step=0.002)
     c.start()
-    c.wait(0.0)
-    c.wait(0.002)
+    dw = list(_released(c, [0.0, 0.002]))
     time.sleep(0.05)  # a 50 ms stall: about 25 deadlines pass
-    c.wait(0.004)
-    c.wait(0.006)
-    assert c.skipped >= 20 and c.skip_events == 1
-    # the cycle after the stall runs at a future deadline of the same grid, one step before the next cycle
-    assert c.deadline[2] >= 0.05 and c.woke[2] >= c.deadline[2] - 1e-9
-    assert abs(c.deadline[2] / 0.002 - round(c.deadline[2] / 0.002)) < 1e-6
-    assert c.deadline[3] - c.deadline[2] == pytest.approx(0.002)
-    s = deadline_stats(0.002, c.woke, c.deadline, c.woke[:4], np.zeros(4), np.zeros(4), c.woke[:4] + 1e-4,
-                       c.skipped, c.skip_events)
+    dw += list(_released(c, [0.004, 0.006]))
+    dw = np.array(dw)
+    assert c.skipped >= 20 and c.skip_events >= 1  # (a loaded host may stall the loop once more)
+    # the cycle after the stall runs at a future deadline of the same grid, not at once
+    assert dw[2, 0] >= 0.05 and dw[2, 1] >= dw[2, 0] - 1e-9
+    grid = dw[:, 0] / 0.002
+    assert np.allclose(grid, np.round(grid)) and dw[3, 0] - dw[2, 0] >= 0.002 - 1e-9
+    timing = np.column_stack([dw, dw[:, 1], np.zeros(4), np.zeros(4), dw[:, 1] + 1e-4])
+    s = deadline_stats(0.002, timing, c.skipped, c.skip_events)
     assert s["skipped_deadlines"] == c.skipped and s["jitter_max_us"] < 1000  # the skip is not jitter
-    assert f"{c.skipped} deadlines skipped in 1 stalls" in format_stats(s)
+    assert f"{c.skipped} deadlines skipped in {c.skip_events} stalls" in format_stats(s)
 
 
-def test_unit_stops_at_zero_volts_when_the_log_cannot_be_written(tmp_path):
-    from cosim.bridge.hardware import LogWriteError
-
+def test_the_log_stops_the_run_when_it_cannot_be_written(tmp_path):
     full = tmp_path / "full.csv"
     full.symlink_to("/dev/full")  # every write: ENOSPC, as on a full disk
-    b = FakeBackend()
-    u = HardwareUnit(b, SafetyLimits(), n=10, log_path=full, flush_rows=2)
-    u.bind(["Vm", "mode"], ["theta", "alpha"])
+    hw = HardwareUnit(FakeBackend(), SafetyLimits())
     with pytest.raises(LogWriteError, match="No space left on device"):  # before the rig is touched
-        u.setup(0.0, 1.0, {})
-    assert b.log == []
-    # the disk fills up mid-run
-    u, b, clock = _unit(tmp_path)
-    u._log = open("/dev/full", "w")  # noqa: SIM115
+        BridgeLog(full, hw, 10).open()
+    assert hw.backend.log == []
+    # the disk fills up mid-run: the rows written so far stay whole
+    loop = Loop(tmp_path)
+    for k in range(4):  # rows 0-2 written as sample 3 starts
+        loop.step(k, 3.0)
+    loop.log._file.close()
+    loop.log._file = open("/dev/full", "w")  # noqa: SIM115
     with pytest.raises(LogWriteError, match="No space left on device"):
-        for k in range(4):
-            clock.wait(k * 0.002)
-            u.sample(k, k * 0.002)
-            u.in_values[:] = [3.0, 1]
-            u.step(k * 0.002, 0.002)
-    assert b.log[-1] == ("write", 0.0)
-    u.close()
-    assert u.stop_report.zero_confirmed and b.log[-3:] == [("write", 0.0), "disable", "close"]
+        for k in range(4, 10):
+            loop.step(k, 3.0)
+    loop.finish()
+    assert loop.log.rows == 3 and len(_rows(tmp_path / "log.csv")) == 3 and loop.log.error is None
+    assert loop.hw.stop_report.zero_confirmed and loop.backend.log[-3:] == [("write", 0.0), "disable", "close"]
 
 
 BAD_OPTIONS = [

@@ -1,8 +1,8 @@
 """``run_bridge``: the controller FMU drives a rig in real time through the co-simulation master.
 
-Same master, same controller FMU as ``cosim run``: the plant FMU is replaced by a
-:class:`~cosim.bridge.hardware.HardwareUnit` and the loop is paced by a
-:class:`~cosim.bridge.realtime.RealtimeClock` whose deadline hook reads the encoders.
+Same master, same controller FMU as ``cosim run``, on the scenario ``cosim/scenarios/bridge.toml``:
+the plant instance is a :class:`~cosim.bridge.hardware.HardwareUnit`, the loop is paced by the
+:class:`~cosim.clock.RealtimeClock` and the log is a :class:`~cosim.bridge.log.BridgeLog` observer.
 """
 
 from __future__ import annotations
@@ -10,39 +10,27 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import scenario as scenario_mod
+from ..clock import RealtimeClock
 from ..errors import SimulationError, UserError
 from ..master import build_master
+from ..results import summarize
 from ..runner import check_physics
-from ..scenario import from_dict
-from ..stopping import STOP_SIGNALS
+from ..stopping import StopRequest
 from . import bounds
 from .backends import BackendError, EncoderMap, open_backend, rig_preset_for
-from .hardware import (
-    CSV_COLUMNS,
-    LOG_INPUTS,
-    HardwareFault,
-    HardwareUnit,
-    LogWriteError,
-    SafetyTrip,
-    StopRequested,
-)
-from .realtime import (
-    RealtimeClock,
-    apply_priority,
-    deadline_stats,
-    format_stats,
-    limit_blas_threads,
-    restore_priority,
-)
+from .hardware import HardwareFault, HardwareUnit, SafetyTrip, StopRequested
+from .log import CSV_COLUMNS, BridgeLog, LogWriteError
 from .safety import SafetyLimits
+from .stats import format_stats
 
 EXIT_OK, EXIT_CONTROLLER, EXIT_FAULT, EXIT_HARDWARE, EXIT_INTERRUPTED = 0, 1, 3, 4, 130
+SCENARIO = scenario_mod.SCENARIO_DIR / "bridge.toml"
 
 
 @dataclass
@@ -56,27 +44,17 @@ class BridgeOutcome:
     backend_stats: dict = field(default_factory=dict)
 
 
-def bridge_scenario(fmu_path: Path, duration: float, step: float, overrides: list[str], preset: str,
-                    theta_ref: float = 0.0):
-    raw = {
-        "scenario": {"name": "bridge", "description": "controller FMU on a rig", "duration": duration,
-                     "step": step, "order": "gauss-seidel", "sequence": ["controller", "plant"]},
-        "instances": {"controller": {"fmu": str(fmu_path), "parameters": {"preset": preset}},
-                      "plant": {"fmu": "hardware"}},
-        "connection": [{"from": "controller.Vm", "to": "plant.Vm"},
-                       {"from": "plant.theta", "to": "controller.theta"},
-                       {"from": "plant.alpha", "to": "controller.alpha"}]
-                      + [{"from": f"controller.{v}", "to": f"plant.{v}"} for v in LOG_INPUTS],
-        "signals": {"theta_ref": {"target": "controller.theta_ref", "type": "constant", "value": theta_ref}},
-        "record": {"theta": "plant.theta", "alpha": "plant.alpha", "Vm": "controller.Vm",
-                   "mode": "controller.mode"},
-    }
+def bridge_scenario(duration: float, step: float, overrides: list[str], preset: str, theta_ref: float = 0.0):
+    """``cosim/scenarios/bridge.toml`` for this run: the loop's settings, then the user's
+    ``--set controller.NAME=VALUE``."""
     for ov in overrides:
         head = ov.split("=", 1)[0].split(".", 1)[0].strip()
         if head != "controller":
             raise UserError(f"--set {ov}: bridge mode sets controller parameters only (controller.NAME=VALUE); "
                             "plant parameters belong to the rig or the emulator")
-    return from_dict(raw, None, overrides)
+    own = [f"scenario.duration={duration!r}", f"scenario.step={step!r}", f"controller.preset={preset}",
+           f"signal.theta_ref.value={float(theta_ref)!r}"]
+    return scenario_mod.load(str(SCENARIO), own + overrides)
 
 
 class ReservedJSON:
@@ -157,8 +135,8 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     """Run the controller FMU at ``fmu_path`` against ``hardware`` for ``duration`` s; write
     ``out_dir/bridge.csv`` (as it goes) and ``bridge_summary.json``.  Never leaves the rig powered:
     0 V and amplifier off on every path.  Bad input raises :class:`UserError`; everything else is
-    the returned outcome's exit code and one-line reason.  ``stop``: the CLI's stop request (a
-    signal that arrived before the bridge's own handlers)."""
+    the returned outcome's exit code and one-line reason.  ``stop``: the CLI's
+    :class:`~cosim.stopping.StopRequest` (else the bridge installs its own)."""
     from plant_fmu.parameters import PendulumParameters
 
     fmu_path = Path(fmu_path)
@@ -188,74 +166,78 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     except ValueError as e:
         raise UserError(str(e)) from None
     out = Path(out_dir)
-    log_path = out / "bridge.csv"
-    scn = bridge_scenario(fmu_path, duration, step, overrides or [], preset, theta_ref)
+    scn = bridge_scenario(duration, step, overrides or [], preset, theta_ref)
     backend = open_backend(hardware, EncoderMap.from_rig(rigp), timeout=timeout, watchdog=watchdog)
-    hw = HardwareUnit(backend, limits, n=n, step=step, log_path=log_path, flush_rows=flush_rows)
-
-    def stop_check() -> None:
-        if hw.stop_signal is not None:
-            hw._zero()
-            raise StopRequested(hw.stop_signal)
-
-    notes: list[str] = []
-
-    def on_start() -> None:
-        blas = limit_blas_threads(1)
-        if blas:
-            notes.append(blas)
-        notes.extend(apply_priority(priority, cpus))
-
-    clock = RealtimeClock(step, n, spin=spin, stop_check=stop_check, on_start=on_start)
-    hw.clock = clock
-
-    def on_signal(signum, _frame):
-        hw.stop_signal = signal.Signals(signum).name
-        # no I/O here: the loop writes 0 V at its next safe point (within one sample); during
-        # loading, the loop stops at its first deadline, before the rig is driven
-
-    old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
-    if stop is not None and stop():  # a stop requested before the handlers were ours
-        hw.stop_signal = stop.signal
-    res = None
-    err: BaseException | None = None
-    lock = summary_file = None
+    own_stop = stop is None
+    if own_stop:
+        stop = StopRequest().install()
+    hw = HardwareUnit(backend, limits, stop=stop)
+    log = BridgeLog(out / "bridge.csv", hw, n, flush_rows=flush_rows)
+    clock = RealtimeClock(step=step, spin=spin, idle=log.idle, strict=True, priority=priority, cpus=cpus)
+    res = err = lock = summary_file = None
     try:
         master = build_master(scn, {"controller": fmu_path}, clock=clock, plant=hw)
         try:  # the controller's parameters by the FMU's own rules, before anything touches the rig
             check_physics(scn, {"controller": master.parameters.get("controller", {})})
-            lock, summary_file = claim_output(out, log_path)
+            lock, summary_file = claim_output(out, log.path)
+            log.open()
         except BaseException:
             for u in master.units.values():
                 if u is not hw:
                     u.close()
             raise
-        res = master.run(duration, stop=lambda: hw.stop_signal is not None)
+        res = master.run(duration, stop=stop, observers=[log])
     except BaseException as e:  # noqa: BLE001 - reported below; 0 V is guaranteed by the unit's close()
         err = e
     finally:
         clock.restore()
-        restore_priority()
-        for s, h in old.items():
-            signal.signal(s, h)
+        if own_stop:
+            stop.restore()
         if hw.opened:  # master.run closes its units; this covers a failure before that
             hw.close()
-    if isinstance(err, UserError):
+    try:
+        if isinstance(err, UserError):
+            raise err
+        stats = log.stats(step)
+        code, reason = classify(err, res, log, stop, hw.stop_report, duration, step)
+        notes = list(clock.notes)
+        report = hw.stop_report
+        if report is not None and report.problems and backend.uri.startswith("quanser:"):
+            notes.append("while stopping: " + "; ".join(report.problems))
+        outcome = BridgeOutcome(code, reason, stats, log.rows, log.path, notes, backend.stats())
+        if summary_file is not None:
+            summary = {"hardware": hardware, "fmu": str(fmu_path), "duration": duration, "step": step,
+                       "exit_code": code, "reason": reason,
+                       "zero_volts_confirmed": bool(report and report.zero_confirmed),
+                       "amplifier_disabled": bool(report and report.disabled), "rows": log.rows,
+                       "columns": list(CSV_COLUMNS), "deadline": stats, "backend": outcome.backend_stats,
+                       "realtime_notes": notes,
+                       "limits": {"v_max": limits.v_max, "theta_limit_deg": theta_limit_deg,
+                                  "alpha_limit_deg": alpha_limit_deg},
+                       "run": summarize(res, scn) if res is not None else None}
+            try:
+                summary_file.write(summary)
+            except OSError as e:
+                notes.append(f"cannot write {summary_file.path}: {e.strerror}")
+        return outcome
+    finally:
         if lock is not None:
             lock.close()
-        raise err
-    cycles = hw.cycles
-    stats = deadline_stats(step, clock.woke, clock.deadline, hw.read_start[:cycles], hw.read_lat[:cycles],
-                           hw.ctrl[:cycles], hw.done[:cycles], clock.skipped, clock.skip_events)
-    report = hw.stop_report
+
+
+def classify(err: BaseException | None, res, log: BridgeLog, stop, report, duration: float,
+             step: float) -> tuple[int, str]:
+    """The exit code and one-line reason of a bridge run: ``err`` raised around the master's run,
+    ``res`` its Result (None if it never ran), ``report`` how the rig was stopped."""
     zero = report.describe() if report is not None else "the rig was never enabled"
-    # classify the outcome (a stop request wins: SIGINT may surface inside the controller's doStep)
-    e = err if err is not None else (res.error if res is not None else None)
-    if e is None and hw.log_error is not None:
-        e = hw.log_error
-    t_end = cycles * step
-    if hw.stop_signal is not None or isinstance(e, StopRequested | KeyboardInterrupt) or (res and res.interrupted):
-        code, reason = EXIT_INTERRUPTED, f"stopped by {hw.stop_signal or 'SIGINT'} at t = {t_end:.3f} s; {zero}"
+    e = err if err is not None else (res.error or res.stopped if res is not None else None)
+    if e is None and log.error is not None:
+        e = log.error
+    t_end = log.cycles * step
+    # a stop request wins: a signal may surface as another failure (e.g. while connecting)
+    if stop() or isinstance(e, StopRequested | KeyboardInterrupt) or (res is not None and res.interrupted):
+        code, reason = EXIT_INTERRUPTED, f"stopped by {getattr(stop, 'signal', None) or 'SIGINT'} at t = " \
+                                         f"{t_end:.3f} s; {zero}"
     elif isinstance(e, SafetyTrip):
         code, reason = EXIT_FAULT, f"safety trip at t = {e.time:.3f} s: {e.reason}; {zero}"
     elif isinstance(e, LogWriteError):
@@ -265,32 +247,13 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
         code, reason = EXIT_HARDWARE, f"hardware fault at t = {t_end:.3f} s: {r}; {zero}"
     elif isinstance(e, SimulationError):
         code, reason = EXIT_CONTROLLER, f"controller failed: {e}; {zero}"
-    elif isinstance(e, UserError):
-        raise e
     elif e is not None:
         code, reason = EXIT_CONTROLLER, f"unexpected error {type(e).__name__}: {e}; {zero}"
     else:
         code, reason = EXIT_OK, f"completed {duration:g} s; {zero}"
     if code == EXIT_OK and report is not None and not report.safe:
         code, reason = EXIT_HARDWARE, f"completed {duration:g} s, but stopping the rig failed: {zero}"
-    if report is not None and report.problems and backend.uri.startswith("quanser:"):
-        notes.append("while stopping: " + "; ".join(report.problems))
-    outcome = BridgeOutcome(code, reason, stats, hw.rows_written, log_path, notes, backend.stats())
-    summary = {"hardware": hardware, "fmu": str(fmu_path), "duration": duration, "step": step, "exit_code": code,
-               "reason": reason, "zero_volts_confirmed": bool(report and report.zero_confirmed),
-               "amplifier_disabled": bool(report and report.disabled), "rows": hw.rows_written,
-               "columns": list(CSV_COLUMNS), "deadline": stats, "backend": outcome.backend_stats,
-               "realtime_notes": notes,
-               "limits": {"v_max": limits.v_max, "theta_limit_deg": theta_limit_deg,
-                          "alpha_limit_deg": alpha_limit_deg}}
-    if summary_file is not None:
-        try:
-            summary_file.write(summary)
-        except OSError as e:
-            notes.append(f"cannot write {summary_file.path}: {e.strerror}")
-    if lock is not None:
-        lock.close()
-    return outcome
+    return code, reason
 
 
 def default_controller(controller: str, overrides: list[str], fmu_dir, auto_build: bool = True,

@@ -413,7 +413,7 @@ def run_emulator(args) -> int:
     if getattr(args, "stop", None) is not None and args.stop():  # a signal while the plant was loading
         emu.request_stop()
     if args.priority:
-        from .realtime import apply_priority
+        from ..clock import apply_priority
 
         for note in apply_priority(args.priority):
             print(f"cosim emulate: note: {note}", file=sys.stderr, flush=True)
