@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import signal
+import sys
+from pathlib import Path
+
+from ..errors import UserError
+
 
 def _bridge(args) -> int:
     from .bridge import main_bridge
@@ -10,8 +16,6 @@ def _bridge(args) -> int:
 
 
 def _emulate(args) -> int:
-    from .emulator import run_emulator
-
     return run_emulator(args)
 
 
@@ -88,3 +92,77 @@ def register(sub) -> None:
     e.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default build/)")
     e.add_argument("--no-build", action="store_true", help="do not build a missing FMU")
     e.set_defaults(func=_emulate)
+
+
+def run_emulator(args) -> int:
+    from plant_fmu.parameters import PendulumParameters
+
+    from .. import fmus
+    from ..runner import check_plant_values
+    from ..scenario import parse_value
+    from ..stopping import STOP_SIGNALS
+    from . import bounds
+    from . import protocol as P
+    from .backends import EncoderMap
+    from .emulator import Emulator
+
+    try:
+        host, port = P.parse_udp_uri(args.listen)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if host not in ("127.0.0.1", "localhost", "::1") and not args.allow_remote:
+        raise UserError(f"--listen {args.listen}: the emulator binds to loopback only unless --allow-remote is given")
+    params = {}
+    for ov in args.set:
+        if "=" not in ov:
+            raise UserError(f"--set {ov}: expected NAME=VALUE (a plant FMU parameter, e.g. alpha0=0.05)")
+        k, v = ov.split("=", 1)
+        k = k.strip()
+        if k.startswith("plant."):
+            k = k[len("plant."):]
+        params[k] = parse_value(v)
+    try:
+        rig = PendulumParameters.preset(args.rig)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    enc = EncoderMap(rig.encoder_theta if args.encoder_theta is None else args.encoder_theta,
+                     rig.encoder_alpha if args.encoder_alpha is None else args.encoder_alpha,
+                     rig.alpha_sign if args.alpha_sign is None else args.alpha_sign)
+    if args.duration is not None:
+        bounds.check("--duration", args.duration, "emulate_duration")
+    if args.priority is not None:
+        bounds.check("--priority", args.priority)
+    fmu = Path(args.fmu) if args.fmu else fmus.resolve(fmus.PLANT_FMU, args.fmu_dir, auto_build=not args.no_build)
+    if not fmu.is_file():
+        raise UserError(f"FMU not found: {fmu}")
+    if rig.name != "srv02-rotpen":  # the plant FMU's physical parameters default to the SRV02 rig
+        for k, v in rig.physical().items():
+            params.setdefault(k, v)
+    if args.v_max is not None and bounds.check("--v-max", args.v_max) > rig.v_max:
+        raise UserError(f"--v-max {args.v_max:g} V is above the {rig.name} rig's amplifier limit of {rig.v_max:g} V")
+    check_plant_values(params, lambda k: f"--set {k}")
+    emu = Emulator(fmu, host, port, parameters=params, encoder=enc, step=args.step, watchdog=args.watchdog,
+                   max_age=args.max_age, v_max=rig.v_max if args.v_max is None else args.v_max,
+                   session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, emu.request_stop)
+    if getattr(args, "stop", None) is not None and args.stop():  # a signal while the plant was loading
+        emu.request_stop()
+    if args.priority:
+        from ..clock import apply_priority
+
+        for note in apply_priority(args.priority):
+            print(f"cosim emulate: note: {note}", file=sys.stderr, flush=True)
+    print(f"cosim emulate: listening on udp://{emu.host}:{emu.port}", flush=True)
+    try:
+        emu.serve(args.duration)
+    finally:
+        emu.close()
+    s = emu.status()
+    last = s["last_received_voltage"]
+    rejected = {k: v for k, v in s.items() if k.startswith("rejected_") and v}
+    print(f"cosim emulate: stopped at plant time {s['plant_time']:.3f} s; last received voltage "
+          f"{'none' if last is None else f'{last:.6g}'} V; applied {s['voltage_applied']:.6g} V; "
+          f"{s['reads']} reads, {s['writes']} writes, {s['watchdog_trips']} watchdog trips; rejected "
+          + (", ".join(f"{k[9:]} {v}" for k, v in rejected.items()) or "none"), flush=True)
+    return 0
