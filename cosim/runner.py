@@ -10,8 +10,9 @@ from pathlib import Path
 
 from . import fmus
 from . import scenario as scenario_mod
+from .clock import RealtimeClock
 from .errors import UserError
-from .master import FMUUnit, Result, Unit, WallClock, build_master
+from .master import FMUUnit, Result, Unit, build_master
 from .progress import ProgressBar
 from .results import ResultWriteError, summarize, write_csv, write_figures, write_summary
 
@@ -178,7 +179,7 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
         scn = scenario_mod.load(scn)
     if order is not None and order not in scenario_mod.ORDERS:
         raise UserError(f"unknown order {order!r}; choose {' or '.join(scenario_mod.ORDERS)}")
-    clock = WallClock(realtime) if realtime is not None else None
+    clock = RealtimeClock(realtime) if realtime is not None else None
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         try:
