@@ -5,8 +5,9 @@
 Runs the emulator (plant near upright, alpha0 = 0.05) and the bridge (controller in balance mode)
 as separate processes for ``--duration`` seconds, then prints the deadline statistics the bridge
 measured (cycles, misses = voltage written later than the next deadline, latency deadline ->
-voltage written p50/p99/max, sampling jitter p99 = |period - 2 ms|), against the targets
-(<= 1 miss per 1e4 cycles, jitter p99 <= 100 us), and writes them to DIR/bench_bridge.json.
+voltage written p50/p99/max, sampling jitter p99 = |period - 2 ms|, the controller FMU's doStep
+p50/p99/max), against the targets (<= 1 miss per 1e4 cycles, jitter p99 <= 100 us, doStep p99 <= 50 us),
+and writes them to DIR/bench_bridge.json.
 """
 
 from __future__ import annotations
@@ -77,19 +78,23 @@ def main(argv=None) -> int:
         "jitter_max_us": s["jitter_max_us"], "wake_late_p99_us": s["wake_late_p99_us"],
         "read_p50_us": s["read_p50_us"], "read_p99_us": s["read_p99_us"],
         "controller_p50_us": s["controller_p50_us"], "controller_p99_us": s["controller_p99_us"],
-        "targets": {"miss_rate_max": 1e-4, "jitter_p99_us_max": 100.0},
+        "controller_max_us": s["controller_max_us"],
+        "targets": {"miss_rate_max": 1e-4, "jitter_p99_us_max": 100.0, "controller_p99_us_max": 50.0},
         "emulator": emu_out.strip().splitlines()[-1] if emu_out.strip() else "",
     }
     result["meets_miss_target"] = result["miss_rate"] <= 1e-4
     result["meets_jitter_target"] = result["jitter_p99_us"] <= 100.0
+    result["meets_controller_target"] = result["controller_p99_us"] <= 50.0
     (out / "bench_bridge.json").write_text(json.dumps(result, indent=1))
     print(f"bench_bridge: {result['cycles']} cycles in {wall:.0f} s wall: {result['misses']} misses "
           f"({result['miss_rate']:.1e}/cycle, target <= 1e-4: {'met' if result['meets_miss_target'] else 'MISSED'}); "
           f"latency p50 {result['latency_p50_us']:.0f} us, p99 {result['latency_p99_us']:.0f} us, "
           f"max {result['latency_max_us']:.0f} us; sampling jitter p99 {result['jitter_p99_us']:.1f} us "
           f"(target <= 100 us: {'met' if result['meets_jitter_target'] else 'MISSED'}); "
-          f"read p50/p99 {result['read_p50_us']:.0f}/{result['read_p99_us']:.0f} us; controller step p50/p99 "
-          f"{result['controller_p50_us']:.0f}/{result['controller_p99_us']:.0f} us; wrote {out}/bench_bridge.json")
+          f"read p50/p99 {result['read_p50_us']:.0f}/{result['read_p99_us']:.0f} us; controller doStep p50/p99/max "
+          f"{result['controller_p50_us']:.0f}/{result['controller_p99_us']:.0f}/{result['controller_max_us']:.0f} us "
+          f"(target p99 <= 50 us: {'met' if result['meets_controller_target'] else 'MISSED'}); "
+          f"wrote {out}/bench_bridge.json")
     return 0 if br.returncode == 0 else 1
 
 

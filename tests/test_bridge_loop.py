@@ -149,6 +149,9 @@ def test_balance_and_swing_up_on_the_emulator(fmu_dir, tmp_path):
     assert max(abs(_wrap(r[col["alpha"]])) for r in last) < math.radians(10)
     summary = json.loads((tmp_path / "s" / "bridge_summary.json").read_text())
     assert summary["deadline"]["cycles"] == len(rows)
+    run = summary["run"]  # the master's Result, summarized as cosim run does
+    assert run["rows"] == len(rows) and run["completed"] and run["catch_time"] > 0
+    assert 0 < run["balance_fraction"] < 1 and run["timing"]["controller"]["doStep_p50_ms"] > 0
     for status in (tmp_path / "emu_b.json", tmp_path / "emu_s.json"):
         assert _status(status)["voltage_at_disable"] == 0.0
 

@@ -459,3 +459,23 @@ def test_the_native_controller_follows_the_rig(tmp_path):
     starts = {v.name: v.start for v in read_model_description(str(path)).modelVariables}
     assert starts["preset"] == "qube-servo2"
     assert default_controller("native", [], tmp_path, preset="qube-servo2") == path  # cached
+
+
+def test_the_bridge_runs_the_shipped_scenario_with_the_rig_as_its_plant():
+    """The bridge's loop is cosim/scenarios/bridge.toml: the wiring of the other scenarios, plus the
+    controller's mode for the supervisor's pendulum limit; the rig takes no logging inputs."""
+    from cosim import scenario as scenario_mod
+    from cosim.bridge.bridge import SCENARIO, bridge_scenario
+
+    scn = bridge_scenario(2.5, 0.002, ["controller.m=12"], "qube-servo2", theta_ref=0.1)
+    assert scn.source == SCENARIO and scn.duration == 2.5 and scn.instances["plant"].fmu == "hardware"
+    params = scn.instances["controller"].parameters
+    assert params["preset"].value == "qube-servo2" and params["m"].value == 12
+    assert scn.signals["theta_ref"].fields["value"] == 0.1
+    paper = scenario_mod.load("paper")
+    assert set(scn.connections) - set(paper.connections) == {("controller.mode", "plant.mode")}
+    assert set(paper.connections) - set(scn.connections) == set()
+    assert all(paper.record[c] == ref for c, ref in scn.record.items())
+    hw = HardwareUnit(FakeBackend(), SafetyLimits())
+    with pytest.raises(UserError, match="the rig has no input 'qp_status'"):
+        hw.check_input("qp_status")
