@@ -126,26 +126,12 @@ def check_options(*, duration: float, step: float, timeout: float, watchdog: flo
     return n
 
 
-def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, out_dir: str | Path = "results/bridge",
-               overrides: list[str] | None = None, rig: str | None = None, v_max: float | None = None,
-               theta_limit_deg: float = 90.0, alpha_limit_deg: float = 40.0, timeout: float = 0.02,
-               watchdog: float = 0.05, step: float = 0.002, spin: float = 6e-4, priority: int | None = None,
-               cpus: list[int] | None = None, theta_ref: float = 0.0, flush_rows: int = 50,
-               stop=None) -> BridgeOutcome:
-    """Run the controller FMU at ``fmu_path`` against ``hardware`` for ``duration`` s; write
-    ``out_dir/bridge.csv`` (as it goes) and ``bridge_summary.json``.  Never leaves the rig powered:
-    0 V and amplifier off on every path.  Bad input raises :class:`UserError`; everything else is
-    the returned outcome's exit code and one-line reason.  ``stop``: the CLI's
-    :class:`~cosim.stopping.StopRequest` (else the bridge installs its own)."""
+def rig_limits(hardware: str, rig: str | None, v_max: float | None, theta_limit_deg: float,
+               alpha_limit_deg: float):
+    """The rig's data (``--rig``, else the one the hardware implies) and the supervisor's limits;
+    UserError naming the option that does not fit."""
     from plant_fmu.parameters import PendulumParameters
 
-    fmu_path = Path(fmu_path)
-    if not fmu_path.is_file():
-        raise UserError(f"controller FMU not found: {fmu_path}")
-    n = check_options(duration=duration, step=step, timeout=timeout, watchdog=watchdog, spin=spin,
-                      theta_limit_deg=theta_limit_deg, alpha_limit_deg=alpha_limit_deg, theta_ref=theta_ref,
-                      priority=priority)
-    duration = n * step
     implied = rig_preset_for(hardware)
     if rig and hardware.startswith("quanser:") and rig != implied:
         raise UserError(f"--rig {rig} contradicts the hardware {hardware}, a {implied} rig (its encoders, pendulum "
@@ -161,10 +147,32 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     if v_max > rigp.v_max:
         raise UserError(f"--v-max {v_max:g} V is above the {preset} rig's amplifier limit of {rigp.v_max:g} V")
     try:
-        limits = SafetyLimits(v_max=float(v_max), theta_limit=math.radians(theta_limit_deg),
-                              alpha_limit=math.radians(alpha_limit_deg))
+        return rigp, SafetyLimits(v_max=float(v_max), theta_limit=math.radians(theta_limit_deg),
+                                  alpha_limit=math.radians(alpha_limit_deg))
     except ValueError as e:
         raise UserError(str(e)) from None
+
+
+def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, out_dir: str | Path = "results/bridge",
+               overrides: list[str] | None = None, rig: str | None = None, v_max: float | None = None,
+               theta_limit_deg: float = 90.0, alpha_limit_deg: float = 40.0, timeout: float = 0.02,
+               watchdog: float = 0.05, step: float = 0.002, spin: float = 6e-4, priority: int | None = None,
+               cpus: list[int] | None = None, theta_ref: float = 0.0, flush_rows: int = 50,
+               stop=None) -> BridgeOutcome:
+    """Run the controller FMU at ``fmu_path`` against ``hardware`` for ``duration`` s; write
+    ``out_dir/bridge.csv`` (as it goes) and ``bridge_summary.json``.  Never leaves the rig powered:
+    0 V and amplifier off on every path.  Bad input raises :class:`UserError`; everything else is
+    the returned outcome's exit code and one-line reason.  ``stop``: the CLI's
+    :class:`~cosim.stopping.StopRequest` (else the bridge installs its own)."""
+    fmu_path = Path(fmu_path)
+    if not fmu_path.is_file():
+        raise UserError(f"controller FMU not found: {fmu_path}")
+    n = check_options(duration=duration, step=step, timeout=timeout, watchdog=watchdog, spin=spin,
+                      theta_limit_deg=theta_limit_deg, alpha_limit_deg=alpha_limit_deg, theta_ref=theta_ref,
+                      priority=priority)
+    duration = n * step
+    rigp, limits = rig_limits(hardware, rig, v_max, theta_limit_deg, alpha_limit_deg)
+    preset = rigp.name
     out = Path(out_dir)
     scn = bridge_scenario(duration, step, overrides or [], preset, theta_ref)
     backend = open_backend(hardware, EncoderMap.from_rig(rigp), timeout=timeout, watchdog=watchdog)
