@@ -9,9 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-from test_cosim_support import built_fmus, need_controller
-
 from cosim import scenario as scenario_mod
 from cosim.bench import TARGETS, format_table, run_bench
 from cosim.bench.engines import ecos_unavailable
@@ -20,13 +17,7 @@ from ihmpc_fmu import Tuning
 from plant_fmu import PendulumParameters
 
 
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return built_fmus(tmp_path_factory)
-
-
 def test_bench_short_run(fmus, tmp_path):
-    need_controller(fmus)
     s = run_bench(tmp_path, scenario="balance", duration=1.0, fmu_dir=fmus["dir"], repeat=1, log=lambda m: None)
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["rtf"] == s["rtf"]
@@ -88,7 +79,6 @@ def test_controller_step_breakdown_replays_the_fmu(fmus):
     """benchmarks/bench_controller_step.py: the controller the FMU's own parameter mapping builds, stepped
     in-process through the measurements of the FMU run, gives the FMU's voltage exactly; every balance
     sample has an estimator and a QP time."""
-    need_controller(fmus)
     b = _benchmark("bench_controller_step")
     scn = scenario_mod.load("balance", ["scenario.duration=1.0"])
     run = b.fmu_run(scn, fmus["dir"])
