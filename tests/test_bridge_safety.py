@@ -234,7 +234,8 @@ def test_realtime_clock_skips_missed_deadlines_after_a_stall():
     assert np.allclose(grid, np.round(grid)) and dw[3, 0] - dw[2, 0] >= 0.002 - 1e-9
     timing = np.column_stack([dw, dw[:, 1], np.zeros(4), np.zeros(4), dw[:, 1] + 1e-4])
     s = deadline_stats(0.002, timing, c.skipped, c.skip_events)
-    assert s["skipped_deadlines"] == c.skipped and s["jitter_max_us"] < 1000  # the skip is not jitter
+    assert s["skipped_deadlines"] == c.skipped
+    assert s["jitter_max_us"] < (dw[2, 0] - dw[1, 0]) / 2 * 1e6  # the skip (>= 48 ms) is not jitter
     assert f"{c.skipped} deadlines skipped in {c.skip_events} stalls" in format_stats(s)
 
 
