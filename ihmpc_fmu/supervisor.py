@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from plant_fmu.parameters import PendulumParameters
 
-from .outputs import BALANCE, FAULT, MODE_NAMES, SWING_UP  # noqa: F401 - the codes, re-exported
+from .outputs import BALANCE, FAULT, MODE_NAMES, SWING_UP
 
 
 def wrap_angle(angle: float) -> float:
@@ -120,7 +120,11 @@ def swing_up_voltage(theta: float, alpha: float, theta_dot: float, alpha_dot: fl
 
 class VelocityEstimator:
     """Filtered backward difference of an angle: the derivative seen through a first-order
-    low-pass of bandwidth ``cutoff`` rad/s (Quanser's 50 s / (s + 50) in discrete form)."""
+    low-pass of bandwidth ``cutoff`` rad/s (Quanser's 50 s / (s + 50) in discrete form), the
+    low-pass discretized exactly for a held input (zero-order hold):
+    ``v(k) = v(k-1) + (1 - exp(-cutoff dt)) ((y(k) - y(k-1)) / dt - v(k-1))``; ``v`` starts at
+    rest, and the first ``update`` after a ``reset`` without an angle only stores the angle.
+    The velocity estimator of every controller block (supervisor and ``LQRBalance``)."""
 
     def __init__(self, dt: float, cutoff: float):
         self.dt = dt
@@ -145,7 +149,8 @@ class Supervisor:
 
     def __init__(self, settings: SwingUpSettings, start_mode: int = SWING_UP):
         if start_mode not in (SWING_UP, BALANCE):
-            raise ValueError(f"start_mode must be {SWING_UP} (swing-up) or {BALANCE} (balance), got {start_mode!r}")
+            raise ValueError(f"start_mode must be {SWING_UP} ({MODE_NAMES[SWING_UP]}) or {BALANCE} "
+                             f"({MODE_NAMES[BALANCE]}), got {start_mode!r}")
         self.s = settings
         self.start_mode = start_mode
         self.reset()
