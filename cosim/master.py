@@ -40,7 +40,7 @@ from .scenario import ORDERS, Parameter, steps_for
 from .signals import Signal
 from .units import FMUUnit, Unit
 
-__all__ = ["FMUUnit", "Master", "Observer", "Result", "RunStopped", "Unit", "WallClock", "build_master",
+__all__ = ["FMUUnit", "Master", "Observer", "Result", "RunStopped", "Unit", "build_master",
            "communication_points"]
 
 LOOPS = ("auto", "c", "python")
@@ -65,33 +65,6 @@ class Observer:
 class RunStopped(Exception):
     """Raised by a unit or an observer to end a run at once (no further unit steps).
     :meth:`Master.run` returns the result with ``result.stopped`` set to it."""
-
-
-class WallClock:
-    """Paces the loop on the wall clock: step k starts no earlier than ``(t_k - t0) / speed``.
-
-    Counts the steps that started late (``overruns``) and the largest lateness (``max_late`` s).
-    """
-
-    def __init__(self, speed: float = 1.0):
-        if not (math.isfinite(speed) and speed > 0):
-            raise UserError(f"real-time speed must be > 0, got {speed!r}")
-        self.speed = speed
-        self.overruns, self.max_late = 0, 0.0
-
-    def start(self) -> None:
-        self._t0 = _time.perf_counter()
-
-    def wait(self, t_rel: float) -> None:
-        target = self._t0 + t_rel / self.speed
-        now = _time.perf_counter()
-        if now < target:
-            _time.sleep(target - now)
-        else:
-            late = now - target
-            if late > 1e-4:
-                self.overruns += 1
-            self.max_late = max(self.max_late, late)
 
 
 class _Stopped(Exception):

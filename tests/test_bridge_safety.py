@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import tempfile
 import time
 
 import numpy as np
@@ -305,25 +303,32 @@ def test_bridge_options_out_of_range_are_one_line(tmp_path, capsys, extra, messa
     (["--session-timeout", "0"], "--session-timeout must be in"),
     (["--listen", "udp://127.0.0.1"], "no port"),
 ])
-def test_emulator_options_out_of_range_are_one_line(plant_fmu, capsys, extra, message):
-    fmu = plant_fmu
-    before = set(os.listdir(tempfile.gettempdir()))
-    assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0", *extra]) == 2
+def test_emulator_options_out_of_range_are_one_line(plant_fmu, capsys, extra, message, tmp_path, monkeypatch):
+    scratch = _scratch(tmp_path, monkeypatch)
+    assert main(["emulate", "--fmu", str(plant_fmu), "--listen", "udp://127.0.0.1:0", *extra]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err
-    assert set(os.listdir(tempfile.gettempdir())) <= before  # nothing extracted is left behind
+    assert list(scratch.iterdir()) == []  # nothing extracted is left behind
 
 
-def test_emulator_bad_set_and_status_leave_nothing_behind(plant_fmu, tmp_path, capsys):
+def _scratch(tmp_path, monkeypatch):
+    """A private folder for the FMUs a run extracts (cosim.fmu_file.scratch_dir)."""
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setenv("COSIM_TMPDIR", str(scratch))
+    return scratch
+
+
+def test_emulator_bad_set_and_status_leave_nothing_behind(plant_fmu, tmp_path, capsys, monkeypatch):
     fmu = plant_fmu
-    before = set(os.listdir(tempfile.gettempdir()))
+    scratch = _scratch(tmp_path, monkeypatch)
     assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0", "--set", "no_such=1"]) == 2
     assert "no_such" in capsys.readouterr().err
     assert main(["emulate", "--fmu", str(fmu), "--listen", "udp://127.0.0.1:0",
                  "--status", str(tmp_path / "missing" / "status.json")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--status" in err and "cannot write" in err
-    assert set(os.listdir(tempfile.gettempdir())) <= before
+    assert list(scratch.iterdir()) == []
 
 
 @pytest.mark.parametrize("uri, message", [

@@ -9,8 +9,9 @@ from support import mock_scenario
 
 from cosim import fastloop
 from cosim import scenario as scenario_mod
+from cosim.clock import RealtimeClock
 from cosim.errors import UserError
-from cosim.master import Observer, RunStopped, WallClock, build_master
+from cosim.master import Observer, RunStopped, build_master
 from cosim.runner import resolve_fmus
 
 WALL_CLOCK_COLUMNS = {"solve_time"}  # the controller's own measurement of its QP time
@@ -105,7 +106,7 @@ def test_the_stop_request_ends_the_c_loop_between_chunks(fmus):
 
 def test_loop_choices(fmus, tmp_path):
     scn = scenario_mod.load(str(mock_scenario(tmp_path, fmus, duration=0.02)))
-    master = build_master(scn, resolve_fmus(scn, fmus["dir"]), clock=WallClock(100.0))
+    master = build_master(scn, resolve_fmus(scn, fmus["dir"]), clock=RealtimeClock(100.0))
     with pytest.raises(UserError, match="the C loop cannot run this: a clock paces the run"):
         master.run(scn.duration, loop="c")
     master = build_master(scn, resolve_fmus(scn, fmus["dir"]))
