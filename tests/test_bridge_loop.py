@@ -351,7 +351,7 @@ def test_sigterm_while_loading_leaves_no_temporary_folders(fmu_dir, tmp_path):
     cmd = [sys.executable, "-m", "cosim", "bridge", "--hardware", emu.uri, "--fmu",
            str(fmu_dir / "IHMPCController.fmu"), "--duration", "5", "--out", str(tmp_path / "b")]
     br = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                          env={**os.environ, "TMPDIR": str(tmp)})
+                          env={**os.environ, "TMPDIR": str(tmp), "COSIM_TMPDIR": str(tmp)})
     try:
         t_end = time.monotonic() + 30
         while not any(tmp.iterdir()) and time.monotonic() < t_end and br.poll() is None:
