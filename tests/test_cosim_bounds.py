@@ -22,10 +22,12 @@ from plant_fmu.parameters import PendulumParameters
 
 @pytest.fixture
 def tmpdir_watch(tmp_path, monkeypatch):
-    """TMPDIR of this test (fmpy extracts the FMUs there): empty afterwards means nothing leaked."""
+    """The temporary folder of this test, where runs extract their FMUs (COSIM_TMPDIR) and Python
+    puts its temporary files: empty afterwards means nothing leaked."""
     d = tmp_path / "tmpdir"
     d.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(d))
+    monkeypatch.setenv("COSIM_TMPDIR", str(d))
     return d
 
 

@@ -130,10 +130,10 @@ def test_generated_mimo_step_response(tfs, dt):
     for i in range(2):
         for j in range(2):
             ref = sampled_step(*tfs[i][j], dt, n)
-            # round-off: relative to the response, plus an absolute floor for responses that are
-            # tiny differences of O(1) partial-fraction terms (high relative degree)
+            # round-off: relative to the response, plus an absolute floor for responses that are tiny
+            # differences of O(1) partial-fraction terms (high relative degree; hypothesis found 5.2e-12)
             scale = np.max(np.abs(ref))
-            assert np.max(np.abs(sr[:, i, j] - ref)) <= 1e-9 * scale + 1e-12
+            assert np.max(np.abs(sr[:, i, j] - ref)) <= 1e-9 * scale + 1e-10
     # stable block is Schur stable (also for rotation-scaling blocks), unstable block is not
     if o.nst:
         assert np.max(np.abs(np.linalg.eigvals(o.F_st))) < 1.0
