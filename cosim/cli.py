@@ -28,8 +28,9 @@ def _build(args) -> int:
 
     out = Path(args.out)
     built = []
+    platforms = fmus.build_platforms(args.platform)
     if args.set:
-        return _build_variant(args, out)
+        return _build_variant(args, out, platforms)
     wanted = {None: (fmus.PLANT_FMU, fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU), "plant": (fmus.PLANT_FMU,),
               "controller": (fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU), "native": (fmus.CONTROLLER_FMU,),
               "python": (fmus.CONTROLLER_PY_FMU,)}[args.only]
@@ -38,7 +39,7 @@ def _build(args) -> int:
             print(f"cosim build: note: the builder of {name} ({fmus.BUILDERS[name][2]}) is not available yet; "
                   "skipped", file=sys.stderr)
             continue
-        path = fmus.build(name, out)
+        path = fmus.build(name, out, platforms=platforms)
         built.append(path)
         print(f"wrote {path}")
     if not built:
@@ -46,7 +47,7 @@ def _build(args) -> int:
     return 0
 
 
-def _build_variant(args, out: Path) -> int:
+def _build_variant(args, out: Path, platforms: list[str]) -> int:
     """``cosim build --set controller.m=12 ...``: the native controller FMU of that design, as
     ``OUT/IHMPCController.fmu``, for an FMI tool."""
     from ihmpc_fmu.native.fmu import build_native_fmu
@@ -61,7 +62,7 @@ def _build_variant(args, out: Path) -> int:
             raise UserError(f"--set {item}: expected controller.NAME=VALUE (a native controller variant)")
         values[var] = parse_value(text)
     try:
-        path = build_native_fmu(out, values)
+        path = build_native_fmu(out, values, platforms=platforms)
     except ValueError as e:
         raise UserError(f"--set: controller: {e}") from None
     print(f"wrote {path}")
@@ -139,6 +140,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
                    help="a native controller variant: structural values (controller.m=12, controller.R=0.2, "
                         "controller.preset=qube-servo2) are built in, others become start values; repeatable")
+    b.add_argument("--platform", action="append", choices=("linux64", "darwin64", "win64"),
+                   help="compile the native FMUs for this platform; repeatable (default: this machine's, and "
+                        "win64 when MinGW-w64 is installed)")
     b.set_defaults(func=_build)
 
     r = sub.add_parser("run", help="run a scenario: result.csv, summary.json, figures")

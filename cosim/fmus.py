@@ -6,7 +6,8 @@ Building the Python one imports its slave script, and loading it later in the sa
 bind to that already-imported module.  So every build runs in a fresh ``python`` subprocess, and
 the master process never imports a slave script.  A native controller with other structural
 values (m, weights, model) is a *variant*, built on demand and cached by its design's hash
-(:func:`controller_variant`).
+(:func:`controller_variant`).  The native FMUs carry this machine's binary and, from ``cosim build``,
+a win64 DLL cross-compiled with MinGW-w64 (:func:`build_platforms`); variants only this machine's.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ BUILDERS = {
     CONTROLLER_FMU: ("ihmpc_fmu", "native/fmu.py", "ihmpc_fmu.native.fmu"),
     CONTROLLER_PY_FMU: ("ihmpc_fmu", "fmu/build.py", "ihmpc_fmu.fmu.build"),
 }
+NATIVE_FMUS = (PLANT_FMU, CONTROLLER_FMU)  # compiled for each platform; the Python one is pythonfmu's
 
 
 def controller_variant(fmu_dir: str | Path, structural: dict) -> Path | None:
@@ -40,7 +42,26 @@ def controller_variant(fmu_dir: str | Path, structural: dict) -> Path | None:
     if native.is_default_design(structural):
         return None
     return native.variant(fmu_dir, structural)
-_BUILD_CODE = "import sys\nfrom {module} import build_fmu\nprint(build_fmu(sys.argv[1]))\n"
+_BUILD_CODE = "import sys\nfrom {module} import build_fmu\nprint(build_fmu(sys.argv[1]{platforms}))\n"
+
+
+def build_platforms(requested: list[str] | None) -> list[str]:
+    """The platforms ``cosim build`` compiles the native FMUs for: ``requested`` (each one's compiler
+    must be here), else this machine's and win64 when MinGW-w64 is installed (a note when not)."""
+    from .fmukit import build as kit
+
+    try:
+        wanted = kit.targets(requested or [kit.host_target().name, kit.WIN64.name])
+        if requested:
+            for target in wanted:
+                target.find_compiler()
+    except kit.BuildError as e:
+        raise UserError(f"--platform: {e}") from None
+    if not requested and not kit.WIN64.available():
+        print(f"cosim build: note: no {kit.WIN64.compiler} found, so the FMUs carry {wanted[0].name} only "
+              f"(install {kit.WIN64.packages} for win64)", file=sys.stderr)
+        wanted = wanted[:1]
+    return [t.name for t in wanted]
 
 
 def builder_available(fmu_name: str) -> bool:
@@ -54,8 +75,9 @@ def builder_available(fmu_name: str) -> bool:
     return any((Path(loc) / rel).is_file() for loc in spec.submodule_search_locations)
 
 
-def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0) -> Path:
-    """Build ``fmu_name`` into ``out_dir`` in a subprocess; returns the FMU's path."""
+def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0, platforms: list[str] | None = None) -> Path:
+    """Build ``fmu_name`` into ``out_dir`` in a subprocess, a native one for ``platforms`` (default
+    this machine's); returns the FMU's path."""
     if fmu_name not in BUILDERS:
         raise UserError(f"no builder for {fmu_name!r} (buildable: {', '.join(BUILDERS)})")
     if not builder_available(fmu_name):
@@ -67,10 +89,11 @@ def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0) -> Path:
         raise UserError(f"cannot create the output folder {out}: {e.strerror or e}") from None
     if not os.access(out, os.W_OK):
         raise UserError(f"cannot write into the output folder {out} (read-only or no permission)")
-    code = _BUILD_CODE.format(module=BUILDERS[fmu_name][2])
+    platforms = list(platforms or []) if fmu_name in NATIVE_FMUS else []
+    code = _BUILD_CODE.format(module=BUILDERS[fmu_name][2], platforms=", sys.argv[2:]" if platforms else "")
     env = dict(os.environ)
     try:
-        r = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True,
+        r = subprocess.run([sys.executable, "-c", code, str(out), *platforms], capture_output=True, text=True,
                            timeout=timeout, env=env)
     except subprocess.TimeoutExpired:
         raise UserError(f"building {fmu_name} took longer than {timeout:g} s") from None

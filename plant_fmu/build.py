@@ -3,10 +3,10 @@
 ``build_fmu(out_dir="build")`` generates the variable table (``rp_variables.c``) and
 ``modelDescription.xml`` from :data:`VARIABLES` (so names, units, starts and ranges cannot
 drift between the two), compiles the model (``plant_fmu/c/pendulum.c``) with the project's generic
-FMI 2.0 glue (:mod:`cosim.fmukit`) into ``binaries/<platform>/RotaryPendulum.<so|dylib>``, ships the
+FMI 2.0 glue (:mod:`cosim.fmukit`) into ``binaries/<platform>/RotaryPendulum.<so|dylib|dll>``, ships the
 sources (with a ``buildDescription.xml``) and zips everything into ``OUT/RotaryPendulum.fmu``.
 
-Command line: ``python -m plant_fmu.build [--out DIR]``.
+Command line: ``python -m plant_fmu.build [--out DIR] [--platform linux64|win64 ...]``.
 """
 
 from __future__ import annotations
@@ -141,23 +141,26 @@ def _guid() -> str:
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "RotaryPendulum:" + h.hexdigest())) + "}"
 
 
-def build_fmu(out_dir: str | os.PathLike = "build") -> pathlib.Path:
-    """Compile and package ``RotaryPendulum.fmu`` into ``out_dir``; returns the FMU's path."""
+def build_fmu(out_dir: str | os.PathLike = "build", platforms=None) -> pathlib.Path:
+    """Compile and package ``RotaryPendulum.fmu`` into ``out_dir`` for ``platforms`` (default this
+    machine's; ``win64`` cross-compiles with MinGW-w64); returns the FMU's path."""
     guid = _guid()
     fmu = fmukit.NativeFMU(
         identifier=MODEL_IDENTIFIER, model_description=model_description(guid),
         sources=[C_DIR / n for n in C_SOURCES], headers=[C_DIR / n for n in C_HEADERS],
         generated={GENERATED_SOURCE: _generated_c(guid),
                    GENERATED_HEADER: fmukit.variables_h(VARIABLES, prefix="rp")})
-    return fmukit.build_native(fmu, out_dir)
+    return fmukit.build_native(fmu, out_dir, platforms)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m plant_fmu.build", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="build", help="output directory (default: build)")
+    ap.add_argument("--platform", action="append", help="a platform to build for (linux64, win64; repeatable; "
+                                                        "default: this machine's)")
     args = ap.parse_args(argv)
     try:
-        fmu = build_fmu(args.out)
+        fmu = build_fmu(args.out, args.platform)
     except BuildError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

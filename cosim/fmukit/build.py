@@ -1,5 +1,8 @@
 """Compile a native FMU's C sources with the generic glue and pack the FMU (binaries, complete
-``sources/`` with ``buildDescription.xml``, ``resources/``, ``modelDescription.xml``)."""
+``sources/`` with ``buildDescription.xml``, ``resources/``, ``modelDescription.xml``).
+
+Binaries are built for this machine's platform and, on request, cross-compiled for ``win64`` with
+MinGW-w64 (:data:`WIN64`); each lands in ``binaries/<platform>/`` (FMI 2.0 section 2.3)."""
 
 from __future__ import annotations
 
@@ -10,6 +13,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from xml.etree import ElementTree as ET
 
@@ -17,7 +21,7 @@ KIT_DIR = pathlib.Path(__file__).with_name("c")
 GLUE_SOURCES = ("fmi2_glue.c",)
 GLUE_HEADERS = ("fmukit.h",)
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
-CFLAGS = ("-O2", "-fPIC", "-ffp-contract=off", "-Wall", "-Wextra")
+CFLAGS = ("-O2", "-ffp-contract=off", "-Wall", "-Wextra")
 LANG_FLAGS = {".c": ("-std=c99",), ".cpp": ("-std=c++17",)}
 
 
@@ -67,6 +71,58 @@ def platform() -> tuple[str, str]:
     if sys.platform == "darwin":
         return "darwin64", ".dylib"
     raise BuildError(f"building native FMUs is supported on Linux and macOS, not {sys.platform}")
+
+
+@dataclass(frozen=True)
+class Target:
+    """A platform a binary is built for: its ``binaries/`` folder, library suffix, compiler and flags."""
+
+    name: str
+    suffix: str
+    compiler: str | None = None  # None: this machine's (find_compiler)
+    cflags: tuple[str, ...] = ()
+    ldflags: tuple[str, ...] = ()
+    libs: tuple[str, ...] = ()  # linked after the FMU's own
+    packages: str = ""  # what provides the compiler, for the error message
+
+    def find_compiler(self) -> str:
+        if self.compiler is None:
+            return find_compiler()
+        path = shutil.which(self.compiler)
+        if not path:
+            raise BuildError(f"no {self.compiler} found to build {self.name} binaries; install {self.packages}")
+        return path
+
+    def available(self) -> bool:
+        try:
+            self.find_compiler()
+        except BuildError:
+            return False
+        return True
+
+
+# MinGW-w64 runs msvcrt's printf unless told otherwise (no %zu/%llu); -static links libgcc and
+# winpthread (clock_gettime) into the DLL, which then imports Windows' own DLLs only.
+WIN64 = Target("win64", ".dll", "x86_64-w64-mingw32-gcc", cflags=("-D__USE_MINGW_ANSI_STDIO=1",),
+               ldflags=("-static", "-static-libgcc", "-static-libstdc++"), libs=("winpthread",),
+               packages="Debian's gcc-mingw-w64-x86-64 and g++-mingw-w64-x86-64")
+
+
+def host_target() -> Target:
+    name, suffix = platform()
+    return Target(name, suffix, cflags=("-fPIC",))
+
+
+def targets(names=None) -> list[Target]:
+    """The targets of platform ``names`` (this machine's and/or ``win64``; None: this machine's)."""
+    host = host_target()
+    known = {host.name: host, WIN64.name: WIN64}
+    out = []
+    for name in dict.fromkeys(names or (host.name,)):
+        if name not in known:
+            raise BuildError(f"unknown platform {name!r} (known here: {', '.join(known)})")
+        out.append(known[name])
+    return out
 
 
 def find_compiler(cxx: bool = False) -> str:
@@ -119,22 +175,20 @@ def build_description(fmu: NativeFMU) -> str:
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
-def build_native(fmu: NativeFMU, out_dir: str | os.PathLike) -> pathlib.Path:
-    """Compile ``fmu`` into ``out_dir/<identifier>.fmu`` (written whole or not at all)."""
+def build_native(fmu: NativeFMU, out_dir: str | os.PathLike, platforms=None) -> pathlib.Path:
+    """Compile ``fmu`` for ``platforms`` (names, default this machine's; see :func:`targets`) into
+    ``out_dir/<identifier>.fmu`` (written whole or not at all)."""
     out = pathlib.Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise BuildError(f"cannot create the output folder {out}: {e.strerror}") from None
-    plat, ext = platform()
-    cc = find_compiler()
+    chosen = [(t, t.find_compiler()) for t in targets(platforms)]
     headers = fmi_header_dir()
     with tempfile.TemporaryDirectory(prefix=f"{fmu.identifier}-fmu-") as tmp:
         stage = pathlib.Path(tmp)
         src = stage / "sources"
-        bindir = stage / "binaries" / plat
         src.mkdir()
-        bindir.mkdir(parents=True)
         for name in (*GLUE_SOURCES, *GLUE_HEADERS):
             shutil.copy2(KIT_DIR / name, src / name)
         for path in (*fmu.sources, *fmu.headers):
@@ -158,18 +212,12 @@ def build_native(fmu: NativeFMU, out_dir: str | os.PathLike) -> pathlib.Path:
             res.mkdir()
             for name, data in fmu.resources.items():
                 (res / name).write_bytes(data)
-        lib = bindir / f"{fmu.identifier}{ext}"
-        objs = []
-        for name in fmu.all_sources():
-            obj = stage / f"{name}.o"
-            lang = LANG_FLAGS.get(pathlib.Path(name).suffix, ("-std=c99",))
-            cmd = [cc, *lang, *CFLAGS, *fmu.flags.get(name, ()), "-I", str(src), "-c", str(src / name), "-o",
-                   str(obj)]
-            _run(cmd, fmu.identifier)
-            objs.append(str(obj))
-        _run([cc, "-shared", "-o", str(lib), *objs, *(f"-l{x}" for x in fmu.libs)], fmu.identifier)
-        for obj in objs:
-            os.unlink(obj)
+        obj_dir = stage / "obj"
+        obj_dir.mkdir()
+        jobs = [_commands(fmu, target, cc, src, stage, obj_dir) for target, cc in chosen]
+        _run_all([cmd for compile_cmds, _link in jobs for cmd in compile_cmds], fmu.identifier)
+        _run_all([link for _compile_cmds, link in jobs], fmu.identifier)
+        shutil.rmtree(obj_dir)
         path = out / f"{fmu.identifier}.fmu"
         part = path.with_suffix(".fmu.part")
         try:
@@ -182,6 +230,29 @@ def build_native(fmu: NativeFMU, out_dir: str | os.PathLike) -> pathlib.Path:
             part.unlink(missing_ok=True)
             raise BuildError(f"cannot write {path}: {e.strerror}") from None
     return path
+
+
+def _commands(fmu: NativeFMU, target: Target, cc: str, src: pathlib.Path, stage: pathlib.Path,
+              obj_dir: pathlib.Path) -> tuple[list[list[str]], list[str]]:
+    """(compile commands, link command) of ``fmu``'s staged sources ``src`` into
+    ``stage/binaries/<target>/<identifier><suffix>``."""
+    (stage / "binaries" / target.name).mkdir(parents=True)
+    compile_cmds, objs = [], []
+    for name in fmu.all_sources():
+        obj = obj_dir / f"{name}.{target.name}.o"
+        lang = LANG_FLAGS.get(pathlib.Path(name).suffix, ("-std=c99",))
+        compile_cmds.append([cc, *lang, *CFLAGS, *target.cflags, *fmu.flags.get(name, ()), "-I", str(src), "-c",
+                             str(src / name), "-o", str(obj)])
+        objs.append(str(obj))
+    lib = stage / "binaries" / target.name / f"{fmu.identifier}{target.suffix}"
+    link = [cc, "-shared", *target.ldflags, "-o", str(lib), *objs, *(f"-l{x}" for x in (*fmu.libs, *target.libs))]
+    return compile_cmds, link
+
+
+def _run_all(cmds: list[list[str]], what: str) -> None:
+    """Run compiler commands on every core; the first failure (in order) raises its BuildError."""
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        list(pool.map(lambda cmd: _run(cmd, what), cmds))
 
 
 def _run(cmd: list[str], what: str) -> None:

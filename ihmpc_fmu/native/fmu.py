@@ -145,9 +145,10 @@ def _all_sources() -> list[Path]:
 
 
 def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = None,
-                     name: str | None = None) -> Path:
+                     name: str | None = None, platforms=None) -> Path:
     """Build the native controller FMU for parameter ``overrides`` (structural ones make a variant;
-    settable ones become its start values) into ``out_dir/name`` (default IHMPCController.fmu)."""
+    settable ones become its start values) into ``out_dir/name`` (default IHMPCController.fmu), for
+    ``platforms`` (default this machine's; ``win64`` cross-compiles with MinGW-w64)."""
     from cosim.fmukit import build as kit
 
     structural, settable = split_overrides(dict(overrides or {}))
@@ -178,7 +179,7 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     fmu = kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description=md, sources=sources, headers=headers,
                         generated=generated, resources={DESIGN_FILE: data}, flags=flags,
                         extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})
-    path = kit.build_native(fmu, out_dir)
+    path = kit.build_native(fmu, out_dir, platforms)
     if name and name != path.name:
         target = path.with_name(name)
         path.replace(target)
@@ -186,9 +187,9 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     return path
 
 
-def build_fmu(out_dir: str | Path = "build") -> Path:
+def build_fmu(out_dir: str | Path = "build", platforms=None) -> Path:
     """The shipped build: ``out_dir/IHMPCController.fmu`` with the default design (what ``cosim build`` runs)."""
-    return build_native_fmu(out_dir)
+    return build_native_fmu(out_dir, platforms=platforms)
 
 
 def is_default_design(structural: dict) -> bool:

@@ -6,11 +6,13 @@
  *   comma-separated).  P:/C: set a Real start value of the plant / controller, CI: an Integer of the
  *   controller.  Gauss-Seidel at 2 ms (controller on the fresh measurement, then the plant); prints
  *   "t theta alpha Vm mode" per step with %.17g.  Exit 0 at the end, 1 on an FMI error (printed).
+ *   Portable: the same source runs the linux64 binaries and, cross-compiled with MinGW-w64, the win64
+ *   ones (tests/test_windows.py).
  */
 #include "host_common.h"
 
 typedef struct {
-    void *lib;
+    host_lib lib;
     fmi2Component c;
     fmi2InstantiateTYPE *instantiate;
     fmi2SetupExperimentTYPE *setup;
@@ -27,13 +29,13 @@ typedef struct {
 
 static int load(Fmu *f, const char *path)
 {
-    f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    f->lib = host_open(path);
     if (!f->lib) {
-        fprintf(stderr, "cannot load %s: %s\n", path, dlerror());
+        fprintf(stderr, "cannot load %s: %s\n", path, host_error());
         return -1;
     }
 #define SYM(field, name)                                                                                     \
-    if (!(f->field = (name##TYPE *)dlsym(f->lib, #name))) {                                                  \
+    if (!(f->field = (name##TYPE *)host_sym(f->lib, #name))) {                                               \
         fprintf(stderr, "missing %s in %s\n", #name, path);                                                  \
         return -1;                                                                                           \
     }

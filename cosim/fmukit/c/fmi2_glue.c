@@ -186,6 +186,13 @@ static char *resource_path(const fmi2CallbackFunctions *cb, const char *uri)
         }
     }
     out[j] = 0;
+#ifdef _WIN32
+    /* file:///C:/dir is the path C:/dir (RFC 8089 appendix E.2) */
+    if (j >= 3 && out[0] == '/' && out[2] == ':') {
+        memmove(out, out + 1, j);
+        j--;
+    }
+#endif
     while (j > 1 && out[j - 1] == '/') out[--j] = 0;
     return out;
 }
