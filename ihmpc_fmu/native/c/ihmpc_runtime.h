@@ -46,10 +46,11 @@ typedef struct {
     double delta_y[2], delta_un[2], delta_i[1];
     double cost;
     int qp_status, qp_iterations;
-    double solve_time; /* s, the QP (vector update, DAQP, moves on its active set, slacks, cost), CLOCK_MONOTONIC */
+    double solve_time; /* s, the QP (vector update, DAQP, moves on its active set, slacks, cost) and the
+                          estimator's prediction with its move, CLOCK_MONOTONIC */
     int fault;         /* IHMPC_FAULT_* */
     double step_time;  /* s, the whole step (for benchmarks) */
-    double daqp_time;  /* s, daqp_solve alone (for benchmarks) */
+    double daqp_time;  /* s, daqp_solve alone (benchmarks: only when built with IHMPC_TIME_DAQP, else 0) */
 } ihmpc_output;
 
 /* Everything that evolves between samples: plain data, copy it with memcpy (FMU get/set state). */
@@ -78,6 +79,9 @@ void ihmpc_reset(ihmpc_runtime* rt);
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref);
 void ihmpc_get_state(const ihmpc_runtime* rt, ihmpc_state* state);
 void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state);
+/* The runtime's state lives in *state from now on, as it is (not copied: a state of this runtime, e.g. from
+ * ihmpc_get_state), so that the caller saves and restores it in place; NULL: back to the runtime's own. */
+void ihmpc_attach_state(ihmpc_runtime* rt, ihmpc_state* state);
 const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt);
 const char* ihmpc_fault_message(int fault);
 
