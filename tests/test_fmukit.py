@@ -13,13 +13,11 @@ from fmpy.fmi1 import FMICallException
 
 from cosim.fmukit import Var, model_description, variables_c
 from cosim.fmukit.build import find_compiler, fmi_header_dir
-from plant_fmu.build import build_fmu
 
 
 @pytest.fixture(scope="module")
-def plant_dir(tmp_path_factory):
-    fmu = build_fmu(tmp_path_factory.mktemp("plant"))
-    return unzip(fmu, tmp_path_factory.mktemp("plant_unzipped"))
+def plant_dir(plant_fmu, tmp_path_factory):
+    return unzip(plant_fmu, tmp_path_factory.mktemp("plant_unzipped"))
 
 
 def _fails(inst: Instance, call, *args) -> str:
@@ -32,8 +30,12 @@ def _fails(inst: Instance, call, *args) -> str:
 def test_table_errors_name_the_variable():
     with pytest.raises(ValueError, match="'x': unit 'furlong'"):
         Var("x", "Real", "parameter", 1.0, "furlong", "")
-    with pytest.raises(ValueError, match="'x': causality 'local'"):
-        Var("x", "Real", "local", 1.0, None, "")
+    with pytest.raises(ValueError, match="'x': causality 'independent'"):
+        Var("x", "Real", "independent", 1.0, None, "")
+    local = Var("x", "String", "local", None, None, "")  # in a modelDescription (the Python FMU's), not in C
+    assert (local.variability, local.initial) == ("fixed", "calculated")
+    with pytest.raises(ValueError, match="serves no local variables"):
+        variables_c([local], prefix="p", struct="S", header="h.h", guid="{}")
     twice = [Var("x", "Real", "input", 0.0, None, ""), Var("x", "Real", "output", None, None, "")]
     with pytest.raises(ValueError, match=r"declared twice: \['x'\]"):
         variables_c(twice, prefix="p", struct="S", header="h.h", guid="{}")

@@ -6,21 +6,12 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
-from test_cosim_support import built_fmus, need_controller
 
 from cosim import scenario as scenario_mod
 from cosim.metrics import METRICS, computed_rows, run_metrics
 from cosim.results import read_csv
 from cosim.runner import run_scenario
 from cosim.sweep import parse_grid, read_sweep_csv, run_sweep
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    fmus = built_fmus(tmp_path_factory)
-    need_controller(fmus)
-    return fmus["dir"]
 
 
 def test_sweep_row_equals_the_summary_of_the_same_run(fmu_dir, tmp_path):

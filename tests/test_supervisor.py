@@ -3,10 +3,8 @@ import math
 import numpy as np
 import pytest
 
+from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.supervisor import (
-    BALANCE,
-    FAULT,
-    SWING_UP,
     Supervisor,
     SwingUpSettings,
     VelocityEstimator,
@@ -90,4 +88,4 @@ def test_unknown_preset_and_start_mode():
     with pytest.raises(ValueError, match="unknown preset"):
         SwingUpSettings.preset("segway")
     with pytest.raises(ValueError, match="start_mode"):
-        Supervisor(SwingUpSettings(), start_mode=2)
+        Supervisor(SwingUpSettings(), start_mode=FAULT)
