@@ -45,23 +45,26 @@ def __getattr__(name: str):  # sweep, bench, bridge, emulate
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def build(out: str | Path = "build", *, only: str | None = None, variant: dict | None = None) -> list[Path]:
+def build(out: str | Path = "build", *, only: str | None = None, variant: dict | None = None,
+          platforms: list[str] | None = None) -> list[Path]:
     """Build the project's FMUs into the folder ``out``; returns the files written.
 
     ``only``: ``"plant"``, ``"controller"`` (both controllers), ``"native"`` or ``"python"``; default
     all three.  ``variant``: controller parameter values (name -> value, e.g. ``{"m": 12, "R": 0.2}``):
     instead, the native controller FMU of that design as ``out/IHMPCController.fmu`` (structural
-    values are built in, settable ones become start values)."""
+    values are built in, settable ones become start values).  ``platforms``: the native FMUs' binaries
+    (``"linux64"``, ``"win64"``); default this machine's, and win64 when MinGW-w64 is installed."""
+    platforms = fmus.build_platforms(platforms)
     if variant:
         from ihmpc_fmu.native.fmu import build_native_fmu
 
         try:
-            return [build_native_fmu(out, variant)]
+            return [build_native_fmu(out, variant, platforms=platforms)]
         except ValueError as e:
             raise UserError(f"controller: {e}") from None
     if only not in _BUILD_SETS:
         raise UserError(f"only={only!r}: choose one of plant, controller, native, python")
-    return [fmus.build(name, out) for name in _BUILD_SETS[only]]
+    return [fmus.build(name, out, platforms=platforms) for name in _BUILD_SETS[only]]
 
 
 def load_scenario(scenario: str | Path = "paper", overrides: Sequence[str] = ()) -> scenario_mod.Scenario:

@@ -42,7 +42,7 @@ def _variant(items: list[str]) -> dict:
 def _build(args) -> int:
     variant = _variant(args.set)
     try:
-        paths = api.build(args.out, only=args.only, variant=variant)
+        paths = api.build(args.out, only=args.only, variant=variant, platforms=args.platform)
     except UserError as e:  # with a variant: its values
         if variant:
             raise UserError(f"--set: {e}") from None
@@ -115,6 +115,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
                    help="a native controller variant: structural values (controller.m=12, controller.R=0.2, "
                         "controller.preset=qube-servo2) are built in, others become start values; repeatable")
+    b.add_argument("--platform", action="append", choices=("linux64", "darwin64", "win64"),
+                   help="compile the native FMUs for this platform; repeatable (default: this machine's, and "
+                        "win64 when MinGW-w64 is installed)")
     b.set_defaults(func=_build)
 
     r = sub.add_parser("run", help="run a scenario: result.csv, summary.json, figures")
