@@ -8,6 +8,10 @@ import sys
 import textwrap
 from pathlib import Path
 
+TESTS = Path(__file__).resolve().parent  #: the tests folder (conftest.py, support.py, c_host/)
+ROOT = TESTS.parent  #: the repository
+C_HOST = TESTS / "c_host"  #: the C FMI hosts the tests compile
+
 # A trivial controller FMU for plumbing and error tests: Vm = kp (theta_ref - theta), mode 1;
 # outputs NaN from t >= nan_time; raises in doStep from t >= fail_time; sends its own process
 # the signal signal_number once, inside doStep, at t >= signal_time.  The script gets a unique

@@ -26,6 +26,7 @@ from fmi_host import Instance
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from scipy.integrate import solve_ivp
+from support import C_HOST
 
 from plant_fmu import PendulumParameters
 from plant_fmu.build import DEFAULT_SUBSTEPS, VARIABLES, VR, build_fmu
@@ -528,7 +529,7 @@ def test_variable_step_size(make_plant):
 
 
 # ------------------------------------------------------------------ other hosts
-HOST_SRC = pathlib.Path(__file__).with_name("c_host") / "host.c"
+HOST_SRC = C_HOST / "host.c"
 HOST_INPUT = [0.5 * math.sin(0.01 * k) + (0.3 if k % 97 < 40 else -0.2) for k in range(1000)]
 HOST_PARAMS = {"alpha0": math.pi - 0.7, "theta_dot0": 0.3}
 

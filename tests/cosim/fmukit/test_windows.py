@@ -19,13 +19,14 @@ import numpy as np
 import pytest
 from fmi_host import unzip
 from fmpy import read_model_description
+from support import C_HOST
 
 from cosim.fmukit import build as kit
 from ihmpc_fmu.native.fmu import build_native_fmu
 from plant_fmu.build import VR as PVR
 from plant_fmu.build import build_fmu as build_plant
 
-HOST_SRC = Path(__file__).with_name("c_host") / "loop_host.c"
+HOST_SRC = C_HOST / "loop_host.c"
 OBJDUMP = "x86_64-w64-mingw32-objdump"
 STEPS = 5000  # 10 s at the 2 ms step
 # what a DLL may import: Windows' own libraries (msvcrt.dll is the system C runtime MinGW-w64 targets)

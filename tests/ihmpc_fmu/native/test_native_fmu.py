@@ -12,6 +12,7 @@ import pytest
 from fmi_host import Instance, unzip
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
+from support import C_HOST
 
 from cosim import scenario as scenario_mod
 from cosim.fmukit.build import find_compiler, fmi_header_dir
@@ -19,7 +20,7 @@ from ihmpc_fmu.native.fmu import SETTABLE, build_native_fmu, design_key
 from plant_fmu.build import VR as PVR
 
 H = 0.002
-HOST_SRC = os.path.join(os.path.dirname(__file__), "c_host", "loop_host.c")
+HOST_SRC = str(C_HOST / "loop_host.c")
 
 
 @pytest.fixture(scope="module")

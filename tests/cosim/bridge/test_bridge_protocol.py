@@ -11,15 +11,12 @@ import struct
 import threading
 import time
 import zlib
-from pathlib import Path
 
 import pytest
 
 from cosim.bridge import protocol as P
 from cosim.bridge.backends import BackendError, BackendTimeout, BackendWatchdog, EncoderMap, UDPBackend
 from cosim.bridge.emulator import Emulator
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 # ---------------------------------------------------------------- encoding

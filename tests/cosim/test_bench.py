@@ -7,7 +7,8 @@ import importlib.util
 import json
 import subprocess
 import sys
-from pathlib import Path
+
+from support import ROOT
 
 from cosim import scenario as scenario_mod
 from cosim.bench import TARGETS, format_table, run_bench
@@ -68,7 +69,7 @@ def test_bench_library_does_not_import_the_cli():
 
 def _benchmark(name):
     """A script of benchmarks/ as a module."""
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    path = ROOT / "benchmarks" / f"{name}.py"
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

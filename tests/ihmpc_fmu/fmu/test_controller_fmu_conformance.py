@@ -10,16 +10,15 @@ import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pytest
 from fmi_host import Instance
 from fmpy.fmi1 import FMICallException
+from support import TESTS
 
 H = 0.002
 FMI_ERROR = 3
-TESTS = Path(__file__).parent
 
 
 def _errors(inst):

@@ -21,12 +21,13 @@ import pytest
 from fmi_host import Instance
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
+from support import C_HOST
 
 from ihmpc_fmu.fmu.build import INNER_LIBRARY
 
 H = 0.002
 N_HOST = 500
-HOST_SRC = Path(__file__).with_name("c_host") / "ctrl_host.c"
+HOST_SRC = C_HOST / "ctrl_host.c"
 FMI_ERROR = 3
 
 

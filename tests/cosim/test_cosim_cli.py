@@ -5,15 +5,13 @@ from __future__ import annotations
 
 import os
 import shutil
-from pathlib import Path
 
 from fmpy import read_model_description
+from support import ROOT
 
 from cosim import api
 from cosim import fmus as project
 from cosim.cli import main
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_build_writes_the_three_fmus(fmus):  # the session fixture ran `cosim build --out DIR`

@@ -12,10 +12,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from pathlib import Path
+
+from support import C_HOST
 
 RUNS, PARALLEL = 100, 4
-KEEP_FREED = Path(__file__).with_name("c_host") / "keep_freed.c"
+KEEP_FREED = C_HOST / "keep_freed.c"
 
 # fmpy's own logger (loggingOn) and FMU2Slave, as a user's script: plant and controller, a few steps
 HOST = """
