@@ -94,3 +94,14 @@ class Instance:
         self.fmu.freeInstance()
         if _ROUTES.get(self.fmu.instanceName) is self:
             del _ROUTES[self.fmu.instanceName]
+
+
+def fails(inst: Instance, call, *args) -> str:
+    """The messages ``inst`` logged while ``call(*args)`` failed (it must raise FMICallException)."""
+    import pytest
+    from fmpy.fmi1 import FMICallException
+
+    n = len(inst.log)
+    with pytest.raises(FMICallException):
+        call(*args)
+    return " | ".join(inst.log[n:])

@@ -8,8 +8,7 @@ import math
 import subprocess
 
 import pytest
-from fmi_host import Instance, unzip
-from fmpy.fmi1 import FMICallException
+from fmi_host import Instance, fails, unzip
 
 from cosim.fmukit import Var, model_description, variables_c
 from cosim.fmukit.build import find_compiler, fmi_header_dir
@@ -18,13 +17,6 @@ from cosim.fmukit.build import find_compiler, fmi_header_dir
 @pytest.fixture(scope="module")
 def plant_dir(plant_fmu, tmp_path_factory):
     return unzip(plant_fmu, tmp_path_factory.mktemp("plant_unzipped"))
-
-
-def _fails(inst: Instance, call, *args) -> str:
-    n = len(inst.log)
-    with pytest.raises(FMICallException):
-        call(*args)
-    return " | ".join(inst.log[n:])
 
 
 def test_table_errors_name_the_variable():
@@ -65,7 +57,7 @@ def test_time_tolerance_is_relative_at_large_start_times(plant_dir):
     for _ in range(3):
         p.step(0.002)
     assert p.t == pytest.approx(1e6 + 0.006)
-    msg = _fails(p, p.fmu.doStep, p.t + 0.002, 0.002)  # a skipped step is still refused
+    msg = fails(p, p.fmu.doStep, p.t + 0.002, 0.002)  # a skipped step is still refused
     assert "out of order" in msg and "steps must be consecutive" in msg
     p.free()
 
@@ -76,7 +68,7 @@ def test_time_tolerance_is_relative_at_large_start_times(plant_dir):
                                            (0.0, -0.002, "must be finite and > 0")])
 def test_non_finite_times_are_refused(plant_dir, t, h, message):
     p = Instance(plant_dir, "plant").init(alpha0=0.1)
-    assert message in _fails(p, p.fmu.doStep, t, h)
+    assert message in fails(p, p.fmu.doStep, t, h)
     p.step(0.002)  # and the instance goes on
     p.free()
 
@@ -84,11 +76,11 @@ def test_non_finite_times_are_refused(plant_dir, t, h, message):
 def test_fixed_parameters_outputs_and_modes(plant_dir):
     p = Instance(plant_dir, "plant").init(alpha0=0.1)
     vr = p.vars["mp"].valueReference
-    assert "parameter 'mp' is fixed" in _fails(p, p.fmu.setReal, [vr], [0.2])
-    assert "'theta' is an output and cannot be set" in _fails(p, p.fmu.setReal, [p.vars["theta"].valueReference],
+    assert "parameter 'mp' is fixed" in fails(p, p.fmu.setReal, [vr], [0.2])
+    assert "'theta' is an output and cannot be set" in fails(p, p.fmu.setReal, [p.vars["theta"].valueReference],
                                                               [1.0])
-    assert "unknown value reference 99999" in _fails(p, p.fmu.getReal, [99999])
-    assert "is not of this type (it is Integer)" in _fails(p, p.fmu.getReal, [p.vars["substeps"].valueReference])
+    assert "unknown value reference 99999" in fails(p, p.fmu.getReal, [99999])
+    assert "is not of this type (it is Integer)" in fails(p, p.fmu.getReal, [p.vars["substeps"].valueReference])
     p.free()
 
 
@@ -103,19 +95,19 @@ def test_state_with_non_finite_values_is_refused_and_errors_recover(plant_dir):
     raw = bytes(ctypes.c_double(good))
     assert raw in blob, needle
     bad = bytes(blob).replace(raw, bytes(ctypes.c_double(math.nan)))
-    msg = _fails(p, p.fmu.deSerializeFMUstate, bad)
+    msg = fails(p, p.fmu.deSerializeFMUstate, bad)
     assert "not finite" in msg
     assert p.get("alpha_true")[0] == good  # nothing changed
     # an error mode (a non-finite input makes doStep fail) is left through fmi2SetFMUstate ...
     p.set(Vm=math.nan)
-    assert "input 'Vm' = nan V is not finite" in _fails(p, p.fmu.doStep, p.t, 0.002)
-    assert "not allowed in error" in _fails(p, p.fmu.doStep, p.t, 0.002)
+    assert "input 'Vm' = nan V is not finite" in fails(p, p.fmu.doStep, p.t, 0.002)
+    assert "not allowed in error" in fails(p, p.fmu.doStep, p.t, 0.002)
     p.fmu.setFMUstate(state)
     p.set(Vm=0.0)
     p.step(0.002)
     # ... and through fmi2Reset
     p.set(Vm=math.nan)
-    _fails(p, p.fmu.doStep, p.t, 0.002)
+    fails(p, p.fmu.doStep, p.t, 0.002)
     p.fmu.reset()
     p.init(alpha0=0.2)
     assert p.get("alpha_true")[0] == 0.2

@@ -9,9 +9,8 @@ import zipfile
 
 import numpy as np
 import pytest
-from fmi_host import Instance, unzip
+from fmi_host import Instance, fails, unzip
 from fmpy import read_model_description
-from fmpy.fmi1 import FMICallException
 from support import C_HOST
 
 from cosim import scenario as scenario_mod
@@ -26,13 +25,6 @@ HOST_SRC = str(C_HOST / "loop_host.c")
 @pytest.fixture(scope="module")
 def native_dir(native_fmu, tmp_path_factory):
     return unzip(native_fmu, tmp_path_factory.mktemp("native_unzipped"))
-
-
-def _fails(inst: Instance, call, *args) -> str:
-    n = len(inst.log)
-    with pytest.raises(FMICallException):
-        call(*args)
-    return " | ".join(inst.log[n:])
 
 
 # ------------------------------------------------------------------ packaging
@@ -80,15 +72,15 @@ def test_structural_values_cannot_be_changed(native_dir):
     inst = Instance(native_dir, "ctrl")
     inst.fmu.setupExperiment(startTime=0.0)
     inst.fmu.enterInitializationMode()
-    msg = _fails(inst, inst.fmu.setInteger, [inst.vars["m"].valueReference], [12])
+    msg = fails(inst, inst.fmu.setInteger, [inst.vars["m"].valueReference], [12])
     assert "'m' is structural" in msg and "cosim build --set controller.m=" in msg
-    msg = _fails(inst, inst.fmu.setString, [inst.vars["preset"].valueReference], ["qube-servo2"])
+    msg = fails(inst, inst.fmu.setString, [inst.vars["preset"].valueReference], ["qube-servo2"])
     assert "'preset' is structural" in msg
     inst.set(m=9, preset="srv02-rotpen", u_max=5.0, start_mode=1)  # the built values, and settable ones
     inst.fmu.exitInitializationMode()
-    assert "parameter 'u_max' is fixed" in _fails(inst, inst.fmu.setReal, [inst.vars["u_max"].valueReference],
+    assert "parameter 'u_max' is fixed" in fails(inst, inst.fmu.setReal, [inst.vars["u_max"].valueReference],
                                                   [4.0])
-    assert "'Vm' is an output" in _fails(inst, inst.fmu.setReal, [inst.vars["Vm"].valueReference], [1.0])
+    assert "'Vm' is an output" in fails(inst, inst.fmu.setReal, [inst.vars["Vm"].valueReference], [1.0])
     inst.free()
 
 
@@ -97,7 +89,7 @@ def test_a_bad_setting_is_an_error_at_initialization(native_dir):
     inst.fmu.setupExperiment(startTime=0.0)
     inst.fmu.enterInitializationMode()
     inst.set(u_min=3.0, u_max=-3.0)
-    msg = _fails(inst, inst.fmu.exitInitializationMode)
+    msg = fails(inst, inst.fmu.exitInitializationMode)
     assert "u_min" in msg or "u_max" in msg
     inst.free()
 
