@@ -5,20 +5,25 @@ from __future__ import annotations
 import argparse
 
 
-def add_fmu_options(p: argparse.ArgumentParser, set_help: str | None = None) -> None:
-    """``--set``, ``--fmu-dir`` and ``--no-build``: the options of every command that runs the FMUs."""
-    p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
-                   help=set_help or "override a parameter (controller.m=12, plant.Beq_scale=1.5), a scenario key "
-                                    "(scenario.duration=10) or a signal field (signal.theta_ref.amplitude=0.2); "
-                                    "repeatable")
+def add_fmu_options(p: argparse.ArgumentParser, set_help: str | None = None, *, controller: bool = True,
+                    set_option: bool = True) -> None:
+    """``--set``, ``--fmu-dir``, ``--no-build`` and ``--controller``: the options of every command that
+    runs the FMUs (the bridge and the emulator declare their own ``--set``; the emulator runs no controller)."""
+    if set_option:
+        p.add_argument("--set", action="append", default=[], metavar="INSTANCE.NAME=VALUE",
+                       help=set_help or "override a parameter (controller.m=12, plant.Beq_scale=1.5), a scenario "
+                                        "key (scenario.duration=10) or a signal field "
+                                        "(signal.theta_ref.amplitude=0.2); repeatable")
     p.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default: build/); missing project "
                                                       "FMUs are built there")
     p.add_argument("--no-build", action="store_true", help="do not build missing shipped FMUs: fail instead "
                                                           "(controller variants are still built from their design)")
-    p.add_argument("--controller", choices=("native", "python"), default="native",
-                   help="the controller FMU: native (IHMPCController.fmu, C with DAQP; default) or python "
-                        "(IHMPCControllerPy.fmu, the pythonfmu reference); on the native one, structural values "
-                        "(--set controller.m=12, weights, model) build a variant, cached in FMU_DIR/variants/")
+    if controller:
+        p.add_argument("--controller", choices=("native", "python"), default="native",
+                       help="the controller FMU: native (IHMPCController.fmu, C with DAQP; default) or python "
+                            "(IHMPCControllerPy.fmu, the pythonfmu reference); on the native one, structural "
+                            "values (--set controller.m=12, weights, model) build a variant, cached in "
+                            "FMU_DIR/variants/")
 
 
 class OneLineParser(argparse.ArgumentParser):

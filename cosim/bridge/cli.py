@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..errors import UserError
+from ..options import add_fmu_options
 
 
 def _bridge(args) -> int:
@@ -31,9 +32,6 @@ def register(sub) -> None:
                         "(quanser:q8_usb:0, quanser:qube_servo2_usb:0; options ?enable_do=N&reset=0)")
     b.add_argument("--fmu", metavar="PATH", help="the controller FMU (default: FMU_DIR/IHMPCController.fmu, "
                                                  "native, built if missing)")
-    b.add_argument("--controller", choices=("native", "python"), default="native",
-                   help="without --fmu: the native controller (default; structural --set values build a "
-                        "variant) or the Python one (IHMPCControllerPy.fmu)")
     b.add_argument("--duration", type=float, default=60.0, metavar="S", help="seconds to run (default 60)")
     b.add_argument("--out", default="results/bridge", metavar="DIR",
                    help="folder of bridge.csv and bridge_summary.json (default results/bridge)")
@@ -57,8 +55,7 @@ def register(sub) -> None:
                         "reaches a few hundred us")
     b.add_argument("--priority", type=int, metavar="PRIO", help="try SCHED_FIFO at this priority (1-99)")
     b.add_argument("--cpu", metavar="LIST", help="try to pin the loop to these CPUs (e.g. 1 or 0,1)")
-    b.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default build/)")
-    b.add_argument("--no-build", action="store_true", help="do not build a missing FMU")
+    add_fmu_options(b, set_option=False)  # without --fmu: the controller FMU from FMU_DIR
     b.set_defaults(func=_bridge)
 
     e = sub.add_parser("emulate", help="emulate a rig: the plant FMU behind the bridge's UDP protocol",
@@ -89,8 +86,7 @@ def register(sub) -> None:
     e.add_argument("--status", metavar="FILE", help="write a JSON status (counters, last voltage) here, "
                                                     "every 0.5 s and on exit")
     e.add_argument("--priority", type=int, metavar="PRIO", help="try SCHED_FIFO at this priority (1-99)")
-    e.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default build/)")
-    e.add_argument("--no-build", action="store_true", help="do not build a missing FMU")
+    add_fmu_options(e, set_option=False, controller=False)
     e.set_defaults(func=_emulate)
 
 
