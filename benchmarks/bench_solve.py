@@ -28,44 +28,58 @@ import time
 
 import numpy as np
 
+from cosim.closed_loop import simulate
+from cosim.signals import square_wave
 from ihmpc_fmu import IHMPC, OPOM, KalmanFilter, Tuning
+from ihmpc_fmu.outputs import BALANCE, ControllerOutput
 from plant_fmu import PendulumParameters
-from plant_fmu.model import Mismatch, PendulumSimulator
+from plant_fmu.model import Mismatch
+
+
+class RecordedIHMPC:
+    """The Kalman filter and Problem 1 without the supervisor, as a controller block of
+    :func:`cosim.closed_loop.simulate`, keeping each sample's Solution (and, with ``qps``, its QP;
+    with ``check``, the largest differences from piqp alone)."""
+
+    def __init__(self, p, tuning, fast_path, check=False, qps=None):
+        self.model, self.tuning, self.dt = OPOM.from_parameters(p, tuning.dt), tuning, tuning.dt
+        self.ctrl = IHMPC(self.model, tuning, fast_path=fast_path)
+        self.ref_ctrl = IHMPC(self.model, tuning, fast_path=False) if check else None
+        self.qps = qps
+
+    def reset(self) -> None:
+        self.kf = KalmanFilter(self.model, self.tuning.Qk, self.tuning.Rk)
+        self.u_prev, self.solutions, self.worst, self.worst_cost = np.zeros(1), [], 0.0, 0.0
+
+    def step(self, theta: float, alpha: float, theta_ref: float) -> ControllerOutput:
+        x, y_sp = self.kf.correct(np.array([theta, alpha])), np.array([theta_ref, 0.0])
+        sol = self.ctrl.solve(x, self.u_prev, y_sp)
+        if self.qps is not None:
+            self.qps.append(self.ctrl.qp_data(x, self.u_prev, y_sp))
+        if self.ref_ctrl is not None:
+            ref = self.ref_ctrl.solve(x, self.u_prev, y_sp)
+            self.worst = max(self.worst, float(np.max(np.abs(sol.du - ref.du))))
+            self.worst_cost = max(self.worst_cost, (ref.cost - sol.cost) / max(sol.cost, 1e-12))
+        self.solutions.append(sol)
+        self.u_prev = self.u_prev + sol.du[0]
+        self.kf.predict(sol.du[0])
+        return ControllerOutput(Vm=float(self.u_prev[0]), mode=BALANCE, cost=sol.cost, qp_status=sol.status,
+                                qp_iterations=sol.iterations, solve_time=sol.solve_time)
 
 
 def closed_loop_times(p, tuning, duration, fast_path, mismatch=None, check=False, qps=None):
-    model = OPOM.from_parameters(p, tuning.dt)
-    ctrl = IHMPC(model, tuning, fast_path=fast_path)
-    ref_ctrl = IHMPC(model, tuning, fast_path=False) if check else None
-    worst = worst_cost = 0.0
-    kf = KalmanFilter(model, tuning.Qk, tuning.Rk)
-    sim = PendulumSimulator(p, x0=[0.0, math.radians(3.0), 0.0, 0.0], dt=tuning.dt, mismatch=mismatch)
-    n = int(round(duration / tuning.dt))
-    times, fast, iters, status = np.zeros(n), np.zeros(n, bool), np.zeros(n, int), np.zeros(n, int)
-    method = np.empty(n, dtype=object)
-    u_prev = np.zeros(1)
-    y = sim.measure()
-    amp = math.radians(20.0)
-    for k in range(n):
-        ref = amp if (k * tuning.dt) % 10.0 < 5.0 else -amp
-        x, y_sp = kf.correct(y), np.array([ref, 0.0])
-        sol = ctrl.solve(x, u_prev, y_sp)
-        if qps is not None:
-            qps.append(ctrl.qp_data(x, u_prev, y_sp))
-        if ref_ctrl is not None:
-            ref_sol = ref_ctrl.solve(x, u_prev, y_sp)
-            worst = max(worst, float(np.max(np.abs(sol.du - ref_sol.du))))
-            worst_cost = max(worst_cost, (ref_sol.cost - sol.cost) / max(sol.cost, 1e-12))
-        times[k], fast[k], iters[k], status[k] = sol.solve_time, sol.fast_path, sol.iterations, sol.status
-        method[k] = sol.method
-        u = u_prev + sol.du[0]
-        y = sim.step(float(u[0]))
-        kf.predict(sol.du[0])
-        u_prev = u
+    """From 3 deg, a +-20 deg square wave of 10 s on the arm: each sample's solve time, fast path,
+    iterations, status and method."""
+    ctl = RecordedIHMPC(p, tuning, fast_path, check, qps)
+    simulate(p, duration, controller=ctl, x0=(0.0, math.radians(3.0), 0.0, 0.0), mismatch=mismatch,
+             theta_ref=square_wave(math.radians(20.0), 10.0))
+    sols = ctl.solutions
     if check:
-        print(f"  max |du(DAQP) - du(piqp alone)| over the run = {worst:.3g} V, max (J_piqp - J_DAQP) / J_DAQP = "
-              f"{worst_cost:.3g}", flush=True)
-    return times, fast, iters, status, method
+        print(f"  max |du(DAQP) - du(piqp alone)| over the run = {ctl.worst:.3g} V, max (J_piqp - J_DAQP) / J_DAQP = "
+              f"{ctl.worst_cost:.3g}", flush=True)
+    return (np.array([s.solve_time for s in sols]), np.array([s.fast_path for s in sols], bool),
+            np.array([s.iterations for s in sols], int), np.array([s.status for s in sols], int),
+            np.array([s.method for s in sols], dtype=object))
 
 
 def main(argv=None):
