@@ -16,7 +16,7 @@ from pathlib import Path
 from . import api
 from .errors import BuildError, SimulationError, UserError
 from .options import OneLineParser, add_fmu_options
-from .stopping import StopRequest
+from .stopping import StopRequest, interrupt_on_stop_signals, restore_handlers
 
 __all__ = ["main", "parser"]
 
@@ -162,11 +162,13 @@ def main(argv: list[str] | None = None) -> int:
     except BaseException:
         stop.restore()
         raise
+    replaced: dict = {}
     if args.command not in ("run", "bridge", "emulate"):  # the others install their own handlers (sweep) or none
         stop.restore()
         if stop():
             print(f"cosim {args.command}: interrupted by {stop.signal}", file=sys.stderr)
             return 130
+        replaced = interrupt_on_stop_signals()  # SIGTERM/SIGHUP end them as Ctrl-C does: cleanup runs, exit 130
     args.stop = stop
     try:
         return args.func(args)
@@ -186,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cosim {args.command}: interrupted", file=sys.stderr)
         return 130
     finally:
+        restore_handlers(replaced)
         stop.restore()
 
 

@@ -71,6 +71,31 @@ def build_platforms(requested: list[str] | None) -> list[str]:
     return [t.name for t in wanted]
 
 
+def _run_builder(cmd: list[str], fmu_name: str, timeout: float) -> subprocess.CompletedProcess:
+    """The builder in its own process group: when this process is interrupted (or the build times
+    out) the whole group, the builder and its compilers, gets SIGINT, so the builder removes its
+    temporary folders; what is still running after 10 s is killed."""
+    import signal
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except BaseException as e:
+        for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGKILL, 5.0)):
+            try:
+                os.killpg(proc.pid, sig)
+                proc.communicate(timeout=wait)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+            except (ProcessLookupError, PermissionError):
+                break
+        if isinstance(e, subprocess.TimeoutExpired):
+            raise BuildError(f"building {fmu_name} took longer than {timeout:g} s") from None
+        raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
 def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0, platforms: list[str] | None = None) -> Path:
     """Build ``fmu_name`` into ``out_dir`` in a subprocess, a native one for ``platforms`` (default
     this machine's); returns the FMU's path.  A compiler (or builder) failure is a
@@ -86,11 +111,7 @@ def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0, platforms:
         raise UserError(f"cannot write into the output folder {out} (read-only or no permission)")
     platforms = list(platforms or []) if fmu_name in NATIVE_FMUS else []
     code = _BUILD_CODE.format(module=BUILDERS[fmu_name][0], platforms=", sys.argv[2:]" if platforms else "")
-    try:
-        r = subprocess.run([sys.executable, "-c", code, str(out), *platforms], capture_output=True, text=True,
-                           timeout=timeout)
-    except subprocess.TimeoutExpired:
-        raise BuildError(f"building {fmu_name} took longer than {timeout:g} s") from None
+    r = _run_builder([sys.executable, "-c", code, str(out), *platforms], fmu_name, timeout)
     if r.returncode != 0:
         text = (r.stderr or r.stdout).strip()
         if "BuildError: " in text:  # the builder's own message (the compiler's, for a compile error)

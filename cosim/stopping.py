@@ -40,3 +40,22 @@ class StopRequest:
         for s, h in self._old.items():
             signal.signal(s, h)
         self._old.clear()
+
+
+def interrupt_on_stop_signals() -> dict:
+    """SIGTERM and SIGHUP raise KeyboardInterrupt, as SIGINT does, in a command that has no stop
+    request of its own (a build): its ``finally`` clauses run, its builder process is stopped.
+    Returns the handlers replaced, for :func:`restore_handlers`."""
+    old = {}
+    for s in STOP_SIGNALS:
+        if s != signal.SIGINT and signal.getsignal(s) is not signal.SIG_IGN:
+            try:
+                old[s] = signal.signal(s, signal.default_int_handler)
+            except ValueError:  # not the main thread
+                break
+    return old
+
+
+def restore_handlers(old: dict) -> None:
+    for s, h in old.items():
+        signal.signal(s, h)

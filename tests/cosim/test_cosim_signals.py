@@ -151,3 +151,22 @@ def test_signal_stops_a_sweep_and_its_workers(fmu_dir, tmp_path, sig):
     assert list(tmpdir.iterdir()) == []  # the workers closed their FMUs
     lines = (out / "sweep.csv").read_text().splitlines()
     assert 2 <= len(lines) < 7  # the header and the points finished before the signal
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_to_cosim_build_stops_its_compilers_and_removes_their_folders(tmp_path, sig):
+    """The signal reaches the cosim process only (as `kill PID` or a supervisor sends it): exit 130,
+    the builder and its compilers stopped, nothing left in TMPDIR."""
+    p, tmpdir = _start(["build", "--only", "native", "--out", str(tmp_path / "b")], tmp_path)
+    t_end = time.monotonic() + 60
+    while time.monotonic() < t_end and p.poll() is None and not any(tmpdir.iterdir()):
+        time.sleep(0.01)
+    assert any(tmpdir.iterdir()), "the build never started compiling"
+    p.send_signal(sig)
+    _out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "cosim build: interrupted"
+    time.sleep(0.5)
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert str(tmpdir) not in ps  # no compiler is still working in the build's folder
+    assert list(tmpdir.iterdir()) == []
