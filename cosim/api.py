@@ -92,10 +92,14 @@ def run(scenario: str | Path | scenario_mod.Scenario = "paper", *, out: str | Pa
     progress bar on stderr; ``fmu_log``: the FMUs' messages on stderr; ``stop``: a
     :class:`cosim.stopping.StopRequest` polled once per step.  A failing FMU does not raise:
     ``result.error`` is set and the rows so far are kept (see :func:`cosim.runner.run_scenario`)."""
+    from .clock import SPEED_RANGE
     from .runner import run_scenario
 
-    if realtime is not None and not (math.isfinite(realtime) and realtime > 0):
-        raise UserError(f"--realtime {realtime:g}: the speed must be > 0 (1 = real time)")
+    if realtime is not None and not (math.isfinite(realtime) and SPEED_RANGE[0] <= realtime <= SPEED_RANGE[1]):
+        raise UserError(f"--realtime {realtime:g}: the speed must be within [{SPEED_RANGE[0]:g}, "
+                        f"{SPEED_RANGE[1]:g}] (1 = real time)")
+    if isinstance(overrides, str):
+        raise UserError(f"overrides must be a list of 'INSTANCE.NAME=VALUE' strings, got the string {overrides!r}")
     scn = load_scenario(scenario, overrides)
     return run_scenario(scn, out, order=order, fmu_dir=fmu_dir, auto_build=auto_build, progress=progress,
                         figures=figures, realtime=realtime, fmu_log=fmu_log, stop=stop, controller=controller)

@@ -115,7 +115,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
                    help="a native controller variant: structural values (controller.m=12, controller.R=0.2, "
                         "controller.preset=qube-servo2) are built in, others become start values; repeatable")
-    b.add_argument("--platform", action="append", choices=("linux64", "darwin64", "win64"),
+    b.add_argument("--platform", action="append", choices=("linux64", "win64"),
                    help="compile the native FMUs for this platform; repeatable (default: this machine's, and "
                         "win64 when MinGW-w64 is installed)")
     b.set_defaults(func=_build)

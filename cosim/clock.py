@@ -20,6 +20,9 @@ from .errors import UserError
 LATE = 1e-4  # s: a step released later than this after its deadline started late
 
 
+SPEED_RANGE = (1e-3, 1e6)  #: slower than 1/1000 of real time or faster than 1e6x is no pacing
+
+
 class RealtimeClock:
     """Paces the loop at ``speed`` x real time.
 
@@ -38,8 +41,9 @@ class RealtimeClock:
 
     def __init__(self, speed: float = 1.0, *, step: float | None = None, spin: float = 0.0, idle=None,
                  strict: bool = False, priority: int | None = None, cpus: list[int] | None = None):
-        if not (math.isfinite(speed) and speed > 0):
-            raise UserError(f"real-time speed must be > 0, got {speed!r}")
+        if not (math.isfinite(speed) and SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]):
+            raise UserError(f"real-time speed must be within [{SPEED_RANGE[0]:g}, {SPEED_RANGE[1]:g}] "
+                            f"(1 = real time), got {speed!r}")
         self.speed, self.spin, self.idle = float(speed), float(spin), idle
         self.period = None if step is None else float(step) / self.speed
         self.strict, self.priority, self.cpus = strict, priority, cpus

@@ -43,6 +43,9 @@ def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, sk
         if name in skip:
             continue
         fmu = inst.fmu
+        if fmu == "hardware":
+            raise UserError(f"scenario {scn.name!r}: its {name} is hardware, not an FMU; run it with "
+                            "`cosim bridge --hardware URI` (or `cosim emulate` for a rig emulator)")
         if fmu == fmus.CONTROLLER_FMU and controller == "python":
             fmu = fmus.CONTROLLER_PY_FMU
         if fmu == fmus.CONTROLLER_FMU:
@@ -241,7 +244,8 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
 
 def _mark_interrupted(summary: dict, stop, while_writing: bool) -> None:
     summary["interrupted"] = True
-    summary["error"] = f"interrupted by {stop.signal}" + (" while writing the results" if while_writing else "")
+    why = getattr(stop, "signal", None) or "a stop request"
+    summary["error"] = f"interrupted by {why}" + (" while writing the results" if while_writing else "")
 
 
 def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, stop) -> None:

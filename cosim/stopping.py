@@ -23,7 +23,8 @@ class StopRequest:
         return self.signal is not None
 
     def _handler(self, signum, _frame) -> None:
-        self.signal = signal.Signals(signum).name
+        if self.signal is None:  # the first one is the reason
+            self.signal = signal.Signals(signum).name
         self.flag.value = 1
 
     def install(self) -> StopRequest:

@@ -59,6 +59,9 @@ def _check_settings(grid, random, duration, transient, fall_angle_deg) -> None:
         raise UserError("nothing to sweep: give --grid NAME=V1,V2,... and/or --random NAME=DIST")
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise UserError(f"--duration must be > 0, got {duration!r}")
+    swept = {name for name, _values in grid} | {name for name, _dist in random}
+    if duration is not None and "scenario.duration" in swept:
+        raise UserError(f"--duration {duration:g} and a swept scenario.duration contradict each other: give one")
     if not (math.isfinite(transient) and transient >= 0):
         raise UserError(f"--transient must be >= 0, got {transient!r}")
     if not (0 < fall_angle_deg < 180):

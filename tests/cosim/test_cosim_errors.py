@@ -216,3 +216,25 @@ def test_instantiate_failure_leaves_no_extracted_fmu(fmus, tmp_path, capsys, mon
                          'scenario.sequence=["plant","controller"]')
     assert_one_line_error(rc, err, "plant: fmi2Instantiate failed at t = 0 s", "GUID", code=1)
     assert list(tmpdir.iterdir()) == []
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["run", "bridge"], "its plant is hardware, not an FMU; run it with `cosim bridge --hardware URI`"),
+    (["run", "balance", "--realtime", "1e-300"], "--realtime 1e-300: the speed must be within [0.001, 1e+06]"),
+    (["sweep", "balance", "--grid", "scenario.duration=1,2", "--duration", "0.5"],
+     "--duration 0.5 and a swept scenario.duration contradict each other"),
+])
+def test_contradictions_and_unrunnable_scenarios_are_one_line(capsys, fmu_dir, tmp_path, argv, needle):
+    rc, _out, err = run_cli(capsys, *argv, "--fmu-dir", fmu_dir, "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, needle)
+
+
+def test_the_api_refuses_a_string_for_overrides_and_takes_any_stop_callable(fmu_dir, tmp_path):
+    from cosim import api
+    from cosim.errors import UserError
+
+    with pytest.raises(UserError, match="overrides must be a list of 'INSTANCE.NAME=VALUE' strings"):
+        api.run("balance", overrides="controller.m=12", fmu_dir=fmu_dir)
+    res, summary = api.run("balance", overrides=["scenario.duration=1"], fmu_dir=fmu_dir, out=tmp_path / "o",
+                           figures=False, stop=lambda: True)
+    assert summary["interrupted"] and summary["error"] == "interrupted by a stop request" and res.n_rows == 0
