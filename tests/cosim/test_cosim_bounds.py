@@ -101,7 +101,7 @@ def test_master_closes_its_fmus_when_the_duration_is_refused(fmus, tmp_path, tmp
 
 def test_realtime_zero_is_refused(fmus, tmp_path, capsys):
     rc, _, err = run_balance(capsys, fmus, tmp_path, args=("--realtime", "0"))
-    assert_one_line_error(rc, err, "--realtime 0: the speed must be > 0")
+    assert_one_line_error(rc, err, "--realtime 0: the speed must be within [0.001, 1e+06]")
 
 
 # ---------------------------------------------------------------- physics and tuning: before the run, exit 2

@@ -199,7 +199,7 @@ def test_realtime_clock_at_a_speed_catches_up_without_skipping():
     dw = _released(c, [0.02, 0.03])
     assert c.skipped == 0 and c.overruns >= 2 and c.max_late > 0.01
     assert dw[:, 0] == pytest.approx([0.01, 0.015])
-    with pytest.raises(UserError, match="speed must be > 0"):
+    with pytest.raises(UserError, match=r"speed must be within \[0.001, 1e\+06\]"):
         RealtimeClock(0.0)
 
 
