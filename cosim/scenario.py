@@ -45,7 +45,8 @@ SUMMARY_DEFAULTS = {
 
 MAX_STEPS = 5_000_000  # communication steps of one run (10 000 s at 2 ms): bounds the result's memory
 MIN_STEP = 1e-9  # s: communication points are computed in whole nanoseconds
-MAX_START = 1e9  # s: |start time|; beyond it a double no longer resolves a millisecond step to 1e-7
+MAX_START = 1e6  # s: |start time|; t_{k+1} - t_k of doubles near it stays within 1e-7 of a 2 ms step (the native
+# controller accepts |h - Ts| <= 1e-6 Ts; at 1e8 s one ulp of t is already 1.5e-8 s)
 
 
 def steps_for(duration: float, step: float) -> int:

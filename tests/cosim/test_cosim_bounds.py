@@ -81,7 +81,8 @@ def test_a_bad_sweep_point_is_refused_before_any_runs(fmus, tmp_path, capsys):
 @pytest.mark.parametrize("setting, needles", [
     ("scenario.duration=1e9", ["5e+11 steps", "at most 5000000 steps"]),
     ("scenario.step=1e-300", ["scenario.step = 1e-300 s is below 1e-09 s"]),
-    ("scenario.start=1e12", ["scenario.start = 1e+12 s is outside [-1e+09, 1e+09] s"]),
+    ("scenario.start=1e12", ["scenario.start = 1e+12 s is outside [-1e+06, 1e+06] s"]),
+    ("scenario.start=1e8", ["scenario.start = 1e+08 s is outside [-1e+06, 1e+06] s"]),
     ("scenario.duration=1e-12", ["shorter than one communication step (0.002 s)"]),
 ])
 def test_time_settings_one_line_no_leak(fmus, tmp_path, capsys, tmpdir_watch, setting, needles):
