@@ -14,6 +14,7 @@ steps in Python and says so in ``Result.loop``.
 from __future__ import annotations
 
 import ctypes as ct
+import functools
 import hashlib
 import os
 import shutil
@@ -62,9 +63,6 @@ class _Status(Exception):
         self.status = status
 
 
-_LIBRARY: list = []  # [CDLL] once compiled and loaded, or [str]: why not
-
-
 def cache_dir() -> Path:
     env = os.environ.get("COSIM_CACHE_DIR")
     return Path(env) if env else Path.home() / ".cache" / "ihmpc-pendulum"
@@ -100,11 +98,10 @@ def _compile() -> ct.CDLL | str:
     return dll
 
 
+@functools.cache
 def library() -> ct.CDLL | str:
     """The compiled loop, or why there is none (compiled once per process)."""
-    if not _LIBRARY:
-        _LIBRARY.append(_compile())
-    return _LIBRARY[0]
+    return _compile()
 
 
 def unavailable(units, clock, observers) -> str:

@@ -10,6 +10,7 @@ time, with the FMU's own last error message when it logged one.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import shutil
 from collections import deque
@@ -169,31 +170,27 @@ class Port:
                 raise self.comp.error(fn.__name__, e, ",".join(names)) from None
 
 
-_SLAVE_CLASS: list = []
-
-
+@functools.cache
 def _slave_class():
     """fmpy's ``FMU2Slave``, with its table of FMI functions (argument and result types, which fmpy
     reads from its methods' signatures for every instance) worked out once per process."""
-    if not _SLAVE_CLASS:
-        from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi2 import FMU2Slave
 
-        class FMU2SlaveTypedOnce(FMU2Slave):  # fmpy picks the FMI version by the class name
-            table: list = []
+    class FMU2SlaveTypedOnce(FMU2Slave):  # fmpy picks the FMI version by the class name
+        table: list = []
 
-            def _loadFunctions(self) -> None:
-                cls = FMU2SlaveTypedOnce
-                if not cls.table or not isinstance(getattr(self, "_functions", None), dict):
-                    super()._loadFunctions()
-                    cls.table = [(n, f.argnames, f.argtypes, f.restype) for n, f in self._functions.items()]
-                    return
-                for name, argnames, argtypes, restype in cls.table:
-                    f = getattr(self.dll, name)
-                    f.argnames, f.argtypes, f.restype = argnames, argtypes, restype
-                    self._functions[name] = f
+        def _loadFunctions(self) -> None:
+            cls = FMU2SlaveTypedOnce
+            if not cls.table or not isinstance(getattr(self, "_functions", None), dict):
+                super()._loadFunctions()
+                cls.table = [(n, f.argnames, f.argtypes, f.restype) for n, f in self._functions.items()]
+                return
+            for name, argnames, argtypes, restype in cls.table:
+                f = getattr(self.dll, name)
+                f.argnames, f.argtypes, f.restype = argnames, argtypes, restype
+                self._functions[name] = f
 
-        _SLAVE_CLASS.append(FMU2SlaveTypedOnce)
-    return _SLAVE_CLASS[0]
+    return FMU2SlaveTypedOnce
 
 
 class FMUComponent:

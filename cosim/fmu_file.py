@@ -17,6 +17,14 @@ def _one_line(e: BaseException) -> str:
     return text or type(e).__name__
 
 
+def check_fmu_file(path: Path, who: str) -> None:
+    """A UserError (``who`` its prefix) unless ``path`` is a file and a zip archive."""
+    if not path.is_file():
+        raise UserError(f"{who}FMU not found: {path}")
+    if not zipfile.is_zipfile(path):
+        raise UserError(f"{who}{path} is not an FMU (not a zip archive)")
+
+
 def read_fmu_description(path: str | Path, instance: str = "", unzipped: str | Path | None = None):
     """fmpy's ModelDescription of ``path`` (read from its extracted folder ``unzipped`` if given); a
     missing or corrupt file is a :class:`UserError`."""
@@ -24,10 +32,8 @@ def read_fmu_description(path: str | Path, instance: str = "", unzipped: str | P
 
     path = Path(path)
     who = f"{instance}: " if instance else ""
-    if not path.is_file():
-        raise UserError(f"{who}FMU not found: {path}")
-    if not zipfile.is_zipfile(path):
-        raise UserError(f"{who}{path} is not an FMU (not a zip archive)")
+    if unzipped is None:  # extract_for_run checked the file
+        check_fmu_file(path, who)
     try:
         md = read_model_description(str(unzipped or path), validate=False)
     except Exception as e:  # noqa: BLE001 - fmpy raises many kinds; all mean "bad FMU"
@@ -60,10 +66,7 @@ def extract_for_run(path: Path, instance: str) -> str:
     this platform's binaries and the resources (not the sources or documentation)."""
     from fmpy import extract, platform
 
-    if not path.is_file():
-        raise UserError(f"{instance}: FMU not found: {path}")
-    if not zipfile.is_zipfile(path):
-        raise UserError(f"{instance}: {path} is not an FMU (not a zip archive)")
+    check_fmu_file(path, f"{instance}: ")
     wanted = ("modelDescription.xml", f"binaries/{platform}/", "resources/")
     try:
         folder = tempfile.mkdtemp(prefix="cosim-fmu-", dir=scratch_dir())

@@ -28,35 +28,36 @@ class StopRequest:
         self.flag.value = 1
 
     def install(self) -> StopRequest:
-        for s in STOP_SIGNALS:
-            if signal.getsignal(s) is signal.SIG_IGN:  # ignored by whoever started us (nohup, a background job)
-                continue
-            try:
-                self._old[s] = signal.signal(s, self._handler)
-            except ValueError:  # not the main thread (main() called from a thread): signals stay as they are
-                break
+        self._old = replace_handlers(self._handler, STOP_SIGNALS)
         return self
 
     def restore(self) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
-        self._old.clear()
+        restore_handlers(self._old)
+        self._old = {}
 
 
-def interrupt_on_stop_signals() -> dict:
-    """SIGTERM and SIGHUP raise KeyboardInterrupt, as SIGINT does, in a command that has no stop
-    request of its own (a build): its ``finally`` clauses run, its builder process is stopped.
-    Returns the handlers replaced, for :func:`restore_handlers`."""
+def replace_handlers(handler, signals) -> dict:
+    """``handler`` for each of ``signals`` not ignored by whoever started us (nohup, a background
+    job); outside the main thread (main() called from a thread) signals stay as they are.  Returns
+    the handlers replaced, for :func:`restore_handlers`."""
     old = {}
-    for s in STOP_SIGNALS:
-        if s != signal.SIGINT and signal.getsignal(s) is not signal.SIG_IGN:
-            try:
-                old[s] = signal.signal(s, signal.default_int_handler)
-            except ValueError:  # not the main thread
-                break
+    for s in signals:
+        if signal.getsignal(s) is signal.SIG_IGN:
+            continue
+        try:
+            old[s] = signal.signal(s, handler)
+        except ValueError:
+            break
     return old
 
 
 def restore_handlers(old: dict) -> None:
     for s, h in old.items():
         signal.signal(s, h)
+
+
+def interrupt_on_stop_signals() -> dict:
+    """SIGTERM and SIGHUP raise KeyboardInterrupt, as SIGINT does, in a command that has no stop
+    request of its own (a build): its ``finally`` clauses run, its builder process is stopped.
+    Returns the handlers replaced, for :func:`restore_handlers`."""
+    return replace_handlers(signal.default_int_handler, [s for s in STOP_SIGNALS if s != signal.SIGINT])

@@ -9,7 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-PRELOAD = ("numpy", "scipy", "scipy.linalg", "piqp", "daqp", "control")  # the controller FMU's imports
+# the controller FMU's imports, and our master's libraries (fmpy, the lxml it reads model descriptions
+# with), as libcosim's and ecos's are loaded by their imports
+PRELOAD = ("numpy", "scipy", "scipy.linalg", "piqp", "daqp", "control", "fmpy.fmi2", "lxml.etree")
 SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 

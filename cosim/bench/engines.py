@@ -36,12 +36,8 @@ def _scenario(spec, ssp_equiv: bool):
 
 
 def ours(spec, ssp_equiv: bool = False, lean: bool = False) -> dict:
-    """Our master (no file writing) on the scenario, or on its SSP system (``ssp_equiv``).  Its
-    libraries (fmpy and the lxml it reads model descriptions with, the compiled C loop) are loaded
-    before the clock starts, as libcosim's and ecos's are by their imports."""
-    import fmpy.fmi2  # noqa: F401
-    import lxml.etree  # noqa: F401
-
+    """Our master (no file writing) on the scenario, or on its SSP system (``ssp_equiv``).  The
+    compiled C loop is loaded before the clock starts, like the libraries in ``child.PRELOAD``."""
     from ..fastloop import library
     from ..master import build_master
 

@@ -3,28 +3,17 @@
 from __future__ import annotations
 
 import re
-import signal
 import sys
 from pathlib import Path
 
 from ..errors import UserError
 from ..metrics import DEFAULT_FALL_DEG, DEFAULT_TRANSIENT
 from ..options import add_fmu_options
-from .executors import main_thread, raise_interrupt
 from .run import run_sweep
 from .spec import parse_grid, parse_random
 
 
-def _cli(args) -> int:
-    old_term = signal.signal(signal.SIGTERM, raise_interrupt) if main_thread() else None  # like Ctrl-C
-    try:
-        return _cli_sweep(args)
-    finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
-
-
-def _cli_sweep(args) -> int:
+def _cli(args) -> int:  # SIGTERM stops it like Ctrl-C: cosim.cli.main sees to that for every such command
     grid = [parse_grid(g) for g in args.grid]
     random = [parse_random(r) for r in args.random]
     if args.workers is not None and args.workers < 1:
