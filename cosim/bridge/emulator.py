@@ -20,6 +20,7 @@ import math
 import os
 import selectors
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -111,6 +112,7 @@ class Emulator:
                       "refused_bad_request": 0, "watchdog_trips": 0, "status_write_failures": 0, "steps": 0,
                       "step_late": 0}
         self._stop = False
+        self._serving = threading.Lock()  # held by serve(): close() waits for it before freeing the plant
 
     # ---------------------------------------------------------------- plant
     def _init_plant(self):
@@ -312,6 +314,10 @@ class Emulator:
                       file=self.log, flush=True)
 
     def serve(self, duration: float | None = None) -> None:
+        with self._serving:
+            self._serve(duration)
+
+    def _serve(self, duration: float | None) -> None:
         sel = selectors.DefaultSelector()
         sel.register(self.sock, selectors.EVENT_READ)
         sock = self.sock
@@ -351,8 +357,12 @@ class Emulator:
             sel.close()
 
     def close(self) -> None:
-        try:
-            self.write_status()
-        finally:
-            self.sock.close()
-            self.comp.close()
+        """Stop serving (waiting for a serve() on another thread to return, so the plant is never
+        freed under a step), write the status, free the socket and the plant."""
+        self._stop = True
+        with self._serving:
+            try:
+                self.write_status()
+            finally:
+                self.sock.close()
+                self.comp.close()
