@@ -3,7 +3,9 @@
 The emulated rig behaves like a real one seen from the bridge: encoder counts (arm: 0 at the
 initial arm angle's zero; pendulum: 0 hanging down), a voltage held between commands, an
 amplifier that must be enabled, and a watchdog, armed by the first WRITE of a session: no valid
-WRITE within ``watchdog`` s sets 0 V.
+WRITE within ``watchdog`` s sets 0 V.  A session is bound to the source (address, port) of the
+ENABLE that opened it: its datagrams from any other source are refused (flag WRONG_SOURCE) and
+counted (``rejected_wrong_source``), never answered with the rig's state, never applied.
 
 Timing: the plant (RotaryPendulum.fmu, fmpy) is frozen from a session's ENABLE until its first
 WRITE (a bridge takes a while to load its controller) and from its DISABLE on; in between plant
@@ -31,6 +33,11 @@ from .backends import EncoderMap
 
 DEFAULTS = {"step": 0.002, "watchdog": 0.05, "max_age": 0.010, "v_max": 12.0}
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1  # the protocol's encoder counts
+
+
+def _where(src: tuple) -> str:
+    host = f"[{src[0]}]" if ":" in src[0] else src[0]
+    return f"{host}:{src[1]}"
 
 
 class Emulator:
@@ -88,11 +95,13 @@ class Emulator:
             raise
         # session state
         self.session: int | None = None
-        self.peer = None
+        self.peer: tuple | None = None  # the source (P.source) the session is bound to
+        self.warned_sources: set[tuple] = set()  # wrong sources already logged in this session
         self.enabled = False
         self.watchdog = self.watchdog_default
         self.seq_filter = P.SeqFilter()
-        self.out_seq = 0
+        self.out_seq = 0  # seq of the session's STATEs
+        self.refusal_seq = 0  # seq of refusals: refused senders never move the session's numbers
         self.voltage = 0.0  # applied
         self.last_received: float | None = None  # value of the last accepted WRITE
         self.voltage_at_disable: float | None = None  # applied voltage when the last DISABLE arrived
@@ -107,8 +116,8 @@ class Emulator:
         self.next_step = 0.0
         self.stats = {"datagrams": 0, "reads": 0, "writes": 0, "enables": 0, "disables": 0, "rejected_garbage": 0,
                       "rejected_duplicate": 0, "rejected_out_of_order": 0, "rejected_late": 0,
-                      "rejected_foreign": 0, "rejected_disabled": 0, "rejected_invalid": 0, "refused_busy": 0,
-                      "refused_used_session": 0,
+                      "rejected_foreign": 0, "rejected_wrong_source": 0, "rejected_disabled": 0, "rejected_invalid": 0,
+                      "refused_busy": 0, "refused_used_session": 0,
                       "refused_bad_request": 0, "watchdog_trips": 0, "status_write_failures": 0, "steps": 0,
                       "step_late": 0}
         self._stop = False
@@ -186,16 +195,35 @@ class Emulator:
             f |= P.Flag.RUNNING
         return int(f)
 
-    def _reply(self, ack: int, addr, session: int | None = None, flags: int | None = None) -> None:
-        """A STATE; a refusal (``flags`` given) tells the refused sender nothing of the rig's state."""
+    def _reply(self, ack: int, addr) -> None:
+        """The session's STATE: counts, applied voltage, flags."""
         self.out_seq = (self.out_seq + 1) & 0xFFFFFFFF
-        c0, c1, v = (*self.counts, self.voltage) if flags is None else (0, 0, 0.0)
-        session = (self.session or 0) if session is None else session
-        data = P.pack(P.Msg.STATE, session, self.out_seq, ack, c0, c1, v, self._flags() if flags is None else flags)
+        self._send(P.pack(P.Msg.STATE, self.session or 0, self.out_seq, ack, *self.counts, self.voltage,
+                          self._flags()), addr)
+
+    def _refuse(self, m: P.Message, addr, flag: P.Flag) -> None:
+        """A refusal: a STATE with only ``flag``, which tells the refused sender nothing of the rig's
+        state (no counts, no voltage) and has its own sequence numbers."""
+        self.refusal_seq = (self.refusal_seq + 1) & 0xFFFFFFFF
+        self._send(P.pack(P.Msg.STATE, m.session, self.refusal_seq, m.seq, 0, 0, 0.0, int(flag)), addr)
+
+    def _send(self, data: bytes, addr) -> None:
         try:
             self.sock.sendto(data, addr)
         except OSError:
             pass
+
+    def _wrong_source(self, m: P.Message, addr) -> None:
+        """A datagram of the session from a source other than the one that opened it: counted,
+        refused (a STATE is never answered), logged once per source and session."""
+        self.stats["rejected_wrong_source"] += 1
+        src = P.source(addr)
+        if self.log and src not in self.warned_sources:
+            self.warned_sources.add(src)
+            print(f"cosim emulate: refused a datagram of session {m.session:#010x} from {_where(src)}: the "
+                  f"session is bound to {_where(self.peer)}", file=self.log, flush=True)
+        if m.type != P.Msg.STATE:
+            self._refuse(m, addr, P.Flag.WRONG_SOURCE)
 
     def session_active(self, now: float) -> bool:
         """A session holds the rig from its ENABLE until its DISABLE, or until none of its datagrams
@@ -207,24 +235,26 @@ class Emulator:
         active = self.session_active(now)
         if m.session != self.session and active:
             st["refused_busy"] += 1  # the rig belongs to the running session
-            self._reply(m.seq, addr, session=m.session, flags=int(P.Flag.BUSY))
+            self._refuse(m, addr, P.Flag.BUSY)
             return
         if m.session in self.used_sessions and not (m.session == self.session and active):
             st["refused_used_session"] += 1  # a replayed capture of an old session
-            self._reply(m.seq, addr, session=m.session, flags=int(P.Flag.USED_SESSION))
+            self._refuse(m, addr, P.Flag.USED_SESSION)
             return
         wd = m.value
         lo, hi = P.WATCHDOG_RANGE
         if not (wd == 0.0 or (math.isfinite(wd) and lo <= wd <= hi)):
             st["refused_bad_request"] += 1
-            self._reply(m.seq, addr, session=m.session, flags=int(P.Flag.BAD_REQUEST))
+            self._refuse(m, addr, P.Flag.BAD_REQUEST)
             return
         st["enables"] += 1
         self.advance(now)
         if m.session != self.session:  # a new session: the plant waits for its first WRITE
             self.running = False
         self.used_sessions.add(m.session)
-        self.session, self.peer, self.enabled = m.session, addr, True
+        if m.session != self.session:
+            self.warned_sources = set()
+        self.session, self.peer, self.enabled = m.session, P.source(addr), True
         self.seq_filter.reset(m.seq)
         self.watchdog = wd or self.watchdog_default
         self.voltage, self.last_write, self.last_heard, self.watchdog_expired = 0.0, now, now, False
@@ -238,6 +268,9 @@ class Emulator:
             m = P.decode(data)
         except P.ProtocolError:
             st["rejected_garbage"] += 1
+            return
+        if self.session is not None and m.session == self.session and P.source(addr) != self.peer:
+            self._wrong_source(m, addr)  # before anything of the session is looked at or changed
             return
         if m.type == P.Msg.ENABLE:
             if m.session == self.session and not self.seq_filter.accept(m.seq):
@@ -295,6 +328,7 @@ class Emulator:
     def status(self) -> dict:
         return {"listen": f"udp://{self.host}:{self.port}", "enabled": self.enabled, "running": self.running,
                 "plant_time": self.t_plant, "voltage_applied": self.voltage,
+                "session_source": None if self.peer is None else _where(self.peer),
                 "last_received_voltage": self.last_received, "voltage_at_disable": self.voltage_at_disable,
                 "watchdog_expired": self.watchdog_expired,
                 "counts": list(self.counts), **self.stats}

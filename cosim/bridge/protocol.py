@@ -28,6 +28,11 @@ Exchange (request/response: the controller side's clock is the only sample clock
   before with flag USED_SESSION (a replayed capture of an old session cannot re-enable the rig).
   A refusal carries no counts and no voltage.  Datagrams of other sessions are rejected.  The
   plant of an emulated rig is frozen from ENABLE until the session's first WRITE.
+* A session is bound to the source (address, port) whose ENABLE opened it.  A datagram carrying
+  the session's id from any other source is refused, whatever its type: ENABLE, READ, WRITE and
+  DISABLE get a STATE flagged WRONG_SOURCE (no counts, no voltage, not ENABLED), a STATE gets
+  nothing; it is counted and changes nothing of the session (voltage, sequence numbers, watchdog,
+  session timeout).  The controller side accepts datagrams only from the address it sent to.
 * READ -> STATE: the rig answers with its current encoder counts (``ack`` = READ's seq).
 * WRITE (no answer): the voltage to hold until the next WRITE.  No valid WRITE within the
   watchdog timeout sets 0 V (flag WATCHDOG in later STATEs; the controller side ends its run when
@@ -71,6 +76,7 @@ class Flag(IntFlag):
     BUSY = 8  # ENABLE refused: another session is active
     BAD_REQUEST = 16  # ENABLE refused: the requested watchdog timeout is out of range
     USED_SESSION = 32  # ENABLE refused: that session id was used before (session ids are single-use)
+    WRONG_SOURCE = 64  # refused: the session is bound to another source address and port
 
 WATCHDOG_RANGE = (5e-3, 1.0)  # s: the watchdog timeouts a rig accepts at ENABLE (0 = its default)
 
@@ -149,6 +155,12 @@ class SeqFilter:
                 return False
         self.last = seq
         return True
+
+
+def source(addr) -> tuple:
+    """The source a session is bound to, from a socket address: (host, port), and the scope id of
+    an IPv6 address (its flow label is not part of the source)."""
+    return (addr[0], addr[1]) if len(addr) < 4 else (addr[0], addr[1], addr[3])
 
 
 def parse_udp_uri(uri: str, default_host: str = "127.0.0.1") -> tuple[str, int]:

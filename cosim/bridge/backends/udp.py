@@ -37,7 +37,8 @@ class UDPBackend(Backend):
         self.counts = (0, 0)
         self.rig_flags = 0
         self.rig_voltage = 0.0
-        self.n_garbage = self.n_stale = self.n_foreign = self.n_timeouts = 0
+        self.n_garbage = self.n_stale = self.n_foreign = self.n_wrong_source = self.n_timeouts = 0
+        self.peer: tuple | None = None  # the rig's source address (P.source): the only one answers come from
         self._peer_seq = P.SeqFilter()
         self._last_read_seq = 0
 
@@ -50,6 +51,7 @@ class UDPBackend(Backend):
         s = socket.socket(family, socket.SOCK_DGRAM)
         try:
             s.connect(addr)  # a connected UDP socket only receives from the rig, and sees ICMP errors
+            self.peer = P.source(s.getpeername())
         except OSError as e:
             s.close()
             raise BackendError(f"{self.uri}: cannot connect: {e.strerror}") from None
@@ -79,7 +81,7 @@ class UDPBackend(Backend):
                 raise BackendTimeout(f"{self.uri}: no answer from the rig within {timeout * 1e3:.0f} ms")
             s.settimeout(remaining)
             try:
-                data = s.recv(256)
+                data, addr = s.recvfrom(256)
             except TimeoutError:
                 continue
             except ConnectionRefusedError:
@@ -88,6 +90,9 @@ class UDPBackend(Backend):
                                    "nothing listens on that port any more)") from None
             except OSError as e:
                 raise BackendError(f"{self.uri}: receive failed: {e.strerror or e}") from None
+            if P.source(addr) != self.peer:  # the kernel drops these on a connected socket; in case it does not
+                self.n_wrong_source += 1
+                continue
             try:
                 m = P.decode(data)
             except P.ProtocolError:
@@ -219,4 +224,4 @@ class UDPBackend(Backend):
     def stats(self) -> dict:
         return {"rejected_garbage": self.n_garbage, "rejected_late": self.n_stale,
                 "rejected_duplicate": self._peer_seq.duplicate, "rejected_out_of_order": self._peer_seq.out_of_order,
-                "rejected_foreign": self.n_foreign}
+                "rejected_foreign": self.n_foreign, "rejected_wrong_source": self.n_wrong_source}

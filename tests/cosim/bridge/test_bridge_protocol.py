@@ -248,7 +248,7 @@ def test_udp_backend_rejects_bad_answers():
         assert b.counts == (1024, 2048)
         st = b.stats()
         assert st == {"rejected_garbage": 1, "rejected_late": 1, "rejected_duplicate": 1,
-                      "rejected_out_of_order": 1, "rejected_foreign": 1}
+                      "rejected_out_of_order": 1, "rejected_foreign": 1, "rejected_wrong_source": 0}
         # the WRITE carries the READ it answers
         b.write(2.5)
         time.sleep(0.05)
