@@ -215,10 +215,10 @@ class Emulator:
 
     def _wrong_source(self, m: P.Message, addr) -> None:
         """A datagram of the session from a source other than the one that opened it: counted,
-        refused (a STATE is never answered), logged once per source and session."""
+        refused (a STATE is never answered), logged once per source (for up to 16) and session."""
         self.stats["rejected_wrong_source"] += 1
         src = P.source(addr)
-        if self.log and src not in self.warned_sources:
+        if self.log and src not in self.warned_sources and len(self.warned_sources) < 16:  # a flood logs 16 lines
             self.warned_sources.add(src)
             print(f"cosim emulate: refused a datagram of session {m.session:#010x} from {_where(src)}: the "
                   f"session is bound to {_where(self.peer)}", file=self.log, flush=True)
