@@ -32,7 +32,9 @@ Exchange (request/response: the controller side's clock is the only sample clock
   the session's id from any other source is refused, whatever its type: ENABLE, READ, WRITE and
   DISABLE get a STATE flagged WRONG_SOURCE (no counts, no voltage, not ENABLED), a STATE gets
   nothing; it is counted and changes nothing of the session (voltage, sequence numbers, watchdog,
-  session timeout).  The controller side accepts datagrams only from the address it sent to.
+  session timeout).  The controller side accepts datagrams only from the address it sent to, and
+  ends its run on a WRONG_SOURCE refusal answering its request (whatever the refusal's seq:
+  refusals have their own sequence numbers).
 * READ -> STATE: the rig answers with its current encoder counts (``ack`` = READ's seq).
 * WRITE (no answer): the voltage to hold until the next WRITE.  No valid WRITE within the
   watchdog timeout sets 0 V (flag WATCHDOG in later STATEs; the controller side ends its run when

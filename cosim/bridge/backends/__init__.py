@@ -20,6 +20,7 @@ from .common import (
     BackendRefused,
     BackendTimeout,
     BackendWatchdog,
+    BackendWrongSource,
     EncoderMap,
     StopReport,
 )
@@ -27,7 +28,8 @@ from .quanser import QUANSER_BOARDS, QuanserBackend, quanser_backend, rig_preset
 from .udp import UDPBackend
 
 __all__ = ["QUANSER_BOARDS", "Backend", "BackendError", "BackendRefused", "BackendTimeout", "BackendWatchdog",
-           "EncoderMap", "QuanserBackend", "StopReport", "UDPBackend", "open_backend", "rig_preset_for"]
+           "BackendWrongSource", "EncoderMap", "QuanserBackend", "StopReport", "UDPBackend", "open_backend",
+           "rig_preset_for"]
 
 
 def open_backend(uri: str, encoder: EncoderMap, *, timeout: float = 0.02, watchdog: float = 0.05) -> Backend:

@@ -20,6 +20,10 @@ class BackendRefused(BackendError):
     """Nothing listens at the rig's address any more (the kernel says connection refused)."""
 
 
+class BackendWrongSource(BackendError):
+    """The rig refused the bridge's datagrams: its session is bound to another source address."""
+
+
 class BackendWatchdog(BackendError):
     """The rig's watchdog expired: it cut the voltage because no valid command arrived in time."""
 

@@ -10,7 +10,16 @@ import time
 from ...errors import UserError
 from .. import bounds
 from .. import protocol as P
-from .common import Backend, BackendError, BackendRefused, BackendTimeout, BackendWatchdog, EncoderMap, StopReport
+from .common import (
+    Backend,
+    BackendError,
+    BackendRefused,
+    BackendTimeout,
+    BackendWatchdog,
+    BackendWrongSource,
+    EncoderMap,
+    StopReport,
+)
 
 
 class UDPBackend(Backend):
@@ -101,6 +110,10 @@ class UDPBackend(Backend):
             if m.type != P.Msg.STATE or m.session != self.session:
                 self.n_foreign += 1
                 continue
+            if m.ack == ack and m.flags & P.Flag.WRONG_SOURCE:  # a refusal (its own seq numbers): nothing of
+                self.failed = True  # the rig's state, never a confirmation
+                raise BackendWrongSource(f"{self.uri}: the rig refused this bridge's datagrams: its session is bound "
+                                         "to another source address (did this host's address or port change?)")
             if not self._peer_seq.accept(m.seq):
                 continue
             if m.ack != ack:
@@ -124,6 +137,8 @@ class UDPBackend(Backend):
             except BackendTimeout as e:
                 last = e
                 continue
+            except BackendWrongSource:
+                raise
             except BackendError as e:  # refused: maybe not up yet
                 last = e
                 time.sleep(0.05)
@@ -192,6 +207,9 @@ class UDPBackend(Backend):
                     return True
             except BackendRefused as e:
                 problems.append(f"{what}: the rig is gone ({e})")
+                return False
+            except BackendWrongSource as e:
+                problems.append(f"{what}: {e}")
                 return False
             except BackendError:
                 pass  # no answer in time: send again

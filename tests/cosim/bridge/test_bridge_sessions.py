@@ -15,7 +15,7 @@ from test_bridge_loop import Emulator as EmulatorProcess
 from test_bridge_protocol import FakeRig
 
 from cosim.bridge import protocol as P
-from cosim.bridge.backends import EncoderMap, UDPBackend
+from cosim.bridge.backends import BackendWrongSource, EncoderMap, UDPBackend
 from cosim.bridge.emulator import Emulator
 
 HIGH_SEQ = 0xFFFFFF00  # an intruder's try at locking the owner out ("out of order")
@@ -232,6 +232,33 @@ def test_a_real_emulator_refuses_a_second_source_and_keeps_serving(fmu_dir, tmp_
     assert "wrong_source 5" in out  # the exit summary's rejected counters
     assert f"refused a datagram of session {b.session:#010x} from 127.0.0.2:" in err
     assert refused == 4
+
+
+def test_a_bridge_whose_port_changed_is_refused_and_says_so(emulator):
+    """The bridge's source port changes mid-session (a NAT rebinding, here a new socket): the rig
+    refuses it as a wrong source; the bridge fails on that refusal (never taking it as a reading,
+    nor as a confirmed 0 V or disable), and the rig's watchdog cuts the voltage."""
+    emu = emulator
+    b = UDPBackend("127.0.0.1", emu.port, EncoderMap(), timeout=1.0, watchdog=0.05)
+    b.timeout = WAIT
+    try:
+        b.open()
+        b.enable()
+        b.read()
+        b.write(2.0)
+        wait_until(lambda: emu.stats["writes"] == 1, "the bridge's WRITE")
+        b.sock.close()
+        b.open()  # the same session, from a new port
+        with pytest.raises(BackendWrongSource, match="bound to another source address"):
+            b.read()
+        report = b.safe_stop()
+        assert not report.zero_confirmed and not report.disabled
+        assert "bound to another source address" in report.describe()
+        wait_until(lambda: emu.stats["watchdog_trips"] == 1, "the rig's watchdog")
+        assert emu.voltage == 0.0 and emu.stats["writes"] == 1 and emu.enabled  # the refused 0 V was not applied
+        assert emu.stats["rejected_wrong_source"] >= 3  # the READ, and the stop's 0 V and READ at least
+    finally:
+        b.close()
 
 
 # ---------------------------------------------------------------- the bridge's side
