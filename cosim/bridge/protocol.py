@@ -80,6 +80,8 @@ class Flag(IntFlag):
     USED_SESSION = 32  # ENABLE refused: that session id was used before (session ids are single-use)
     WRONG_SOURCE = 64  # refused: the session is bound to another source address and port
 
+REFUSALS = Flag.BUSY | Flag.BAD_REQUEST | Flag.USED_SESSION | Flag.WRONG_SOURCE  # a STATE that is a refusal
+
 WATCHDOG_RANGE = (5e-3, 1.0)  # s: the watchdog timeouts a rig accepts at ENABLE (0 = its default)
 
 

@@ -17,6 +17,7 @@ from .. import protocol as P
 from .common import (
     Backend,
     BackendError,
+    BackendRefusal,
     BackendRefused,
     BackendTimeout,
     BackendWatchdog,
@@ -27,9 +28,9 @@ from .common import (
 from .quanser import QUANSER_BOARDS, QuanserBackend, quanser_backend, rig_preset_for
 from .udp import UDPBackend
 
-__all__ = ["QUANSER_BOARDS", "Backend", "BackendError", "BackendRefused", "BackendTimeout", "BackendWatchdog",
-           "BackendWrongSource", "EncoderMap", "QuanserBackend", "StopReport", "UDPBackend", "open_backend",
-           "rig_preset_for"]
+__all__ = ["QUANSER_BOARDS", "Backend", "BackendError", "BackendRefusal", "BackendRefused", "BackendTimeout",
+           "BackendWatchdog", "BackendWrongSource", "EncoderMap", "QuanserBackend", "StopReport", "UDPBackend",
+           "open_backend", "rig_preset_for"]
 
 
 def open_backend(uri: str, encoder: EncoderMap, *, timeout: float = 0.02, watchdog: float = 0.05) -> Backend:

@@ -20,7 +20,11 @@ class BackendRefused(BackendError):
     """Nothing listens at the rig's address any more (the kernel says connection refused)."""
 
 
-class BackendWrongSource(BackendError):
+class BackendRefusal(BackendError):
+    """The rig refused the request (a STATE flagged busy, bad request, used session or wrong source)."""
+
+
+class BackendWrongSource(BackendRefusal):
     """The rig refused the bridge's datagrams: its session is bound to another source address."""
 
 

@@ -13,6 +13,7 @@ from .. import protocol as P
 from .common import (
     Backend,
     BackendError,
+    BackendRefusal,
     BackendRefused,
     BackendTimeout,
     BackendWatchdog,
@@ -110,10 +111,9 @@ class UDPBackend(Backend):
             if m.type != P.Msg.STATE or m.session != self.session:
                 self.n_foreign += 1
                 continue
-            if m.ack == ack and m.flags & P.Flag.WRONG_SOURCE:  # a refusal (its own seq numbers): nothing of
-                self.failed = True  # the rig's state, never a confirmation
-                raise BackendWrongSource(f"{self.uri}: the rig refused this bridge's datagrams: its session is bound "
-                                         "to another source address (did this host's address or port change?)")
+            if m.ack == ack and m.flags & P.REFUSALS:  # (refusals have their own seq numbers)
+                self.failed = True
+                raise self._refusal(m.flags)  # nothing of the rig's state: never a reading nor a confirmation
             if not self._peer_seq.accept(m.seq):
                 continue
             if m.ack != ack:
@@ -121,6 +121,17 @@ class UDPBackend(Backend):
                 continue
             self.rig_flags, self.rig_voltage = m.flags, m.value
             return m
+
+    def _refusal(self, flags: int) -> BackendRefusal:
+        if flags & P.Flag.WRONG_SOURCE:
+            return BackendWrongSource(f"{self.uri}: the rig refused this bridge's datagrams: its session is bound "
+                                      "to another source address (did this host's address or port change?)")
+        if flags & P.Flag.BUSY:
+            return BackendRefusal(f"{self.uri}: the rig is in use by another session (it refused ENABLE); "
+                                  "stop that bridge first")
+        if flags & P.Flag.BAD_REQUEST:
+            return BackendRefusal(f"{self.uri}: the rig refused the watchdog timeout of {self.watchdog:g} s")
+        return BackendRefusal(f"{self.uri}: the rig refused session id {self.session} (used before)")
 
     def enable(self, should_stop=None) -> None:
         """ENABLE until the rig answers (up to ``connect_timeout``); ``should_stop()`` is polled
@@ -137,19 +148,12 @@ class UDPBackend(Backend):
             except BackendTimeout as e:
                 last = e
                 continue
-            except BackendWrongSource:
+            except BackendRefusal:
                 raise
-            except BackendError as e:  # refused: maybe not up yet
+            except BackendError as e:  # connection refused: maybe not up yet
                 last = e
                 time.sleep(0.05)
                 continue
-            if m.flags & P.Flag.BUSY:
-                raise BackendError(f"{self.uri}: the rig is in use by another session (it refused ENABLE); "
-                                   "stop that bridge first")
-            if m.flags & P.Flag.BAD_REQUEST:
-                raise BackendError(f"{self.uri}: the rig refused the watchdog timeout of {self.watchdog:g} s")
-            if m.flags & P.Flag.USED_SESSION:
-                raise BackendError(f"{self.uri}: the rig refused session id {self.session} (used before)")
             self.n_timeouts = 0
             self.failed = False
             self.enabled = self.ever_enabled = True
@@ -208,7 +212,7 @@ class UDPBackend(Backend):
             except BackendRefused as e:
                 problems.append(f"{what}: the rig is gone ({e})")
                 return False
-            except BackendWrongSource as e:
+            except BackendRefusal as e:
                 problems.append(f"{what}: {e}")
                 return False
             except BackendError:

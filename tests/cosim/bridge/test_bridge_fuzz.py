@@ -23,7 +23,15 @@ from test_bridge_protocol import FakeRig
 from test_bridge_sessions import WAIT, Peer
 
 from cosim.bridge import protocol as P
-from cosim.bridge.backends import BackendError, BackendTimeout, BackendWatchdog, EncoderMap, UDPBackend
+from cosim.bridge.backends import (
+    BackendError,
+    BackendRefusal,
+    BackendTimeout,
+    BackendWatchdog,
+    BackendWrongSource,
+    EncoderMap,
+    UDPBackend,
+)
 from cosim.bridge.emulator import Emulator
 
 EXTREME = [math.nan, -math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -5e-324, -0.0, 0.0, 12.0,
@@ -230,7 +238,7 @@ def test_fuzz_the_udp_backend():
     """Each READ is answered with fuzz from the rig's address (none of it acceptable: garbage,
     another session, another request's ack, a seq already seen, another type), a perfect forgery
     from another address, then the rig's STATE (extreme voltage and counts; sometimes flagged, or
-    missing): the backend returns exactly the rig's reading, or its documented error."""
+    missing, or a refusal): the backend returns exactly the rig's reading, or its documented error."""
     rig = FakeRig()
     forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     forger.bind(("127.0.0.2", 0))
@@ -238,7 +246,7 @@ def test_fuzz_the_udp_backend():
     b = UDPBackend("127.0.0.1", rig.port, EncoderMap(4096, 2048, -1), timeout=1.0)
     sent = {}
     plan = {"mode": "reading"}
-    outcomes = {"reading": 0, "watchdog": 0, "not enabled": 0, "timeout": 0}
+    outcomes = {"reading": 0, "watchdog": 0, "not enabled": 0, "timeout": 0, "refusal": 0}
     try:
         b.open()
         b.enable()
@@ -272,6 +280,10 @@ def test_fuzz_the_udp_backend():
             if mode == "timeout":
                 sent[m.seq] = None  # no answer
                 return replies
+            if mode == "refusal":  # a refusal answering the READ, with a seq of its own (below the session's)
+                flag = rng.choice(sorted(REFUSALS))
+                sent[m.seq] = flag
+                return replies + [P.pack(P.Msg.STATE, m.session, rng.randrange(1, 5), m.seq, 0, 0, 0.0, flag)]
             flags = {"reading": P.Flag.ENABLED | P.Flag.RUNNING, "not enabled": P.Flag.RUNNING,
                      "watchdog": P.Flag.ENABLED | P.Flag.RUNNING | P.Flag.WATCHDOG}[mode]
             c0, c1, v = rng.choice(INT32 + [rng.randrange(-5000, 5000)]), rng.choice(INT32), value(rng)
@@ -281,13 +293,18 @@ def test_fuzz_the_udp_backend():
 
         rig.script = script
         for _ in range(300):
-            plan["mode"] = rng.choices(list(outcomes), [85, 5, 5, 5])[0]
+            plan["mode"] = rng.choices(list(outcomes), [80, 5, 5, 5, 5])[0]
             b.timeout = 0.05 if plan["mode"] == "timeout" else WAIT  # (a short wait for the missing answer)
             try:
                 theta, alpha = b.read()
             except BackendWatchdog:
                 assert sent[b.seq][3] & P.Flag.WATCHDOG
                 outcomes["watchdog"] += 1
+                continue
+            except BackendRefusal as e:  # (before BackendError: it is one)
+                assert plan["mode"] == "refusal"
+                assert isinstance(e, BackendWrongSource) == (sent[b.seq] == P.Flag.WRONG_SOURCE), e
+                outcomes["refusal"] += 1
                 continue
             except BackendTimeout:
                 assert plan["mode"] == "timeout" and sent[b.seq] is None
