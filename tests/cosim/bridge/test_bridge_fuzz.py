@@ -112,6 +112,12 @@ def _session_state(emu: Emulator) -> tuple:
             emu.running, emu.out_seq, emu.t_plant, emu.counts)
 
 
+def _voltage_held(emu: Emulator) -> None:
+    """The voltage the rig holds, and the one on the plant's input: finite, within v_max."""
+    for v in (emu.voltage, float(emu._vin.values[0])):
+        assert math.isfinite(v) and abs(v) <= emu.v_max, v
+
+
 def test_fuzz_every_emulator_datagram(plant_fmu):
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, max_age=0.01,
                    v_max=10.0, session_timeout=0.5)
@@ -140,6 +146,7 @@ def test_fuzz_every_emulator_datagram(plant_fmu):
                 elif abs(v) > emu.v_max:
                     assert emu.voltage == math.copysign(emu.v_max, v)
                     clamped += 1
+                _voltage_held(emu)
                 continue
             src = owner if rng.random() < 0.3 else rng.choice(strangers)
             # from the owner: no seq beyond the next few, else the owner would lock itself out
@@ -150,8 +157,7 @@ def test_fuzz_every_emulator_datagram(plant_fmu):
             data = fuzz(rng, emu.session or 0, seqs, emu.last_read_seq or 0)
             before, peer, n_sent = _session_state(emu), emu.peer, len(sock.sent)
             emu.handle(data, src, t)
-            assert math.isfinite(emu.voltage) and abs(emu.voltage) <= emu.v_max
-            assert math.isfinite(emu._vin.values[0]) and abs(emu._vin.values[0]) <= emu.v_max
+            _voltage_held(emu)
             replies = sock.sent[n_sent:]
             assert len(replies) <= 1
             if is_garbage(data):

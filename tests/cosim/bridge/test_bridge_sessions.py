@@ -209,6 +209,7 @@ def test_a_real_emulator_refuses_a_second_source_and_keeps_serving(fmu_dir, tmp_
     try:
         b.open()
         b.enable()
+        bridge_source = f"127.0.0.1:{b.sock.getsockname()[1]}"
         intruder.session = b.session
         first = b.read()
         refused = 0
@@ -228,7 +229,7 @@ def test_a_real_emulator_refuses_a_second_source_and_keeps_serving(fmu_dir, tmp_
     assert code == 0, err
     status = json.loads((tmp_path / "emu.json").read_text())
     assert status["rejected_wrong_source"] == 5 and status["writes"] == 1 and status["last_received_voltage"] == 0.0
-    assert status["rejected_out_of_order"] == 0 and status["enables"] == 1
+    assert status["rejected_out_of_order"] == 0 and status["enables"] == 1 and status["session_source"] == bridge_source
     assert "wrong_source 5" in out  # the exit summary's rejected counters
     assert f"refused a datagram of session {b.session:#010x} from 127.0.0.2:" in err
     assert refused == 4
