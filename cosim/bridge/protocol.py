@@ -33,8 +33,8 @@ Exchange (request/response: the controller side's clock is the only sample clock
   DISABLE get a STATE flagged WRONG_SOURCE (no counts, no voltage, not ENABLED), a STATE gets
   nothing; it is counted and changes nothing of the session (voltage, sequence numbers, watchdog,
   session timeout).  The controller side accepts datagrams only from the address it sent to, and
-  ends its run on a WRONG_SOURCE refusal answering its request (whatever the refusal's seq:
-  refusals have their own sequence numbers).
+  takes a refusal (:data:`REFUSALS`) answering its pending request whatever its seq (refusals
+  have their own sequence numbers), never as the rig's state.
 * READ -> STATE: the rig answers with its current encoder counts (``ack`` = READ's seq).
 * WRITE (no answer): the voltage to hold until the next WRITE.  No valid WRITE within the
   watchdog timeout sets 0 V (flag WATCHDOG in later STATEs; the controller side ends its run when
