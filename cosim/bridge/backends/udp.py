@@ -111,9 +111,12 @@ class UDPBackend(Backend):
             if m.type != P.Msg.STATE or m.session != self.session:
                 self.n_foreign += 1
                 continue
-            if m.ack == ack and m.flags & P.REFUSALS:  # (refusals have their own seq numbers)
+            if m.flags & P.REFUSALS:  # nothing of the rig's state: never a reading nor a confirmation
+                if m.ack != ack:  # (refusals have their own seq numbers: the ack alone tells)
+                    self.n_stale += 1
+                    continue
                 self.failed = True
-                raise self._refusal(m.flags)  # nothing of the rig's state: never a reading nor a confirmation
+                raise self._refusal(m.flags)
             if not self._peer_seq.accept(m.seq):
                 continue
             if m.ack != ack:

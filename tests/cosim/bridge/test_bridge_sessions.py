@@ -255,6 +255,7 @@ def test_a_bridge_whose_port_changed_is_refused_and_says_so(emulator):
         report = b.safe_stop()
         assert not report.zero_confirmed and not report.disabled
         assert "bound to another source address" in report.describe()
+        assert b.stats()["rejected_out_of_order"] == 0  # the refusal of the stop's 0 V: late, not out of order
         wait_until(lambda: emu.stats["watchdog_trips"] == 1, "the rig's watchdog")
         assert emu.voltage == 0.0 and emu.stats["writes"] == 1 and emu.enabled  # the refused 0 V was not applied
         assert emu.stats["rejected_wrong_source"] >= 3  # the READ, and the stop's 0 V and READ at least
