@@ -105,3 +105,24 @@ def fails(inst: Instance, call, *args) -> str:
     with pytest.raises(FMICallException):
         call(*args)
     return " | ".join(inst.log[n:])
+
+
+# ------------------------------------------------------------------ the native FMUs' saved state (fmukit)
+#: bytes of fmukit's saved-state header: magic, size, checksum, version, mode, time, GUID
+STATE_HEADER = 96
+_CHECKED_FROM = 16  # the checksum (bytes 8..16) covers every byte after it
+
+
+def fnv1a64(data: bytes) -> int:
+    h = 0xCBF29CE484222325
+    for b in data:
+        h = ((h ^ b) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def resign_state(blob: bytes) -> bytes:
+    """``blob`` (a serialized native FMU state, edited) with its checksum made right again, so that the
+    fields themselves are what the FMU checks."""
+    blob = bytearray(blob)
+    blob[8:16] = fnv1a64(bytes(blob[_CHECKED_FROM:])).to_bytes(8, "little")
+    return bytes(blob)

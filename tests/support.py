@@ -136,3 +136,33 @@ def mock_scenario(tmp_path: Path, f: dict, *, duration=1.0, order="gauss-seidel"
     p = tmp_path / name
     p.write_text(text)
     return p
+
+
+def build_state_fuzz(native_dir: Path, plant_dir: Path, out: Path, flags: tuple = ()) -> Path:
+    """Compile tests/c_host/state_fuzz.c against the unzipped native FMUs' sources (their headers give
+    the state's field offsets) into ``out``."""
+    from cosim.fmukit.build import find_compiler
+
+    exe = Path(out) / "state_fuzz"
+    r = subprocess.run([find_compiler(), "-std=c99", "-O1", "-g", "-D_POSIX_C_SOURCE=200809L", *flags,
+                        "-I", str(C_HOST), "-I", str(Path(native_dir) / "sources"), "-I",
+                        str(Path(plant_dir) / "sources"), "-o", str(exe), str(C_HOST / "state_fuzz.c"), "-ldl",
+                        "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return exe
+
+
+def state_layout(exe: Path) -> dict[str, int]:
+    """{"controller.u": offset in the serialized state, ...} from ``state_fuzz layout``."""
+    out = subprocess.run([str(exe), "layout"], capture_output=True, text=True, check=True).stdout
+    return {name: int(at) for name, at in (line.split() for line in out.splitlines())}
+
+
+def state_fuzz_args(exe: Path, native_dir: Path, plant_dir: Path, seed: int, cases: int) -> list[str]:
+    from fmpy import read_model_description
+
+    args = [str(exe)]
+    for d, name in ((native_dir, "IHMPCController"), (plant_dir, "RotaryPendulum")):
+        args += [str(Path(d) / "binaries" / "linux64" / f"{name}.so"), read_model_description(str(d)).guid,
+                 (Path(d) / "resources").as_uri()]
+    return args + [str(seed), str(cases)]

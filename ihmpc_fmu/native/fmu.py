@@ -31,7 +31,7 @@ MODEL_IDENTIFIER = "IHMPCController"
 FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
 DESIGN_FILE = "ihmpc_design.bin"
 C_DIR = Path(__file__).with_name("c")
-MODEL_SOURCES = ("ihmpc_fmu_model.c",)
+MODEL_SOURCES = ("ihmpc_fmu_model.c", "ihmpc_state_check.c")
 MODEL_HEADERS = ("ihmpc_fmu_model.h",)
 
 #: what a native FMU lets a host set before initialization (the rest is structural)

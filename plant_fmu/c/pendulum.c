@@ -43,7 +43,12 @@ int pendulum_validate_parameters(const PendulumModel *m, char *msg, size_t n)
     return 0;
 }
 
-int pendulum_check_state(const PendulumModel *m, char *msg, size_t n)
+/* |value| bound of a restored state's angles (rad) and rates (rad/s), and Box-Muller's largest deviate:
+ * sqrt(-2 ln 2^-53) = 8.57 */
+#define STATE_MAX 1e12
+#define NORMAL_MAX 8.6
+
+int pendulum_check_state(const PendulumModel *m, int mode, char *msg, size_t n)
 {
     for (unsigned i = 0; i < rp_n_variables; i++) {
         const FKVariable *v = &rp_variables[i];
@@ -54,20 +59,53 @@ int pendulum_check_state(const PendulumModel *m, char *msg, size_t n)
             return -1;
         }
     }
-    static const char *const state_names[4] = {"theta", "alpha", "theta_dot", "alpha_dot"};
+    static const char *const state_names[4] = {"x[0] (theta)", "x[1] (alpha)", "x[2] (theta_dot)",
+                                               "x[3] (alpha_dot)"};
     for (int i = 0; i < 4; i++) {
-        if (!isfinite(m->x[i])) {
-            snprintf(msg, n, "state %s = %g is not finite", state_names[i], m->x[i]);
+        if (!isfinite(m->x[i]) || fabs(m->x[i]) > STATE_MAX) {
+            snprintf(msg, n, "'%s' = %g is not finite within %g", state_names[i], m->x[i], STATE_MAX);
             return -1;
         }
     }
     if (!isfinite(m->time)) {
-        snprintf(msg, n, "time = %g s is not finite", m->time);
+        snprintf(msg, n, "'time' = %g s is not finite", m->time);
         return -1;
     }
-    if ((m->have_spare != 0 && m->have_spare != 1) || !isfinite(m->spare)) {
-        snprintf(msg, n, "the noise generator's state is corrupt");
+    if (m->have_spare != 0 && m->have_spare != 1) {
+        snprintf(msg, n, "'have_spare' = %d (noise generator) is not 0 or 1", m->have_spare);
         return -1;
+    }
+    if (!isfinite(m->spare) || fabs(m->spare) > NORMAL_MAX) {
+        snprintf(msg, n, "'spare' = %g (noise generator) is not a normal deviate (|z| <= %g)", m->spare, NORMAL_MAX);
+        return -1;
+    }
+    if (mode != FK_MODE_STEP && mode != FK_MODE_TERMINATED) return 0;
+    /* initialized: the calculated constants are those of the parameters, the outputs those of the state */
+    PendulumModel calc = *m;
+    pendulum_calculate(&calc);
+    const struct { const char *name; double saved, want; } same[] = {
+        {"a", m->a, calc.a}, {"b", m->b, calc.b}, {"c", m->c, calc.c}, {"d", m->d, calc.d}, {"e", m->e, calc.e},
+        {"f", m->f, calc.f}, {"theta_true", m->theta_true, m->x[0]}, {"alpha_true", m->alpha_true, m->x[1]},
+        {"theta_dot", m->theta_dot, m->x[2]}, {"alpha_dot", m->alpha_dot, m->x[3]}};
+    for (size_t i = 0; i < sizeof same / sizeof same[0]; i++) {
+        if (!(same[i].saved == same[i].want)) {
+            snprintf(msg, n, "'%s' = %.17g is not the value of the state's parameters and states (%.17g)",
+                     same[i].name, same[i].saved, same[i].want);
+            return -1;
+        }
+    }
+    /* a measurement is the true angle, its noise (at most NORMAL_MAX deviations) and half a count away */
+    const struct { const char *name; double measured, truth, noise; int counts; } meas[] = {
+        {"theta", m->theta, m->x[0], m->noise_theta, m->counts_theta},
+        {"alpha", m->alpha, m->x[1], m->noise_alpha, m->counts_alpha}};
+    for (int i = 0; i < 2; i++) {
+        double q = meas[i].counts > 0 ? 2.0 * M_PI / meas[i].counts : 0.0;
+        double room = NORMAL_MAX * meas[i].noise + q + 1e-9 * fmax(1.0, fabs(meas[i].truth));
+        if (!(fabs(meas[i].measured - meas[i].truth) <= room)) {
+            snprintf(msg, n, "'%s' = %.17g rad is not a measurement of the state's %.17g rad (noise and "
+                     "quantization allow %g rad)", meas[i].name, meas[i].measured, meas[i].truth, room);
+            return -1;
+        }
     }
     return 0;
 }
@@ -246,9 +284,9 @@ static int hook_step(void *m, double t, double h, char *msg, size_t n)
     pm->time = t;
     return pendulum_step(pm, h, msg, n);
 }
-static int hook_check_state(const void *m, char *msg, size_t n)
+static int hook_check_state(const void *m, int mode, char *msg, size_t n)
 {
-    return pendulum_check_state((const PendulumModel *)m, msg, n);
+    return pendulum_check_state((const PendulumModel *)m, mode, msg, n);
 }
 
 const FKModel RotaryPendulum_model = {

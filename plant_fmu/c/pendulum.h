@@ -74,9 +74,11 @@ void pendulum_preview(PendulumModel *m);
 void pendulum_initialize(PendulumModel *m, double start_time);
 /* Advance by h s holding the inputs; 0 ok, -1 error (message; state unchanged). */
 int pendulum_step(PendulumModel *m, double h, char *msg, size_t n);
-/* 0 if every real-valued part of a restored state is finite, else -1 and a message (the glue
- * checks the parameters' ranges of a state saved in step mode). */
-int pendulum_check_state(const PendulumModel *m, char *msg, size_t n);
+/* 0 if a restored state (saved in FKMode `mode`) is consistent, else -1 and a message naming the
+ * field: every real finite, the state bounded, the noise generator's fields valid and, once
+ * initialized, a..f and the outputs those of the parameters and the state (the glue checks the
+ * parameters' ranges of a state saved in step mode). */
+int pendulum_check_state(const PendulumModel *m, int mode, char *msg, size_t n);
 /* dx/dt of Eq. 1, exactly as plant_fmu.model.derivatives (Vm after the dead zone). */
 void pendulum_derivatives(const PendulumModel *m, const double x[4], double Vm, double tau_d, double dx[4]);
 

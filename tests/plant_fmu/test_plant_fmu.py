@@ -22,7 +22,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from fmi_host import Instance
+from fmi_host import Instance, resign_state
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from scipy.integrate import solve_ivp
@@ -476,7 +476,7 @@ def test_state_with_non_finite_values_is_refused_and_the_state_kept(make_plant, 
     value = plant.get("alpha_dot")[0] if name == "alpha_dot" else plant.t
     packed = struct.pack("<d", value)
     assert blob.count(packed) >= 1
-    nan_blob = bytes(blob).replace(packed, struct.pack("<d", math.nan))  # the header stays valid
+    nan_blob = resign_state(bytes(blob).replace(packed, struct.pack("<d", math.nan)))  # the header stays valid
     before = plant.get(*OUTPUTS)
     with pytest.raises(FMICallException):
         plant.fmu.deSerializeFMUstate(nan_blob)

@@ -40,13 +40,23 @@ typedef struct {
     int validated; /* the parameters passed validate() and none was set since (doStep checks them once) */
 } Instance;
 
+#define STATE_VERSION 2
+#define STATE_GUID_MAX 64
+
+/* A saved (and serialized) FMU state: this header, then the model's state bytes.  The checksum
+ * (64-bit FNV-1a) covers every byte after it, so a truncated or altered blob, or a state pointer
+ * whose memory was overwritten, is refused before any field is read as a value. */
 typedef struct {
-    unsigned magic;
-    unsigned size; /* bytes of the model's state */
-    int mode;
+    uint32_t magic;
+    uint32_t size;     /* bytes of the model's state */
+    uint64_t checksum; /* FNV-1a 64 of the bytes from `version` to the end of the state */
+    int32_t version;   /* STATE_VERSION */
+    int32_t mode;      /* the FKMode it was saved in */
     double time;
+    char guid[STATE_GUID_MAX]; /* the GUID of the FMU that saved it (a variant has its own) */
     /* followed by the state bytes */
 } StateHeader;
+#define CHECKED_FROM offsetof(StateHeader, version)
 
 static const char *const CATEGORIES[] = {"logEvents", "logStatusError"};
 
@@ -535,30 +545,98 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 static size_t state_bytes(void) { return MODEL->size - MODEL->state_offset; }
 static size_t saved_size(void) { return sizeof(StateHeader) + state_bytes(); }
 
-static void save(const Instance *inst, StateHeader *s)
+static uint64_t fnv1a64(const void *bytes, size_t n)
 {
-    s->magic = STATE_MAGIC;
-    s->size = (unsigned)state_bytes();
-    s->mode = inst->mode;
-    s->time = inst->time;
-    memcpy((char *)(s + 1), inst->m + MODEL->state_offset, state_bytes());
+    const unsigned char *p = (const unsigned char *)bytes;
+    uint64_t h = 0xcbf29ce484222325u;
+    for (size_t i = 0; i < n; i++) h = (h ^ p[i]) * 0x100000001b3u;
+    return h;
 }
 
-/* Is ``s`` a consistent state of this FMU?  The model checks its part on a scratch copy. */
-static int check_saved(Instance *inst, const StateHeader *s, char *msg, size_t n)
+static uint64_t checksum_of(const StateHeader *s)
+{
+    return fnv1a64((const char *)s + CHECKED_FROM, saved_size() - CHECKED_FROM);
+}
+
+static void save(const Instance *inst, StateHeader *s)
+{
+    memset(s, 0, sizeof *s);
+    s->magic = STATE_MAGIC;
+    s->size = (uint32_t)state_bytes();
+    s->version = STATE_VERSION;
+    s->mode = inst->mode;
+    s->time = inst->time;
+    snprintf(s->guid, sizeof s->guid, "%s", MODEL->guid);
+    memcpy((char *)(s + 1), inst->m + MODEL->state_offset, state_bytes());
+    s->checksum = checksum_of(s);
+}
+
+/* The header and the generic fields: structural values as built, strings terminated UTF-8. */
+static int check_header(const StateHeader *s, char *msg, size_t n)
 {
     if (s->magic != STATE_MAGIC || s->size != state_bytes()) {
-        snprintf(msg, n, "the bytes are not a state of this FMU build");
+        snprintf(msg, n, "'size': not a state of this FMU build (%u bytes of model state, this build has %zu)",
+                 s->magic == STATE_MAGIC ? (unsigned)s->size : 0u, state_bytes());
+        return -1;
+    }
+    uint64_t sum = checksum_of(s);
+    if (sum != s->checksum) {
+        snprintf(msg, n, "'checksum' 0x%016llx does not match the bytes (0x%016llx): the state is truncated or "
+                 "altered", (unsigned long long)s->checksum, (unsigned long long)sum);
+        return -1;
+    }
+    if (s->version != STATE_VERSION) {
+        snprintf(msg, n, "'version' %d: this build reads version %d", (int)s->version, STATE_VERSION);
+        return -1;
+    }
+    if (strncmp(s->guid, MODEL->guid, sizeof s->guid) != 0) {
+        snprintf(msg, n, "'guid': saved by the FMU with GUID '%.*s', this instance's is '%s' (another build or "
+                 "variant)", (int)(sizeof s->guid - 1), s->guid, MODEL->guid);
         return -1;
     }
     if (s->mode < FK_MODE_INSTANTIATED || s->mode > FK_MODE_ERROR) {
-        snprintf(msg, n, "corrupt state (mode %d)", s->mode);
+        snprintf(msg, n, "'mode' %d is not an FMI life-cycle state", (int)s->mode);
         return -1;
     }
     if (!isfinite(s->time)) {
-        snprintf(msg, n, "corrupt state: time = %g s is not finite", s->time);
+        snprintf(msg, n, "'time' = %g s is not finite", s->time);
         return -1;
     }
+    return 0;
+}
+
+static int check_variables(const char *m, char *msg, size_t n)
+{
+    for (unsigned i = 0; i < MODEL->n_variables; i++) {
+        const FKVariable *v = &MODEL->variables[i];
+        const char *field = &FIELD(m, v->offset, char);
+        if (v->type == FK_STRING) {
+            if (!memchr(field, 0, FK_STRING_MAX) || !valid_utf8((const unsigned char *)field)) {
+                snprintf(msg, n, "'%s': not a NUL-terminated UTF-8 string of at most %d bytes", v->name,
+                         FK_STRING_MAX - 1);
+                return -1;
+            }
+            if (v->structural && strcmp(field, v->start_s ? v->start_s : "") != 0) {
+                snprintf(msg, n, "'%s' = '%s': structural, this build has '%s'", v->name, field,
+                         v->start_s ? v->start_s : "");
+                return -1;
+            }
+        } else if (v->structural) {
+            double value = v->type == FK_REAL ? FIELD(m, v->offset, double) : (double)FIELD(m, v->offset, int);
+            if (!(value == v->start)) {
+                snprintf(msg, n, "'%s' = %.17g: structural, this build has %.17g", v->name, value, v->start);
+                return -1;
+            }
+        }
+    }
+    return 0;
+}
+
+/* Is ``s`` a consistent state of this FMU?  The model checks its part on a scratch copy, so the
+ * instance keeps its state whatever the answer. */
+static int check_saved(Instance *inst, const StateHeader *s, char *msg, size_t n)
+{
+    if (check_header(s, msg, n) != 0) return -1;
     char *scratch = (char *)alloc_mem(&inst->cb, MODEL->size);
     if (!scratch) {
         snprintf(msg, n, "out of memory");
@@ -566,9 +644,10 @@ static int check_saved(Instance *inst, const StateHeader *s, char *msg, size_t n
     }
     memcpy(scratch, inst->m, MODEL->state_offset);
     memcpy(scratch + MODEL->state_offset, (const char *)(s + 1), state_bytes());
-    int ok = 0;
-    if ((s->mode == FK_MODE_STEP || s->mode == FK_MODE_TERMINATED) && validate(scratch, msg, n) != 0) ok = -1;
-    if (ok == 0 && MODEL->check_state && MODEL->check_state(scratch, msg, n) != 0) ok = -1;
+    int ok = check_variables(scratch, msg, n);
+    if (ok == 0 && (s->mode == FK_MODE_STEP || s->mode == FK_MODE_TERMINATED) && validate(scratch, msg, n) != 0)
+        ok = -1;
+    if (ok == 0 && MODEL->check_state && MODEL->check_state(scratch, s->mode, msg, n) != 0) ok = -1;
     free_mem(&inst->cb, scratch);
     return ok;
 }
@@ -596,7 +675,8 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     char msg[MSG_LEN];
     const StateHeader *s = (const StateHeader *)FMUstate;
     if (!s) return fail(inst, 0, "fmi2SetFMUstate: NULL state");
-    if (check_saved(inst, s, msg, sizeof msg) != 0) return fail(inst, 0, "fmi2SetFMUstate: %s", msg);
+    if (check_saved(inst, s, msg, sizeof msg) != 0)
+        return fail(inst, 0, "fmi2SetFMUstate: state refused: %s; the instance keeps its state", msg);
     memcpy(inst->m + MODEL->state_offset, (const char *)(s + 1), state_bytes());
     inst->validated = 0;
     inst->mode = s->mode;
@@ -642,13 +722,14 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     CHECK_INSTANCE(c);
     char msg[MSG_LEN];
     if (!serializedState || !FMUstate || size != saved_size())
-        return fail(inst, 0, "fmi2DeSerializeFMUstate: expected %zu bytes, got %zu", saved_size(), size);
+        return fail(inst, 0, "fmi2DeSerializeFMUstate: state refused: 'size': expected %zu bytes, got %zu (truncated, "
+                             "or another FMU's)", saved_size(), size);
     StateHeader *tmp = (StateHeader *)alloc_mem(&inst->cb, saved_size());
     if (!tmp) return fail(inst, 0, "fmi2DeSerializeFMUstate: out of memory");
     memcpy(tmp, serializedState, saved_size());
     if (check_saved(inst, tmp, msg, sizeof msg) != 0) {
         free_mem(&inst->cb, tmp);
-        return fail(inst, 0, "fmi2DeSerializeFMUstate: %s", msg);
+        return fail(inst, 0, "fmi2DeSerializeFMUstate: state refused: %s", msg);
     }
     if (*FMUstate) {
         memcpy(*FMUstate, tmp, saved_size());

@@ -51,7 +51,10 @@ typedef struct {
     void (*preview)(void *m);        /* outputs and calculated parameters before initialization ends */
     int (*initialize)(void *m, double start_time, char *msg, size_t n);
     int (*step)(void *m, double t, double h, char *msg, size_t n); /* the state is unchanged on error */
-    int (*check_state)(const void *m, char *msg, size_t n); /* a restored or deserialized state */
+    /* a restored or deserialized state, field by field (mode: the FKMode it was saved in); the glue has
+       checked its checksum, GUID, structural values and strings, and (saved in step mode) the parameters'
+       ranges.  Refuse with the field's name in msg. */
+    int (*check_state)(const void *m, int mode, char *msg, size_t n);
     /* after fmi2SetFMUstate copied a state in (mode: the FKMode it was saved in) */
     int (*restored)(void *m, int mode, char *msg, size_t n);
     void (*free_instance)(void *m);  /* release what instantiate took (NULL: nothing) */

@@ -131,31 +131,32 @@ static int step(void *mm, double t, double h, char *msg, size_t n)
     return 0;
 }
 
-static int check_state(const void *mm, char *msg, size_t n)
+static int check_state(const void *mm, int mode, char *msg, size_t n)
 {
     const IHMPCModel *m = (const IHMPCModel *)mm;
-    for (int i = 0; i < IHMPC_MAX_NX; i++) {
-        if (!isfinite(m->rs.x[i])) {
-            snprintf(msg, n, "corrupt state: estimator state %d is not finite", i);
-            return -1;
-        }
-    }
-    if (!isfinite(m->rs.u) || !isfinite(m->v.Vm)) {
-        snprintf(msg, n, "corrupt state: the input is not finite");
-        return -1;
-    }
-    if (m->rs.mode < IHMPC_SWING_UP || m->rs.mode > IHMPC_FAULT) {
-        snprintf(msg, n, "corrupt state: mode %d", m->rs.mode);
-        return -1;
-    }
-    return 0;
+    ihmpc_settings s;
+    settings_of(&m->v, &s);
+    return ihmpc_check_fmu_state(m, &s, mode, msg, n);
+}
+
+static int same_settings(const ihmpc_settings *a, const ihmpc_settings *b)
+{
+    return a->u_min == b->u_min && a->u_max == b->u_max && a->du_max == b->du_max && a->mu == b->mu &&
+           a->acc_max == b->acc_max && a->k_theta == b->k_theta && a->k_theta_dot == b->k_theta_dot &&
+           a->v_max == b->v_max && a->E_ref == b->E_ref && a->catch_angle == b->catch_angle &&
+           a->catch_rate == b->catch_rate && a->fall_angle == b->fall_angle &&
+           a->velocity_cutoff == b->velocity_cutoff && a->max_bad_samples == b->max_bad_samples &&
+           a->start_mode == b->start_mode;
 }
 
 static int restored(void *mm, int mode, char *msg, size_t n)
 {
     IHMPCModel *m = (IHMPCModel *)mm;
     if (mode != FK_MODE_STEP && mode != FK_MODE_TERMINATED) return 0; /* initialization makes the runtime */
-    if (!m->rt && make_runtime(m, msg, n) != 0) return -1;
+    ihmpc_settings s;
+    settings_of(&m->v, &s);
+    /* a state saved with other settings (limits, swing-up, ...) runs with them, not with this instance's */
+    if ((!m->rt || !same_settings(ihmpc_get_settings(m->rt), &s)) && make_runtime(m, msg, n) != 0) return -1;
     ihmpc_attach_state(m->rt, &m->rs); /* the restored bytes are the runtime's state */
     return 0;
 }

@@ -21,4 +21,8 @@ extern const char ihmpc_guid[];
 extern const FKVariable ihmpc_variables[];
 extern const FKModel IHMPCController_model;
 
+/* 0 if the FMU state in m (saved in FKMode `mode`, with the settings s of its variables) is one the
+ * controller can run from, else -1 with the refused field named in msg (ihmpc_state_check.c). */
+int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode, char *msg, size_t n);
+
 #endif

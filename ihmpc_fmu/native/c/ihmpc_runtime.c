@@ -360,6 +360,10 @@ void ihmpc_attach_state(ihmpc_runtime* rt, ihmpc_state* state) { rt->st = state 
 
 const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt) { return &rt->s; }
 
+int ihmpc_check_settings(const ihmpc_settings* settings, char* err, size_t errlen) {
+    return check_settings(settings, err, errlen);
+}
+
 const char* ihmpc_fault_message(int fault) {
     switch (fault) {
         case IHMPC_FAULT_HELD: return "non-finite measurement or set point: input held";

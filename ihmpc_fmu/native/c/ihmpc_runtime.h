@@ -83,6 +83,8 @@ void ihmpc_set_state(ihmpc_runtime* rt, const ihmpc_state* state);
  * ihmpc_get_state), so that the caller saves and restores it in place; NULL: back to the runtime's own. */
 void ihmpc_attach_state(ihmpc_runtime* rt, ihmpc_state* state);
 const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt);
+/* 0 if ihmpc_create would take `settings`, else -1 with the cause in err. */
+int ihmpc_check_settings(const ihmpc_settings* settings, char* err, size_t errlen);
 const char* ihmpc_fault_message(int fault);
 
 #ifdef __cplusplus

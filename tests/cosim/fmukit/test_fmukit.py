@@ -8,7 +8,7 @@ import math
 import subprocess
 
 import pytest
-from fmi_host import Instance, fails, unzip
+from fmi_host import Instance, fails, resign_state, unzip
 
 from cosim.fmukit import Var, model_description, variables_c
 from cosim.fmukit.build import find_compiler, fmi_header_dir
@@ -94,7 +94,7 @@ def test_state_with_non_finite_values_is_refused_and_errors_recover(plant_dir):
     needle = ctypes.c_double(good).value.hex()
     raw = bytes(ctypes.c_double(good))
     assert raw in blob, needle
-    bad = bytes(blob).replace(raw, bytes(ctypes.c_double(math.nan)))
+    bad = resign_state(bytes(blob).replace(raw, bytes(ctypes.c_double(math.nan))))
     msg = fails(p, p.fmu.deSerializeFMUstate, bad)
     assert "not finite" in msg
     assert p.get("alpha_true")[0] == good  # nothing changed
