@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from . import snapshot_check as check
 from .outputs import BALANCE, ControllerOutput
 from .supervisor import VelocityEstimator
 
@@ -80,8 +81,10 @@ class LQRBalance:
                                          self.vel_alpha.last, self.vel_alpha.rate)}
 
     def restore(self, snap: dict) -> None:
-        self.u = float(snap["u"])
-        vt_last, vt_rate, va_last, va_rate = snap["lqr_vel"]
+        """Take ``snap`` after checking it (ValueError naming the field; nothing changed then)."""
+        u = check.number(check.field(snap, "u"), "u", math.inf, " V")  # its limits: the controller's check
+        vt_last, vt_rate, va_last, va_rate = check.velocities(check.field(snap, "lqr_vel"), "lqr_vel")
+        self.u = u
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from plant_fmu.parameters import PendulumParameters
 
+from . import snapshot_check as check
 from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
 from .opom import OPOM
@@ -62,11 +63,17 @@ class IHMPCBalance:
         return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged}
 
     def restore(self, snap: dict):
-        self.u = float(snap["u"])
-        self.kf.x = np.array(snap["kf_x"], dtype=float)
-        self.engaged = bool(snap.get("engaged", True))
+        """Take ``snap`` (:meth:`snapshot`) after checking every field (ValueError naming the first bad one;
+        nothing is changed then)."""
+        u = check.number(check.field(snap, "u"), "u", math.inf, " V")
+        x = check.vector(check.field(snap, "kf_x"), "kf_x", self.model.nx, " (Kalman estimate)")
+        engaged = check.flag(snap.get("engaged", True), "engaged")
+        sense = None
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
-            self.mpc._sense[:] = snap["qp_sense"]
+            sense = check.warm_start(snap["qp_sense"], "qp_sense", len(self.mpc._sense), self.mpc._P.shape[0])
+        self.u, self.kf.x, self.engaged = u, x, engaged
+        if sense is not None:
+            self.mpc._sense[:] = sense
 
     # ------------------------------------------------------------ handover
     def _handover_map(self, horizon: int) -> np.ndarray:
@@ -245,15 +252,25 @@ class PendulumController:
         }
 
     def restore(self, snap: dict):
-        self.u = float(snap["u"])
-        self.law.restore(snap)
+        """Take ``snap`` (:meth:`snapshot`) after checking every field: the held input within the limits,
+        the supervisor's mode and counters valid, the velocity estimators' and the law's fields finite
+        and bounded (ValueError naming the first bad one; nothing is changed then)."""
+        t = self.tuning
+        u = check.held_input(check.field(snap, "u"), "u", float(t.u_min[0]), float(t.u_max[0]))
+        mode = check.integer(check.field(snap, "mode"), "mode", SWING_UP, FAULT, " (supervisor mode)")
+        bad = check.integer(check.field(snap, "bad"), "bad", 0, self.swing.max_bad_samples + 1)
+        catches = check.integer(check.field(snap, "catches"), "catches", 0, 2**31 - 1)
+        falls = check.integer(check.field(snap, "falls"), "falls", 0, 2**31 - 1)
+        vt_last, vt_rate, va_last, va_rate = check.velocities(check.field(snap, "vel"), "vel")
+        started = check.flag(check.field(snap, "started"), "started")
+        self.law.restore(snap)  # checks its own fields before it takes any
+        self.u = u
         self.law.u = self.u
         s = self.supervisor
-        s.mode, s.bad_samples, s.catches, s.falls = snap["mode"], snap["bad"], snap["catches"], snap["falls"]
-        vt_last, vt_rate, va_last, va_rate = snap["vel"]
+        s.mode, s.bad_samples, s.catches, s.falls = mode, bad, catches, falls
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
-        self._started_balance = snap["started"]
+        self._started_balance = started
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:

@@ -18,6 +18,7 @@ import daqp
 import numpy as np
 import scipy.linalg
 
+from . import snapshot_check as check
 from .ihmpc import DAQP_OPTIMAL, DAQP_SETTINGS, FALLBACK, INFEASIBLE, MAX_ITER, NUMERICS, SOLVED
 from .outputs import BALANCE, QP_NOT_RUN, ControllerOutput
 from .supervisor import wrap_angle
@@ -166,8 +167,11 @@ class LQMPCBalance:
         return {"u": self.u, "z": None if self.z is None else self.z.copy()}
 
     def restore(self, snap: dict) -> None:
-        self.u = float(snap["u"])
-        self.z = None if snap["z"] is None else np.array(snap["z"], dtype=float)
+        """Take ``snap`` after checking it (ValueError naming the field; nothing changed then)."""
+        u = check.number(check.field(snap, "u"), "u", math.inf, " V")  # its limits: the controller's check
+        z = check.field(snap, "z")
+        self.z = None if z is None else check.vector(z, "z", len(self.Ad), " (Kalman prediction)")
+        self.u = u
 
     # ---------------------------------------------------------------- step
     def moves(self, xi0: np.ndarray) -> tuple[np.ndarray, float, int, int]:

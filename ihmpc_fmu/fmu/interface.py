@@ -187,3 +187,29 @@ def output_values(out: ControllerOutput) -> dict[str, float | int]:
         "delta_i": float(out.delta_i[0]), "cost": out.cost, "qp_status": out.qp_status,
         "qp_iterations": out.qp_iterations, "solve_time": out.solve_time,
     }
+
+
+#: the qp_status values a controller sample reports: not run, solved, a solver failure with the fallback move
+QP_STATUS_CODES = (-1, 0, 1, 2, 3, 17, 18, 19)
+
+
+def check_outputs(values: dict, snap: dict | None) -> None:
+    """The output values of a restored FMU state: each of its type and finite, the codes valid, ``Vm`` the
+    controller's held input and ``mode`` its supervisor's (of ``snap``; 0 V before initialization).
+    Raises ValueError naming the output."""
+    for name, kind, *_ in OUTPUTS:
+        v = values[name]
+        if kind == "Integer" and (isinstance(v, bool) or not isinstance(v, int)):
+            raise ValueError(f"output {name!r} = {v!r} is not an integer")
+        if kind == "Real" and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)):
+            raise ValueError(f"output {name!r} = {v!r} is not a finite number")
+    for name, ok in (("mode", values["mode"] in (0, 1, 2)), ("qp_status", values["qp_status"] in QP_STATUS_CODES),
+                     ("qp_iterations", values["qp_iterations"] >= 0), ("cost", values["cost"] >= 0),
+                     ("solve_time", values["solve_time"] >= 0)):
+        if not ok:
+            raise ValueError(f"output {name!r} = {values[name]!r} is not a value the controller reports")
+    u = 0.0 if snap is None else snap.get("u") if isinstance(snap, dict) else None
+    if values["Vm"] != u:
+        raise ValueError(f"output 'Vm' = {values['Vm']!r} V is not the controller's held input ({u!r} V)")
+    if snap is not None and values["mode"] != snap.get("mode"):
+        raise ValueError(f"output 'mode' = {values['mode']!r} is not the supervisor's ({snap.get('mode')!r})")

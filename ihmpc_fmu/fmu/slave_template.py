@@ -6,9 +6,12 @@ code lives in the FMU's resources and is imported from there, isolated from any 
 """
 
 import importlib
+import json
 import math
 import sys
+import zlib
 from pathlib import Path
+from xml.etree import ElementTree
 
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
@@ -22,6 +25,7 @@ _TIME_REL_TOL, _TIME_STEP_TOL = 1e-9, 1e-6
 # A step that a master computes as the difference of two communication points carries their
 # round-off, a few ulp of t: |h - Ts| <= max(1e-9 Ts, 64 ulp(t)).
 _STEP_REL_TOL, _STEP_ULPS = 1e-9, 64
+_STATE_MAGIC = "IHMPCControllerPy-state-1"  # first word of a serialized state; the CRC-32 of the rest follows
 _PHASE_NAMES = {"instantiated": "instantiated", "init": "initialization mode", "step": "step mode",
                 "terminated": "terminated"}
 
@@ -50,6 +54,14 @@ def load_interface(resources):
     return interface
 
 
+def _guid_of(resources):
+    """The GUID of the FMU unzipped around ``resources`` (its modelDescription.xml), "" if none."""
+    try:
+        return ElementTree.parse(Path(resources).parent / "modelDescription.xml").getroot().get("guid", "")
+    except (OSError, ElementTree.ParseError):
+        return ""
+
+
 def _jsonable(value):
     if hasattr(value, "tolist"):
         return value.tolist()
@@ -58,6 +70,25 @@ def _jsonable(value):
     if isinstance(value, list | tuple):
         return [_jsonable(v) for v in value]
     return value
+
+
+def _check_state(state, guid, iface, names=None):
+    """(variable values, t, phase, overridden names, controller snapshot) of a saved ``state`` after checking
+    its GUID, its fields (``names``: the variables, when known) and its outputs; ValueError naming the field."""
+    values = dict(state)
+    saved_by = values.pop("_guid", None)
+    if saved_by != guid:
+        raise ValueError(f"'guid': saved by the FMU with GUID {saved_by!r}, this instance's is {guid!r}")
+    snap, t, phase = values.pop("_ctrl"), values.pop("_t"), values.pop("_phase")
+    overridden = set(values.pop("_overridden"))
+    if phase not in _PHASE_NAMES or (names is not None and set(values) != names) or not overridden <= set(values):
+        raise ValueError("'fields': unknown fields or phase")
+    if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+        raise ValueError(f"'_t' = {t!r} s is not finite")
+    if snap is not None and not isinstance(snap, dict):
+        raise ValueError("'_ctrl' is not a controller snapshot")
+    iface.check_outputs(values, snap)
+    return values, float(t), phase, overridden, snap
 
 
 class IHMPCControllerPy(Fmi2Slave):
@@ -70,6 +101,7 @@ class IHMPCControllerPy(Fmi2Slave):
         resources = self.resources or str(Path(__file__).parent)
         self._iface = iface = load_interface(resources)
         self.bundle_path = str(Path(iface.__file__).resolve().parents[2])
+        self._guid = _guid_of(resources)
         self._overridden = set()
         self._ctrl = None
         self._built_from = None  # the parameter values self._ctrl was made from
@@ -181,30 +213,66 @@ class IHMPCControllerPy(Fmi2Slave):
     def _get_fmu_state(self):
         state = super()._get_fmu_state()
         state.pop("bundle_path", None)
+        state["_guid"] = self._guid
         state["_t"] = self._t
         state["_phase"] = self._phase
         state["_overridden"] = sorted(self._overridden)
         state["_ctrl"] = _jsonable(self._ctrl.snapshot()) if self._ctrl is not None else None
         return state
 
+    def _refuse(self, function, reason):
+        self._error(f"IHMPCControllerPy: {function}: state refused: {reason}")
+
+    # pythonfmu calls these two on the class: the GUID and the interface are those of this file's FMU
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        payload = json.dumps(state).encode()
+        return f"{_STATE_MAGIC} {zlib.crc32(payload):08x}\n".encode() + payload
+
+    @staticmethod
+    def _fmu_state_from_bytes(blob):
+        """A serialized state, checked: its checksum, then its GUID and outputs (the controller's fields
+        when it is set).  A refusal raises; pythonfmu logs the message and returns fmi2Error."""
+        head, newline, payload = bytes(blob).partition(b"\n")
+        words = head.decode("ascii", "replace").split(" ")
+        refused = "IHMPCControllerPy: fmi2DeSerializeFMUstate: state refused: "
+        if not newline or len(words) != 2 or words[0] != _STATE_MAGIC:
+            raise ValueError(refused + "'format': not a serialized state of this FMU")
+        if words[1] != f"{zlib.crc32(payload):08x}":
+            raise ValueError(refused + f"'checksum' {words[1]} does not match the bytes ({zlib.crc32(payload):08x}): "
+                             "the state is truncated or altered")
+        try:
+            state = json.loads(payload)
+            here = Path(__file__).parent
+            _check_state(state, _guid_of(here), load_interface(here))
+        except (TypeError, KeyError, ValueError) as e:
+            raise ValueError(refused + str(e)) from None
+        return state
+
+    def _checked(self, state, function):
+        try:
+            return _check_state(state, self._guid, self._iface, {v.name for v in self.vars.values()} - {"bundle_path"})
+        except (TypeError, KeyError, ValueError) as e:
+            self._refuse(function, e)
+
     def _set_fmu_state(self, state):
         """Restore a state of any instance of this FMU (made by fmi2GetFMUstate or deserialized), also
-        on a fresh instance: the controller is made again when its parameters differ."""
-        names = {v.name for v in self.vars.values()} - {"bundle_path"}
-        try:
-            state = dict(state)
-            snap, t, phase = state.pop("_ctrl"), float(state.pop("_t")), state.pop("_phase")
-            overridden = set(state.pop("_overridden"))
-            if phase not in _PHASE_NAMES or set(state) != names or not overridden <= names:
-                raise ValueError("unknown fields or phase")
-        except (TypeError, KeyError, ValueError) as e:
-            self._error(f"IHMPCControllerPy: fmi2SetFMUstate: not a state of this FMU ({type(e).__name__}: {e})")
-        for name, value in state.items():
+        on a fresh instance: the controller is made again when its parameters differ.  Every field is
+        checked first; a refused state changes nothing."""
+        values, t, phase, overridden, snap = self._checked(state, "fmi2SetFMUstate")
+        params = {name: values[name] for name, *_ in self._iface.parameter_table()}
+        ctrl = self._ctrl
+        if snap is not None:
+            try:
+                if ctrl is None or self._built_from != params:
+                    ctrl = self._iface.make_controller(params, overridden)
+                ctrl.restore(snap)  # checks every field before it takes any
+            except (TypeError, KeyError, ValueError) as e:
+                self._refuse("fmi2SetFMUstate", e)
+        for name, value in values.items():
             setattr(self, name, value)
         self._t, self._phase, self._overridden = t, phase, overridden
         if snap is None:
             self._ctrl = self._built_from = None
-            return
-        if self._ctrl is None or self._built_from != self._values():
-            self._make_controller()
-        self._ctrl.restore(snap)
+        else:
+            self._ctrl, self._built_from = ctrl, params

@@ -183,13 +183,19 @@ static int fuzz_case(Target *t, long k, int *accepted, int *refused_checksum, in
             blob[HEADER + below(size - HEADER)] ^= (unsigned char)(1u << below(8));
         } else {
             const Field *fl = &t->fields[below(t->n_fields)];
-            size_t at = fl->offset + below((size_t)fl->count) * (fl->is_int ? sizeof(int) : sizeof(double));
-            if (fl->is_int) {
-                int v = BAD_INTS[below(N_OF(BAD_INTS))];
-                memcpy(blob + at, &v, sizeof v);
-            } else {
-                double v = BAD_REALS[below(N_OF(BAD_REALS))];
-                memcpy(blob + at, &v, sizeof v);
+            size_t width = fl->is_int ? sizeof(int) : sizeof(double);
+            /* one element, or (arrays) a run of them from the first: e.g. a warm start with every row active */
+            int first = fl->count > 1 && below(2) ? 0 : (int)below((size_t)fl->count);
+            int last = first == 0 && fl->count > 1 ? (int)below((size_t)fl->count) : first;
+            for (int e = first; e <= last; e++) {
+                size_t at = fl->offset + (size_t)e * width;
+                if (fl->is_int) {
+                    int v = BAD_INTS[below(N_OF(BAD_INTS))];
+                    memcpy(blob + at, &v, sizeof v);
+                } else {
+                    double v = BAD_REALS[below(N_OF(BAD_REALS))];
+                    memcpy(blob + at, &v, sizeof v);
+                }
             }
         }
         resign(blob, t->size);

@@ -1,0 +1,117 @@
+"""IHMPCControllerPy.fmu: a restored state is checked before it is taken (checksum and GUID of the
+serialized bytes, outputs, the controller's fields); a refused one is fmi2Error naming the field and
+changes nothing: restoring the last good state, the instance runs on as if it had never seen it."""
+
+from __future__ import annotations
+
+import json
+import zlib
+
+import pytest
+from fmi_host import Instance, fails
+
+H = 0.002
+
+
+def run(inst, n):
+    out = []
+    for k in range(n):
+        inst.set(theta=0.001 * k, alpha=0.05 - 0.002 * k, theta_ref=0.0)
+        inst.step(H)
+        out.append(inst.get("Vm", "mode", "qp_iterations"))
+    return out
+
+
+def split(blob: bytes) -> dict:
+    return json.loads(bytes(blob).partition(b"\n")[2])
+
+
+def signed(state: dict) -> bytes:
+    payload = json.dumps(state).encode()
+    return f"IHMPCControllerPy-state-1 {zlib.crc32(payload):08x}\n".encode() + payload
+
+
+@pytest.fixture(scope="module")
+def pair(controller_unzipped):
+    a, b = (Instance(controller_unzipped).init(start_mode=1) for _ in range(2))
+    run(a, 3)
+    run(b, 3)
+    yield a, b
+    a.free()
+    b.free()
+
+
+def refused(pair, blob: bytes, named: str, at: str = "fmi2DeSerializeFMUstate"):
+    inst, twin = pair
+    good, t = inst.fmu.getFMUstate(), inst.t
+    if at == "fmi2DeSerializeFMUstate":
+        msg = fails(inst, inst.fmu.deSerializeFMUstate, blob)
+    else:
+        state = inst.fmu.deSerializeFMUstate(blob)
+        msg = fails(inst, inst.fmu.setFMUstate, state)
+        inst.fmu.freeFMUstate(state)
+    assert f"{at}: state refused: " in msg and named in msg, msg
+    inst.fmu.setFMUstate(good)  # the shim's error state is left by the last good state
+    inst.fmu.freeFMUstate(good)
+    inst.t = t
+    assert run(inst, 20) == run(twin, 20)
+
+
+def test_the_bytes_carry_a_checksum(pair):
+    inst, _ = pair
+    state = inst.fmu.getFMUstate()
+    blob = bytes(inst.fmu.serializeFMUstate(state))
+    inst.fmu.freeFMUstate(state)
+    flipped = bytearray(blob)
+    flipped[len(blob) // 2] ^= 0x04
+    refused(pair, bytes(flipped), "'checksum'")
+    refused(pair, blob[: len(blob) // 2], "'checksum'")
+    refused(pair, b"\x00 not a state", "'format'")
+
+
+def _edit(pair, change):
+    inst, _ = pair
+    state = inst.fmu.getFMUstate()
+    s = split(inst.fmu.serializeFMUstate(state))
+    inst.fmu.freeFMUstate(state)
+    change(s)
+    return signed(s)
+
+
+def _set(path, value):
+    def change(s):
+        d = s
+        for key in path[:-1]:
+            d = d[key]
+        d[path[-1]] = value
+    return change
+
+
+@pytest.mark.parametrize("path, value, named", [
+    (("Vm",), 1e9, "output 'Vm' = 1000000000.0 V is not the controller's held input"),
+    (("mode",), 7, "output 'mode' = 7 is not a value the controller reports"),
+    (("cost",), float("nan"), "output 'cost' = nan is not a finite number"),
+    (("_guid",), "{another}", "'guid': saved by the FMU with GUID '{another}'"),
+    (("_t",), float("inf"), "'_t' = inf s is not finite"),
+    (("_ctrl", "mode"), 3, "output 'mode' = 1 is not the supervisor's (3)"),
+])
+def test_a_bad_field_is_refused_when_deserialized(pair, path, value, named):
+    refused(pair, _edit(pair, _set(path, value)), named)
+
+
+def _held(value):
+    def change(s):
+        s["Vm"] = s["_ctrl"]["u"] = value
+    return change
+
+
+@pytest.mark.parametrize("change, named", [
+    (_held(1e6), "'u' = 1000000.0 V (the held input) is outside the limits [-12, 12] V"),
+    (_set(("_ctrl", "vel"), [0.0, float("nan"), 0.0, 0.0]), "vel.theta_rate' = nan"),
+    (_set(("_ctrl", "kf_x"), [float("nan")] + [0.0] * 8), "kf_x[0] = nan (Kalman estimate)"),
+    (_set(("_ctrl", "qp_sense"), [0, 0, 7] + [0] * 14), "qp_sense[2] = 7 (QP warm start) is not a constraint state"),
+    (_set(("_ctrl", "qp_sense"), [1] * 10 + [0] * 7), "10 active rows, more than the 9 moves"),
+    (_set(("_ctrl", "bad"), -1), "'bad' = -1 is not an integer in [0, 6]"),
+])
+def test_a_bad_controller_field_is_refused_when_set(pair, change, named):
+    refused(pair, _edit(pair, change), named, at="fmi2SetFMUstate")
