@@ -187,10 +187,11 @@ static int fuzz_case(Target *t, long k, int *accepted, int *refused_checksum, in
             /* one element, or (arrays) a run of them from the first: e.g. a warm start with every row active */
             int first = fl->count > 1 && below(2) ? 0 : (int)below((size_t)fl->count);
             int last = first == 0 && fl->count > 1 ? (int)below((size_t)fl->count) : first;
+            int codes = fl->count > 1 && below(2); /* a run of valid warm-start codes: too many rows active */
             for (int e = first; e <= last; e++) {
                 size_t at = fl->offset + (size_t)e * width;
                 if (fl->is_int) {
-                    int v = BAD_INTS[below(N_OF(BAD_INTS))];
+                    int v = codes ? (below(2) ? 1 : 3) : BAD_INTS[below(N_OF(BAD_INTS))];
                     memcpy(blob + at, &v, sizeof v);
                 } else {
                     double v = BAD_REALS[below(N_OF(BAD_REALS))];
