@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from .outputs import BALANCE, ControllerOutput
+from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate
+from .outputs import BALANCE, FAULT, ControllerOutput
 from .supervisor import VelocityEstimator
 
 __all__ = ["LQRBalance"]
@@ -26,14 +27,17 @@ class LQRBalance:
 
     ``step`` returns a ``ControllerOutput`` like every controller block: ``mode`` always
     ``BALANCE``, ``qp_status`` ``QP_NOT_RUN`` (no QP), slacks, cost and iterations 0.  There is no
-    supervisor: a fallen pendulum is not detected; a non-finite measurement or set point holds the
-    input and says so in ``fault`` (as the LQ-MPC's).  As the balance law
+    supervisor: a fallen pendulum is not detected; a bad sample (non-finite, implausible:
+    ``ihmpc_fmu.measurement``) holds the input and says so in ``fault`` (as the LQ-MPC's); more
+    than ``max_bad_samples`` in a row latch ``FAULT`` at 0 V (the LQR has no move limit to ramp
+    with).  As the balance law
     of ``PendulumController`` (which handles non-finite input itself) the hooks ``hand_over(z, u)``
     (the filters start at the supervisor's angles and velocities), ``coast()``, ``snapshot()`` and
     ``restore()`` serve; ``u`` is the last voltage.
     """
 
-    def __init__(self, p, dt: float = 0.002, Q=(5.0, 1.0, 1.0, 1.0), R=1.0, v_max=None, wc: float = 50.0):
+    def __init__(self, p, dt: float = 0.002, Q=(5.0, 1.0, 1.0, 1.0), R=1.0, v_max=None, wc: float = 50.0,
+                 max_bad_samples: int = MAX_BAD_SAMPLES):
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} s must be finite and > 0")
         Q = np.asarray(Q, dtype=float)
@@ -57,6 +61,8 @@ class LQRBalance:
         self.Ad, self.Bd = Ad, Bd
         self.vel_theta = VelocityEstimator(self.dt, self.wc)
         self.vel_alpha = VelocityEstimator(self.dt, self.wc)
+        self.max_bad_samples = max_bad_samples
+        self.gate = MeasurementGate(MeasurementBounds.from_parameters(p, self.dt, self.v_max))
         self.reset()
 
     def reset(self, theta: float | None = None, alpha: float | None = None) -> None:
@@ -65,33 +71,48 @@ class LQRBalance:
         self.vel_theta.reset(None if theta is None else float(theta))
         self.vel_alpha.reset(None if alpha is None else float(alpha))
         self.u = 0.0
+        self.gate.reset(theta, alpha if theta is not None else None)
+        self.faulted = False
 
     def hand_over(self, z, u: float) -> None:
         """Take over at state ``z = [theta, alpha, theta_dot, alpha_dot]`` (rad, rad/s); ``u`` V is held now."""
         self.vel_theta.reset(float(z[0]), float(z[2]))
         self.vel_alpha.reset(float(z[1]), float(z[3]))
         self.u = float(u)
+        self.gate.reset(z[0], z[1])
 
     def coast(self) -> None:
-        """A sample without a measurement: nothing to predict (the filters wait for the next angle)."""
+        """A sample without a (good) measurement: nothing to predict (the filters wait for the next angle)."""
+        self.gate.miss()
 
     def snapshot(self) -> dict:
         return {"u": self.u, "lqr_vel": (self.vel_theta.last, self.vel_theta.rate,
-                                         self.vel_alpha.last, self.vel_alpha.rate)}
+                                         self.vel_alpha.last, self.vel_alpha.rate),
+                "law_gate": self.gate.snapshot(), "law_faulted": self.faulted}
 
     def restore(self, snap: dict) -> None:
         self.u = float(snap["u"])
         vt_last, vt_rate, va_last, va_rate = snap["lqr_vel"]
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
+        if "law_gate" in snap:
+            self.gate.restore(snap["law_gate"])
+            self.faulted = bool(snap["law_faulted"])
 
     def step(self, theta: float, alpha: float, theta_ref: float = 0.0, timings: dict | None = None) -> ControllerOutput:
         """Voltage (``.Vm``, V) for measured ``theta``, ``alpha`` (rad) and arm set point ``theta_ref`` (rad);
         ``timings`` (a dict) gets ``"estimator"`` and ``"qp"`` 0.0: the law has neither."""
         if timings is not None:
             timings["estimator"] = timings["qp"] = 0.0
-        if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_ref)):
-            return ControllerOutput(Vm=self.u, mode=BALANCE, fault="non-finite measurement or set point: input held")
+        reason = self.gate.check(theta, alpha, theta_ref)
+        if reason or self.faulted:
+            if self.gate.bad > self.max_bad_samples:
+                self.faulted = True
+            if self.faulted:
+                self.u = 0.0
+                return ControllerOutput(Vm=0.0, mode=FAULT, fault=f"too many bad measurements in a row ({reason})"
+                                        if reason else "latched fault: 0 V")
+            return ControllerOutput(Vm=self.u, mode=BALANCE, fault=f"{reason}: input held")
         e = np.array([theta - theta_ref, alpha, self.vel_theta.update(theta), self.vel_alpha.update(alpha)])
         self.u = float(np.clip(-float(self.K[0] @ e), -self.v_max, self.v_max))
         return ControllerOutput(Vm=self.u, mode=BALANCE)

@@ -19,6 +19,7 @@ from plant_fmu.parameters import PendulumParameters
 
 from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
+from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, ramp_to_zero
 from .opom import OPOM
 from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
 from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, swing_up_voltage, wrap_angle
@@ -33,12 +34,18 @@ class IHMPCBalance:
     estimator from the physical state with the input held (the linear free response,
     :meth:`opom_state`: the switch is bumpless), :meth:`coast` predicts over a sample without a
     measurement, :meth:`step` is one balance sample (``alpha`` about upright, not wrapped here).
-    Alone, the first ``step`` after ``reset`` hands over from the measured angles at rest.
+    Alone, the first ``step`` after ``reset`` hands over from the measured angles at rest; a bad
+    sample (``ihmpc_fmu.measurement``) holds the input, and more than ``max_bad_samples`` in a row
+    latch ``FAULT`` and ramp the input to 0 V within ``du_max``.
     """
 
-    def __init__(self, params: PendulumParameters, tuning: Tuning, terminal: str = "slacked"):
+    def __init__(self, params: PendulumParameters, tuning: Tuning, terminal: str = "slacked",
+                 max_bad_samples: int = MAX_BAD_SAMPLES):
         self.params, self.tuning = params, tuning
+        self.max_bad_samples = max_bad_samples
         dt = tuning.dt
+        self.gate = MeasurementGate(MeasurementBounds.for_controller(params, dt, float(tuning.u_min[0]),
+                                                                     float(tuning.u_max[0])))
         self.model = OPOM.from_parameters(params, dt, tuning.realization)
         self.mpc = IHMPC(self.model, tuning, terminal=terminal)
         self.kf = KalmanFilter(self.model, tuning.Qk, tuning.Rk, Qd=tuning.Qd)
@@ -57,14 +64,20 @@ class IHMPCBalance:
         self.kf.reset()
         self.mpc.reset()
         self.engaged = False
+        self.gate.reset()
+        self.faulted = False
 
     def snapshot(self) -> dict:
-        return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged}
+        return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged,
+                "law_gate": self.gate.snapshot(), "law_faulted": self.faulted}
 
     def restore(self, snap: dict):
         self.u = float(snap["u"])
         self.kf.x = np.array(snap["kf_x"], dtype=float)
         self.engaged = bool(snap.get("engaged", True))
+        if "law_gate" in snap:
+            self.gate.restore(snap["law_gate"])
+            self.faulted = bool(snap["law_faulted"])
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
             self.mpc._sense[:] = snap["qp_sense"]
 
@@ -102,18 +115,28 @@ class IHMPCBalance:
         self.kf.x = self.opom_state(z, u)
         self.u = u
         self.engaged = True
+        self.gate.reset(z[0], z[1])
 
     def coast(self):
-        """A sample without a measurement: open-loop prediction, input held."""
+        """A sample without a (good) measurement: open-loop prediction, input held."""
+        self.gate.miss()
         self.kf.predict(np.zeros(1))
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
         """One balance sample: measured ``theta``, ``alpha`` (rad, about upright), set point ``theta_ref``
-        (rad); ``timings`` as :meth:`PendulumController.step`.  Non-finite input holds the input."""
-        if not all(math.isfinite(v) for v in (theta, alpha, theta_ref)):
-            self.coast()
-            return ControllerOutput(Vm=self.u, mode=BALANCE, fault="non-finite measurement or set point: input held")
+        (rad); ``timings`` as :meth:`PendulumController.step`.  A bad sample holds the input."""
+        reason = self.gate.check(theta, alpha, theta_ref)
+        if reason or self.faulted:
+            if reason:
+                self.kf.predict(np.zeros(1))
+            if self.gate.bad > self.max_bad_samples:
+                self.faulted = True
+            if self.faulted:
+                self.u = ramp_to_zero(self.u, float(self.tuning.du_max[0]))
+                return ControllerOutput(Vm=self.u, mode=FAULT, fault=f"too many bad measurements in a row ({reason})"
+                                        if reason else "latched fault: input ramped to 0 V")
+            return ControllerOutput(Vm=self.u, mode=BALANCE, fault=f"{reason}: input held")
         if not self.engaged:
             self.hand_over([theta, alpha, 0.0, 0.0], self.u)
         out = ControllerOutput(mode=BALANCE)
@@ -156,11 +179,16 @@ class PendulumController:
         ``dt`` (= ``tuning.dt``), ``u``, ``reset()``, ``hand_over(z, u)``, ``coast()``,
         ``step(theta, alpha, theta_ref, timings=None)``, ``snapshot()``, ``restore(snap)``
         (``ihmpc_fmu.blocks.BalanceLaw``): ``LQMPCBalance``, ``LQRBalance``.
+    bounds : MeasurementBounds, optional
+        What a plausible sample is (``ihmpc_fmu.measurement``); default derived from ``params``,
+        ``tuning.dt`` and the input limits.  A bad sample (non-finite, out of range, or a jump no
+        pendulum makes) holds the input; more than ``swing.max_bad_samples`` in a row latch
+        ``FAULT`` and ramp the voltage to 0 V.
     """
 
     def __init__(self, params: PendulumParameters, tuning: Tuning | None = None,
                  swing: SwingUpSettings | None = None, start_mode: int = SWING_UP,
-                 terminal: str = "slacked", balance=None):
+                 terminal: str = "slacked", balance=None, bounds: MeasurementBounds | None = None):
         if not isinstance(params, PendulumParameters):
             raise ValueError(f"params must be a PendulumParameters, got {type(params).__name__}")
         if tuning is not None and not isinstance(tuning, Tuning):
@@ -178,6 +206,12 @@ class PendulumController:
         if not math.isclose(self.law.dt, dt, rel_tol=1e-12):
             raise ValueError(f"balance law's dt = {self.law.dt!r} s differs from the tuning's dt = {dt!r} s")
         self.supervisor = Supervisor(swing, start_mode)
+        if bounds is None:
+            bounds = MeasurementBounds.for_controller(params, dt, float(self.tuning.u_min[0]),
+                                                      float(self.tuning.u_max[0]))
+        self.gate = MeasurementGate(bounds)
+        if isinstance(getattr(self.law, "gate", None), MeasurementGate):
+            self.law.gate = MeasurementGate(bounds)  # the law judges its samples as the controller does
         self.vel_theta = VelocityEstimator(dt, swing.velocity_cutoff)
         self.vel_alpha = VelocityEstimator(dt, swing.velocity_cutoff)
         self.reset()
@@ -228,6 +262,7 @@ class PendulumController:
         self.supervisor.reset()
         self.vel_theta.reset()
         self.vel_alpha.reset()
+        self.gate.reset()
         self.last = ControllerOutput(mode=self.supervisor.mode)
         self._started_balance = False  # the law is handed the state at the first balance sample
 
@@ -242,6 +277,7 @@ class PendulumController:
             "falls": self.supervisor.falls,
             "vel": (self.vel_theta.last, self.vel_theta.rate, self.vel_alpha.last, self.vel_alpha.rate),
             "started": self._started_balance,
+            "gate": self.gate.snapshot(),
         }
 
     def restore(self, snap: dict):
@@ -254,6 +290,8 @@ class PendulumController:
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
         self._started_balance = snap["started"]
+        if "gate" in snap:
+            self.gate.restore(snap["gate"])
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
@@ -266,26 +304,32 @@ class PendulumController:
         t = self.tuning
         du_max = float(t.du_max[0])
         u_min, u_max = float(t.u_min[0]), float(t.u_max[0])
-        finite = all(math.isfinite(v) for v in (theta, alpha, theta_ref))
-        alpha_w = wrap_angle(alpha) if finite else math.nan
-        if finite:
+        reason = self.gate.check(theta, alpha, theta_ref)  # non-finite, out of range or an impossible jump
+        good = not reason
+        alpha_w = wrap_angle(alpha) if good else math.nan
+        if good:
             theta_dot = self.vel_theta.update(theta)
             alpha_dot = self.vel_alpha.update(alpha)
         else:
             theta_dot = alpha_dot = math.nan
         before = self.supervisor.mode
-        mode = self.supervisor.next_mode(alpha_w, alpha_dot, finite)
+        mode = self.supervisor.next_mode(alpha_w, alpha_dot, good)
         out = ControllerOutput(mode=mode)
 
         if mode == FAULT:
-            self.u -= max(-du_max, min(du_max, self.u))  # ramp to 0 V within the rate limit
-            out.fault = "too many non-finite measurements" if not finite or before != FAULT else self.last.fault
-        elif not finite:
-            out.fault = "non-finite measurement or set point: input held"
+            self.u = ramp_to_zero(self.u, du_max)
+            if not good or before != FAULT:
+                out.fault = f"too many bad measurements in a row ({reason})"
+            else:
+                out.fault = self.last.fault
+        elif not good:
+            out.fault = f"{reason}: input held"
             if before == BALANCE:
                 self.law.coast()  # open-loop prediction over the missing sample
         elif mode == SWING_UP:
             target = swing_up_voltage(theta - theta_ref, alpha_w, theta_dot, alpha_dot, self.params, self.swing)
+            if not math.isfinite(target):  # not with gated samples; never let a clamp turn NaN into a bound
+                target = self.u
             target = max(u_min, min(u_max, target))
             self.u += max(-du_max, min(du_max, target - self.u))
         else:  # BALANCE: the law, handed the state at the first balance sample

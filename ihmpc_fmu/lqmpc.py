@@ -19,7 +19,8 @@ import numpy as np
 import scipy.linalg
 
 from .ihmpc import DAQP_OPTIMAL, DAQP_SETTINGS, FALLBACK, INFEASIBLE, MAX_ITER, NUMERICS, SOLVED
-from .outputs import BALANCE, QP_NOT_RUN, ControllerOutput
+from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, ramp_to_zero
+from .outputs import BALANCE, FAULT, QP_NOT_RUN, ControllerOutput
 from .supervisor import wrap_angle
 
 __all__ = ["LQMPCBalance"]
@@ -89,12 +90,14 @@ class LQMPCBalance:
     ``step`` returns a ``ControllerOutput``: mode ``BALANCE``, slacks 0, ``cost`` J at the optimum,
     ``qp_status`` 0 solved, else the DAQP failure (``ihmpc.INFEASIBLE``, ``MAX_ITER``, ``NUMERICS``)
     with the ``FALLBACK`` flag: the move is then the safe one (hold the input, or walk back into
-    ``|u| <= u_max`` within ``du_max``).  A non-finite measurement or set point holds the input
-    (the filter predicts over the missing sample) and says so in ``fault``.
+    ``|u| <= u_max`` within ``du_max``).  A bad sample (non-finite, implausible:
+    ``ihmpc_fmu.measurement``) holds the input (the filter predicts over it) and says so in
+    ``fault``; more than ``max_bad_samples`` in a row latch ``FAULT`` and ramp the input to 0 V.
     """
 
     def __init__(self, params, dt: float = 0.002, horizon: int = 20, Qy=(1.0, 600.0), R=0.098,
-                 du_max: float = 1.0, u_max: float = 12.0, Qk=None, Rk=None):
+                 du_max: float = 1.0, u_max: float = 12.0, Qk=None, Rk=None,
+                 max_bad_samples: int = MAX_BAD_SAMPLES):
         self.dt = _positive("dt", dt, "s")
         if isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or not 1 <= horizon <= 200:
             raise ValueError(f"horizon = {horizon!r} must be an integer in 1..200 (moves)")
@@ -106,6 +109,8 @@ class LQMPCBalance:
         self.Qk = _weight("Qk", DEFAULT_QK if Qk is None else Qk, 4, definite=False)
         self.Rk = _weight("Rk", DEFAULT_RK if Rk is None else Rk, 2, definite=True)
         self.Ad, self.Bd = Ad, Bd = params.discretization(self.dt)
+        self.max_bad_samples = max_bad_samples
+        self.gate = MeasurementGate(MeasurementBounds.from_parameters(params, self.dt, self.u_max))
         self.C = C = params.linearization()[2]
 
         # the filter: a-priori covariance S from the DARE, gain L
@@ -151,23 +156,34 @@ class LQMPCBalance:
         """Back to the start: input 0 V, the filter starts at the next measurement."""
         self.u = 0.0
         self.z = None  # z(k|k-1), the filter's prediction
+        self.gate.reset()
+        self.faulted = False
 
     def hand_over(self, z, u: float) -> None:
         """Start from state ``z = [theta, alpha, theta_dot, alpha_dot]`` (rad, rad/s) with ``u`` V held."""
         self.z = np.array(z, dtype=float)
         self.u = float(u)
+        self.gate.reset(self.z[0], self.z[1])
 
     def coast(self) -> None:
-        """A sample without a measurement: the filter predicts with the input held."""
+        """A sample without a (good) measurement: the filter predicts with the input held."""
+        self.gate.miss()
+        self._predict_held()
+
+    def _predict_held(self) -> None:
         if self.z is not None:
             self.z = self.Ad @ self.z + self.Bd[:, 0] * self.u
 
     def snapshot(self) -> dict:
-        return {"u": self.u, "z": None if self.z is None else self.z.copy()}
+        return {"u": self.u, "z": None if self.z is None else self.z.copy(), "law_gate": self.gate.snapshot(),
+                "law_faulted": self.faulted}
 
     def restore(self, snap: dict) -> None:
         self.u = float(snap["u"])
         self.z = None if snap["z"] is None else np.array(snap["z"], dtype=float)
+        if "law_gate" in snap:
+            self.gate.restore(snap["law_gate"])
+            self.faulted = bool(snap["law_faulted"])
 
     # ---------------------------------------------------------------- step
     def moves(self, xi0: np.ndarray) -> tuple[np.ndarray, float, int, int]:
@@ -197,10 +213,18 @@ class LQMPCBalance:
         """Voltage (``.Vm``, V) for measured ``theta``, ``alpha`` (rad) and arm set point ``theta_ref`` (rad).
 
         ``timings``: a dict to receive ``"estimator"`` and ``"qp"`` wall times, s."""
-        if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_ref)):
-            self.coast()
-            return ControllerOutput(Vm=self.u, mode=BALANCE, qp_status=QP_NOT_RUN,
-                                    fault="non-finite measurement or set point: input held")
+        reason = self.gate.check(theta, alpha, theta_ref)
+        if reason or self.faulted:
+            if reason:
+                self._predict_held()
+            if self.gate.bad > self.max_bad_samples:
+                self.faulted = True
+            if self.faulted:
+                self.u = ramp_to_zero(self.u, self.du_max)
+                return ControllerOutput(Vm=self.u, mode=FAULT, qp_status=QP_NOT_RUN,
+                                        fault=f"too many bad measurements in a row ({reason})" if reason
+                                        else "latched fault: input ramped to 0 V")
+            return ControllerOutput(Vm=self.u, mode=BALANCE, qp_status=QP_NOT_RUN, fault=f"{reason}: input held")
         t0 = time.perf_counter()
         y = np.array([theta, wrap_angle(alpha)])
         if self.z is None:

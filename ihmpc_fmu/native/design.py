@@ -21,8 +21,10 @@ Layout (all little-endian; version 1)::
 
 Integers (sizes, counts, modes) are stored as exactly representable doubles.  ``limits``,
 ``swing`` and ``start_mode`` are defaults: the runtime lets the host override them at
-initialization; everything else is structural.  ``A B C Qbar``, the ``tuning_*`` weights and
-``model_params`` record what the design was made from; the runtime does not read them.
+initialization; everything else is structural (``gate``: the ``MeasurementBounds`` of
+``ihmpc_fmu.measurement``, theta_max alpha_max theta_move alpha_move theta_quantum alpha_quantum).
+``A B C Qbar``, the ``tuning_*`` weights and ``model_params`` record what the design was made from;
+the runtime does not read them.
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "swing": [getattr(s, f) for f in SWING_FIELDS],
         "start_mode": [c.supervisor.start_mode],
         "daqp": [DAQP_SETTINGS["primal_tol"], DAQP_SETTINGS["iter_limit"]],
+        "gate": c.gate.bounds.as_list(),
         # what the design was made from (the runtime does not read these): for modelDescription and reports
         "tuning_Qy": mpc.Qy, "tuning_R": mpc.R, "tuning_Sy": mpc.Sy, "tuning_Sun": mpc.Sun, "tuning_Si": mpc.Si,
         "tuning_Qk": kf.Qk if kf.Qk.shape == (md.nx, md.nx) else kf.Qk[0, 0] * np.eye(md.nx),

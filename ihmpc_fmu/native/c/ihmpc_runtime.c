@@ -19,6 +19,7 @@ struct ihmpc_runtime {
     double *Ad, *Bd, *hmap;          /* catch-time estimator: linear model and least-squares map */
     double *scratch;
     double pa, pb, pc, pd, pe, pf; /* the chapter's constants a..f of the controller's model */
+    double gate[6]; /* MeasurementBounds: theta_max alpha_max theta_move alpha_move theta_quantum alpha_quantum */
     ihmpc_settings s;
     double k_vel;
     ihmpc_qp q;
@@ -99,12 +100,40 @@ static void kalman_predict(ihmpc_runtime* rt, double du) {
     rowsum_t(rt->kf_predict_t, rt->nx, xu, rt->st->x, rt->nx, rt->nx + 1);
 }
 
+/* MeasurementGate.check: IHMPC_FAULT_NONE for a good sample (it becomes the reference), else why it is
+ * bad (and it is counted).  Every comparison is written so that NaN fails it. */
+static int gate_check(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
+    ihmpc_state* st = rt->st;
+    const double* b = rt->gate;
+    int reason = IHMPC_FAULT_NONE;
+    if (!(isfinite(theta) && isfinite(alpha) && isfinite(theta_ref))) {
+        reason = IHMPC_FAULT_HELD;
+    } else if (!(fabs(theta) <= b[0]) || !(fabs(alpha) <= b[1]) || !(fabs(theta_ref) <= b[0])) {
+        reason = IHMPC_FAULT_IMPLAUSIBLE;
+    } else if (st->gate_has_good) {
+        double samples = (double)(st->gate_bad + 1);
+        if (!(fabs(theta - st->gate_theta) <= samples * b[2] + b[4]) ||
+            !(fabs(alpha - st->gate_alpha) <= samples * b[3] + b[5]))
+            reason = IHMPC_FAULT_IMPLAUSIBLE;
+    }
+    if (reason != IHMPC_FAULT_NONE) {
+        st->gate_bad++;
+    } else {
+        st->gate_has_good = 1;
+        st->gate_theta = theta;
+        st->gate_alpha = alpha;
+        st->gate_bad = 0;
+    }
+    return reason;
+}
+
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
     double t0 = ihmpc_now(), tq = -1.0;
     ihmpc_state* st = rt->st;
     const ihmpc_settings* s = &rt->s;
     const double du_max = s->du_max;
-    int finite = isfinite(theta) && isfinite(alpha) && isfinite(theta_ref);
+    int reason = gate_check(rt, theta, alpha, theta_ref); /* non-finite, out of range or an impossible jump */
+    int finite = reason == IHMPC_FAULT_NONE;
     double alpha_w = finite ? wrap_angle(alpha) : NAN, theta_dot = NAN, alpha_dot = NAN;
     if (finite) {
         theta_dot = velocity_update(theta, &st->theta_has_last, &st->theta_last, &st->theta_rate, rt->k_vel, rt->dt);
@@ -135,10 +164,11 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
         st->u -= clamp(st->u, -du_max, du_max); /* ramp to 0 V within the rate limit */
         out.fault = (!finite || before != IHMPC_FAULT) ? IHMPC_FAULT_LATCHED : st->last.fault;
     } else if (!finite) {
-        out.fault = IHMPC_FAULT_HELD;
+        out.fault = reason;
         if (before == IHMPC_BALANCE) kalman_predict(rt, 0.0); /* open-loop prediction over the missing sample */
     } else if (st->mode == IHMPC_SWING_UP) {
         double target = swing_up_voltage(rt, theta - theta_ref, alpha_w, theta_dot, alpha_dot);
+        if (!isfinite(target)) target = st->u; /* not with gated samples; never let a clamp turn NaN into a bound */
         target = clamp(target, s->u_min, s->u_max);
         st->u += clamp(target - st->u, -du_max, du_max);
     } else {
@@ -261,7 +291,14 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     const double* dt = entry(d, "dt", 1, 1, err, errlen);
     const double* model = dt ? entry(d, "model", 1, 6, err, errlen) : NULL;
     const double* dq = model ? entry(d, "daqp", 1, 2, err, errlen) : NULL;
-    if (!dq) return NULL;
+    const double* gate = dq ? entry(d, "gate", 1, 6, err, errlen) : NULL;
+    if (!gate) return NULL;
+    for (int i = 0; i < 6; i++) {
+        if (isnan(gate[i]) || gate[i] < 0 || (i < 4 && !(gate[i] > 0)) || (i >= 4 && isinf(gate[i]))) {
+            snprintf(err, errlen, "design entry 'gate' value %d = %g is not a measurement bound", i, gate[i]);
+            return NULL;
+        }
+    }
     if (!(dt[0] > 0) || !(model[3] != 0 && model[2] != 0 && model[5] != 0)) {
         snprintf(err, errlen, "design data: dt and the model constants c, d, f must be nonzero");
         return NULL;
@@ -325,6 +362,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     rt->horizon = horizon;
     rt->dt = dt[0];
     rt->pa = model[0], rt->pb = model[1], rt->pc = model[2], rt->pd = model[3], rt->pe = model[4], rt->pf = model[5];
+    memcpy(rt->gate, gate, sizeof rt->gate);
     rt->s = s;
     rt->k_vel = 1.0 - exp(-s.velocity_cutoff * rt->dt); /* VelocityEstimator.k */
     if (ihmpc_qp_setup(q, qp_block, dq[0], (int)dq[1], err, errlen) < 0) {
@@ -363,7 +401,9 @@ const ihmpc_settings* ihmpc_get_settings(const ihmpc_runtime* rt) { return &rt->
 const char* ihmpc_fault_message(int fault) {
     switch (fault) {
         case IHMPC_FAULT_HELD: return "non-finite measurement or set point: input held";
-        case IHMPC_FAULT_LATCHED: return "too many non-finite measurements";
+        case IHMPC_FAULT_LATCHED: return "too many bad measurements in a row";
+        case IHMPC_FAULT_IMPLAUSIBLE:
+            return "implausible measurement (out of range, or a jump no pendulum makes in one sample): input held";
         default: return "";
     }
 }

@@ -24,8 +24,9 @@ extern "C" {
 #define IHMPC_QP_FALLBACK 16 /* OR-ed in when Vm comes from the safe fallback move */
 
 #define IHMPC_FAULT_NONE 0
-#define IHMPC_FAULT_HELD 1    /* non-finite measurement or set point: input held */
-#define IHMPC_FAULT_LATCHED 2 /* too many non-finite measurements */
+#define IHMPC_FAULT_HELD 1       /* non-finite measurement or set point: input held */
+#define IHMPC_FAULT_LATCHED 2    /* too many bad measurements in a row: ramp to 0 V */
+#define IHMPC_FAULT_IMPLAUSIBLE 3 /* out of range, or a jump no pendulum makes: input held */
 
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32
@@ -63,6 +64,8 @@ typedef struct {
     int started_balance;
     int sense[IHMPC_MAX_NC]; /* the QP's warm start: DAQP constraint states of the last solve */
     ihmpc_output last;
+    int gate_has_good, gate_bad;   /* MeasurementGate: a last good sample?  bad samples since it */
+    double gate_theta, gate_alpha; /* the last good sample, rad */
 } ihmpc_state;
 
 typedef struct ihmpc_runtime ihmpc_runtime;

@@ -142,7 +142,7 @@ def test_fault_messages_and_never_nan(lib, design):
     held = [c.step(0.0, math.nan, 0.0) for _ in range(5)]
     assert all(o.mode == BALANCE and o.fault == 1 for o in held)
     latched = c.step(math.inf, 0.0, 0.0)
-    assert latched.mode == FAULT and c.fault_message(latched.fault) == "too many non-finite measurements"
+    assert latched.mode == FAULT and c.fault_message(latched.fault) == "too many bad measurements in a row"
     assert c.fault_message(1) == "non-finite measurement or set point: input held"
     assert all(math.isfinite(c.step(0.0, 0.0, math.nan).Vm) for _ in range(20))
 

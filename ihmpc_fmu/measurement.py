@@ -1,0 +1,158 @@
+"""Which measurements a rig can produce: the gate every controller block puts before its estimator.
+
+A sample is *bad* when ``theta``, ``alpha`` or the set point ``theta_ref`` is non-finite, out of its
+plausible range, or when an angle moved further since the last good sample than the pendulum can
+move in that time.  A bad sample is never shown to an estimator or a control law: the block holds
+its input and predicts over the sample as for a missing one (the supervisor counts it and latches
+a fault after ``max_bad_samples`` in a row).
+
+The bounds (:meth:`MeasurementBounds.from_parameters`, derivation in ``docs/controller.md``):
+
+* range: ``|theta| <= theta_max`` and ``|theta_ref| <= theta_max`` (default 10 turns), ``|alpha| <=
+  alpha_max`` (default 1000 turns; the angles are the encoders' continuous counts, not wrapped);
+* jump: ``|y(k) - y_good| <= (n + 1) * move + quantum`` for each angle, ``y_good`` the last good
+  sample and ``n`` the bad samples since it: ``move`` is the furthest the angle goes in one sample,
+  ``margin`` times the fastest the pendulum can plausibly turn (``sqrt(4 d / c)`` rad/s, the
+  pendulum falling from upright at rest, and the arm's no-load speed ``f V / e`` at the largest
+  voltage ``V`` it can get) times ``dt``; ``quantum`` two encoder counts.  After a glitch the next
+  good reading is within one more ``move`` of ``y_good`` and passes; a genuine reading after a
+  held period is never rejected for long, the bound grows by ``move`` a sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from plant_fmu.parameters import PendulumParameters
+
+__all__ = ["MeasurementBounds", "MeasurementGate", "SPEED_MARGIN", "THETA_TURNS", "ALPHA_TURNS",
+           "NON_FINITE", "MAX_BAD_SAMPLES", "ramp_to_zero"]
+
+#: the plausible speeds are this many times the nominal ones (disturbances, model mismatch)
+SPEED_MARGIN = 4.0
+#: default ranges, turns
+THETA_TURNS, ALPHA_TURNS = 10.0, 1000.0
+#: the reason of a non-finite sample (as the native runtime's ``ihmpc_fault_message(1)``)
+NON_FINITE = "non-finite measurement or set point"
+
+#: bad samples in a row a standalone balance law tolerates (the supervisor's: ``SwingUpSettings``)
+MAX_BAD_SAMPLES = 5
+
+TWO_PI = 2.0 * math.pi
+
+
+def ramp_to_zero(u: float, du_max: float) -> float:
+    """One step of the fault ramp: ``u`` (V, finite) towards 0 V by at most ``du_max`` V."""
+    return u - max(-du_max, min(du_max, u))
+
+
+@dataclass(frozen=True)
+class MeasurementBounds:
+    """What a plausible sample is (rad): ``theta_max``, ``alpha_max`` the ranges of ``|theta|``
+    (also of ``|theta_ref|``) and ``|alpha|``; ``theta_move``, ``alpha_move`` the furthest each
+    angle goes in one sample; ``theta_quantum``, ``alpha_quantum`` the encoders' share of a jump."""
+
+    theta_max: float
+    alpha_max: float
+    theta_move: float
+    alpha_move: float
+    theta_quantum: float = 0.0
+    alpha_quantum: float = 0.0
+
+    def __post_init__(self):
+        for name in ("theta_max", "alpha_max", "theta_move", "alpha_move"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and v > 0) or math.isnan(v):
+                raise ValueError(f"measurement bound {name!r} = {v!r} rad must be > 0")
+        for name in ("theta_quantum", "alpha_quantum"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"measurement bound {name!r} = {v!r} rad must be a finite number >= 0")
+
+    @classmethod
+    def from_parameters(cls, p: PendulumParameters, dt: float, u_limit: float, margin: float = SPEED_MARGIN,
+                        theta_turns: float = THETA_TURNS, alpha_turns: float = ALPHA_TURNS) -> MeasurementBounds:
+        """The bounds of a rig ``p`` sampled every ``dt`` s whose motor gets at most ``u_limit`` V
+        (capped at the amplifier's ``p.v_max``): see the module docstring."""
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt = {dt!r} s must be finite and > 0")
+        if not (math.isfinite(margin) and margin >= 1):
+            raise ValueError(f"speed margin = {margin!r} must be a finite number >= 1")
+        volts = min(abs(float(u_limit)), float(p.v_max))
+        alpha_speed = margin * math.sqrt(4.0 * p.d / p.c)  # falling from upright at rest: c w^2 / 2 = 2 d
+        theta_speed = margin * p.f * volts / p.e  # the motor's no-load speed at that voltage
+        return cls(theta_max=theta_turns * TWO_PI, alpha_max=alpha_turns * TWO_PI,
+                   theta_move=theta_speed * dt, alpha_move=alpha_speed * dt,
+                   theta_quantum=_counts(2, p.encoder_theta), alpha_quantum=_counts(2, p.encoder_alpha))
+
+    @classmethod
+    def for_controller(cls, p: PendulumParameters, dt: float, u_min: float, u_max: float) -> MeasurementBounds:
+        """:meth:`from_parameters` for a controller with the input limits ``u_min``, ``u_max`` V."""
+        return cls.from_parameters(p, dt, max(abs(u_min), abs(u_max)))
+
+    def as_list(self) -> list[float]:
+        """In the order of the native design data's ``gate`` entry."""
+        return [self.theta_max, self.alpha_max, self.theta_move, self.alpha_move, self.theta_quantum,
+                self.alpha_quantum]
+
+
+def _counts(n: int, per_rev: int) -> float:
+    return n * TWO_PI / per_rev if per_rev > 0 else 0.0
+
+
+class MeasurementGate:
+    """Decides per sample whether ``(theta, alpha, theta_ref)`` is good (:meth:`check`), remembering the
+    last good angles and how many bad samples followed them.  ``bad`` counts the bad samples in a
+    row.  The native runtime repeats :meth:`check` operation for operation."""
+
+    def __init__(self, bounds: MeasurementBounds):
+        if not isinstance(bounds, MeasurementBounds):
+            raise ValueError(f"bounds must be a MeasurementBounds, got {bounds!r}")
+        self.bounds = bounds
+        self.reset()
+
+    def reset(self, theta: float | None = None, alpha: float | None = None):
+        """Forget the history; with ``theta``, ``alpha`` (rad) they are the last good sample."""
+        self.good = None if theta is None or alpha is None else (float(theta), float(alpha))
+        self.bad = 0
+
+    def miss(self):
+        """A sample judged bad elsewhere (the block's caller): counted like one of ours."""
+        self.bad += 1
+
+    def check(self, theta: float, alpha: float, theta_ref: float) -> str:
+        """``""`` for a good sample (it becomes the reference), else why it is bad (and it is counted)."""
+        reason = self._reason(theta, alpha, theta_ref)
+        if reason:
+            self.bad += 1
+        else:
+            self.good = (theta, alpha)
+            self.bad = 0
+        return reason
+
+    def _reason(self, theta: float, alpha: float, theta_ref: float) -> str:
+        if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_ref)):
+            return NON_FINITE
+        b = self.bounds
+        for name, v, limit in (("theta", theta, b.theta_max), ("alpha", alpha, b.alpha_max),
+                               ("theta_ref", theta_ref, b.theta_max)):
+            if not abs(v) <= limit:
+                return f"implausible measurement: {name} = {v:g} rad, beyond +-{limit:g} rad"
+        if self.good is not None:
+            samples = self.bad + 1
+            for name, v, last, move, quantum in (("theta", theta, self.good[0], b.theta_move, b.theta_quantum),
+                                                 ("alpha", alpha, self.good[1], b.alpha_move, b.alpha_quantum)):
+                bound = samples * move + quantum
+                if not abs(v - last) <= bound:  # NaN-safe: a corrupt reference rejects
+                    return (f"implausible measurement: {name} moved {v - last:+g} rad in {samples} sample(s), "
+                            f"more than {bound:g} rad")
+        return ""
+
+    def snapshot(self) -> tuple:
+        return (self.good, self.bad)
+
+    def restore(self, snap):
+        good, bad = snap
+        self.good = None if good is None else (float(good[0]), float(good[1]))
+        self.bad = int(bad)
