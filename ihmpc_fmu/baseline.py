@@ -104,6 +104,7 @@ class LQRBalance:
         ``timings`` (a dict) gets ``"estimator"`` and ``"qp"`` 0.0: the law has neither."""
         if timings is not None:
             timings["estimator"] = timings["qp"] = 0.0
+        elapsed = self.gate.bad + 1  # sample times since the last good sample
         reason = self.gate.check(theta, alpha, theta_ref)
         if reason or self.faulted:
             if self.gate.bad > self.max_bad_samples:
@@ -113,6 +114,7 @@ class LQRBalance:
                 return ControllerOutput(Vm=0.0, mode=FAULT, fault=f"too many bad measurements in a row ({reason})"
                                         if reason else "latched fault: 0 V")
             return ControllerOutput(Vm=self.u, mode=BALANCE, fault=f"{reason}: input held")
-        e = np.array([theta - theta_ref, alpha, self.vel_theta.update(theta), self.vel_alpha.update(alpha)])
+        e = np.array([theta - theta_ref, alpha, self.vel_theta.update(theta, elapsed),
+                      self.vel_alpha.update(alpha, elapsed)])
         self.u = float(np.clip(-float(self.K[0] @ e), -self.v_max, self.v_max))
         return ControllerOutput(Vm=self.u, mode=BALANCE)

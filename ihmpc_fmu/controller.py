@@ -304,12 +304,13 @@ class PendulumController:
         t = self.tuning
         du_max = float(t.du_max[0])
         u_min, u_max = float(t.u_min[0]), float(t.u_max[0])
+        elapsed = self.gate.bad + 1  # sample times since the last good sample
         reason = self.gate.check(theta, alpha, theta_ref)  # non-finite, out of range or an impossible jump
         good = not reason
         alpha_w = wrap_angle(alpha) if good else math.nan
         if good:
-            theta_dot = self.vel_theta.update(theta)
-            alpha_dot = self.vel_alpha.update(alpha)
+            theta_dot = self.vel_theta.update(theta, elapsed)
+            alpha_dot = self.vel_alpha.update(alpha, elapsed)
         else:
             theta_dot = alpha_dot = math.nan
         before = self.supervisor.mode

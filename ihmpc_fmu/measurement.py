@@ -36,6 +36,8 @@ THETA_TURNS, ALPHA_TURNS = 10.0, 1000.0
 #: the reason of a non-finite sample (as the native runtime's ``ihmpc_fault_message(1)``)
 NON_FINITE = "non-finite measurement or set point"
 
+#: the count of bad samples saturates here (the native runtime's is a C int)
+BAD_COUNT_MAX = 1_000_000_000
 #: bad samples in a row a standalone balance law tolerates (the supervisor's: ``SwingUpSettings``)
 MAX_BAD_SAMPLES = 5
 
@@ -119,13 +121,13 @@ class MeasurementGate:
 
     def miss(self):
         """A sample judged bad elsewhere (the block's caller): counted like one of ours."""
-        self.bad += 1
+        self.bad = min(self.bad + 1, BAD_COUNT_MAX)
 
     def check(self, theta: float, alpha: float, theta_ref: float) -> str:
         """``""`` for a good sample (it becomes the reference), else why it is bad (and it is counted)."""
         reason = self._reason(theta, alpha, theta_ref)
         if reason:
-            self.bad += 1
+            self.miss()
         else:
             self.good = (theta, alpha)
             self.bad = 0
@@ -153,6 +155,12 @@ class MeasurementGate:
         return (self.good, self.bad)
 
     def restore(self, snap):
+        """Back to a :meth:`snapshot`; ValueError naming the field if it is not one."""
         good, bad = snap
+        if good is not None and not (len(good) == 2 and all(math.isfinite(float(v)) for v in good)):
+            raise ValueError(f"measurement gate state: last good sample {good!r} must be 2 finite angles or None")
+        if isinstance(bad, bool) or not isinstance(bad, int) or not 0 <= bad <= BAD_COUNT_MAX:
+            raise ValueError(f"measurement gate state: bad-sample count {bad!r} must be an integer in "
+                             f"0..{BAD_COUNT_MAX}")
         self.good = None if good is None else (float(good[0]), float(good[1]))
-        self.bad = int(bad)
+        self.bad = bad

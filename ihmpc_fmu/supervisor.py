@@ -123,8 +123,9 @@ class VelocityEstimator:
     low-pass of bandwidth ``cutoff`` rad/s (Quanser's 50 s / (s + 50) in discrete form), the
     low-pass discretized exactly for a held input (zero-order hold):
     ``v(k) = v(k-1) + (1 - exp(-cutoff dt)) ((y(k) - y(k-1)) / dt - v(k-1))``; ``v`` starts at
-    rest, and the first ``update`` after a ``reset`` without an angle only stores the angle.
-    The velocity estimator of every controller block (supervisor and ``LQRBalance``)."""
+    rest, and the first ``update`` after a ``reset`` without an angle only stores the angle; an
+    angle ``samples`` sample times after the last one (bad samples between) is differenced over
+    that time.  The velocity estimator of every controller block (supervisor and ``LQRBalance``)."""
 
     def __init__(self, dt: float, cutoff: float):
         self.dt = dt
@@ -135,9 +136,9 @@ class VelocityEstimator:
         self.last = angle
         self.rate = rate
 
-    def update(self, angle: float) -> float:
+    def update(self, angle: float, samples: int = 1) -> float:
         if self.last is not None:
-            raw = (angle - self.last) / self.dt
+            raw = (angle - self.last) / (self.dt * samples)
             self.rate += self.k * (raw - self.rate)
         self.last = angle
         return self.rate

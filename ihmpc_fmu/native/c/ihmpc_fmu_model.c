@@ -144,6 +144,11 @@ static int check_state(const void *mm, char *msg, size_t n)
         snprintf(msg, n, "corrupt state: the input is not finite");
         return -1;
     }
+    if (m->rs.gate_bad < 0 || m->rs.gate_bad > 1000000000 || (m->rs.gate_has_good != 0 && m->rs.gate_has_good != 1) ||
+        !isfinite(m->rs.gate_theta) || !isfinite(m->rs.gate_alpha)) {
+        snprintf(msg, n, "corrupt state: the measurement gate's fields");
+        return -1;
+    }
     if (m->rs.mode < IHMPC_SWING_UP || m->rs.mode > IHMPC_FAULT) {
         snprintf(msg, n, "corrupt state: mode %d", m->rs.mode);
         return -1;

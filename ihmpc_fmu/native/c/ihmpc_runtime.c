@@ -10,6 +10,7 @@
 
 #define INF_BOUND 1e30       /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
 #define PI 3.141592653589793 /* Python's math.pi */
+#define GATE_BAD_MAX 1000000000 /* the bad-sample count saturates (ihmpc_fmu.measurement.BAD_COUNT_MAX) */
 
 struct ihmpc_runtime {
     int nx, horizon;
@@ -40,9 +41,10 @@ static double wrap_angle(double angle) {
     return r - PI;
 }
 
-static double velocity_update(double angle, int* has_last, double* last, double* rate, double k, double dt) {
+static double velocity_update(double angle, int* has_last, double* last, double* rate, double k, double dt,
+                              int samples) {
     if (*has_last) {
-        double raw = (angle - *last) / dt;
+        double raw = (angle - *last) / (dt * (double)samples); /* over the time since the last good angle */
         *rate += k * (raw - *rate);
     }
     *has_last = 1;
@@ -117,7 +119,7 @@ static int gate_check(ihmpc_runtime* rt, double theta, double alpha, double thet
             reason = IHMPC_FAULT_IMPLAUSIBLE;
     }
     if (reason != IHMPC_FAULT_NONE) {
-        st->gate_bad++;
+        if (st->gate_bad < GATE_BAD_MAX) st->gate_bad++;
     } else {
         st->gate_has_good = 1;
         st->gate_theta = theta;
@@ -132,12 +134,15 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
     ihmpc_state* st = rt->st;
     const ihmpc_settings* s = &rt->s;
     const double du_max = s->du_max;
+    int elapsed = st->gate_bad + 1; /* sample times since the last good sample */
     int reason = gate_check(rt, theta, alpha, theta_ref); /* non-finite, out of range or an impossible jump */
     int finite = reason == IHMPC_FAULT_NONE;
     double alpha_w = finite ? wrap_angle(alpha) : NAN, theta_dot = NAN, alpha_dot = NAN;
     if (finite) {
-        theta_dot = velocity_update(theta, &st->theta_has_last, &st->theta_last, &st->theta_rate, rt->k_vel, rt->dt);
-        alpha_dot = velocity_update(alpha, &st->alpha_has_last, &st->alpha_last, &st->alpha_rate, rt->k_vel, rt->dt);
+        theta_dot = velocity_update(theta, &st->theta_has_last, &st->theta_last, &st->theta_rate, rt->k_vel, rt->dt,
+                                    elapsed);
+        alpha_dot = velocity_update(alpha, &st->alpha_has_last, &st->alpha_last, &st->alpha_rate, rt->k_vel, rt->dt,
+                                    elapsed);
     }
     /* Supervisor.next_mode */
     int before = st->mode;
