@@ -128,9 +128,9 @@ def swing_run():
 
 @pytest.mark.parametrize("kind", GLITCHES)
 def test_one_glitch_in_swing_up_or_balance_is_a_held_sample_and_vm_returns_to_the_clean_run(swing_run, kind):
-    """Each glitch holds the input for its sample (no fault) and Vm then follows the clean run: measured
-    |Vm - Vm_clean| <= 0.053 V on the glitch's own sample in swing-up and 4e-4 V in balance, below 0.05 V
-    from the next sample on (swing-up) and within 50 samples (both)."""
+    """Each glitch holds the input for its sample (no fault) and Vm then follows the clean run; measured
+    |Vm - Vm_clean|: 0.049 V (swing-up) and 3e-5 V (balance) on the glitch's own sample, at most 0.014 V
+    and 4e-4 V from the next sample on, 0.002 V and 3e-5 V after 50 samples."""
     loop = swing_run["loop"]
     for mode, window in (("swing", 60), ("balance", 60)):
         cp, clean = swing_run[mode]

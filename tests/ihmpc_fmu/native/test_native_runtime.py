@@ -17,7 +17,7 @@ from ihmpc_fmu.native.runtime import NativeController, NativeError, State, load_
 from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.tuning import Tuning
 from plant_fmu import PendulumParameters
-from plant_fmu.model import Mismatch
+from plant_fmu.model import Mismatch, PendulumSimulator
 
 P = PendulumParameters.preset("srv02-rotpen")
 
@@ -213,3 +213,104 @@ def test_a_longer_horizon_agrees_bit_for_bit(lib, measurements, tmp_path):
     np.testing.assert_array_equal(c["Vm"], py["Vm"])
     np.testing.assert_array_equal(c["cost"], py["cost"])
     np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
+
+
+# ------------------------------------------------------------------ glitches: the measurement gate in C
+GLITCHES = ((1e308, None), (-1e308, None), (None, 1e308), (1e6, None), (None, -1e6), ("+10", None), (None, "+10"),
+            (None, math.nan), (math.inf, None))
+
+
+def with_glitch(row, glitch):
+    theta, alpha = glitch
+    row = row.copy()
+    for i, v in enumerate((theta, alpha)):
+        if v is not None:
+            row[i] = row[i] + 10.0 if v == "+10" else v
+    return row
+
+
+def category(fault) -> int:
+    """The Python fault text as the runtime's code (IHMPC_FAULT_*)."""
+    if not fault:
+        return 0
+    if fault.startswith("too many"):
+        return 2
+    return 1 if fault.startswith("non-finite") else 3
+
+
+def test_replay_with_glitches_agrees_with_python_bit_for_bit(lib, design, measurements):
+    """Each glitch kind once in swing-up (from sample 300, 60 apart), once in balance (from 1500), then 6 in a
+    row at 2400 (fault) and more in fault: C and Python agree bit for bit at every sample (Vm, mode, fault
+    code); each glitch holds the input, and none alone faults."""
+    seq = measurements[:2600].copy()
+    single = [300 + 60 * i for i in range(len(GLITCHES))] + [1500 + 60 * i for i in range(len(GLITCHES))]
+    for k, g in zip(single, GLITCHES * 2, strict=True):
+        seq[k] = with_glitch(seq[k], g)
+    burst = list(range(2400, 2406)) + [2450, 2500]
+    for k, g in zip(burst, GLITCHES, strict=False):
+        seq[k] = with_glitch(seq[k], g)
+    py_ctrl, c = PendulumController(P), NativeController(lib, design)
+    py, cc = replay(py_ctrl, seq), replay(c, seq)
+    np.testing.assert_array_equal(cc["Vm"], py["Vm"])
+    np.testing.assert_array_equal(cc["mode"], py["mode"])
+    py_ctrl.reset()
+    c.reset()
+    faults = [(category(py_ctrl.step(*row).fault), c.step(*row).fault) for row in seq]
+    assert [a for a, _ in faults] == [b for _, b in faults]
+    assert {faults[k][0] for k in single} == {1, 3} and faults[2405][0] == 2
+    modes = py["mode"]
+    assert np.all(modes[:1000] == SWING_UP) and np.all(modes[1200:2405] == BALANCE) and np.all(modes[2405:] == FAULT)
+    assert cc["Vm"][-1] == 0.0 and np.all(np.isfinite(cc["Vm"]))
+    assert all(cc["Vm"][k] == cc["Vm"][k - 1] for k in single)  # the input held on the glitch's sample
+
+
+class ClosedLoop:
+    """The runtime against the nonlinear plant (ideal encoders) from hanging, glitches injected into the
+    readings; ``checkpoint`` / ``rewind`` repeat the run from a sample bit for bit."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.sim = ctrl, PendulumSimulator(P, x0=np.array([0.0, math.pi, 0.0, 0.0]), dt=0.002)
+        self.meas = self.sim.measure()
+
+    def run(self, n, glitches=None):
+        Vm, mode = np.zeros(n), np.zeros(n, dtype=int)
+        for k in range(n):
+            row = np.array([*self.meas, 0.0])
+            if glitches and k in glitches:
+                row = with_glitch(row, glitches[k])
+            o = self.ctrl.step(*row)
+            Vm[k], mode[k] = o.Vm, o.mode
+            self.meas = self.sim.step(o.Vm, 0.0)
+        return Vm, mode
+
+    def checkpoint(self):
+        return bytes(self.ctrl.get_state()), self.sim.x.copy(), self.meas
+
+    def rewind(self, cp):
+        self.ctrl.set_state(State.from_buffer_copy(cp[0]))
+        self.sim.x, self.meas = cp[1].copy(), cp[2]
+
+
+def test_closed_loop_glitch_in_swing_up_or_balance_vm_returns_to_the_clean_run(lib, design):
+    """The runtime in the loop, each glitch kind alone at sample 820 (swing-up) and 1420 (balance): the input
+    held on its sample, no fault, and Vm within 0.05 V of the clean run's from the next sample on (measured:
+    at most 0.014 V in swing-up, 4e-4 V in balance); after the swing-up glitch the pendulum is caught at the
+    clean run's sample, 1120."""
+    loop = ClosedLoop(NativeController(lib, design))
+    loop.run(820)
+    swing = loop.checkpoint()
+    clean, clean_mode = loop.run(700)
+    loop.rewind(swing)
+    Vm, mode = loop.run(700, {0: GLITCHES[0]})
+    assert 820 + int(np.argmax(clean_mode == BALANCE)) == 820 + int(np.argmax(mode == BALANCE)) == 1120
+    assert np.all(mode[300:] == BALANCE) and np.max(np.abs(Vm[-100:] - clean[-100:])) < 1e-3
+    loop.rewind(swing)
+    loop.run(600)
+    balance = loop.checkpoint()
+    for cp, start in ((swing, 0), (balance, 600)):
+        for g in GLITCHES:
+            loop.rewind(cp)
+            Vm, mode = loop.run(60, {0: g})
+            assert Vm[0] == State.from_buffer_copy(cp[0]).u, g  # held
+            assert np.all(mode == clean_mode[start:start + 60]) and np.all(np.isfinite(Vm))
+            assert np.max(np.abs(Vm[1:] - clean[start + 1:start + 60])) < 0.05, (start, g)
