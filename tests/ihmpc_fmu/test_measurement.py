@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ihmpc_fmu.blocks import balance_law, make_block
-from ihmpc_fmu.controller import PendulumController
+from ihmpc_fmu.controller import IHMPCBalance, PendulumController
 from ihmpc_fmu.measurement import MeasurementBounds, MeasurementGate
 from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.tuning import Tuning
@@ -184,6 +184,7 @@ LAWS = {
     "lqmpc in the controller": lambda: PendulumController(P, start_mode=BALANCE,
                                                           balance=balance_law("lqmpc", P, Tuning())),
     "lqr in the controller": lambda: PendulumController(P, start_mode=BALANCE, balance=balance_law("lqr", P, Tuning())),
+    "ihmpc law alone": lambda: IHMPCBalance(P, Tuning()),
     "lqmpc alone": lambda: make_block("lqmpc", P),
     "lqr alone": lambda: make_block("lqr", P),
 }

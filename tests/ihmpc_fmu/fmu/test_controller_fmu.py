@@ -233,3 +233,27 @@ def test_the_fmu_carries_only_the_modules_its_slave_imports(controller_fmu):
     assert not {"plant_fmu/model.py", "plant_fmu/build.py", "ihmpc_fmu/closed_loop.py", "ihmpc_fmu/fmu/build.py",
                 "ihmpc_fmu/fmu/variables.py", "ihmpc_fmu/fmu/bundle.py", "ihmpc_fmu/native/fmu.py"} & bundled
     assert not any(n.endswith((".c", ".h")) for n in bundled)
+
+
+def test_an_impossible_reading_is_held_then_faults_with_the_reason_logged(controller_unzipped, balance_run):
+    """theta = 1e308 (finite) once: the input held, the next good reading taken again; six in a row: the
+    fault, the ramp to 0 V and a warning naming the reason."""
+    inst = Instance(controller_unzipped).init(start_mode=1)
+    try:
+        good = drive(inst, balance_run, 100)
+        inst.set(theta=1e308, alpha=float(balance_run["alpha"][100]), theta_ref=0.0)
+        inst.step(H)
+        once = inst.get("Vm", "mode")
+        after = drive(inst, {k: v[101:] for k, v in balance_run.items()}, 20)
+        burst = []
+        for _ in range(20):
+            inst.set(theta=1e308, alpha=0.0, theta_ref=0.0)
+            inst.step(H)
+            burst.append(inst.get("Vm", "mode"))
+        burst = np.array(burst)
+    finally:
+        inst.free()
+    assert once[0] == good[-1, 0] and once[1] == 1 and np.all(after[:, 1] == 1) and np.all(np.isfinite(after))
+    assert np.all(burst[:5, 1] == 1) and np.all(burst[5:, 1] == 2) and burst[-1, 0] == 0.0
+    assert any("too many bad measurements in a row (implausible measurement: theta = 1e+308 rad" in line
+               for line in inst.log), inst.log
