@@ -174,7 +174,8 @@ def _fmt_start(v: Var) -> str:
     return repr(float(v.start))
 
 
-LOG_CATEGORIES = {"logEvents": "initialization, reset", "logStatusError": "errors (always logged)"}
+LOG_CATEGORIES = {"logEvents": "initialization, reset; the model's warnings (always logged)",
+                  "logStatusError": "errors (always logged)"}
 
 
 def model_description(variables, *, identifier: str, guid: str, description: str, sources,

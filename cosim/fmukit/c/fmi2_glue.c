@@ -77,6 +77,15 @@ static void log_event(const Instance *inst, const char *fmt, ...)
     va_end(ap);
 }
 
+/* A model's warning (a controller's fault): always reported, as errors are. */
+static void warn(const Instance *inst, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, fmi2Warning, "logEvents", fmt, ap);
+    va_end(ap);
+}
+
 /* Errors are always reported (the logger is the only channel a host has for the cause). */
 static fmi2Status fail(Instance *inst, int enter_error_mode, const char *fmt, ...)
 {
@@ -765,8 +774,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         if (validate(inst->m, msg, sizeof msg) != 0) return fail(inst, 1, "fmi2DoStep: %s", msg);
         inst->validated = 1;
     }
+    msg[0] = 0;
     if (MODEL->step(inst->m, currentCommunicationPoint, h, msg, sizeof msg) != 0)
         return fail(inst, 1, "fmi2DoStep: %s", msg);
+    if (msg[0]) warn(inst, "fmi2DoStep: %s", msg);
     inst->time = currentCommunicationPoint + h;
     return fmi2OK;
 }

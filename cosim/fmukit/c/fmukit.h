@@ -50,7 +50,8 @@ typedef struct {
     int (*validate)(const void *m, char *msg, size_t n); /* beyond each parameter's own range */
     void (*preview)(void *m);        /* outputs and calculated parameters before initialization ends */
     int (*initialize)(void *m, double start_time, char *msg, size_t n);
-    int (*step)(void *m, double t, double h, char *msg, size_t n); /* the state is unchanged on error */
+    /* the state is unchanged on error; on success a message left in msg is logged as a warning */
+    int (*step)(void *m, double t, double h, char *msg, size_t n);
     int (*check_state)(const void *m, char *msg, size_t n); /* a restored or deserialized state */
     /* after fmi2SetFMUstate copied a state in (mode: the FKMode it was saved in) */
     int (*restored)(void *m, int mode, char *msg, size_t n);

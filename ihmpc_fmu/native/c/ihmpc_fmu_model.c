@@ -121,13 +121,19 @@ static int initialize(void *mm, double start_time, char *msg, size_t n)
 static int step(void *mm, double t, double h, char *msg, size_t n)
 {
     IHMPCModel *m = (IHMPCModel *)mm;
-    (void)t;
     if (!(fabs(h - m->v.Ts) <= 1e-6 * m->v.Ts)) {
         snprintf(msg, n, "communicationStepSize = %.17g s: each doStep is one sample of Ts = %g s", h, m->v.Ts);
         return -1;
     }
+    const int before = m->rs.mode;
     const ihmpc_output *o = ihmpc_step(m->rt, m->v.theta, m->v.alpha, m->v.theta_ref);
     outputs_of(&m->v, o);
+    if (o->mode == IHMPC_FAULT && before != IHMPC_FAULT) { /* the fault's reason, once, as a warning */
+        int finite = isfinite(m->v.theta) && isfinite(m->v.alpha) && isfinite(m->v.theta_ref);
+        snprintf(msg, n, "fault at t = %g s: %s, the last %s (theta %g, alpha %g, theta_ref %g rad); Vm ramps to 0 V",
+                 t, ihmpc_fault_message(o->fault), finite ? "implausible" : "non-finite", m->v.theta, m->v.alpha,
+                 m->v.theta_ref);
+    }
     return 0;
 }
 

@@ -122,6 +122,35 @@ def test_state_get_set_and_serialize_repeat_a_run(native_dir):
     inst.free()
 
 
+def test_an_impossible_reading_is_held_then_faults_with_the_reason_logged(native_dir):
+    """theta = 1e308 once in balance: Vm held, no fault, and the run goes on; six in a row: the fault, a
+    warning naming it (once) and the ramp to 0 V."""
+    inst = Instance(native_dir, "ctrl").init(start_mode=1)
+
+    def run(samples):
+        out = []
+        for th, al in samples:
+            inst.set(theta=th, alpha=al, theta_ref=0.0)
+            inst.step(H)
+            out.append(inst.get("Vm", "mode"))
+        return np.array(out)
+
+    try:
+        calm = [(0.0, 0.01 * np.cos(0.02 * k)) for k in range(200)]
+        before = run(calm[:100])
+        once = run([(1e308, calm[100][1])])
+        after = run(calm[101:])
+        n = len(inst.log)
+        burst = run([(1e308, 0.0)] * 20)
+        log = inst.log[n:]
+    finally:
+        inst.free()
+    assert once[0, 0] == before[-1, 0] and once[0, 1] == 1 and np.all(after[:, 1] == 1)
+    assert np.all(burst[:5, 1] == 1) and np.all(burst[5:, 1] == 2) and burst[-1, 0] == 0.0
+    assert len(log) == 1 and log[0].startswith("logEvents: fmi2DoStep: fault at t = 0.41 s: too many bad "
+                                               "measurements in a row, the last implausible (theta 1e+308"), log
+
+
 # ------------------------------------------------------------------ variants
 def test_a_variant_carries_its_design(tmp_path):
     assert design_key({}) != design_key({"m": 12}) == design_key({"m": 12})
