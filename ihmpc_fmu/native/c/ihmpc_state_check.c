@@ -148,6 +148,14 @@ int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode
     if (check_velocity("theta", st->theta_has_last, st->theta_last, st->theta_rate, msg, n) != 0 ||
         check_velocity("alpha", st->alpha_has_last, st->alpha_last, st->alpha_rate, msg, n) != 0)
         return -1;
+    if (st->gate_has_good != 0 && st->gate_has_good != 1)
+        return bad(msg, n, "gate_has_good", "(measurement gate) is not 0 or 1", st->gate_has_good);
+    if (st->gate_bad < 0 || st->gate_bad > GATE_BAD_MAX)
+        return bad(msg, n, "gate_bad", "(measurement gate) is not a count of bad samples", st->gate_bad);
+    if (!bounded(st->gate_theta) || !bounded(st->gate_alpha) ||
+        (!st->gate_has_good && (st->gate_theta != 0.0 || st->gate_alpha != 0.0)))
+        return bad(msg, n, "gate_theta", "/ 'gate_alpha' rad (the gate's last good sample) are not finite "
+                   "within 1e9, or not 0 without one", st->gate_theta);
     /* DAQP's warm start: a constraint state of its row (DAQP_ACTIVE 1, | DAQP_LOWER 2), at most nv active */
     int active = 0;
     for (int i = 0; i < IHMPC_MAX_NC; i++) {
