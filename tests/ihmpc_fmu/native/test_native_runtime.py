@@ -194,6 +194,11 @@ def test_runtime_refuses_data_without_an_entry_or_with_a_wrong_shape(lib, tmp_pa
     (tmp_path / "a.dat").write_bytes(pack(no_gain))
     with pytest.raises(NativeError, match="design data has no entry 'kf_correct'"):
         NativeController(lib, tmp_path / "a.dat")
+    bad_gate = dict(arrays, gate=arrays["gate"].copy())
+    bad_gate["gate"][0, 2] = 0.0
+    (tmp_path / "g.dat").write_bytes(pack(bad_gate))
+    with pytest.raises(NativeError, match="design entry 'gate' value 2 = 0 is not a measurement bound"):
+        NativeController(lib, tmp_path / "g.dat")
     arrays["qp_H"] = arrays["qp_H"][:, :8]
     (tmp_path / "b.dat").write_bytes(pack(arrays))
     with pytest.raises(NativeError, match="design entry 'qp_H' is 9x8, expected 9x9"):
