@@ -134,6 +134,20 @@ class MeasurementGate:
         return reason
 
     def _reason(self, theta: float, alpha: float, theta_ref: float) -> str:
+        b, good = self.bounds, self.good
+        isfinite = math.isfinite
+        if (isfinite(theta) and isfinite(alpha) and isfinite(theta_ref) and abs(theta) <= b.theta_max
+                and abs(alpha) <= b.alpha_max and abs(theta_ref) <= b.theta_max):
+            if good is None:
+                return ""
+            samples = self.bad + 1
+            if (abs(theta - good[0]) <= samples * b.theta_move + b.theta_quantum
+                    and abs(alpha - good[1]) <= samples * b.alpha_move + b.alpha_quantum):
+                return ""
+        return self._explain(theta, alpha, theta_ref)
+
+    def _explain(self, theta: float, alpha: float, theta_ref: float) -> str:
+        """Why a sample :meth:`_reason` refused is bad (the same tests, in the same order)."""
         if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_ref)):
             return NON_FINITE
         b = self.bounds
@@ -141,15 +155,14 @@ class MeasurementGate:
                                ("theta_ref", theta_ref, b.theta_max)):
             if not abs(v) <= limit:
                 return f"implausible measurement: {name} = {v:g} rad, beyond +-{limit:g} rad"
-        if self.good is not None:
-            samples = self.bad + 1
-            for name, v, last, move, quantum in (("theta", theta, self.good[0], b.theta_move, b.theta_quantum),
-                                                 ("alpha", alpha, self.good[1], b.alpha_move, b.alpha_quantum)):
-                bound = samples * move + quantum
-                if not abs(v - last) <= bound:  # NaN-safe: a corrupt reference rejects
-                    return (f"implausible measurement: {name} moved {v - last:+g} rad in {samples} sample(s), "
-                            f"more than {bound:g} rad")
-        return ""
+        samples = self.bad + 1
+        for name, v, last, move, quantum in (("theta", theta, self.good[0], b.theta_move, b.theta_quantum),
+                                             ("alpha", alpha, self.good[1], b.alpha_move, b.alpha_quantum)):
+            bound = samples * move + quantum
+            if not abs(v - last) <= bound:  # NaN-safe: a corrupt reference rejects
+                return (f"implausible measurement: {name} moved {v - last:+g} rad in {samples} sample(s), "
+                        f"more than {bound:g} rad")
+        return "implausible measurement"  # not reached: _reason refused it for one of the above
 
     def snapshot(self) -> tuple:
         return (self.good, self.bad)
