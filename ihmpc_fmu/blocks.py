@@ -76,9 +76,10 @@ def make_block(name: str, params: PendulumParameters, **options) -> ControllerBl
     """The controller block ``name`` (one of :data:`BLOCK_NAMES`) on the model ``params``.
 
     ``options`` go to its class: ``ihmpc``, ``ihmpc-hard``: ``PendulumController`` (``tuning``,
-    ``swing``, ``start_mode``, default ``BALANCE``: the pendulum starts near upright);
+    ``swing``, ``start_mode``, default ``BALANCE``: the pendulum starts near upright, ``bounds``);
     ``lqmpc``: ``LQMPCBalance`` (``dt``, ``horizon``, ``Qy``, ``R``, ``du_max``, ``u_max``, ``Qk``,
-    ``Rk``); ``lqr``: ``LQRBalance`` (``dt``, ``Q``, ``R``, ``v_max``, ``wc``).  An unknown name or
+    ``Rk``, ``max_bad_samples``); ``lqr``: ``LQRBalance`` (``dt``, ``Q``, ``R``, ``v_max``, ``wc``,
+    ``max_bad_samples``).  An unknown name or
     option is a ValueError naming it."""
     if not isinstance(params, PendulumParameters):
         raise ValueError(f"params must be a PendulumParameters (e.g. PendulumParameters.preset()), got {params!r}")
