@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate
+from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit
 from .outputs import BALANCE, FAULT, ControllerOutput
 from .supervisor import VelocityEstimator
 
@@ -61,7 +61,7 @@ class LQRBalance:
         self.Ad, self.Bd = Ad, Bd
         self.vel_theta = VelocityEstimator(self.dt, self.wc)
         self.vel_alpha = VelocityEstimator(self.dt, self.wc)
-        self.max_bad_samples = max_bad_samples
+        self.max_bad_samples = bad_sample_limit(max_bad_samples)
         self.gate = MeasurementGate(MeasurementBounds.from_parameters(p, self.dt, self.v_max))
         self.reset()
 

@@ -19,7 +19,7 @@ from plant_fmu.parameters import PendulumParameters
 
 from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
-from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, ramp_to_zero
+from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit, ramp_to_zero
 from .opom import OPOM
 from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
 from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, swing_up_voltage, wrap_angle
@@ -42,7 +42,7 @@ class IHMPCBalance:
     def __init__(self, params: PendulumParameters, tuning: Tuning, terminal: str = "slacked",
                  max_bad_samples: int = MAX_BAD_SAMPLES):
         self.params, self.tuning = params, tuning
-        self.max_bad_samples = max_bad_samples
+        self.max_bad_samples = bad_sample_limit(max_bad_samples)
         dt = tuning.dt
         self.gate = MeasurementGate(MeasurementBounds.for_controller(params, dt, float(tuning.u_min[0]),
                                                                      float(tuning.u_max[0])))

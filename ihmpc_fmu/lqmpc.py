@@ -19,7 +19,7 @@ import numpy as np
 import scipy.linalg
 
 from .ihmpc import DAQP_OPTIMAL, DAQP_SETTINGS, FALLBACK, INFEASIBLE, MAX_ITER, NUMERICS, SOLVED
-from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, ramp_to_zero
+from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit, ramp_to_zero
 from .outputs import BALANCE, FAULT, QP_NOT_RUN, ControllerOutput
 from .supervisor import wrap_angle
 
@@ -109,7 +109,7 @@ class LQMPCBalance:
         self.Qk = _weight("Qk", DEFAULT_QK if Qk is None else Qk, 4, definite=False)
         self.Rk = _weight("Rk", DEFAULT_RK if Rk is None else Rk, 2, definite=True)
         self.Ad, self.Bd = Ad, Bd = params.discretization(self.dt)
-        self.max_bad_samples = max_bad_samples
+        self.max_bad_samples = bad_sample_limit(max_bad_samples)
         self.gate = MeasurementGate(MeasurementBounds.from_parameters(params, self.dt, self.u_max))
         self.C = C = params.linearization()[2]
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from plant_fmu.parameters import PendulumParameters
 
 __all__ = ["MeasurementBounds", "MeasurementGate", "SPEED_MARGIN", "THETA_TURNS", "ALPHA_TURNS",
-           "NON_FINITE", "MAX_BAD_SAMPLES", "ramp_to_zero"]
+           "NON_FINITE", "MAX_BAD_SAMPLES", "bad_sample_limit", "ramp_to_zero"]
 
 #: the plausible speeds are this many times the nominal ones (disturbances, model mismatch)
 SPEED_MARGIN = 4.0
@@ -42,6 +42,13 @@ BAD_COUNT_MAX = 1_000_000_000
 MAX_BAD_SAMPLES = 5
 
 TWO_PI = 2.0 * math.pi
+
+
+def bad_sample_limit(value) -> int:
+    """``max_bad_samples`` of a balance law, checked: an integer >= 0."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"max_bad_samples = {value!r} must be an integer >= 0")
+    return value
 
 
 def ramp_to_zero(u: float, du_max: float) -> float:

@@ -83,6 +83,8 @@ def test_bounds_follow_from_the_parameters():
     assert MeasurementBounds.for_controller(P, 0.002, -math.inf, math.inf).theta_move == b.theta_move
     with pytest.raises(ValueError, match="measurement bound 'alpha_move' = 0 rad must be > 0"):
         MeasurementBounds(1.0, 1.0, 1.0, 0)
+    with pytest.raises(ValueError, match="max_bad_samples = -1 must be an integer >= 0"):
+        make_block("lqmpc", P, max_bad_samples=-1)
 
 
 def test_the_jump_bound_is_against_the_last_good_sample_and_grows_with_the_bad_ones():
