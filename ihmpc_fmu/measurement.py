@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from plant_fmu.parameters import PendulumParameters
 
 __all__ = ["MeasurementBounds", "MeasurementGate", "SPEED_MARGIN", "THETA_TURNS", "ALPHA_TURNS",
-           "NON_FINITE", "MAX_BAD_SAMPLES", "ramp_to_zero"]
+           "NON_FINITE", "MAX_BAD_SAMPLES", "bad_sample_limit", "ramp_to_zero"]
 
 #: the plausible speeds are this many times the nominal ones (disturbances, model mismatch)
 SPEED_MARGIN = 4.0
@@ -42,6 +42,13 @@ BAD_COUNT_MAX = 1_000_000_000
 MAX_BAD_SAMPLES = 5
 
 TWO_PI = 2.0 * math.pi
+
+
+def bad_sample_limit(value) -> int:
+    """``max_bad_samples`` of a balance law, checked: an integer >= 0."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"max_bad_samples = {value!r} must be an integer >= 0")
+    return value
 
 
 def ramp_to_zero(u: float, du_max: float) -> float:
@@ -134,6 +141,20 @@ class MeasurementGate:
         return reason
 
     def _reason(self, theta: float, alpha: float, theta_ref: float) -> str:
+        b, good = self.bounds, self.good
+        isfinite = math.isfinite
+        if (isfinite(theta) and isfinite(alpha) and isfinite(theta_ref) and abs(theta) <= b.theta_max
+                and abs(alpha) <= b.alpha_max and abs(theta_ref) <= b.theta_max):
+            if good is None:
+                return ""
+            samples = self.bad + 1
+            if (abs(theta - good[0]) <= samples * b.theta_move + b.theta_quantum
+                    and abs(alpha - good[1]) <= samples * b.alpha_move + b.alpha_quantum):
+                return ""
+        return self._explain(theta, alpha, theta_ref)
+
+    def _explain(self, theta: float, alpha: float, theta_ref: float) -> str:
+        """Why a sample :meth:`_reason` refused is bad (the same tests, in the same order)."""
         if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_ref)):
             return NON_FINITE
         b = self.bounds
@@ -141,15 +162,14 @@ class MeasurementGate:
                                ("theta_ref", theta_ref, b.theta_max)):
             if not abs(v) <= limit:
                 return f"implausible measurement: {name} = {v:g} rad, beyond +-{limit:g} rad"
-        if self.good is not None:
-            samples = self.bad + 1
-            for name, v, last, move, quantum in (("theta", theta, self.good[0], b.theta_move, b.theta_quantum),
-                                                 ("alpha", alpha, self.good[1], b.alpha_move, b.alpha_quantum)):
-                bound = samples * move + quantum
-                if not abs(v - last) <= bound:  # NaN-safe: a corrupt reference rejects
-                    return (f"implausible measurement: {name} moved {v - last:+g} rad in {samples} sample(s), "
-                            f"more than {bound:g} rad")
-        return ""
+        samples = self.bad + 1
+        for name, v, last, move, quantum in (("theta", theta, self.good[0], b.theta_move, b.theta_quantum),
+                                             ("alpha", alpha, self.good[1], b.alpha_move, b.alpha_quantum)):
+            bound = samples * move + quantum
+            if not abs(v - last) <= bound:  # NaN-safe: a corrupt reference rejects
+                return (f"implausible measurement: {name} moved {v - last:+g} rad in {samples} sample(s), "
+                        f"more than {bound:g} rad")
+        return "implausible measurement"  # not reached: _reason refused it for one of the above
 
     def snapshot(self) -> tuple:
         return (self.good, self.bad)
