@@ -60,7 +60,8 @@ def _run(args) -> int:
                            fmu_log=args.fmu_log, stop=args.stop, controller=args.controller)
     if not args.quiet:
         print(f"cosim run: {scn.name}: " + "; ".join(_timing(res, summary)), file=sys.stderr)
-        print(f"wrote {out}/" + ", ".join(summary.get("files", [])))
+        if summary.get("files"):  # the files written whole (a partial result.csv is the error's line)
+            print(f"wrote {out}/" + ", ".join(summary["files"]))
     if summary.get("write_error"):
         saved = "summary.json written" if "summary.json" in summary.get("files", []) else "no summary.json"
         print(f"cosim run: error: {summary['write_error']}; {saved}", file=sys.stderr)

@@ -28,34 +28,64 @@ ANGLE_COLUMNS = ("alpha", "alpha_true")  # pendulum angles: wrapped to (-pi, pi]
 
 
 # ---------------------------------------------------------------- CSV
-CSV_CHUNK_ROWS = 1000  # rows formatted and written at a time; a failed write keeps the chunks before it
+CSV_CHUNK_ROWS = 1000  # rows formatted and written at a time; a failed write keeps every whole row written
 
 
 class ResultWriteError(OSError):
     """A result file could not be written completely (disk full, ...); ``rows_kept`` of ``rows``
     are in the file, which ends on a whole line."""
 
-    def __init__(self, path: Path, rows_kept: int, rows: int, err: OSError):
+    def __init__(self, path: Path, rows_kept: int, rows: int, err: OSError, note: str = ""):
         self.path, self.rows_kept, self.rows = path, rows_kept, rows
-        super().__init__(err.errno, f"cannot write {path}: {err.strerror or err}; "
-                                    f"it holds {rows_kept} of {rows} rows, ending on a whole line")
+        self.reason = getattr(err, "reason", None) or err.strerror or str(err)
+        super().__init__(err.errno, f"cannot write {path}: {self.reason}; "
+                                    f"it holds {rows_kept} of {rows} rows, ending on a whole line{note}")
 
     def __str__(self) -> str:
         return self.strerror
 
+    def drop_rows(self, nbytes: int, why: str) -> ResultWriteError:
+        """Cut whole rows, at least ``nbytes``, off the end of the file (to make room on a full
+        disk for ``why``); returns the error with the rows now kept."""
+        with open(self.path, "r+b") as f:
+            size = f.seek(0, os.SEEK_END)
+            start = max(0, size - nbytes - (1 << 20))
+            f.seek(start)
+            tail = f.read()
+            cut = tail.rfind(b"\n", 0, max(0, size - nbytes - start)) + 1
+            if start == 0:
+                cut = max(cut, tail.find(b"\n") + 1)  # never the header
+            dropped = tail.count(b"\n", cut)
+            if not dropped:
+                return self
+            f.truncate(start + cut)
+        return ResultWriteError(self.path, self.rows_kept - dropped, self.rows, self,
+                                f" ({dropped} rows dropped to make room for {why})")
+
+
+class _ShortWrite(OSError):
+    """A write that failed after ``written`` bytes of its data went to the file."""
+
+    def __init__(self, err: OSError, written: int):
+        super().__init__(err.errno, err.strerror)
+        self.written = written
+
 
 def _write_all(fd: int, data: bytes) -> None:
-    view = memoryview(data)
-    while view:
-        view = view[os.write(fd, view):]
+    done = 0
+    try:
+        while done < len(data):
+            done += os.write(fd, memoryview(data)[done:])
+    except OSError as e:
+        raise _ShortWrite(e, done) from None
 
 
 def write_csv(res: Result, path: str | Path) -> Path:
     """All recorded rows (up to a failure), header ``time,<columns>``, SI units, full precision.
 
     Written to ``<path>.part`` and renamed.  If a write fails (disk full), the file is cut back
-    to the last whole chunk of rows, still renamed to ``path`` (readable by :func:`read_csv`),
-    and :class:`ResultWriteError` says how many rows it holds."""
+    to the last whole row that reached it, still renamed to ``path`` (readable by
+    :func:`read_csv`), and :class:`ResultWriteError` says how many rows it holds."""
     path = Path(path)
     n = res.n_rows
     cols = ["time", *res.columns]
@@ -67,7 +97,7 @@ def write_csv(res: Result, path: str | Path) -> Path:
             fmts[j] = "%.17g"
     tmp = path.with_name(path.name + ".part")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    good, kept = 0, 0
+    good, kept = 0, 0  # bytes and rows of the whole lines in the file
     try:
         try:
             head = (",".join(cols) + "\n").encode()
@@ -77,7 +107,12 @@ def write_csv(res: Result, path: str | Path) -> Path:
                 buf = io.StringIO()
                 np.savetxt(buf, table[a:a + CSV_CHUNK_ROWS], fmt=fmts, delimiter=",")
                 data = buf.getvalue().encode()
-                _write_all(fd, data)
+                try:
+                    _write_all(fd, data)
+                except _ShortWrite as e:  # keep the rows of this chunk that reached the file whole
+                    whole = data.rfind(b"\n", 0, e.written) + 1
+                    good, kept = good + whole, a + data.count(b"\n", 0, whole)
+                    raise
                 good += len(data)
                 kept = min(n, a + CSV_CHUNK_ROWS)
         except OSError as e:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
@@ -212,7 +213,7 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
     ``.signal``, its name); once set, the run ends after the current step, the results
     so far are written (a write in progress completes) and the summary says ``interrupted``.
     A file that cannot be written (disk full) does not raise: ``summary["write_error"]`` says
-    which and how many rows ``result.csv`` kept; ``summary["files"]`` lists what was written.
+    which and how many rows ``result.csv`` kept; ``summary["files"]`` lists the files written whole.
     """
     if isinstance(scn, str):
         scn = scenario_mod.load(scn)
@@ -266,12 +267,14 @@ def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, st
             return True
         return False
 
+    csv_error = None
     try:
         write_csv(res, out / "result.csv")
+        files.append("result.csv")
+    except ResultWriteError as e:  # the rows written before the failure are kept (readable)
+        csv_error, summary["write_error"] = e, str(e)
     except OSError as e:
-        summary["write_error"] = str(e) if isinstance(e, ResultWriteError) else \
-            f"cannot write {out / 'result.csv'}: {e.strerror}"
-    files.append("result.csv")  # complete, or the rows written before the failure (readable)
+        summary["write_error"] = f"cannot write {out / 'result.csv'}: {e.strerror}"
     _test_pause("writing", stop)
     stopped_now()
 
@@ -286,7 +289,15 @@ def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, st
             summary.setdefault("write_error", f"cannot write {out / 'summary.json'}: {e.strerror}")
             return False
 
-    if not summary_file() or "write_error" in summary:
+    if not summary_file():
+        if csv_error is None or not csv_error.rows_kept:
+            return
+        # the disk is full of result.csv: its last rows make room for the summary (and its .part)
+        need = len(json.dumps(summary, indent=2, default=str)) + 8192
+        csv_error = csv_error.drop_rows(need, "summary.json")
+        summary["write_error"] = str(csv_error)
+        summary_file()
+    if "write_error" in summary:
         return
     try:
         (out / "scenario.toml").write_text(f"# {scn.name} as run (after --set)\n" + scn.to_toml())

@@ -1,6 +1,7 @@
-"""A full disk while writing the results: one line, exit 1, result.csv cut back to whole rows and
-readable, summary.json written (saying so) when it still fits.  The full disk is a real small
-tmpfs (needs root, as CI has); the cut-back logic is also checked with a writer that fails."""
+"""A full disk while writing the results: one line, exit 1, result.csv keeps every whole row that
+reached the disk (readable), summary.json written (saying so) when it fits, rows cut to make room
+for it.  The full disk is a real small tmpfs (needs root, as CI has); the cut-back logic is also
+checked with a writer that fails."""
 
 from __future__ import annotations
 
@@ -37,23 +38,29 @@ def small_disk(tmp_path):
 def test_disk_full_keeps_whole_rows_and_a_summary(fmus, small_disk, tmp_path, capsys):
     scn = mock_scenario(tmp_path, fmus, duration=20.0)  # 10000 rows, about 1.5 MB of CSV
     out = small_disk / "out"
-    rc = main(["run", str(scn), "--out", str(out), "--no-figures", "-q"])
-    _, err = capsys.readouterr()
+    rc = main(["run", str(scn), "--out", str(out), "--no-figures"])
+    written, err = capsys.readouterr()
     assert rc == 1, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    assert "No space left on device" in lines[0] and "result.csv" in lines[0]
-    assert "summary.json written" in lines[0]
+    errors = [line for line in err.splitlines() if line.startswith("cosim run: error")]
+    assert len(errors) == 1 and errors[0] == err.strip().splitlines()[-1] and "Traceback" not in err, err
+    assert "No space left on device" in errors[0] and "result.csv" in errors[0]
+    assert "summary.json written" in errors[0]
+    assert written == f"wrote {out}/summary.json\n"  # not result.csv: it holds only part of the rows
     assert not (out / "result.csv.part").exists()
     cols = read_csv(out / "result.csv")
     kept = len(cols["time"])
-    assert 0 < kept < 10000 and kept % results.CSV_CHUNK_ROWS == 0
-    assert f"it holds {kept} of 10000 rows" in lines[0]
+    assert 0 < kept < 10000
+    assert f"it holds {kept} of 10000 rows" in errors[0]
     np.testing.assert_allclose(cols["time"], np.arange(kept) * 0.002, rtol=0, atol=1e-12)
     assert all(np.all(np.isfinite(v)) for v in cols.values())
-    summary = json.loads((out / "summary.json").read_text())
+    summary_text = (out / "summary.json").read_text()
+    summary = json.loads(summary_text)
     assert summary["rows"] == 10000 and summary["completed"] is True
     assert f"it holds {kept} of 10000 rows" in summary["write_error"]
+    # every whole row that fits beside the summary is kept: the room left is at most what the
+    # summary was given (its size + 8 kB) and a few tmpfs pages
+    st = os.statvfs(small_disk)
+    assert st.f_bavail * st.f_frsize <= len(summary_text) + 8192 + 3 * 4096
 
 
 def _result(n: int) -> Result:
@@ -78,7 +85,14 @@ def test_a_failing_write_cuts_the_file_back_to_whole_rows(tmp_path, monkeypatch)
     with pytest.raises(ResultWriteError) as e:
         write_csv(_result(5000), tmp_path / "result.csv")
     kept = e.value.rows_kept
-    assert kept > 0 and kept % 100 == 0 and f"it holds {kept} of 5000 rows" in str(e.value)
+    assert 0 < kept < 5000 and kept % 100 != 0 and f"it holds {kept} of 5000 rows" in str(e.value)
+    text = (tmp_path / "result.csv").read_bytes()
+    lines = text.splitlines(keepends=True)
+    assert len(lines) == kept + 1 and text.endswith(b"\n")
+    monkeypatch.undo()
+    write_csv(_result(5000), tmp_path / "full.csv")  # the whole file: the next row would not have fitted
+    full = (tmp_path / "full.csv").read_bytes().splitlines(keepends=True)
+    assert lines == full[:kept + 1] and len(text) <= 30000 < len(text) + len(full[kept + 1])
     cols = read_csv(tmp_path / "result.csv")
     assert len(cols["time"]) == kept and np.all(cols["mode"] == 1)
     assert not (tmp_path / "result.csv.part").exists()
