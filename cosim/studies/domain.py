@@ -236,6 +236,30 @@ def infra_record(task: dict, error: str) -> dict:
     return {"id": task["id"], "key": task["key"], "points": [], "infra": True, "error": error}
 
 
+_POINT_FIELDS = {"alpha0_deg": (int, float), "held": (bool, int), "left_time": (int, float, type(None)),
+                 "end_alpha": (int, float, type(None)), "peak_u": (int, float), "first_qp_status": (int, float),
+                 "error": (str, type(None))}
+
+
+def task_record_problem(tasks: dict[str, dict], id_: str, rec: dict) -> str | None:
+    """Why ``rec`` (a parsed ``domain_points/<id_>.json``) is not the record of task ``tasks[id_]``,
+    or None (:func:`cosim.sweep.storage.load_finished`'s ``check``)."""
+    from ..sweep.storage import json_kind
+
+    points = rec.get("points")
+    if not isinstance(points, list):
+        return f"its 'points' is {json_kind(points)}, not a list"
+    if not rec.get("infra") and len(points) != len(tasks[id_]["alpha0_deg"]):
+        return f"{len(points)} points, not the task's {len(tasks[id_]['alpha0_deg'])}"
+    for k, p in enumerate(points):
+        if not isinstance(p, dict):
+            return f"its point {k} is {json_kind(p)}, not an object"
+        bad = [f for f, types in _POINT_FIELDS.items() if not isinstance(p.get(f), types)]
+        if bad:
+            return f"the '{bad[0]}' of its point {k} is {json_kind(p.get(bad[0]))}"
+    return None
+
+
 def worker_init() -> None:
     """A terminal's Ctrl-C reaches the whole process group: the workers leave it to the parent,
     which ends them with SIGTERM (default action: nothing to clean up, no FMU is loaded)."""

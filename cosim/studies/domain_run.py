@@ -4,6 +4,7 @@ a rerun with the same settings skips it; then the files of :mod:`.domain_report`
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from dataclasses import dataclass, field
@@ -11,7 +12,7 @@ from pathlib import Path
 
 from ..errors import UserError
 from . import domain_report
-from .domain import DomainSettings, infra_record, make_tasks, run_task, worker_init
+from .domain import DomainSettings, infra_record, make_tasks, run_task, task_record_problem, worker_init
 
 
 @dataclass
@@ -49,7 +50,9 @@ def run_domain(settings: DomainSettings | None = None, *, out: str | Path = "res
     except OSError as e:
         raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
     tasks = make_tasks(s)
-    records = load_finished(folder, {t["id"]: t["key"] for t in tasks})
+    by_id = {t["id"]: t for t in tasks}
+    records = load_finished(folder, {t["id"]: t["key"] for t in tasks}, label="cosim study domain", what="task",
+                            check=functools.partial(task_record_problem, by_id))
     todo = [t for t in tasks if t["id"] not in records]
     result = DomainResult(out, s, records, skipped=len(records))
     if progress and records:

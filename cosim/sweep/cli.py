@@ -26,13 +26,19 @@ def _cli(args) -> int:  # SIGTERM stops it like Ctrl-C: cosim.cli.main sees to t
                     overrides=args.set, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
                     progress=not args.quiet, figures=not args.no_figures, transient=args.transient,
                     fall_angle_deg=args.fall_angle, retry_failed=args.retry_failed, controller=args.controller)
+    print(f"wrote {res.csv_path}" + "".join(f", {p.name}" for p in res.figures))
     n = len(res.points)
     print(f"cosim sweep: {n} points: {res.ran} run, {res.skipped} already done, {res.failed} failed, "
           f"{res.fell} fell; {res.wall_time:.1f} s", file=sys.stderr)
-    print(f"wrote {res.csv_path}" + "".join(f", {p.name}" for p in res.figures))
-    if res.infra:
-        print(f"cosim sweep: error: {res.infra} points could not run (a worker process failed; see the error column); "
-              "rerun the same command to retry them", file=sys.stderr)
+    if res.infra:  # failed counts them too
+        more = res.failed - res.infra
+        print(f"cosim sweep: error: {res.infra} of {n} points could not run (a worker process failed; see the error "
+              "column); rerun the same command to retry them" + (f"; {more} more failed" if more else ""),
+              file=sys.stderr)
+        return 1
+    if res.failed:
+        print(f"cosim sweep: error: {res.failed} of {n} points failed (see the error column of {res.csv_path}); "
+              "--retry-failed reruns them", file=sys.stderr)
         return 1
     return 0
 

@@ -7,6 +7,8 @@ import csv
 import json
 import math
 import os
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from .. import scenario as scenario_mod
@@ -46,34 +48,115 @@ def write_json(path: Path, data) -> None:
     os.replace(part, path)
 
 
+MAX_RECORD_BYTES = 16 << 20  # a point's record is a few kB: a larger file is not one
+
+
+def _read_json(path: Path):
+    """The JSON value of ``path``, or raise :class:`ValueError` saying why it is not readable."""
+    try:
+        if not path.is_file():  # a FIFO would block the read
+            raise ValueError("not a regular file")
+        if path.stat().st_size > MAX_RECORD_BYTES:
+            raise ValueError(f"larger than {MAX_RECORD_BYTES >> 20} MB")
+        return json.loads(path.read_bytes())
+    except OSError as e:
+        raise ValueError(e.strerror or str(e)) from None
+    except UnicodeDecodeError:
+        raise ValueError("not UTF-8 text") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"not complete JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+    except RecursionError:
+        raise ValueError("JSON nested too deeply") from None
+
+
+def json_kind(value) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(value), "a number")
+
+
 def check_same_settings(manifest_path: Path, identity: dict) -> None:
-    """A folder holding a sweep of other settings is refused (UserError)."""
-    if not manifest_path.is_file():
+    """A folder holding a sweep of other settings is refused (UserError); so is one whose
+    ``sweep.json`` cannot say which settings its finished points ran with."""
+    if not manifest_path.exists() and not manifest_path.is_symlink():
         return
     try:
-        old = json.loads(manifest_path.read_text()).get("identity")
-    except (OSError, json.JSONDecodeError):
-        old = None
-    if old is not None and old != identity:
+        if manifest_path.is_dir():
+            raise ValueError("a folder")
+        manifest = _read_json(manifest_path)
+        if not isinstance(manifest, dict):
+            raise ValueError(f"{json_kind(manifest)}, not an object")
+        old = manifest.get("identity")
+        if not isinstance(old, dict):
+            raise ValueError(f"its 'identity' is {json_kind(old)}, not an object" if "identity" in manifest
+                             else "it has no 'identity'")
+    except ValueError as e:
+        points = manifest_path.parent / "points"
+        if manifest_path.is_dir() or (points.is_dir() and any(points.glob("*.json"))):
+            raise UserError(f"{manifest_path} is not a sweep's settings file ({e}), so the settings of the points "
+                            f"recorded in {points}/ are unknown: use another --out folder, or delete that "
+                            "one") from None
+        print(f"cosim sweep: note: {manifest_path} is not a sweep's settings file ({e}) and no point is recorded "
+              "beside it; it is rewritten", file=sys.stderr)
+        return
+    if old != identity:
         diff = sorted(k for k in identity if old.get(k) != identity[k])
-        raise UserError(f"{manifest_path.parent} holds a sweep with other settings ({', '.join(diff)} differ); "
-                        "use another --out folder or delete that one")
+        raise UserError(f"{manifest_path.parent} holds a sweep with other settings ({', '.join(diff) or 'identity'} "
+                        "differ); use another --out folder or delete that one")
 
 
-def load_finished(folder: Path, keys: dict[str, str], retry_failed: bool = False) -> dict[str, dict]:
+def _is_number(v) -> bool:
+    return v is None or isinstance(v, int | float)  # bool: a flag (completed, fell) is a number too
+
+
+def point_record_problem(id_: str, rec: dict) -> str | None:
+    """Why ``rec`` (the object of ``points/<id_>.json``) is not a sweep point's record, or None."""
+    m = rec.get("metrics")
+    if not isinstance(m, dict):
+        return f"its 'metrics' is {json_kind(m)}, not an object"
+    bad = [c for c in (*METRICS, *TIMING) if not _is_number(m.get(c))]
+    if bad:
+        return f"its metric '{bad[0]}' is {json_kind(m[bad[0]])}, not a number"
+    if not isinstance(rec.get("error"), str | None):
+        return f"its 'error' is {json_kind(rec['error'])}, not a string"
+    return None
+
+
+MAX_NOTES = 10  # one line per bad record, then one for the rest
+
+
+def load_finished(folder: Path, keys: dict[str, str], retry_failed: bool = False, *,
+                  check: Callable[[str, dict], str | None] = point_record_problem,
+                  label: str = "cosim sweep", what: str = "point") -> dict[str, dict]:
     """id -> record of ``folder/<id>.json`` for the ids of ``keys`` (id -> key) whose record has that
     key (same settings) and ran: not one that could not run (``infra``), and with ``retry_failed``
-    not one recorded with an ``error``.  An unreadable file is not done."""
+    not one recorded with an ``error``.  A file that is not such a record (unreadable, not complete
+    JSON, not an object, or an object of the wrong shape: ``check(id, record)`` says why) is not
+    done: one line on stderr names it, and its ``what`` is rerun (the new record replaces it).  A
+    folder in its place is refused (UserError)."""
     records: dict[str, dict] = {}
+    notes: list[str] = []
     for id_, key in keys.items():
         f = folder / f"{id_}.json"
-        if f.is_file():
-            try:
-                rec = json.loads(f.read_text())
-            except (OSError, json.JSONDecodeError):
-                continue
-            if rec.get("key") == key and not rec.get("infra") and not (retry_failed and rec.get("error")):
-                records[id_] = rec
+        if f.is_dir() and not f.is_symlink():
+            raise UserError(f"{f} is a folder, not a {what}'s record: remove it (its {what} is then rerun)")
+        if not f.exists():
+            continue
+        try:
+            rec = _read_json(f)
+            problem = check(id_, rec) if isinstance(rec, dict) else f"{json_kind(rec)}, not an object"
+            if problem is not None:
+                raise ValueError(problem)
+        except ValueError as e:
+            notes.append(f"{f} is not a {what}'s record ({e})")
+            continue
+        # another key: a record of other settings (the domain study's ids do not change with them)
+        if rec.get("key") == key and not rec.get("infra") and not (retry_failed and rec.get("error")):
+            records[id_] = rec
+    for n in notes[:MAX_NOTES]:
+        print(f"{label}: note: {n}; its {what} is rerun", file=sys.stderr)
+    if len(notes) > MAX_NOTES:
+        print(f"{label}: note: {len(notes) - MAX_NOTES} more files in {folder}/ are not {what} records: their "
+              f"{what}s are rerun", file=sys.stderr)
     return records
 
 

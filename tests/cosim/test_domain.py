@@ -168,3 +168,26 @@ def test_an_output_that_cannot_be_written_is_one_line_and_keeps_the_finished_tas
     err = capsys.readouterr().err
     assert rc == 1 and "Traceback" not in err and "cannot write" in err and "domain.csv" in err, err
     assert len(list((out / "domain_points").glob("*.json"))) == 3  # the three rows ran and are kept
+
+
+def test_a_damaged_task_record_is_named_and_its_task_rerun(capsys, tmp_path):
+    out = tmp_path / "d"
+    argv = ["study", "domain", "--out", str(out), "--quiet", "--size", "3", "--limits-size", "3", "--du-max", "1",
+            "--u-max", "12", "--controllers", "lqr", "--duration", "1", "--workers", "1", "--no-figures"]
+    assert main(argv) == 0
+    table = (out / "domain.csv").read_text()
+    files = sorted((out / "domain_points").glob("*.json"))
+    good = files[2].read_bytes()
+    rec = json.loads(files[0].read_text())
+    files[0].write_text(json.dumps({**rec, "points": [{"held": "garbage"}] * len(rec["points"])}))
+    files[1].write_bytes(files[1].read_bytes()[:50])
+    capsys.readouterr()
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    notes = [line for line in err.splitlines() if line.startswith("cosim study domain: note:")]
+    assert len(notes) == 2, err
+    assert notes[0] == f"cosim study domain: note: {files[0]} is not a task's record (the 'alpha0_deg' of its " \
+                       "point 0 is null); its task is rerun"
+    assert notes[1].startswith(f"cosim study domain: note: {files[1]} is not a task's record (not complete JSON (")
+    assert notes[1].endswith("); its task is rerun")
+    assert files[2].read_bytes() == good and (out / "domain.csv").read_text() == table

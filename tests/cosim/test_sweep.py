@@ -91,7 +91,7 @@ def test_cli_unknown_parameter_exit_2(fmu_dir, capsys, tmp_path):
 
 
 # ---------------------------------------------------------------- running
-def test_failing_point_recorded_and_rerun_skips(fmu_dir, tmp_path):
+def test_failing_point_recorded_and_rerun_skips(fmu_dir, tmp_path, capsys):
     out = tmp_path / "sweep"
     kw = dict(duration=0.4, out=out, fmu_dir=fmu_dir, workers=2, progress=False)
     grid = "plant.alpha_dot0=0.0,1e200"  # the second makes the plant's state non-finite in its first step
@@ -117,11 +117,40 @@ def test_failing_point_recorded_and_rerun_skips(fmu_dir, tmp_path):
     # --retry-failed reruns the failed point only
     r = run_sweep("balance", grid=[parse_grid(grid + ",0.1")], retry_failed=True, **kw)
     assert (r.ran, r.skipped) == (1, 2)
+    # the command line: one failed point of three is exit code 1, the count in the last line
+    rc = main(["sweep", "balance", "--grid", grid + ",0.1", "--duration", "0.4", "--out", str(out), "--fmu-dir",
+               str(fmu_dir), "-q", "--no-figures"])
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert rc == 1 and last.startswith("cosim sweep: error: 1 of 3 points failed (see the error column"), last
     # other settings in the same folder: refused
     with pytest.raises(UserError, match="other settings"):
         run_sweep("balance", grid=[parse_grid("controller.m=9")], overrides=["plant.Beq_scale=2.0"], **kw)
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["columns"][:2] == ["point", "plant.alpha_dot0"] and "error" in manifest["columns"]
+
+
+def test_a_sweep_with_failed_points_exits_1_with_the_count_in_its_last_line(fmus, tmp_path, capsys):
+    import shutil
+    import zipfile
+
+    fmu_dir = tmp_path / "fmus"
+    shutil.copytree(fmus["dir"], fmu_dir)
+    member = "binaries/linux64/RotaryPendulum.so"
+    with zipfile.ZipFile(fmus["plant"]) as src, zipfile.ZipFile(fmu_dir / fmus["plant"].name, "w") as dst:
+        for name in src.namelist():  # the plant's binary cut in half: every point fails to load it
+            data = src.read(name)
+            dst.writestr(name, data[:len(data) // 2] if name == member else data)
+    out = tmp_path / "sweep"
+    argv = ["sweep", "balance", "--grid", "plant.alpha_dot0=0,0.1", "--duration", "0.1", "--workers", "2",
+            "--no-figures", "-q", "--no-build", "--fmu-dir", str(fmu_dir), "--out", str(out)]
+    for ran in (2, 0):  # the run, then a rerun that skips the two failed points: the sweep still failed
+        assert main(argv) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert f"2 points: {ran} run, {2 - ran} already done, 2 failed" in err[-2], err
+        assert err[-1] == f"cosim sweep: error: 2 of 2 points failed (see the error column of {out / 'sweep.csv'}); " \
+                          "--retry-failed reruns them", err
+    rows = read_sweep_csv(out / "sweep.csv")
+    assert all(f"{member} is truncated or damaged" in r["error"] for r in rows), rows
 
 
 # ---------------------------------------------------------------- Dask on loopback
