@@ -16,7 +16,7 @@ from pathlib import Path
 from . import api
 from .errors import BuildError, SimulationError, UserError
 from .options import OneLineParser, add_fmu_options
-from .stopping import StopRequest, interrupt_on_stop_signals, restore_handlers
+from .stopping import EarlyStop, StopRequest, interrupt_on_stop_signals, restore_handlers
 
 __all__ = ["main", "parser"]
 
@@ -159,8 +159,12 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, early: EarlyStop | None = None) -> int:
+    """The command line ``argv`` (default: ``sys.argv[1:]``); returns the exit code.  ``early``:
+    the entry point's handlers, which recorded the signals received while the modules loaded."""
     stop = StopRequest().install()  # from the start: a signal while loading is a stop request too
+    if early is not None:
+        early.hand_over(stop)
     try:
         args = parser().parse_args(argv)
     except BaseException:

@@ -1,15 +1,23 @@
-"""The ``cosim`` command's entry point: a Ctrl-C while the command line loads its modules is the
-one-line "interrupted" of every other moment (exit 130), not a traceback."""
+"""The ``cosim`` command's entry point.  Its first statements install the stop-signal handlers,
+before the command line imports its modules (numpy, fmpy: a few hundred ms): a SIGINT, SIGTERM or
+SIGHUP at any moment after this module starts is a stop request, exit 130 with the one line of
+every other moment, never a kill by the signal nor a traceback (:mod:`cosim.stopping`: an ignored
+SIGINT or SIGHUP stays ignored, as under ``nohup``; SIGTERM always stops).  The window before,
+the interpreter's own start-up, is measured in docs/cosim.md."""
 
-from __future__ import annotations
+import os
 
-import sys
+from .stopping import TEST_PAUSE_ENV, EarlyStop, pause_for_test
+
+_EARLY = EarlyStop().install()
 
 
 def main() -> int:
+    if os.environ.get(TEST_PAUSE_ENV) == "start":
+        pause_for_test("start", lambda: bool(_EARLY.pending))
     try:
         from .cli import main as cli_main
-    except KeyboardInterrupt:
-        print("cosim: interrupted", file=sys.stderr)
-        return 130
-    return cli_main()
+
+        return cli_main(early=_EARLY)
+    finally:
+        _EARLY.ignore_from_now()

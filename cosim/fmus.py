@@ -74,10 +74,16 @@ def build_platforms(requested: list[str] | None) -> list[str]:
 def _run_builder(cmd: list[str], fmu_name: str, timeout: float) -> subprocess.CompletedProcess:
     """The builder in its own process group: when this process is interrupted (or the build times
     out) the whole group, the builder and its compilers, gets SIGINT, so the builder removes its
-    temporary folders; what is still running after 10 s is killed."""
+    temporary folders; what is still running after 10 s is killed.  The builder takes SIGINT even
+    when this process was started with it ignored (a shell's ``&`` job, a test run): it is how it is
+    stopped."""
     import signal
 
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    def take_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=take_sigint)
     try:
         out, err = proc.communicate(timeout=timeout)
     except BaseException as e:

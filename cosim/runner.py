@@ -6,7 +6,6 @@ import json
 import math
 import os
 import sys
-import time
 from pathlib import Path
 
 from . import fmus
@@ -17,18 +16,14 @@ from .figures import write_figures
 from .master import FMUUnit, Result, Unit, build_master
 from .progress import ProgressBar
 from .results import ResultWriteError, run_limits, summarize, write_csv, write_summary
-
-TEST_PAUSE_ENV = "COSIM_TEST_PAUSE_AT"  # "loading" or "writing": the tests' way to signal at a known moment
+from .stopping import TEST_PAUSE_ENV, pause_for_test
 
 
 def _test_pause(point: str, stop) -> None:
-    """Wait here (up to 60 s) until a stop is requested when the tests ask for it (TEST_PAUSE_ENV)."""
-    if stop is None or os.environ.get(TEST_PAUSE_ENV) != point:
-        return
-    print(f"cosim: test pause at {point}", file=sys.stderr, flush=True)
-    deadline = time.monotonic() + 60.0
-    while not stop() and time.monotonic() < deadline:
-        time.sleep(0.01)
+    """Wait here until a stop is requested when the tests ask for it (TEST_PAUSE_ENV: "loading",
+    "writing"; "start" is the entry point's)."""
+    if stop is not None and os.environ.get(TEST_PAUSE_ENV) == point:
+        pause_for_test(point, stop)
 
 
 def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=(),

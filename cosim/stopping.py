@@ -1,11 +1,25 @@
-"""Stop requests: SIGINT, SIGTERM and SIGHUP become a flag that a run polls between steps."""
+"""Stop requests: SIGINT, SIGTERM and SIGHUP become a flag that a run polls between steps.
+
+Imports nothing but :mod:`signal` at first: the ``cosim`` entry point installs :class:`EarlyStop`
+before anything else is loaded."""
 
 from __future__ import annotations
 
-import ctypes
 import signal
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or ssh session closed
+TEST_PAUSE_ENV = "COSIM_TEST_PAUSE_AT"  # "start", "loading" or "writing": the tests' way to signal at a known moment
+
+
+def pause_for_test(point: str, stopped) -> None:
+    """Wait (up to 10 min) until ``stopped()``: the tests send their signal at ``point``."""
+    import sys
+    import time
+
+    print(f"cosim: test pause at {point}", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + 600.0
+    while not stopped() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 class StopRequest:
@@ -15,6 +29,8 @@ class StopRequest:
     flag as a C int, which the master's C loop reads before each step."""
 
     def __init__(self):
+        import ctypes
+
         self.signal: str | None = None
         self.flag = ctypes.c_int(0)
         self._old: dict = {}
@@ -36,13 +52,44 @@ class StopRequest:
         self._old = {}
 
 
+class EarlyStop:
+    """Stop signals recorded while the command line loads its modules, then handed over to the
+    command's :class:`StopRequest` (:meth:`hand_over`), so that none is lost nor kills the process."""
+
+    def __init__(self):
+        self.pending: list[int] = []
+        self.original: dict = {}
+
+    def _record(self, signum, _frame) -> None:
+        self.pending.append(signum)
+
+    def install(self) -> EarlyStop:
+        self.original = replace_handlers(self._record, STOP_SIGNALS)
+        return self
+
+    def ignore_from_now(self) -> None:
+        """The command has finished (its exit code is decided): a stop signal during the
+        interpreter's shutdown changes nothing, rather than killing the process."""
+        for s in self.original:
+            signal.signal(s, signal.SIG_IGN)
+
+    def hand_over(self, stop: StopRequest) -> None:
+        """``stop`` (just installed) gets the signals received so far, and restores the handlers
+        from before this one's when it is done."""
+        stop._old = {s: self.original.get(s, h) for s, h in stop._old.items()}
+        for s in self.pending:
+            stop._handler(s, None)
+
+
 def replace_handlers(handler, signals) -> dict:
-    """``handler`` for each of ``signals`` not ignored by whoever started us (nohup, a background
-    job); outside the main thread (main() called from a thread) signals stay as they are.  Returns
-    the handlers replaced, for :func:`restore_handlers`."""
+    """``handler`` for each of ``signals``, but SIGINT and SIGHUP stay ignored when whoever started
+    us ignores them (a shell's background job, nohup: the terminal's signals are not for us);
+    SIGTERM, the request to stop of kill, timeout and service managers, is always handled.  Outside
+    the main thread (main() called from a thread) signals stay as they are.  Returns the handlers
+    replaced, for :func:`restore_handlers`."""
     old = {}
     for s in signals:
-        if signal.getsignal(s) is signal.SIG_IGN:
+        if s != signal.SIGTERM and signal.getsignal(s) is signal.SIG_IGN:
             continue
         try:
             old[s] = signal.signal(s, handler)

@@ -3,12 +3,21 @@ scenario.  The project's FMUs are built once per session by the ``fmus`` fixture
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
 TESTS = Path(__file__).resolve().parent  #: the tests folder (conftest.py, support.py, c_host/)
+WAIT = 600.0  # s: the bound of a wait for a process's event (a line, a file); a loaded machine may take minutes
+
+
+def default_signals() -> None:
+    """``preexec_fn`` of a process the tests send signals to: SIGINT, SIGTERM and SIGHUP at their
+    default, whatever the test run inherited (``nohup`` ignores SIGHUP, a shell's ``&`` SIGINT)."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
 ROOT = TESTS.parent  #: the repository
 C_HOST = TESTS / "c_host"  #: the C FMI hosts the tests compile
 

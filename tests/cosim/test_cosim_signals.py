@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from support import mock_scenario
+from support import WAIT, default_signals, mock_scenario
 
 from cosim.results import read_csv
 from cosim.runner import TEST_PAUSE_ENV
@@ -25,7 +25,7 @@ from cosim.runner import TEST_PAUSE_ENV
 BALANCE_ROWS = 11500  # balance.toml: 23 s at 2 ms
 
 
-def _start(argv, tmp_path: Path, pause: str | None = None) -> tuple[subprocess.Popen, Path]:
+def _start(argv, tmp_path: Path, pause: str | None = None, preexec_fn=default_signals) -> tuple[subprocess.Popen, Path]:
     tmpdir = tmp_path / "tmpdir"
     tmpdir.mkdir()
     env = {**os.environ, "TMPDIR": str(tmpdir), "COSIM_TMPDIR": str(tmpdir)}  # where runs extract their FMUs
@@ -33,7 +33,7 @@ def _start(argv, tmp_path: Path, pause: str | None = None) -> tuple[subprocess.P
     if pause:
         env[TEST_PAUSE_ENV] = pause
     p = subprocess.Popen([sys.executable, "-m", "cosim", *map(str, argv)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+                         stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path, preexec_fn=preexec_fn)
     return p, tmpdir
 
 
@@ -46,7 +46,7 @@ def _wait_for_line(p: subprocess.Popen, predicate, seen: list[str]) -> None:
 
 
 def _finish(p: subprocess.Popen, seen: list[str]) -> tuple[int, str]:
-    out, err = p.communicate(timeout=120)
+    out, err = p.communicate(timeout=WAIT)
     return p.returncode, "".join(seen) + err
 
 
@@ -88,6 +88,43 @@ def test_signal_at_any_moment_of_a_run(fmu_dir, tmp_path, sig, moment):
         assert BALANCE_ROWS * moment / 100 <= rows < BALANCE_ROWS and summary["completed"] is False
         assert set(cols["mode"]) == {1.0}  # the controller never failed (mode 2) nor saw the interrupt
     assert list(tmpdir.iterdir()) == []  # the extracted FMUs were removed
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"])
+def test_a_signal_before_the_command_line_has_loaded_is_a_stop_request(fmu_dir, tmp_path, sig):
+    """The entry point's first statements install the handlers: a signal while the modules load
+    (here: before, at the entry point's test pause) is the run's stop request, not a kill."""
+    out = tmp_path / "out"
+    p, tmpdir = _start(["run", "balance", "--fmu-dir", fmu_dir, "--no-build", "--out", out, "--no-figures", "-q"],
+                       tmp_path, "start")
+    seen: list[str] = []
+    _wait_for_line(p, lambda ln: "test pause at start" in ln, seen)
+    p.send_signal(sig)
+    rc, err = _finish(p, seen)
+    assert rc == 130, err
+    assert err.strip().splitlines()[-1] == f"cosim run: interrupted by {sig.name} at t = 0 s; results so far in {out}/"
+    assert json.loads((out / "summary.json").read_text())["error"] == f"interrupted by {sig.name}"
+    assert list(tmpdir.iterdir()) == []
+
+
+def _as_nohup_and_a_background_job() -> None:
+    for s in (signal.SIGINT, signal.SIGHUP, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
+
+
+def test_started_with_the_signals_ignored_sighup_stays_ignored_and_sigterm_stops(fmu_dir, tmp_path):
+    out = tmp_path / "out"
+    p, tmpdir = _start(["run", "balance", "--fmu-dir", fmu_dir, "--no-build", "--out", out, "--no-figures", "-q"],
+                       tmp_path, "loading", preexec_fn=_as_nohup_and_a_background_job)
+    seen: list[str] = []
+    _wait_for_line(p, lambda ln: "test pause at loading" in ln, seen)
+    p.send_signal(signal.SIGHUP)  # ignored, as under nohup
+    p.send_signal(signal.SIGINT)  # ignored, as in a shell's & job
+    p.send_signal(signal.SIGTERM)  # always a stop request
+    rc, err = _finish(p, seen)
+    assert rc == 130, err
+    assert err.strip().splitlines()[-1] == f"cosim run: interrupted by SIGTERM at t = 0 s; results so far in {out}/"
+    assert list(tmpdir.iterdir()) == []
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -144,7 +181,7 @@ def test_signal_stops_a_sweep_and_its_workers(fmu_dir, tmp_path, sig):
     rc, err = _finish(p, seen)
     assert rc == 130, err
     assert "Traceback" not in err, err
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + WAIT
     while any(_alive(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert [k for k in kids if _alive(k)] == []
@@ -158,15 +195,17 @@ def test_a_signal_to_cosim_build_stops_its_compilers_and_removes_their_folders(t
     """The signal reaches the cosim process only (as `kill PID` or a supervisor sends it): exit 130,
     the builder and its compilers stopped, nothing left in TMPDIR."""
     p, tmpdir = _start(["build", "--only", "native", "--out", str(tmp_path / "b")], tmp_path)
-    t_end = time.monotonic() + 60
+    t_end = time.monotonic() + WAIT  # the design and the builder's start take seconds, minutes on a loaded machine
     while time.monotonic() < t_end and p.poll() is None and not any(tmpdir.iterdir()):
         time.sleep(0.01)
     assert any(tmpdir.iterdir()), "the build never started compiling"
     p.send_signal(sig)
-    _out, err = p.communicate(timeout=60)
+    _out, err = p.communicate(timeout=WAIT)
     assert p.returncode == 130, err
     assert err.strip().splitlines()[-1] == "cosim build: interrupted"
-    time.sleep(0.5)
-    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    deadline = time.monotonic() + WAIT  # the compilers got the signal too: they end soon after the builder
+    while str(tmpdir) in (ps := subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout) \
+            and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert str(tmpdir) not in ps  # no compiler is still working in the build's folder
     assert list(tmpdir.iterdir()) == []
