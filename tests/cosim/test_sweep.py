@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import WAIT, default_signals
 
 from cosim.cli import main
 from cosim.errors import UserError
@@ -155,7 +156,8 @@ def test_a_sweep_with_failed_points_exits_1_with_the_count_in_its_last_line(fmus
 
 # ---------------------------------------------------------------- Dask on loopback
 def _start(cmd, log):
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                            preexec_fn=default_signals)
 
 
 def _stop(procs):
@@ -182,7 +184,7 @@ def dask_cluster(tmp_path_factory):
     procs = [_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                      "--scheduler-file", str(sched_file), "--no-dashboard"], log)]
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + WAIT
         while not sched_file.is_file() and time.monotonic() < deadline:
             time.sleep(0.2)
         assert sched_file.is_file(), (d / "cluster.log").read_text()
@@ -193,8 +195,8 @@ def dask_cluster(tmp_path_factory):
         address = json.loads(sched_file.read_text())["address"]
         from distributed import Client
 
-        with Client(address, timeout="30s") as c:
-            c.wait_for_workers(2, timeout=60)
+        with Client(address, timeout=f"{WAIT:.0f}s") as c:
+            c.wait_for_workers(2, timeout=WAIT)
         yield address
     finally:
         _stop(procs[::-1])

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from support import ROOT
+from support import ROOT, WAIT, default_signals
 
 
 class Emulator:
@@ -28,13 +28,14 @@ class Emulator:
         if status is not None:
             cmd += ["--status", str(status)]
         cmd += extra if extra is not None else ["--priority", "60"]  # the "rig" answers before the bridge runs
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=default_signals)
         line = self.proc.stdout.readline()  # "cosim emulate: listening on udp://127.0.0.1:PORT"
         assert "listening on udp://" in line, (line, self.proc.stderr.read() if self.proc.poll() is not None else "")
         self.uri = line.strip().rsplit(" ", 1)[-1]
         self.port = int(self.uri.rsplit(":", 1)[1])
 
-    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> tuple[int, str, str]:
+    def stop(self, sig=signal.SIGTERM, timeout: float = WAIT) -> tuple[int, str, str]:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
         out, err = self.proc.communicate(timeout=timeout)
@@ -49,7 +50,8 @@ def start_bridge(fmu_dir: Path, uri: str, out: Path, duration: float, sets: list
         cmd += ["--set", s]
     cmd += extra or []
     env = dict(os.environ)
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=default_signals)
 
 
 def read_log(path: Path) -> tuple[list[str], list[list[float]]]:
@@ -107,8 +109,8 @@ def test_balance_and_swing_up_on_the_emulator(fmu_dir, tmp_path):
     try:
         br_b = start_bridge(fmu_dir, emu_b.uri, tmp_path / "b", duration, ["controller.start_mode=1"], ROBUST)
         br_s = start_bridge(fmu_dir, emu_s.uri, tmp_path / "s", duration, ["controller.start_mode=0"], ROBUST)
-        out_b, err_b = br_b.communicate(timeout=90)
-        out_s, err_s = br_s.communicate(timeout=90)
+        out_b, err_b = br_b.communicate(timeout=WAIT)
+        out_s, err_s = br_s.communicate(timeout=WAIT)
     finally:
         emu_b.stop()
         emu_s.stop()
@@ -141,11 +143,11 @@ def test_emulator_killed_stops_the_bridge(fmu_dir, tmp_path):
     emu = Emulator(fmu_dir, ["alpha0=0.05"])
     br = start_bridge(fmu_dir, emu.uri, tmp_path, 30.0, ["controller.start_mode=1"], ["--timeout", "0.02", *RT])
     try:
-        seen = wait_rows(tmp_path / "bridge.csv", 500, 30)
+        seen = wait_rows(tmp_path / "bridge.csv", 500, WAIT)
         assert seen >= 500
         t_kill = time.monotonic()
         emu.proc.kill()
-        _out, err = br.communicate(timeout=10)
+        _out, err = br.communicate(timeout=WAIT)
         elapsed = time.monotonic() - t_kill
     finally:
         emu.stop()
@@ -170,10 +172,10 @@ def test_sigint_leaves_zero_volts_and_angle_limit_trips(fmu_dir, tmp_path):
         br = start_bridge(fmu_dir, emu.uri, tmp_path / "int", 30.0, ["controller.start_mode=1"], ROBUST)
         br_t = start_bridge(fmu_dir, emu_t.uri, tmp_path / "trip", 30.0, ["controller.start_mode=1"],
                             ROBUST + ["--theta-limit", "20"])
-        assert wait_rows(tmp_path / "int" / "bridge.csv", 500, 30) >= 500
+        assert wait_rows(tmp_path / "int" / "bridge.csv", 500, WAIT) >= 500
         br.send_signal(signal.SIGINT)
-        _out, err = br.communicate(timeout=10)
-        _out_t, err_t = br_t.communicate(timeout=30)
+        _out, err = br.communicate(timeout=WAIT)
+        _out_t, err_t = br_t.communicate(timeout=WAIT)
     finally:
         _rc, emu_out, _e = emu.stop()
         _rc, emu_t_out, _e = emu_t.stop()
@@ -217,7 +219,7 @@ def _bridge_under(fmu_dir, tmp_path, action, *, extra: list[str], duration: floa
     try:
         assert wait_rows(tmp_path / "b" / "bridge.csv", rows, 30) >= rows
         action(br)
-        _out, err = br.communicate(timeout=30)
+        _out, err = br.communicate(timeout=WAIT)
     finally:
         emu.stop()
         if br.poll() is None:
@@ -270,10 +272,10 @@ def test_a_second_bridge_is_refused_and_the_first_ends_at_zero(fmu_dir, tmp_path
     emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
     first = start_bridge(fmu_dir, emu.uri, tmp_path / "first", 8.0, ["controller.start_mode=1"], ROBUST)
     try:
-        assert wait_rows(tmp_path / "first" / "bridge.csv", 200, 30) >= 200
+        assert wait_rows(tmp_path / "first" / "bridge.csv", 200, WAIT) >= 200
         second = start_bridge(fmu_dir, emu.uri, tmp_path / "second", 2.0, ["controller.start_mode=1"], ROBUST)
-        _out2, err2 = second.communicate(timeout=60)
-        _out1, err1 = first.communicate(timeout=60)
+        _out2, err2 = second.communicate(timeout=WAIT)
+        _out1, err1 = first.communicate(timeout=WAIT)
     finally:
         emu.stop()
         for p in (first,):
@@ -294,11 +296,11 @@ def test_hardware_timeout_still_gets_zero_applied(fmu_dir, tmp_path):
     br = start_bridge(fmu_dir, emu.uri, tmp_path / "b", 30.0, ["controller.start_mode=1"],
                       ["--watchdog", "1.0", "--timeout", "0.02", *RT])
     try:
-        assert wait_rows(tmp_path / "b" / "bridge.csv", 500, 30) >= 500
+        assert wait_rows(tmp_path / "b" / "bridge.csv", 500, WAIT) >= 500
         emu.proc.send_signal(signal.SIGSTOP)
         time.sleep(0.2)
         emu.proc.send_signal(signal.SIGCONT)
-        _out, err = br.communicate(timeout=20)
+        _out, err = br.communicate(timeout=WAIT)
     finally:
         emu.proc.send_signal(signal.SIGCONT)
         emu.stop()
@@ -327,7 +329,7 @@ def test_disk_full_stops_at_zero_and_keeps_whole_rows(fmu_dir, tmp_path, small_d
     emu = Emulator(fmu_dir, ["alpha0=0.05"], tmp_path / "emu.json")
     br = start_bridge(fmu_dir, emu.uri, small_disk, 30.0, ["controller.start_mode=1"], ROBUST)
     try:
-        _out, err = br.communicate(timeout=60)
+        _out, err = br.communicate(timeout=WAIT)
     finally:
         emu.stop()
     assert br.returncode == 1, err
@@ -350,14 +352,14 @@ def test_sigterm_while_loading_leaves_no_temporary_folders(fmu_dir, tmp_path):
     cmd = [sys.executable, "-m", "cosim", "bridge", "--hardware", emu.uri, "--fmu",
            str(fmu_dir / "IHMPCController.fmu"), "--duration", "5", "--out", str(tmp_path / "b")]
     br = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                          env={**os.environ, "TMPDIR": str(tmp), "COSIM_TMPDIR": str(tmp)})
+                          env={**os.environ, "TMPDIR": str(tmp), "COSIM_TMPDIR": str(tmp)}, preexec_fn=default_signals)
     try:
-        t_end = time.monotonic() + 30
+        t_end = time.monotonic() + WAIT
         while not any(tmp.iterdir()) and time.monotonic() < t_end and br.poll() is None:
             time.sleep(0.005)
         assert any(tmp.iterdir()), "the bridge never extracted its FMU"
         br.send_signal(signal.SIGTERM)
-        _out, err = br.communicate(timeout=30)
+        _out, err = br.communicate(timeout=WAIT)
     finally:
         emu.stop()
         if br.poll() is None:
