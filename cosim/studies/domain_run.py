@@ -48,7 +48,7 @@ def run_domain(settings: DomainSettings | None = None, *, out: str | Path = "res
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
+        raise UserError(f"cannot create the output folder {folder}: {e.strerror}") from None
     tasks = make_tasks(s)
     by_id = {t["id"]: t for t in tasks}
     records = load_finished(folder, {t["id"]: t["key"] for t in tasks}, label="cosim study domain", what="task",

@@ -126,7 +126,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     try:
         (out / "points").mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise UserError(f"cannot create the output folder {out}: {e.strerror}") from None
+        raise UserError(f"cannot create the output folder {out / 'points'}: {e.strerror}") from None
     identity = {"scenario": str(path.resolve()), "scenario_sha": hashlib.sha256(path.read_bytes()).hexdigest(),
                 "overrides": base, "transient": transient, "fall_angle_deg": fall_angle_deg}
     manifest_path = out / "sweep.json"

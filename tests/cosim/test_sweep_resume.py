@@ -129,3 +129,12 @@ def test_a_fifo_in_place_of_a_point_record_is_not_read(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err == f"cosim sweep: note: {tmp_path / 'a.json'} is not a point's record (not a regular file); " \
                   "its point is rerun"
+
+
+def test_a_file_in_place_of_the_points_folder_refuses_the_sweep(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "points").write_text("not a folder")
+    rc = main(_argv(fmu_dir, out))
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err == f"cosim sweep: error: cannot create the output folder {out / 'points'}: File exists", err
