@@ -16,7 +16,7 @@ from pathlib import Path
 from . import api
 from .errors import BuildError, SimulationError, UserError
 from .options import OneLineParser, add_fmu_options
-from .stopping import EarlyStop, StopRequest, interrupt_on_stop_signals, restore_handlers
+from .stopping import EarlyStop, StopRequest, restore_handlers
 
 __all__ = ["main", "parser"]
 
@@ -172,11 +172,11 @@ def main(argv: list[str] | None = None, early: EarlyStop | None = None) -> int:
         raise
     replaced: dict = {}
     if args.command not in ("run", "bridge", "emulate"):  # the others install their own handlers (sweep) or none
-        stop.restore()
+        replaced = stop.as_keyboard_interrupt()  # SIGTERM/SIGHUP end them as Ctrl-C does: cleanup runs, exit 130
         if stop():
+            restore_handlers(replaced)
             print(f"cosim {args.command}: interrupted by {stop.signal}", file=sys.stderr)
             return 130
-        replaced = interrupt_on_stop_signals()  # SIGTERM/SIGHUP end them as Ctrl-C does: cleanup runs, exit 130
     args.stop = stop
     try:
         return args.func(args)

@@ -51,6 +51,17 @@ class StopRequest:
         restore_handlers(self._old)
         self._old = {}
 
+    def as_keyboard_interrupt(self) -> dict:
+        """For a command that has no stop request of its own (a build): from now on each stop
+        signal this one handles raises KeyboardInterrupt, as SIGINT does, so the command's
+        ``finally`` clauses run and its builder process is stopped; no moment at the signal's
+        default lies between the two handlers.  Returns the handlers from before this one's, for
+        :func:`restore_handlers`."""
+        old, self._old = self._old, {}
+        for s in old:
+            signal.signal(s, signal.default_int_handler)
+        return old
+
 
 class EarlyStop:
     """Stop signals recorded while the command line loads its modules, then handed over to the
@@ -101,10 +112,3 @@ def replace_handlers(handler, signals) -> dict:
 def restore_handlers(old: dict) -> None:
     for s, h in old.items():
         signal.signal(s, h)
-
-
-def interrupt_on_stop_signals() -> dict:
-    """SIGTERM and SIGHUP raise KeyboardInterrupt, as SIGINT does, in a command that has no stop
-    request of its own (a build): its ``finally`` clauses run, its builder process is stopped.
-    Returns the handlers replaced, for :func:`restore_handlers`."""
-    return replace_handlers(signal.default_int_handler, [s for s in STOP_SIGNALS if s != signal.SIGINT])
