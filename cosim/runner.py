@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -285,7 +286,7 @@ def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, st
             return False
 
     if not summary_file():
-        if csv_error is None or not csv_error.rows_kept:
+        if csv_error is None or not csv_error.rows_kept or csv_error.errno not in (errno.ENOSPC, errno.EDQUOT):
             return
         # the disk is full of result.csv: its last rows make room for the summary (and its .part)
         need = len(json.dumps(summary, indent=2, default=str)) + 8192
