@@ -16,7 +16,7 @@ from pathlib import Path
 from . import api
 from .errors import BuildError, SimulationError, UserError
 from .options import OneLineParser, add_fmu_options
-from .stopping import StopRequest, interrupt_on_stop_signals, restore_handlers
+from .stopping import EarlyStop, StopRequest, restore_handlers
 
 __all__ = ["main", "parser"]
 
@@ -60,7 +60,8 @@ def _run(args) -> int:
                            fmu_log=args.fmu_log, stop=args.stop, controller=args.controller)
     if not args.quiet:
         print(f"cosim run: {scn.name}: " + "; ".join(_timing(res, summary)), file=sys.stderr)
-        print(f"wrote {out}/" + ", ".join(summary.get("files", [])))
+        if summary.get("files"):  # the files written whole (a partial result.csv is the error's line)
+            print(f"wrote {out}/" + ", ".join(summary["files"]))
     if summary.get("write_error"):
         saved = "summary.json written" if "summary.json" in summary.get("files", []) else "no summary.json"
         print(f"cosim run: error: {summary['write_error']}; {saved}", file=sys.stderr)
@@ -158,8 +159,12 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, early: EarlyStop | None = None) -> int:
+    """The command line ``argv`` (default: ``sys.argv[1:]``); returns the exit code.  ``early``:
+    the entry point's handlers, which recorded the signals received while the modules loaded."""
     stop = StopRequest().install()  # from the start: a signal while loading is a stop request too
+    if early is not None:
+        early.hand_over(stop)
     try:
         args = parser().parse_args(argv)
     except BaseException:
@@ -167,11 +172,11 @@ def main(argv: list[str] | None = None) -> int:
         raise
     replaced: dict = {}
     if args.command not in ("run", "bridge", "emulate"):  # the others install their own handlers (sweep) or none
-        stop.restore()
+        replaced = stop.as_keyboard_interrupt()  # SIGTERM/SIGHUP end them as Ctrl-C does: cleanup runs, exit 130
         if stop():
+            restore_handlers(replaced)
             print(f"cosim {args.command}: interrupted by {stop.signal}", file=sys.stderr)
             return 130
-        replaced = interrupt_on_stop_signals()  # SIGTERM/SIGHUP end them as Ctrl-C does: cleanup runs, exit 130
     args.stop = stop
     try:
         return args.func(args)

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import errno
+import json
 import math
 import os
 import sys
-import time
 from pathlib import Path
 
 from . import fmus
@@ -16,18 +17,14 @@ from .figures import write_figures
 from .master import FMUUnit, Result, Unit, build_master
 from .progress import ProgressBar
 from .results import ResultWriteError, run_limits, summarize, write_csv, write_summary
-
-TEST_PAUSE_ENV = "COSIM_TEST_PAUSE_AT"  # "loading" or "writing": the tests' way to signal at a known moment
+from .stopping import TEST_PAUSE_ENV, pause_for_test
 
 
 def _test_pause(point: str, stop) -> None:
-    """Wait here (up to 60 s) until a stop is requested when the tests ask for it (TEST_PAUSE_ENV)."""
-    if stop is None or os.environ.get(TEST_PAUSE_ENV) != point:
-        return
-    print(f"cosim: test pause at {point}", file=sys.stderr, flush=True)
-    deadline = time.monotonic() + 60.0
-    while not stop() and time.monotonic() < deadline:
-        time.sleep(0.01)
+    """Wait here until a stop is requested when the tests ask for it (TEST_PAUSE_ENV: "loading",
+    "writing"; "start" is the entry point's)."""
+    if stop is not None and os.environ.get(TEST_PAUSE_ENV) == point:
+        pause_for_test(point, stop)
 
 
 def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=(),
@@ -212,7 +209,7 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
     ``.signal``, its name); once set, the run ends after the current step, the results
     so far are written (a write in progress completes) and the summary says ``interrupted``.
     A file that cannot be written (disk full) does not raise: ``summary["write_error"]`` says
-    which and how many rows ``result.csv`` kept; ``summary["files"]`` lists what was written.
+    which and how many rows ``result.csv`` kept; ``summary["files"]`` lists the files written whole.
     """
     if isinstance(scn, str):
         scn = scenario_mod.load(scn)
@@ -266,12 +263,14 @@ def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, st
             return True
         return False
 
+    csv_error = None
     try:
         write_csv(res, out / "result.csv")
+        files.append("result.csv")
+    except ResultWriteError as e:  # the rows written before the failure are kept (readable)
+        csv_error, summary["write_error"] = e, str(e)
     except OSError as e:
-        summary["write_error"] = str(e) if isinstance(e, ResultWriteError) else \
-            f"cannot write {out / 'result.csv'}: {e.strerror}"
-    files.append("result.csv")  # complete, or the rows written before the failure (readable)
+        summary["write_error"] = f"cannot write {out / 'result.csv'}: {e.strerror}"
     _test_pause("writing", stop)
     stopped_now()
 
@@ -286,7 +285,15 @@ def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, st
             summary.setdefault("write_error", f"cannot write {out / 'summary.json'}: {e.strerror}")
             return False
 
-    if not summary_file() or "write_error" in summary:
+    if not summary_file():
+        if csv_error is None or not csv_error.rows_kept or csv_error.errno not in (errno.ENOSPC, errno.EDQUOT):
+            return
+        # the disk is full of result.csv: its last rows make room for the summary (and its .part)
+        need = len(json.dumps(summary, indent=2, default=str)) + 8192
+        csv_error = csv_error.drop_rows(need, "summary.json")
+        summary["write_error"] = str(csv_error)
+        summary_file()
+    if "write_error" in summary:
         return
     try:
         (out / "scenario.toml").write_text(f"# {scn.name} as run (after --set)\n" + scn.to_toml())
