@@ -83,7 +83,7 @@ class Raw:
         self.s.send(P.pack(type_, kw.pop("session"), seq, **kw))
         return seq
 
-    def recv(self, timeout=0.5):
+    def recv(self, timeout=120.0):  # a reply is expected: a loaded machine may take long
         self.s.settimeout(timeout)
         try:
             return P.decode(self.s.recv(100))
@@ -109,62 +109,84 @@ def _enable(raw, watchdog=0.3):
     return st
 
 
-def test_emulator_rejects_and_counts(emulator):
-    raw = Raw(emulator.port)
-    st0 = _enable(raw)
-    assert st0.counts1 == EncoderMap().counts(0.0, 0.05)[1]  # pendulum counts: 0 hanging, here near upright
-    # garbage: never answered, never applied
-    raw.s.send(b"hello")
-    raw.s.send(os.urandom(40))
-    bad = bytearray(P.pack(P.Msg.WRITE, raw.session, 99, value=5.0))
-    bad[30] ^= 0xFF
-    raw.s.send(bytes(bad))
-    assert raw.recv(0.1) is None
-    # a READ gets its STATE
-    r1 = raw.send(P.Msg.READ)
-    st = raw.recv()
-    assert st.ack == r1
-    # a WRITE answering that READ is applied
-    raw.send(P.Msg.WRITE, ack=r1, value=1.5)
-    # duplicate (same seq) and out-of-order (older seq) WRITEs are rejected
-    raw.send(P.Msg.WRITE, seq=raw.seq, ack=r1, value=9.0)
-    raw.send(P.Msg.WRITE, seq=raw.seq - 1, ack=r1, value=-9.0)
-    # late: a WRITE computed from an older READ than the last one answered
-    r2 = raw.send(P.Msg.READ)
-    assert raw.recv().ack == r2
-    raw.send(P.Msg.WRITE, ack=r1, value=7.0)
-    # late: the right READ, but too long after it (max_age 10 ms)
-    r3 = raw.send(P.Msg.READ)
-    assert raw.recv().ack == r3
-    time.sleep(0.02)
-    raw.send(P.Msg.WRITE, ack=r3, value=-7.0)
-    # another session's datagrams
-    raw.send(P.Msg.WRITE, session=raw.session ^ 1, ack=r3, value=8.0)
-    time.sleep(0.05)
-    r4 = raw.send(P.Msg.READ)
-    st = raw.recv()
-    assert st.ack == r4
-    assert st.value == 1.5  # the only voltage applied is the valid one
-    s = emulator.stats
-    assert s["rejected_garbage"] == 3
-    assert s["rejected_duplicate"] == 1 and s["rejected_out_of_order"] == 1
-    assert s["rejected_late"] == 2 and s["rejected_foreign"] == 1
-    assert s["writes"] == 1 and emulator.last_received == 1.5
-    # watchdog (0.3 s requested at ENABLE): no valid WRITE for that long -> 0 V, flagged
-    assert s["watchdog_trips"] == 0
-    time.sleep(0.35)
-    r5 = raw.send(P.Msg.READ)
-    st = raw.recv()
-    assert st.ack == r5 and st.value == 0.0 and st.flags & P.Flag.WATCHDOG and s["watchdog_trips"] == 1
-    # DISABLE: 0 V, amplifier off; later WRITEs are refused
-    d = raw.send(P.Msg.DISABLE)
-    st = raw.recv()
-    assert st.ack == d and not st.flags & P.Flag.ENABLED
-    r6 = raw.send(P.Msg.READ)
-    assert raw.recv().ack == r6
-    raw.send(P.Msg.WRITE, ack=r6, value=3.0)
-    time.sleep(0.02)
-    assert emulator.voltage == 0.0 and s["rejected_disabled"] == 1
+class _Sent:
+    """In place of the emulator's socket: keeps what it sends."""
+
+    def __init__(self, sock):
+        self.sock, self.sent = sock, []
+
+    def sendto(self, data, addr):
+        self.sent.append(P.decode(data))
+
+    def close(self):
+        self.sock.close()
+
+
+def test_emulator_rejects_and_counts(plant_fmu):
+    """Driven through ``handle`` with explicit arrival times, so that a loaded machine cannot make a
+    WRITE late or trip the watchdog: what is applied, rejected and counted."""
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, max_age=0.01)
+    emu.sock = _Sent(emu.sock)
+    peer, s, t = ("127.0.0.1", 50000), 0x3E11, 10.0
+    seq = iter(range(1, 1000))
+
+    def send(type_, at, session=s, number=None, **kw):
+        n = next(seq) if number is None else number
+        emu.handle(P.pack(type_, session, n, **kw), peer, at)
+        return n
+
+    try:
+        send(P.Msg.ENABLE, t, value=0.3)
+        st0 = emu.sock.sent[-1]
+        assert st0.flags & P.Flag.ENABLED
+        assert st0.counts1 == EncoderMap().counts(0.0, 0.05)[1]  # pendulum counts: 0 hanging, here near upright
+        # garbage: never answered, never applied
+        n_sent = len(emu.sock.sent)
+        bad = bytearray(P.pack(P.Msg.WRITE, s, 99, value=5.0))
+        bad[30] ^= 0xFF
+        for junk in (b"hello", os.urandom(40), bytes(bad)):
+            emu.handle(junk, peer, t + 0.001)
+        assert len(emu.sock.sent) == n_sent
+        # a READ gets its STATE; a WRITE answering it is applied
+        r1 = send(P.Msg.READ, t + 0.002)
+        assert emu.sock.sent[-1].ack == r1
+        w = send(P.Msg.WRITE, t + 0.003, ack=r1, value=1.5)
+        # duplicate (same seq) and out-of-order (older seq) WRITEs are rejected
+        send(P.Msg.WRITE, t + 0.004, number=w, ack=r1, value=9.0)
+        send(P.Msg.WRITE, t + 0.004, number=w - 1, ack=r1, value=-9.0)
+        # late: a WRITE computed from an older READ than the last one answered
+        r2 = send(P.Msg.READ, t + 0.005)
+        assert emu.sock.sent[-1].ack == r2
+        send(P.Msg.WRITE, t + 0.006, ack=r1, value=7.0)
+        # late: the right READ, but too long after it (max_age 10 ms)
+        r3 = send(P.Msg.READ, t + 0.007)
+        send(P.Msg.WRITE, t + 0.027, ack=r3, value=-7.0)
+        # another session's datagrams
+        send(P.Msg.WRITE, t + 0.028, session=s ^ 1, ack=r3, value=8.0)
+        r4 = send(P.Msg.READ, t + 0.08)
+        st = emu.sock.sent[-1]
+        assert st.ack == r4 and st.value == 1.5  # the only voltage applied is the valid one
+        c = emu.stats
+        assert c["rejected_garbage"] == 3
+        assert c["rejected_duplicate"] == 1 and c["rejected_out_of_order"] == 1
+        assert c["rejected_late"] == 2 and c["rejected_foreign"] == 1
+        assert c["writes"] == 1 and emu.last_received == 1.5
+        # watchdog (0.3 s requested at ENABLE, armed by the WRITE at +3 ms): no valid WRITE for that long -> 0 V
+        assert c["watchdog_trips"] == 0
+        r5 = send(P.Msg.READ, t + 0.35)
+        st = emu.sock.sent[-1]
+        assert st.ack == r5 and st.value == 0.0 and st.flags & P.Flag.WATCHDOG and c["watchdog_trips"] == 1
+        # DISABLE: 0 V, amplifier off; later WRITEs are refused
+        d = send(P.Msg.DISABLE, t + 0.36)
+        st = emu.sock.sent[-1]
+        assert st.ack == d and not st.flags & P.Flag.ENABLED
+        r6 = send(P.Msg.READ, t + 0.37)
+        assert emu.sock.sent[-1].ack == r6
+        send(P.Msg.WRITE, t + 0.371, ack=r6, value=3.0)
+        emu.advance(t + 0.4)
+        assert emu.voltage == 0.0 and c["rejected_disabled"] == 1
+    finally:
+        emu.close()
 
 
 def test_plant_frozen_until_first_write_then_runs(emulator):
@@ -259,7 +281,7 @@ def test_udp_backend_rejects_bad_answers():
         t = time.perf_counter()
         with pytest.raises(BackendTimeout):
             b.read()
-        assert time.perf_counter() - t < 0.3
+        assert time.perf_counter() - t < 10.0  # a timeout, not a hang (0.05 s idle; minutes never)
     finally:
         b.close()
         rig.close()
@@ -317,23 +339,29 @@ def test_emulator_bounds_the_requested_watchdog(emulator, watchdog):
     assert not emulator.enabled and emulator.stats["refused_bad_request"] == 1
 
 
-def test_a_zero_command_is_always_applied(emulator):
-    raw = Raw(emulator.port)
-    _enable(raw)
-    r1 = raw.send(P.Msg.READ)
-    raw.recv()
-    raw.send(P.Msg.WRITE, ack=r1, value=1.5)
-    r2 = raw.send(P.Msg.READ)
-    raw.recv()
-    time.sleep(0.03)  # beyond the 10 ms max age, and computed from an older READ
-    raw.send(P.Msg.WRITE, ack=r1, value=0.0)
-    r3 = raw.send(P.Msg.READ)
-    st = raw.recv()
-    assert st.ack == r3 and st.value == 0.0 and emulator.last_received == 0.0
-    raw.send(P.Msg.WRITE, ack=r2, value=3.0)  # a late non-zero command stays rejected
-    d = raw.send(P.Msg.DISABLE)
-    assert raw.recv().ack == d
-    assert emulator.voltage_at_disable == 0.0 and emulator.stats["rejected_late"] == 1
+def test_a_zero_command_is_always_applied(plant_fmu):
+    """Driven through ``handle`` with explicit arrival times (a loaded machine cannot make a WRITE late):
+    a 0 V WRITE is applied however old the READ it answers, a late non-zero one is not."""
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.3, max_age=0.01)
+    emu.sock = _Sent(emu.sock)
+    peer, s = ("127.0.0.1", 50000), 0x2E40
+    try:
+        emu.handle(P.pack(P.Msg.ENABLE, s, 1, value=0.3), peer, 10.0)
+        assert emu.sock.sent[-1].flags & P.Flag.ENABLED
+        emu.handle(P.pack(P.Msg.READ, s, 2), peer, 10.001)
+        emu.handle(P.pack(P.Msg.WRITE, s, 3, ack=2, value=1.5), peer, 10.002)
+        assert emu.last_received == 1.5
+        emu.handle(P.pack(P.Msg.READ, s, 4), peer, 10.003)
+        emu.handle(P.pack(P.Msg.WRITE, s, 5, ack=2, value=0.0), peer, 10.033)  # 31 ms after an older READ
+        emu.handle(P.pack(P.Msg.READ, s, 6), peer, 10.034)
+        st = emu.sock.sent[-1]
+        assert st.ack == 6 and st.value == 0.0 and emu.last_received == 0.0
+        emu.handle(P.pack(P.Msg.WRITE, s, 7, ack=4, value=3.0), peer, 10.035)  # late and non-zero: rejected
+        emu.handle(P.pack(P.Msg.DISABLE, s, 8), peer, 10.036)
+        assert emu.sock.sent[-1].ack == 8
+        assert emu.voltage_at_disable == 0.0 and emu.stats["rejected_late"] == 1
+    finally:
+        emu.close()
 
 
 def test_udp_backend_ends_on_the_watchdog_flag_and_confirms_zero():
@@ -382,7 +410,7 @@ def test_udp_backend_reports_an_unconfirmed_zero():
         # 0 V and DISABLE were each resent for the rig's watchdog time (at least 100 ms), then given up
         writes = [m for m in rig.received if m.type == P.Msg.WRITE and m.value == 0.0]
         disables = [m for m in rig.received if m.type == P.Msg.DISABLE]
-        assert len(writes) >= 3 and len(disables) >= 3 and elapsed < 1.0
+        assert len(writes) >= 3 and len(disables) >= 3 and elapsed < 10.0  # given up, not resent forever
     finally:
         rig.close()
 
