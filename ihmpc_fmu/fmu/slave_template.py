@@ -19,6 +19,9 @@ from pythonfmu.enums import Fmi2Status
 
 _PACKAGES = ("ihmpc_fmu", "plant_fmu")
 _BUNDLES = {}
+# GUIDs of the FMUs this module's instances came from, and their interface: what a deserialization
+# (called on the class by pythonfmu) checks against; the instance checks its own GUID when the state is set
+_MADE = {"guids": set(), "iface": None}
 # Tolerance on currentCommunicationPoint, as the plant FMU: masters that advance time by repeated
 # addition (fmpy.ssp) drift by round-off, so |t_host - t_fmu| <= max(1e-9 max(1, |t|), 1e-6 h).
 _TIME_REL_TOL, _TIME_STEP_TOL = 1e-9, 1e-6
@@ -102,6 +105,8 @@ class IHMPCControllerPy(Fmi2Slave):
         self._iface = iface = load_interface(resources)
         self.bundle_path = str(Path(iface.__file__).resolve().parents[2])
         self._guid = _guid_of(resources)
+        _MADE["guids"].add(self._guid)
+        _MADE["iface"] = iface
         self._overridden = set()
         self._ctrl = None
         self._built_from = None  # the parameter values self._ctrl was made from
@@ -243,8 +248,9 @@ class IHMPCControllerPy(Fmi2Slave):
                              "the state is truncated or altered")
         try:
             state = json.loads(payload)
-            here = Path(__file__).parent
-            _check_state(state, _guid_of(here), load_interface(here))
+            saved_by = state.get("_guid") if isinstance(state, dict) else None
+            known = saved_by if saved_by in _MADE["guids"] else " or ".join(sorted(_MADE["guids"]))
+            _check_state(state, known, _MADE["iface"])
         except (TypeError, KeyError, ValueError) as e:
             raise ValueError(refused + str(e)) from None
         return state

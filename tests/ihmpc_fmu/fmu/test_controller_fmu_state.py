@@ -115,3 +115,35 @@ def _held(value):
 ])
 def test_a_bad_controller_field_is_refused_when_set(pair, change, named):
     refused(pair, _edit(pair, change), named, at="fmi2SetFMUstate")
+
+
+_FIRST_COPY_GONE = """
+import shutil, sys, zipfile
+sys.path.append(sys.argv[1])
+from pathlib import Path
+from fmi_host import Instance
+fmu, tmp = sys.argv[2], Path(sys.argv[3])
+first, second = tmp / "first", tmp / "second"
+for d in (first, second):
+    zipfile.ZipFile(fmu).extractall(d)
+Instance(first).init(start_mode=1).free()  # the slave module is imported from here
+shutil.rmtree(first)
+inst = Instance(second).init(start_mode=1)
+state = inst.fmu.getFMUstate()
+restored = inst.fmu.deSerializeFMUstate(inst.fmu.serializeFMUstate(state))
+inst.fmu.setFMUstate(restored)
+print("restored")
+"""
+
+
+def test_a_state_is_restored_after_the_first_unzipped_copy_is_gone(controller_fmu, tmp_path):
+    """The slave module is imported once per process, from the first copy of the FMU unzipped; a later
+    copy's states are still recognized (their GUID) when that folder has been removed."""
+    import subprocess
+    import sys
+
+    from support import TESTS
+
+    r = subprocess.run([sys.executable, "-c", _FIRST_COPY_GONE, str(TESTS), str(controller_fmu), str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip().endswith("restored"), (r.stdout[-1500:], r.stderr[-1500:])
