@@ -198,7 +198,10 @@ def test_a_signal_to_cosim_build_stops_its_compilers_and_removes_their_folders(t
     t_end = time.monotonic() + WAIT  # the design and the builder's start take seconds, minutes on a loaded machine
     while time.monotonic() < t_end and p.poll() is None and not any(tmpdir.iterdir()):
         time.sleep(0.01)
-    assert any(tmpdir.iterdir()), "the build never started compiling"
+    if not any(tmpdir.iterdir()):
+        p.kill()
+        out, err = p.communicate(timeout=WAIT)
+        raise AssertionError(f"the build never started compiling (exit {p.returncode}): {out!r} {err!r}")
     p.send_signal(sig)
     _out, err = p.communicate(timeout=WAIT)
     assert p.returncode == 130, err
