@@ -46,7 +46,7 @@ def simulate(plant_params: PendulumParameters, duration: float, *, controller=No
              theta_ref: Signal | Callable[[float], float] | float = 0.0,
              tau_d: Signal | Callable[[float], float] | float = 0.0,
              mismatch: Mismatch | None = None, substeps: int = 4,
-             stop_angle: float | None = None) -> dict[str, np.ndarray]:
+             stop_angle: float | None = None, delay: int = 0) -> dict[str, np.ndarray]:
     """Run ``controller`` against the nonlinear plant for ``duration`` s at the controller's ``dt``.
 
     ``plant_params`` and ``mismatch`` are the plant's; ``controller`` (default
@@ -56,14 +56,18 @@ def simulate(plant_params: PendulumParameters, duration: float, *, controller=No
     ``x0`` is the plant's initial state [theta, alpha, theta_dot, alpha_dot] (rad, rad/s;
     default hanging at rest, alpha = 0 upright).  ``theta_ref`` (arm set point, rad) and
     ``tau_d`` (disturbance torque on the pendulum, N.m) are numbers, ``Signal``s or functions of
-    the time (s).  With ``stop_angle`` (rad, for runs that start upright) the run ends after the
-    first sample at which |alpha| (true, wrapped) exceeds it: the pendulum fell.
+    the time (s).  ``delay``: whole samples the voltage takes to reach the plant (0: the rig's
+    Gauss-Seidel loop; 1: what a parallel, Jacobi master does; more: a slow link), the plant
+    gets 0 V until the first voltage arrives.  With ``stop_angle`` (rad, for runs that start
+    upright) the run ends after the first sample at which |alpha| (true, wrapped) exceeds it: the
+    pendulum fell.
 
     Returns ``COLUMNS`` -> array of one value per sample done (``len(r["time"])`` samples; fewer
     than ``duration / dt`` only after a fall): ``time`` (s) at which the plant was measured,
     ``theta alpha`` (measured) and ``theta_true alpha_true`` (rad), ``theta_ref`` (rad), ``tau_d``
-    (N.m), ``Vm`` (V) applied until the next sample, ``du`` = Vm - the previous Vm (0 V before the
-    first), and the controller's ``mode qp_status cost``, slacks and ``solve_time`` (s).
+    (N.m), ``Vm`` (V) the controller's output (the plant gets it ``delay`` samples later, for one
+    sample), ``du`` = Vm - the previous Vm (0 V before the first), and the controller's ``mode
+    qp_status cost``, slacks and ``solve_time`` (s).
     """
     if not isinstance(plant_params, PendulumParameters):
         raise TypeError(f"plant_params must be a PendulumParameters, got {type(plant_params).__name__}")
@@ -83,6 +87,8 @@ def simulate(plant_params: PendulumParameters, duration: float, *, controller=No
         raise ValueError(f"duration = {duration!r} must be a finite number of seconds")
     if not duration >= dt:
         raise ValueError(f"duration = {duration!r} s must be at least one sample ({dt:g} s)")
+    if isinstance(delay, bool) or not isinstance(delay, numbers.Integral) or delay < 0:
+        raise ValueError(f"delay = {delay!r} must be a whole number of samples >= 0")
     if stop_angle is not None and not (isinstance(stop_angle, numbers.Real) and 0 < stop_angle < math.pi):
         raise ValueError(f"stop_angle = {stop_angle!r} rad must be in (0, pi)")
     n = int(round(duration / dt))
@@ -94,6 +100,7 @@ def simulate(plant_params: PendulumParameters, duration: float, *, controller=No
     rec["time"], rec["theta_ref"], rec["tau_d"] = time, ref, dist
     controller.reset()
     u_last = 0.0
+    pending = [0.0] * int(delay)  # voltages on their way to the plant, oldest first
     theta, alpha = sim.measure()
     done = n
     for k in range(n):
@@ -106,7 +113,8 @@ def simulate(plant_params: PendulumParameters, duration: float, *, controller=No
         for key, v in zip(_STEPPED, row, strict=True):
             rec[key][k] = v
         u_last = out.Vm
-        theta, alpha = sim.step(out.Vm, dist[k])
+        pending.append(out.Vm)
+        theta, alpha = sim.step(pending.pop(0), dist[k])
         if stop_angle is not None and abs(wrap_angle(sim.x[1])) > stop_angle:
             done = k + 1
             break

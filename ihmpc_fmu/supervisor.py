@@ -36,7 +36,9 @@ class SwingUpSettings:
 
     ``mu``: energy gain, rad/s^2 per hanging deficit.  ``acc_max``: its limit, rad/s^2.
     ``k_theta``, ``k_theta_dot``: arm centering, 1/s^2 and 1/s.
-    ``v_max``: voltage limit while swinging, V.  ``E_ref``: target energy, J (0 = upright).
+    ``v_max``: voltage limit while swinging, V.  ``E_ref``: target energy, J (0 = upright at
+    rest; the presets aim above it, so that the pump's shortfall still reaches the catch window:
+    ``docs/controller.md``, "Swing-up in both orders").
     ``catch_angle``: |alpha| below which balance takes over, rad.  ``catch_rate``: and
     |alpha_dot| below this, rad/s.  ``fall_angle``: |alpha| beyond which balance gives up and
     swing-up resumes, rad.  ``velocity_cutoff``: bandwidth of the velocity estimate, rad/s.
@@ -44,12 +46,12 @@ class SwingUpSettings:
     controller latches into fault and ramps the voltage to 0.
     """
 
-    mu: float = 50.0
+    mu: float = 200.0
     acc_max: float = 20.0
     k_theta: float = 10.0
     k_theta_dot: float = 2.0
     v_max: float = 8.0
-    E_ref: float = 0.0
+    E_ref: float = 0.05
     catch_angle: float = math.radians(20.0)
     catch_rate: float = 8.0
     fall_angle: float = math.radians(45.0)
@@ -84,8 +86,9 @@ class SwingUpSettings:
         if name == "srv02-rotpen":
             return cls()
         if name == "qube-servo2":
-            # Light, direct-drive pendulum: a faster, gentler pump and the QUBE's +-10 V.
-            return cls(mu=1000.0, acc_max=50.0, k_theta=20.0, k_theta_dot=3.0, v_max=6.0)
+            # Light, direct-drive pendulum: a faster, gentler pump and the QUBE's +-10 V; E_ref is
+            # 0.24 d as on the SRV02.
+            return cls(mu=1000.0, acc_max=50.0, k_theta=20.0, k_theta_dot=3.0, v_max=6.0, E_ref=0.0036)
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PendulumParameters.PRESETS)}")
 
     def replace(self, **changes) -> SwingUpSettings:

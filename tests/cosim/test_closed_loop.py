@@ -54,6 +54,17 @@ def test_the_loop_is_gauss_seidel_against_the_plant():
     assert np.all(r["tau_d"] == 1e-3) and np.all(r["mode"] == BALANCE)
 
 
+@pytest.mark.parametrize("delay", [1, 3])
+def test_a_delay_shifts_the_voltage_the_plant_gets(delay):
+    """delay = n: the plant gets the voltage of n samples before (0 V before the first arrives)."""
+    volts = np.sin(np.arange(50) / 5.0)
+    late = simulate(P, 0.1, controller=Recorder(volts), x0=UPRIGHT, delay=delay)
+    shifted = simulate(P, 0.1, controller=Recorder(np.concatenate([np.zeros(delay), volts[:-delay]])), x0=UPRIGHT)
+    np.testing.assert_array_equal(late["theta_true"], shifted["theta_true"])
+    np.testing.assert_array_equal(late["alpha_true"], shifted["alpha_true"])
+    np.testing.assert_array_equal(late["Vm"], volts)  # the controller's output, as it left
+
+
 def test_stop_angle_ends_the_run_after_the_fall():
     r = simulate(P, 5.0, controller=Recorder([0.0] * 2500), x0=UPRIGHT, stop_angle=math.radians(45.0))
     n = len(r["time"])
@@ -97,6 +108,8 @@ class ReturnsFloat(Recorder):
     (dict(x0=(0.0, 0.1)), ValueError, "x0 = .* must be 4 finite numbers"),
     (dict(theta_ref=math.nan), ValueError, "theta_ref = nan must be a finite number, a Signal or a function"),
     (dict(tau_d="0.1"), ValueError, "tau_d = '0.1' must be"),
+    (dict(delay=-1), ValueError, "delay = -1 must be a whole number of samples >= 0"),
+    (dict(delay=1.5), ValueError, "delay = 1.5 must be a whole number of samples >= 0"),
     (dict(stop_angle=4.0), ValueError, r"stop_angle = 4.0 rad must be in \(0, pi\)"),
     (dict(controller=object()), TypeError, r"controller must have .dt, .reset\(\) and .step"),
     (dict(controller=NoDt()), ValueError, "controller.dt = None must be its sample time"),

@@ -23,9 +23,17 @@ def _run(fmus, tmp_path_factory, name, *extra):
     return out, read_csv(out / "result.csv"), json.loads((out / "summary.json").read_text())
 
 
+@pytest.fixture(scope="module", params=["gauss-seidel", "jacobi"])
+def paper(fmus, tmp_path_factory, request):
+    """``cosim run paper`` in each order: every figure must hold in both (Jacobi is what every
+    outside engine does: the voltage reaches the plant one sample later)."""
+    return _run(fmus, tmp_path_factory, "paper", "--order", request.param)
+
+
 @pytest.fixture(scope="module")
-def paper(fmus, tmp_path_factory):
-    return _run(fmus, tmp_path_factory, "paper")
+def paper_catch_times(fmus, tmp_path_factory):
+    return {order: _run(fmus, tmp_path_factory, "paper", "--order", order)[2]["catch_time"]
+            for order in ("gauss-seidel", "jacobi")}
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +108,12 @@ def test_paper_swing_up_and_catch(paper):
     after = d["time"] >= s["catch_time"]
     assert np.all(d["mode"][after] == 1)  # never falls back to swing-up or fault
     assert s.get("falls", 0) == 0
+
+
+def test_paper_catches_in_both_orders_within_1_s(paper_catch_times):
+    gs, jacobi = paper_catch_times["gauss-seidel"], paper_catch_times["jacobi"]
+    assert gs is not None and jacobi is not None
+    assert gs < 2.0 and abs(jacobi - gs) < 1.0, paper_catch_times
 
 
 def test_paper_pendulum_within_2_deg_while_tracking(paper):
