@@ -1,4 +1,4 @@
-"""Swing-up and catch robustness study: both co-simulation orders and random rig mismatches.
+"""Swing-up and catch robustness study: both co-simulation orders, random rig mismatches, a declared delay.
 
     python benchmarks/study_robust.py [--out docs/studies] [--fmu-dir build] [--report]
 
@@ -11,6 +11,11 @@ controller is in balance mode within ``CATCH_BY`` s and it *holds* when it stays
 (no fall).  Pumps: ``before`` (mu = 50 rad/s^2, E_ref = 0: the preset before this study) and
 ``after`` (the presets' defaults), in Gauss-Seidel and Jacobi order.
 
+The declared delay (``Tuning.io_delay``) against a real one (``cosim.closed_loop.simulate(delay=n)``,
+Python loop, SRV02): the balance window (rig-like encoders, theta_ref = 0, figures over 5-10 s), the
+issue's square wave (full mismatch, +-20 deg, period 5 s from 1 s, 20 s) and swing-up from hanging
+on both presets.
+
 Writes ``OUT/robust.json`` (every run) and ``OUT/robust.md`` (the tables, generated from the JSON).
 """
 
@@ -18,12 +23,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from cosim import api
+from cosim.closed_loop import simulate
+from cosim.metrics import level_end_errors
+from cosim.signals import square_wave
+from ihmpc_fmu.controller import PendulumController
+from ihmpc_fmu.outputs import BALANCE
+from ihmpc_fmu.tuning import Tuning
+from plant_fmu import PendulumParameters
+from plant_fmu.model import Mismatch
 
 SEED, DRAWS = 20, 30
 DURATION, CATCH_BY = 12.0, 10.0
@@ -53,13 +67,67 @@ def swing_run(plant: dict, order: str, controller: list[str] = (), fmu_dir="buil
     return {"catch_time": m["catch_time"], "fell": bool(m["fell"])}
 
 
+P = PendulumParameters.preset("srv02-rotpen")
+FULL = Mismatch.rig_like(P).replace(tau_coulomb=5e-3, V_deadzone=0.1, scales={"Beq": 1.5})
+X0, FALL = (0.0, 0.05, 0.0, 0.0), math.radians(45.0)
+#: (declared, real) delays, samples
+DELAYS = ((0, 0), (0, 1), (1, 1), (3, 3), (0, 5), (5, 5), (10, 10), (0, 10))
+SWING_DELAYS = ((0, 0), (0, 5), (5, 5), (0, 10), (10, 10))
+SWING_PRESETS = ("srv02-rotpen", "qube-servo2")
+
+
+def delay_balance(declared: int, real: int) -> dict:
+    c = PendulumController(P, Tuning(io_delay=declared), start_mode=BALANCE)
+    r = simulate(P, 10.0, controller=c, x0=X0, mismatch=Mismatch.rig_like(P, noise_seed=1), delay=real,
+                 stop_angle=FALL)
+    t = r["time"]
+    if len(t) < 5000:
+        return {"fell": float(t[-1])}
+    w = t >= 5.0
+    return {"fell": None, "du_at_limit": float(np.mean(np.abs(r["du"][w]) >= 0.999)),
+            "vm_std": float(np.std(r["Vm"][w]))}
+
+
+def delay_square(declared: int, real: int) -> dict:
+    c = PendulumController(P, Tuning(io_delay=declared), start_mode=BALANCE)
+    r = simulate(P, 20.0, controller=c, x0=X0, mismatch=FULL, delay=real, stop_angle=FALL,
+                 theta_ref=square_wave(math.radians(20.0), 5.0, start=1.0))
+    t = r["time"]
+    if len(t) < 10000:
+        return {"fell": float(t[-1])}
+    ends = level_end_errors(t, r["theta_true"], r["theta_ref"], start=1.0)[:-1]
+    return {"fell": None, "alpha_max": float(np.degrees(np.max(np.abs(r["alpha_true"][t >= 1.0])))),
+            "iae": float(np.degrees(np.sum(np.abs(r["theta_true"] - r["theta_ref"])) * c.dt)),
+            "level_end": float(np.degrees(np.max(ends))),
+            "du_at_limit": float(np.mean(np.abs(r["du"][t >= 5.0]) >= 0.999))}
+
+
+def delay_swing(preset: str, declared: int, real: int) -> dict:
+    """Swing-up from hanging, 12 s: catch time and whether it stayed in balance."""
+    p = PendulumParameters.preset(preset)
+    r = simulate(p, 12.0, controller=PendulumController(p, Tuning(io_delay=declared)), delay=real,
+                 mismatch=Mismatch.rig_like(p, noise_seed=1))
+    bal = r["mode"] == BALANCE
+    if not bal.any():
+        return {"catch_time": None, "fell": False}
+    k = int(np.argmax(bal))
+    return {"catch_time": float(r["time"][k]), "fell": bool(not bal[k:].all())}
+
+
 def evaluate(fmu_dir="build") -> dict:
     plants = draws()
     runs = {}
     for pump, ctrl in PUMPS.items():
         for order in ORDERS:
             runs[f"{pump}/{order}"] = [swing_run(p, order, ctrl, fmu_dir) for p in plants]
-    return {"setup": SETUP, "draws": plants, "runs": runs}
+    delay = [{"declared": d, "real": r, "balance": delay_balance(d, r), "square": delay_square(d, r)}
+             for d, r in DELAYS]
+    swing = [{"preset": pr, "declared": d, "real": r, **delay_swing(pr, d, r)}
+             for pr in SWING_PRESETS for d, r in SWING_DELAYS]
+    return {"setup": SETUP, "draws": plants, "runs": runs, "delay": delay, "delay_swing": swing}
+
+
+
 
 
 def tally(rows: list[dict]) -> dict:
@@ -86,6 +154,26 @@ def report(results: dict) -> str:
                   if r["catch_time"] is None or r["catch_time"] > CATCH_BY or r["fell"]]
         cells = ", ".join(f"mp x{d['mp_scale']:.2f} Lp x{d['Lp_scale']:.2f}" for d in missed[:12])
         lines.append(f"* {key.split('/')[1]}: {len(missed)}; {cells}{' ...' if len(missed) > 12 else ''}")
+    if "delay" in results:
+        lines += ["", "## A declared delay (`Tuning.io_delay`) against a real one", "",
+                  "Python loop (`cosim.closed_loop.simulate(delay=n)`), SRV02.  Balance: rig-like encoders, "
+                  "theta_ref = 0, 5-10 s.  Square wave: full mismatch, +-20 deg, period 5 s from 1 s, 20 s "
+                  "(level end: the worst arm error at a complete level's end; |du| at limit after 5 s).", "",
+                  "| io_delay / real | balance: \\|du\\| at limit, Vm std | square wave: max \\|alpha\\|, IAE, "
+                  "worst level end, \\|du\\| at limit |", "|---|---|---|"]
+        for row in results["delay"]:
+            b, q = row["balance"], row["square"]
+            bc = f"falls at {b['fell']:.2f} s" if b["fell"] else f"{100 * b['du_at_limit']:.1f} %, {b['vm_std']:.2f} V"
+            qc = (f"falls at {q['fell']:.2f} s" if q["fell"] else
+                  f"{q['alpha_max']:.2f} deg, {q['iae']:.0f} deg s, {q['level_end']:.2f} deg, "
+                  f"{100 * q['du_at_limit']:.1f} %")
+            lines.append(f"| {row['declared']} / {row['real']} | {bc} | {qc} |")
+        lines += ["", "Swing-up from hanging (rig-like encoders), 12 s:", "",
+                  "| preset | io_delay / real | catch (s) | fell |", "|---|---|---|---|"]
+        for row in results["delay_swing"]:
+            ct = "never" if row["catch_time"] is None else f"{row['catch_time']:.3f}"
+            fell = "yes" if row["fell"] else "no"
+            lines.append(f"| {row['preset']} | {row['declared']} / {row['real']} | {ct} | {fell} |")
     return "\n".join(lines) + "\n"
 
 

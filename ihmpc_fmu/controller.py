@@ -21,7 +21,7 @@ from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
 from .opom import OPOM
 from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
-from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, swing_up_voltage, wrap_angle
+from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, predict_state, swing_up_voltage, wrap_angle
 from .tuning import Tuning
 
 
@@ -34,6 +34,11 @@ class IHMPCBalance:
     :meth:`opom_state`: the switch is bumpless), :meth:`coast` predicts over a sample without a
     measurement, :meth:`step` is one balance sample (``alpha`` about upright, not wrapped here).
     Alone, the first ``step`` after ``reset`` hands over from the measured angles at rest.
+
+    With ``tuning.io_delay`` = n > 0 each move reaches the plant n samples after it is computed:
+    the filter's prediction uses the move of n samples ago, and Problem 1 is solved from the state
+    predicted over the n moves still pending (``pending``, oldest first): a Smith predictor on the
+    OPOM extended with the pending inputs (``docs/controller.md``, "A declared delay").
     """
 
     def __init__(self, params: PendulumParameters, tuning: Tuning, terminal: str = "slacked"):
@@ -57,14 +62,18 @@ class IHMPCBalance:
         self.kf.reset()
         self.mpc.reset()
         self.engaged = False
+        self.pending = [0.0] * self.tuning.io_delay  # moves sent, not yet applied, oldest first
 
     def snapshot(self) -> dict:
-        return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged}
+        return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged,
+                "pending": list(self.pending)}
 
     def restore(self, snap: dict):
         self.u = float(snap["u"])
         self.kf.x = np.array(snap["kf_x"], dtype=float)
         self.engaged = bool(snap.get("engaged", True))
+        if "pending" in snap:
+            self.pending = [float(v) for v in snap["pending"]]
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
             self.mpc._sense[:] = snap["qp_sense"]
 
@@ -97,15 +106,37 @@ class IHMPCBalance:
             forced = rowsum(Ad, forced) + bu
         return rowsum(self._handover, ys)
 
-    def hand_over(self, z, u: float):
-        """Take over from state ``z = [theta, alpha, theta_dot, alpha_dot]`` (rad, rad/s) with ``u`` V held."""
-        self.kf.x = self.opom_state(z, u)
+    def hand_over(self, z, u: float, sent=None):
+        """Take over from state ``z = [theta, alpha, theta_dot, alpha_dot]`` (rad, rad/s) with ``u`` V held.
+
+        ``sent``: the last ``io_delay + 1`` voltages sent (V, oldest first, the last = ``u``): the
+        plant got ``sent[0]`` over the last sample and the moves between the others are pending.
+        Default: ``u`` held throughout."""
+        n = self.tuning.io_delay
+        sent = [u] * (n + 1) if sent is None else [float(v) for v in sent]
+        if len(sent) != n + 1:
+            raise ValueError(f"hand_over: sent has {len(sent)} voltages, io_delay + 1 = {n + 1} expected")
+        self.kf.x = self.opom_state(z, sent[0])
+        self.pending = [sent[i + 1] - sent[i] for i in range(n)]
         self.u = u
         self.engaged = True
 
+    def _apply(self, du: float) -> float:
+        """Send move ``du``; returns the move the plant gets now (``du`` itself without a delay)."""
+        if not self.pending:
+            return du
+        self.pending.append(du)
+        return self.pending.pop(0)
+
+    def predicted_state(self, x: np.ndarray) -> np.ndarray:
+        """The OPOM state ``x`` after the pending moves: where the next move starts to act."""
+        for du in self.pending:
+            x = rowsum(self.kf.predict_matrix, np.array([*x, du]))
+        return x
+
     def coast(self):
         """A sample without a measurement: open-loop prediction, input held."""
-        self.kf.predict(np.zeros(1))
+        self.kf.predict(np.array([self._apply(0.0)]))
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
@@ -120,11 +151,11 @@ class IHMPCBalance:
         t0 = perf_counter()
         x = self.kf.correct(np.array([theta, alpha]))
         t1 = perf_counter()
-        sol = self.mpc.solve(x, np.array([self.u]), np.array([theta_ref, 0.0]))
+        sol = self.mpc.solve(self.predicted_state(x), np.array([self.u]), np.array([theta_ref, 0.0]))
         t2 = perf_counter()
         du = float(sol.du[0, 0])
         self.u += du
-        self.kf.predict(np.array([du]))
+        self.kf.predict(np.array([self._apply(du)]))
         if timings is not None:
             timings["estimator"], timings["qp"] = (t1 - t0) + (perf_counter() - t2), t2 - t1
         out.delta_y, out.delta_un, out.delta_i = sol.delta_y, sol.delta_un, sol.delta_i
@@ -177,6 +208,9 @@ class PendulumController:
                              "by name: ihmpc_fmu.blocks.balance_law(name, params, tuning)")
         if not math.isclose(self.law.dt, dt, rel_tol=1e-12):
             raise ValueError(f"balance law's dt = {self.law.dt!r} s differs from the tuning's dt = {dt!r} s")
+        if self.tuning.io_delay and not isinstance(self.law, IHMPCBalance):
+            raise ValueError(f"tuning io_delay = {self.tuning.io_delay}: only the IHMPC balance law accounts for "
+                             f"a declared delay, not {type(self.law).__name__}")
         self.supervisor = Supervisor(swing, start_mode)
         self.vel_theta = VelocityEstimator(dt, swing.velocity_cutoff)
         self.vel_alpha = VelocityEstimator(dt, swing.velocity_cutoff)
@@ -230,6 +264,7 @@ class PendulumController:
         self.vel_alpha.reset()
         self.last = ControllerOutput(mode=self.supervisor.mode)
         self._started_balance = False  # the law is handed the state at the first balance sample
+        self.sent = [0.0] * (self.tuning.io_delay + 1)  # the last io_delay + 1 voltages sent, oldest first
 
     def snapshot(self) -> dict:
         """Everything that evolves between samples (for FMU get/set state)."""
@@ -242,6 +277,7 @@ class PendulumController:
             "falls": self.supervisor.falls,
             "vel": (self.vel_theta.last, self.vel_theta.rate, self.vel_alpha.last, self.vel_alpha.rate),
             "started": self._started_balance,
+            "sent": list(self.sent),
         }
 
     def restore(self, snap: dict):
@@ -254,6 +290,8 @@ class PendulumController:
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
         self._started_balance = snap["started"]
+        if "sent" in snap:
+            self.sent = [float(v) for v in snap["sent"]]
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
@@ -274,7 +312,14 @@ class PendulumController:
         else:
             theta_dot = alpha_dot = math.nan
         before = self.supervisor.mode
-        mode = self.supervisor.next_mode(alpha_w, alpha_dot, finite)
+        n = t.io_delay
+        if finite and n and before == SWING_UP:
+            # the catch test and the pump see the state the plant will be in when this voltage arrives
+            z = predict_state((theta, alpha_w, theta_dot, alpha_dot), self.sent[1:], self.params, t.dt)
+            theta_s, alpha_s, theta_dot_s, alpha_dot_s = z[0], wrap_angle(z[1]), z[2], z[3]
+        else:
+            theta_s, alpha_s, theta_dot_s, alpha_dot_s = theta, alpha_w, theta_dot, alpha_dot
+        mode = self.supervisor.next_mode(alpha_s, alpha_dot_s, finite)
         out = ControllerOutput(mode=mode)
 
         if mode == FAULT:
@@ -285,16 +330,25 @@ class PendulumController:
             if before == BALANCE:
                 self.law.coast()  # open-loop prediction over the missing sample
         elif mode == SWING_UP:
-            target = swing_up_voltage(theta - theta_ref, alpha_w, theta_dot, alpha_dot, self.params, self.swing)
+            target = swing_up_voltage(theta_s - theta_ref, alpha_s, theta_dot_s, alpha_dot_s, self.params, self.swing)
             target = max(u_min, min(u_max, target))
             self.u += max(-du_max, min(du_max, target - self.u))
         else:  # BALANCE: the law, handed the state at the first balance sample
             if before != BALANCE or not self._started_balance:
-                self.law.hand_over([theta, alpha_w, theta_dot, alpha_dot], self.u)
+                z = [theta, alpha_w, theta_dot, alpha_dot]
+                if n:
+                    self.law.hand_over(z, self.u, sent=self.sent)
+                else:
+                    self.law.hand_over(z, self.u)
                 self._started_balance = True
             out = self.law.step(theta, alpha_w, theta_ref, timings=timings)
             out.mode = mode
             self.u = out.Vm
         out.Vm = self.u
+        if n:
+            self.sent.append(self.u)
+            self.sent.pop(0)
+        else:
+            self.sent[0] = self.u
         self.last = out
         return out

@@ -109,6 +109,23 @@ def voltage_for_arm_acceleration(acc: float, alpha: float, theta_dot: float, alp
     return (acc * det / p.c + p.e * theta_dot + p.b * sa * alpha_dot**2 - p.b * p.d * ca * sa / p.c) / p.f
 
 
+def predict_state(z, voltages, p: PendulumParameters, dt: float) -> tuple[float, float, float, float]:
+    """The state ``z = (theta, alpha, theta_dot, alpha_dot)`` (rad, rad/s; alpha about upright)
+    after the ``voltages`` (V, one per sample, oldest first) still on their way to the plant:
+    seed Eq. 1 on the controller's model, one explicit Euler step per sample."""
+    theta, alpha, theta_dot, alpha_dot = z
+    for v in voltages:
+        sa, ca = math.sin(alpha), math.cos(alpha)
+        h1 = p.f * v - p.e * theta_dot - p.b * sa * alpha_dot**2
+        h2 = p.d * sa
+        det = p.a * p.c - (p.b * ca) ** 2
+        theta_ddot = (p.c * h1 + p.b * ca * h2) / det
+        alpha_ddot = (p.b * ca * h1 + p.a * h2) / det
+        theta, alpha = theta + dt * theta_dot, alpha + dt * alpha_dot
+        theta_dot, alpha_dot = theta_dot + dt * theta_ddot, alpha_dot + dt * alpha_ddot
+    return theta, alpha, theta_dot, alpha_dot
+
+
 def swing_up_voltage(theta: float, alpha: float, theta_dot: float, alpha_dot: float,
                      p: PendulumParameters, s: SwingUpSettings) -> float:
     """Energy-based swing-up command, V (saturated to ``s.v_max``)."""

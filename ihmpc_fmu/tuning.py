@@ -38,6 +38,8 @@ __all__ = ["Tuning"]
 # best of 3): building the controller takes 0.03 s at m = 9, 0.14 s at m = 100, 0.54 s at 200,
 # 2.2 s at 300 and 60 s at 2000 (m = 100000 never finishes); the chapter studies m = 3..15.
 M_MAX = 100
+#: upper bound of ``io_delay`` (samples): the native runtime's state holds this many pending inputs
+IO_DELAY_MAX = 32
 _DEFAULT_SUN = (1e6, 1e8)
 _DEFAULT_SI = 1e6
 _DEFAULT_QK = (1e-3, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0)
@@ -109,6 +111,9 @@ class Tuning:
                        positive semi-definite, 0 = none (the chapter's filter)
     realization : str  OPOM realization the state-space weights (Sun, Si, Qk) are in:
                        "output" or "residue" (``ihmpc_fmu.opom``)
+    io_delay : int     whole samples between the controller's output and the plant's use of
+                       it (or the measurement's age), 0 .. IO_DELAY_MAX (32); the design accounts
+                       for it: 1 for a parallel (Jacobi) master, 0 for a Gauss-Seidel loop
     """
 
     m: int = 9
@@ -125,6 +130,7 @@ class Tuning:
     Rk: np.ndarray = field(default_factory=lambda: 2.4e-6 * np.eye(2))
     Qd: np.ndarray = field(default_factory=lambda: np.array([[_DEFAULT_QD]]))
     realization: str = "output"
+    io_delay: int = 0
 
     def __post_init__(self):
         m = self.m
@@ -162,6 +168,13 @@ class Tuning:
         if np.any(~(self.u_min < self.u_max)):
             raise ValueError(f"tuning field 'u_min' must be < 'u_max', got u_min={self.u_min}, "
                              f"u_max={self.u_max}")
+        d = self.io_delay
+        if isinstance(d, float) and math.isfinite(d) and d == int(d):
+            d = int(d)
+        if isinstance(d, bool) or not isinstance(d, int | np.integer) or not 0 <= d <= IO_DELAY_MAX:
+            raise ValueError(f"tuning field 'io_delay' must be a whole number of samples in 0..{IO_DELAY_MAX}, "
+                             f"got {self.io_delay!r}")
+        self.io_delay = int(d)
         if self.realization not in REALIZATIONS:
             raise ValueError(f"tuning field 'realization' = {self.realization!r} must be one of "
                              f"{', '.join(REALIZATIONS)}")

@@ -25,7 +25,9 @@ def deadline_stats(step: float, timing: np.ndarray, skipped: int = 0, skip_event
     * late start: woke more than 100 us after the deadline;
     * skipped: deadlines passed during stalls, at which no cycle ran (``skip_events`` stalls);
     * sampling jitter: |(s_k - s_{k-1}) - (d_k - d_{k-1})|, s_k = the time the encoder read of cycle
-      k began, d_k its deadline (one step apart, or more across skipped deadlines).
+      k began, d_k its deadline (one step apart, or more across skipped deadlines);
+    * ``io_delay_fit``: the controller's ``io_delay`` that fits this link, the median latency in whole
+      samples (rounded: 0 while the voltage is written within half a sample of its deadline).
     """
     deadline, woke, read_start, read, ctrl, done = np.asarray(timing, dtype=float).reshape(-1, 6).T
     n = len(done)
@@ -41,6 +43,7 @@ def deadline_stats(step: float, timing: np.ndarray, skipped: int = 0, skip_event
         out[f"{name}_max_us"] = _largest(x) * us
     out["jitter_p99_us"] = percentile(jit, 99) * us
     out["jitter_max_us"] = _largest(jit) * us
+    out["io_delay_fit"] = int(round(percentile(lat, 50) / step)) if n else None
     return out
 
 
@@ -56,4 +59,5 @@ def format_stats(s: dict) -> str:
             f"read p50 {s['read_p50_us']:.0f} us, p99 {s['read_p99_us']:.0f} us; "
             f"controller doStep p50 {s['controller_p50_us']:.0f} us, p99 {s['controller_p99_us']:.0f} us, "
             f"max {s['controller_max_us']:.0f} us; "
-            f"sampling jitter p99 {s['jitter_p99_us']:.1f} us, max {s['jitter_max_us']:.0f} us")
+            f"sampling jitter p99 {s['jitter_p99_us']:.1f} us, max {s['jitter_max_us']:.0f} us; "
+            f"controller io_delay that fits: {s.get('io_delay_fit')}")

@@ -64,6 +64,8 @@ for _i in range(N_STATES):
 for _i in range(N_OUTPUTS):
     _TUNING_SCALARS[f"Rk[{_i + 1}]"] = (f"Kalman measurement noise, diagonal entry {_i + 1} (theta, alpha)", "rad2")
 _TUNING_SCALARS["Qd"] = ("Kalman process noise on the input, V^2 (adds B Qd B' to Qk; 0 = none)", "")
+_TUNING_SCALARS["io_delay"] = ("samples between an output and the plant's use of it, accounted for by the design "
+                               "(1 for a parallel, Jacobi master)", "")
 
 _SWING_SCALARS = {
     "mu": ("swing-up energy gain", "rad/s2"),
@@ -79,7 +81,7 @@ _SWING_SCALARS = {
     "max_bad_samples": ("non-finite measurements tolerated before fault", ""),
 }
 
-INTEGER_PARAMETERS = {"m", "start_mode", "max_bad_samples"}
+INTEGER_PARAMETERS = {"m", "start_mode", "max_bad_samples", "io_delay"}
 STRING_PARAMETERS = {"preset": "srv02-rotpen", "tuning": "default", "terminal": "slacked", "balance": "ihmpc",
                      "realization": "output"}
 
@@ -98,6 +100,7 @@ def tuning_scalars(t: Tuning) -> dict[str, float]:
     v.update({f"Qk[{i + 1}]": q for i, q in enumerate(np.diag(t.Qk))})
     v.update({f"Rk[{i + 1}]": r for i, r in enumerate(np.diag(t.Rk))})
     v["Qd"] = t.Qd[0, 0]
+    v["io_delay"] = t.io_delay
     return v
 
 
@@ -152,7 +155,7 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
         du_max=t["du_max"], u_min=t["u_min"], u_max=t["u_max"],
         Qk=np.diag([t[f"Qk[{i + 1}]"] for i in range(N_STATES)]),
         Rk=np.diag([t[f"Rk[{i + 1}]"] for i in range(N_OUTPUTS)]), Qd=t["Qd"],
-        realization=_realization(values["realization"]),
+        realization=_realization(values["realization"]), io_delay=t["io_delay"],
     )
 
     s = swing_scalars(SwingUpSettings.preset(preset))

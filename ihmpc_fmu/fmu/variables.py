@@ -10,13 +10,15 @@ import math
 
 from cosim.fmukit import Var
 
+from ..tuning import IO_DELAY_MAX
 from . import interface as I
 
 #: the Python FMU's one variable the native one has not: where its code was loaded from
 BUNDLE_PATH = Var("bundle_path", "String", "local", None, None, "folder the controller's Python code is loaded from")
 
 #: the ranges the FMUs check at initialization, beyond what the library checks
-_RANGES = {"start_mode": (0, 1, True, True), "max_bad_samples": (1, 1000000, True, True)}
+_RANGES = {"start_mode": (0, 1, True, True), "max_bad_samples": (1, 1000000, True, True),
+           "io_delay": (0, IO_DELAY_MAX, True, True)}
 
 
 def _field(name: str) -> str:

@@ -75,6 +75,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "swing": [getattr(s, f) for f in SWING_FIELDS],
         "start_mode": [c.supervisor.start_mode],
         "daqp": [DAQP_SETTINGS["primal_tol"], DAQP_SETTINGS["iter_limit"]],
+        "io_delay": [t.io_delay],
         # what the design was made from (the runtime does not read these): for modelDescription and reports
         "tuning_Qy": mpc.Qy, "tuning_R": mpc.R, "tuning_Sy": mpc.Sy, "tuning_Sun": mpc.Sun, "tuning_Si": mpc.Si,
         "tuning_Qk": kf.Qk if kf.Qk.shape == (md.nx, md.nx) else kf.Qk[0, 0] * np.eye(md.nx),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import ctypes as ct
 from pathlib import Path
 
-MAX_NX, MAX_NC = 32, 128  # IHMPC_MAX_NX, IHMPC_MAX_NC of ihmpc_runtime.h
+MAX_NX, MAX_NC, MAX_DELAY = 32, 128, 32  # IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY of ihmpc_runtime.h
 
 SETTING_FIELDS = ("u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref",
                   "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
@@ -28,7 +28,8 @@ class State(ct.Structure):
                 ("catches", ct.c_int), ("falls", ct.c_int), ("theta_has_last", ct.c_int),
                 ("alpha_has_last", ct.c_int), ("theta_last", ct.c_double), ("theta_rate", ct.c_double),
                 ("alpha_last", ct.c_double), ("alpha_rate", ct.c_double), ("started_balance", ct.c_int),
-                ("sense", ct.c_int * MAX_NC), ("last", Output)]
+                ("sense", ct.c_int * MAX_NC), ("sent", ct.c_double * (MAX_DELAY + 1)),
+                ("pending", ct.c_double * MAX_DELAY), ("last", Output)]
 
 
 class NativeError(RuntimeError):

@@ -86,6 +86,23 @@ def test_libcosim_runs_the_ssp_and_balances(libcosim_run):
     assert np.max(np.abs(np.degrees(v["plant.alpha_true"][t > 1.0]))) < 1.0
 
 
+@pytest.mark.parametrize("io_delay", [0, 1])
+def test_libcosim_swings_the_paper_ssp_up_and_balances_to_the_end(fmus, tmp_path, io_delay):
+    """The exported ``paper`` (45 s from hanging; SSP holds the set point at 0 and no kicks) in libcosim, a
+    parallel (Jacobi) engine: caught within 10 s, in balance to the end; io_delay = 1 (the value for a
+    parallel master) catches earlier (docs/controller.md, "Swing-up in both orders")."""
+    path = tmp_path / "paper.ssp"
+    assert main(["ssp", "--scenario", "paper", "--out", str(path), "--fmu-dir", str(fmus["dir"]),
+                 "--set", f"controller.io_delay={io_delay}"]) == 0
+    t, v = run_libcosim(path, 45.0, ["controller.mode", "plant.alpha_true"], tmp_path / "run.npz")
+    mode = v["controller.mode"]
+    k = int(np.argmax(mode == 1))
+    assert mode[k] == 1 and t[k] < (1.5 if io_delay else 2.0)
+    assert np.all(mode[k:] == 1) and t[-1] == pytest.approx(45.0)
+    alpha = np.degrees(np.abs((v["plant.alpha_true"] + np.pi) % (2 * np.pi) - np.pi))
+    assert np.max(alpha[t > t[k] + 2.0]) < 1.0
+
+
 def test_libcosim_equals_our_jacobi_master(fmus, libcosim_run):
     t, v = libcosim_run
     scn = ssp_equivalent(scenario_mod.load("balance", [f"scenario.duration={DURATION}"]))

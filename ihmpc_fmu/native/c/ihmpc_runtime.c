@@ -12,7 +12,7 @@
 #define PI 3.141592653589793 /* Python's math.pi */
 
 struct ihmpc_runtime {
-    int nx, horizon;
+    int nx, horizon, io_delay;
     double dt;
     double *kf_correct, *kf_predict; /* Kalman: x(k|k) = [IKC K] [x; y], x(k+1|k) = [A B] [x; du] */
     double *kf_correct_t, *kf_predict_t; /* their transposes, as rowsum_t reads them */
@@ -66,6 +66,25 @@ static double swing_up_voltage(const ihmpc_runtime* rt, double theta, double alp
     return clamp(v, -s->v_max, s->v_max);
 }
 
+/* ihmpc_fmu.supervisor.predict_state: z after the n voltages v (seed Eq. 1, explicit Euler) */
+static void predict_state(const ihmpc_runtime* rt, double z[4], const double* v, int n) {
+    double theta = z[0], alpha = z[1], theta_dot = z[2], alpha_dot = z[3];
+    for (int j = 0; j < n; j++) {
+        double sa = sin(alpha), ca = cos(alpha);
+        double h1 = rt->pf * v[j] - rt->pe * theta_dot - rt->pb * sa * pow(alpha_dot, 2.0);
+        double h2 = rt->pd * sa;
+        double det = rt->pa * rt->pc - pow(rt->pb * ca, 2.0);
+        double theta_ddot = (rt->pc * h1 + rt->pb * ca * h2) / det;
+        double alpha_ddot = (rt->pb * ca * h1 + rt->pa * h2) / det;
+        double theta_next = theta + rt->dt * theta_dot, alpha_next = alpha + rt->dt * alpha_dot;
+        theta_dot = theta_dot + rt->dt * theta_ddot;
+        alpha_dot = alpha_dot + rt->dt * alpha_ddot;
+        theta = theta_next;
+        alpha = alpha_next;
+    }
+    z[0] = theta, z[1] = alpha, z[2] = theta_dot, z[3] = alpha_dot;
+}
+
 /* PendulumController.opom_state: OPOM state whose free response is the linear pendulum's from z
  * with u held (least-squares map over `horizon` samples) */
 static void opom_state(ihmpc_runtime* rt, const double z0[4], double u, double* x) {
@@ -92,11 +111,25 @@ static void kalman_correct(ihmpc_runtime* rt, double theta, double alpha) {
     rowsum_t(rt->kf_correct_t, rt->nx, xy, rt->st->x, rt->nx, rt->nx + 2);
 }
 
-static void kalman_predict(ihmpc_runtime* rt, double du) {
+/* x(k+1) = [A B] [x; du], into out (may be x) */
+static void opom_predict(const ihmpc_runtime* rt, const double* x, double du, double* out) {
     double xu[IHMPC_MAX_NX + 1];
-    memcpy(xu, rt->st->x, (size_t)rt->nx * sizeof(double));
+    memcpy(xu, x, (size_t)rt->nx * sizeof(double));
     xu[rt->nx] = du;
-    rowsum_t(rt->kf_predict_t, rt->nx, xu, rt->st->x, rt->nx, rt->nx + 1);
+    rowsum_t(rt->kf_predict_t, rt->nx, xu, out, rt->nx, rt->nx + 1);
+}
+
+static void kalman_predict(ihmpc_runtime* rt, double du) { opom_predict(rt, rt->st->x, du, rt->st->x); }
+
+/* IHMPCBalance._apply: send move du; the move the plant gets now */
+static double apply_move(ihmpc_runtime* rt, double du) {
+    int n = rt->io_delay;
+    if (n == 0) return du;
+    double* p = rt->st->pending;
+    double now = p[0];
+    memmove(p, p + 1, (size_t)(n - 1) * sizeof(double));
+    p[n - 1] = du;
+    return now;
 }
 
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
@@ -110,18 +143,25 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
         theta_dot = velocity_update(theta, &st->theta_has_last, &st->theta_last, &st->theta_rate, rt->k_vel, rt->dt);
         alpha_dot = velocity_update(alpha, &st->alpha_has_last, &st->alpha_last, &st->alpha_rate, rt->k_vel, rt->dt);
     }
-    /* Supervisor.next_mode */
+    /* the catch test and the pump see the state predicted over the voltages still on their way */
     int before = st->mode;
+    const int n = rt->io_delay;
+    double zs[4] = {theta, alpha_w, theta_dot, alpha_dot};
+    if (finite && n && before == IHMPC_SWING_UP) {
+        predict_state(rt, zs, st->sent + 1, n);
+        zs[1] = wrap_angle(zs[1]);
+    }
+    /* Supervisor.next_mode */
     if (st->mode != IHMPC_FAULT) {
         if (!finite) {
             st->bad_samples++;
             if (st->bad_samples > s->max_bad_samples) st->mode = IHMPC_FAULT;
         } else {
             st->bad_samples = 0;
-            if (st->mode == IHMPC_SWING_UP && fabs(alpha_w) < s->catch_angle && fabs(alpha_dot) < s->catch_rate) {
+            if (st->mode == IHMPC_SWING_UP && fabs(zs[1]) < s->catch_angle && fabs(zs[3]) < s->catch_rate) {
                 st->mode = IHMPC_BALANCE;
                 st->catches++;
-            } else if (st->mode == IHMPC_BALANCE && fabs(alpha_w) > s->fall_angle) {
+            } else if (st->mode == IHMPC_BALANCE && fabs(zs[1]) > s->fall_angle) {
                 st->mode = IHMPC_SWING_UP;
                 st->falls++;
             }
@@ -136,25 +176,36 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
         out.fault = (!finite || before != IHMPC_FAULT) ? IHMPC_FAULT_LATCHED : st->last.fault;
     } else if (!finite) {
         out.fault = IHMPC_FAULT_HELD;
-        if (before == IHMPC_BALANCE) kalman_predict(rt, 0.0); /* open-loop prediction over the missing sample */
+        if (before == IHMPC_BALANCE) kalman_predict(rt, apply_move(rt, 0.0)); /* open-loop prediction, input held */
     } else if (st->mode == IHMPC_SWING_UP) {
-        double target = swing_up_voltage(rt, theta - theta_ref, alpha_w, theta_dot, alpha_dot);
+        double target = swing_up_voltage(rt, zs[0] - theta_ref, zs[1], zs[2], zs[3]);
         target = clamp(target, s->u_min, s->u_max);
         st->u += clamp(target - st->u, -du_max, du_max);
     } else {
         if (before != IHMPC_BALANCE || !st->started_balance) {
             double z[4] = {theta, alpha_w, theta_dot, alpha_dot};
-            opom_state(rt, z, st->u, st->x); /* bumpless catch */
+            /* bumpless catch (IHMPCBalance.hand_over): the input the plant got, the pending moves */
+            opom_state(rt, z, n ? st->sent[0] : st->u, st->x);
+            for (int i = 0; i < n; i++) st->pending[i] = st->sent[i + 1] - st->sent[i];
             st->started_balance = 1;
         }
         kalman_correct(rt, theta, alpha_w);
         tq = ihmpc_now();
-        ihmpc_qp_solve(&rt->q, st->x, st->u, theta_ref, st->sense, &out);
+        double xs[IHMPC_MAX_NX]; /* IHMPCBalance.predicted_state: x after the pending moves */
+        memcpy(xs, st->x, (size_t)rt->nx * sizeof(double));
+        for (int i = 0; i < n; i++) opom_predict(rt, xs, st->pending[i], xs);
+        ihmpc_qp_solve(&rt->q, xs, st->u, theta_ref, st->sense, &out);
         double du = rt->q.dv[0];
         st->u += du;
-        kalman_predict(rt, du);
+        kalman_predict(rt, apply_move(rt, du));
     }
     out.Vm = st->u;
+    if (n) {
+        memmove(st->sent, st->sent + 1, (size_t)n * sizeof(double));
+        st->sent[n] = st->u;
+    } else {
+        st->sent[0] = st->u;
+    }
     double t1 = ihmpc_now(); /* one clock read ends both */
     out.step_time = t1 - t0;
     if (tq >= 0.0) out.solve_time = t1 - tq;
@@ -261,7 +312,14 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     const double* dt = entry(d, "dt", 1, 1, err, errlen);
     const double* model = dt ? entry(d, "model", 1, 6, err, errlen) : NULL;
     const double* dq = model ? entry(d, "daqp", 1, 2, err, errlen) : NULL;
-    if (!dq) return NULL;
+    const double* delay = dq ? entry(d, "io_delay", 1, 1, err, errlen) : NULL;
+    if (!delay) return NULL;
+    if (!(delay[0] >= 0 && delay[0] <= IHMPC_MAX_DELAY && delay[0] == (int)delay[0])) {
+        snprintf(err, errlen, "design data: io_delay = %g must be a whole number of samples in 0..%d", delay[0],
+                 IHMPC_MAX_DELAY);
+        return NULL;
+    }
+    const int io_delay = (int)delay[0];
     if (!(dt[0] > 0) || !(model[3] != 0 && model[2] != 0 && model[5] != 0)) {
         snprintf(err, errlen, "design data: dt and the model constants c, d, f must be nonzero");
         return NULL;
@@ -323,6 +381,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     q->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
     rt->nx = nx;
     rt->horizon = horizon;
+    rt->io_delay = io_delay;
     rt->dt = dt[0];
     rt->pa = model[0], rt->pb = model[1], rt->pc = model[2], rt->pd = model[3], rt->pe = model[4], rt->pf = model[5];
     rt->s = s;

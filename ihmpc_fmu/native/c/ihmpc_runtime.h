@@ -30,6 +30,7 @@ extern "C" {
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32
 #define IHMPC_MAX_NC 128
+#define IHMPC_MAX_DELAY 32 /* io_delay, samples (ihmpc_fmu.tuning.IO_DELAY_MAX) */
 
 /* Per-sample values: defaults from the design data, overridable at initialization (SI units). */
 typedef struct {
@@ -62,6 +63,8 @@ typedef struct {
     double theta_last, theta_rate, alpha_last, alpha_rate;
     int started_balance;
     int sense[IHMPC_MAX_NC]; /* the QP's warm start: DAQP constraint states of the last solve */
+    double sent[IHMPC_MAX_DELAY + 1]; /* the last io_delay + 1 voltages sent, oldest first */
+    double pending[IHMPC_MAX_DELAY];  /* the balance moves sent, not yet applied, oldest first */
     ihmpc_output last;
 } ihmpc_state;
 

@@ -189,6 +189,14 @@ def test_realtime_clock_paces_and_restores_gc():
     assert s["wake_late_max_us"] == pytest.approx(late.max() * 1e6) and "misses" in format_stats(s)
 
 
+@pytest.mark.parametrize("latency, fit", [(0.3e-3, 0), (0.9e-3, 0), (1.1e-3, 1), (2.4e-3, 1), (6.2e-3, 3)])
+def test_deadline_stats_say_which_io_delay_fits_the_link(latency, fit):
+    deadlines = np.arange(20) * 0.002
+    timing = np.column_stack([deadlines, deadlines, deadlines, np.zeros(20), np.zeros(20), deadlines + latency])
+    s = deadline_stats(0.002, timing)
+    assert s["io_delay_fit"] == fit and f"controller io_delay that fits: {fit}" in format_stats(s)
+
+
 def test_realtime_clock_at_a_speed_catches_up_without_skipping():
     """``cosim run --realtime 2``: half the wall time per step; late steps run at once, none skipped."""
     c = RealtimeClock(2.0)

@@ -213,3 +213,34 @@ def test_a_longer_horizon_agrees_bit_for_bit(lib, measurements, tmp_path):
     np.testing.assert_array_equal(c["Vm"], py["Vm"])
     np.testing.assert_array_equal(c["cost"], py["cost"])
     np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
+
+
+def test_declared_delay_replays_bit_for_bit(lib, tmp_path):
+    """io_delay = 3 (pending moves in the filter and the QP's start, the catch and pump on the predicted
+    state, the hand-over with the pending voltages): swing-up, catch and balance of a loop with 3 samples
+    of real delay, then missing samples (input held, moves still pending); C and Python agree bit for bit."""
+    tuning = Tuning(io_delay=3)
+    r = simulate(P, 5.0, controller=PendulumController(P, tuning), delay=3, mismatch=Mismatch.rig_like(P),
+                 theta_ref=square_wave(math.radians(10.0), 2.0, start=3.0))
+    assert np.any(r["mode"] == BALANCE) and r["mode"][-1] == BALANCE
+    seq = np.column_stack([r["theta"], r["alpha"], r["theta_ref"]])
+    last = seq[-1]
+    seq = np.vstack([seq, [np.array([last[0], math.nan, last[2]])] * 3 + [last] * 100])
+    design = write_design(tmp_path / "delay.dat", PendulumController(P, tuning))
+    py = replay(PendulumController(P, tuning), seq)
+    c = replay(NativeController(lib, design), seq)
+    np.testing.assert_array_equal(c["mode"], py["mode"])
+    np.testing.assert_array_equal(c["Vm"], py["Vm"])
+    np.testing.assert_array_equal(c["slacks"], py["slacks"])
+    np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
+
+
+def test_design_data_io_delay_out_of_range_is_refused(lib, tmp_path):
+    from ihmpc_fmu.native.design import design_arrays
+
+    arrays = design_arrays(PendulumController(P))
+    arrays["io_delay"] = np.array([[33.0]])
+    path = tmp_path / "bad.dat"
+    path.write_bytes(pack(arrays))
+    with pytest.raises(NativeError, match=r"io_delay = 33 must be a whole number of samples in 0..32"):
+        NativeController(lib, path)
