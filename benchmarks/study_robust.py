@@ -8,13 +8,17 @@ square wave starts at 10 s).  Plants: the paper's (rig-like encoders and noise) 
 ``DRAWS`` random rig mismatches (fixed seed ``SEED``): Coulomb friction 0-1e-2 N.m on the arm,
 voltage dead zone 0-0.3 V, pendulum mass and length x0.85-1.15.  A draw is *caught* when the
 controller is in balance mode within ``CATCH_BY`` s and it *holds* when it stays there to the end
-(no fall).  Pumps: ``before`` (mu = 50 rad/s^2, E_ref = 0: the preset before this study) and
-``after`` (the presets' defaults), in Gauss-Seidel and Jacobi order.
+(no fall).  Pumps: ``before`` (mu = 50 rad/s^2, E_ref = 0, no raise: the preset before this
+study), ``fixed`` (mu = 200, a fixed target E_ref = 0.05 J = 0.24 d, no raise) and ``after`` (the
+presets' defaults: mu = 200, E_ref = 0.01 J, raised after near misses up to E_raise_max = 0.063 J),
+in Gauss-Seidel and Jacobi order.  The catch's cost: max |theta| over the second after the catch.
 
 The declared delay (``Tuning.io_delay``) against a real one (``cosim.closed_loop.simulate(delay=n)``,
 Python loop, SRV02): the balance window (rig-like encoders, theta_ref = 0, figures over 5-10 s), the
 issue's square wave (full mismatch, +-20 deg, period 5 s from 1 s, 20 s) and swing-up from hanging
-on both presets.
+on both presets.  Beyond the target: the QUBE-Servo 2 preset over the same draws (its plant's
+parameters scaled; Python loop, delay 0 and 1 sample), where 1e-2 N.m of Coulomb friction is 2 V
+of its motor.
 
 Writes ``OUT/robust.json`` (every run) and ``OUT/robust.md`` (the tables, generated from the JSON).
 """
@@ -42,7 +46,8 @@ from plant_fmu.model import Mismatch
 SEED, DRAWS = 20, 30
 DURATION, CATCH_BY = 12.0, 10.0
 ORDERS = ("gauss-seidel", "jacobi")
-PUMPS = {"before": ["controller.mu=50", "controller.E_ref=0"], "after": []}
+PUMPS = {"before": ["controller.mu=50", "controller.E_ref=0", "controller.E_raise_max=0"],
+         "fixed": ["controller.E_ref=0.05", "controller.E_raise_max=0"], "after": []}
 SETUP = (f"cosim run paper (native FMUs, SRV02 + ROTPEN, rig-like encoders), {DURATION:g} s from hanging; "
          f"{DRAWS} random rig draws (seed {SEED}): Coulomb 0-1e-2 N.m, dead zone 0-0.3 V, mp and Lp x0.85-1.15; "
          f"caught = balance mode within {CATCH_BY:g} s, held = no fall to the end")
@@ -62,9 +67,13 @@ def swing_run(plant: dict, order: str, controller: list[str] = (), fmu_dir="buil
               duration: float = DURATION) -> dict:
     """One shortened ``paper`` run: catch time (s or None) and whether it fell after the catch."""
     overrides = [f"scenario.duration={duration}", *(f"plant.{k}={v!r}" for k, v in plant.items()), *controller]
-    _, s = api.run("paper", overrides=overrides, order=order, fmu_dir=fmu_dir, figures=False)
+    res, s = api.run("paper", overrides=overrides, order=order, fmu_dir=fmu_dir, figures=False)
     m = s["metrics"]
-    return {"catch_time": m["catch_time"], "fell": bool(m["fell"])}
+    theta_max = None
+    if m["catch_time"] is not None:
+        k = int(np.argmax(res["mode"] == BALANCE))
+        theta_max = float(np.degrees(np.max(np.abs(res["theta"][k:k + 500]))))
+    return {"catch_time": m["catch_time"], "fell": bool(m["fell"]), "theta_max_after_catch": theta_max}
 
 
 P = PendulumParameters.preset("srv02-rotpen")
@@ -114,6 +123,20 @@ def delay_swing(preset: str, declared: int, real: int) -> dict:
     return {"catch_time": float(r["time"][k]), "fell": bool(not bal[k:].all())}
 
 
+def qube_draw(plant: dict, delay: int) -> dict:
+    """A rig draw on the QUBE preset (Python loop): caught within CATCH_BY s and held 3 s after."""
+    p = PendulumParameters.preset("qube-servo2")
+    m = Mismatch.rig_like(p, noise_seed=1).replace(
+        tau_coulomb=plant["tau_coulomb"], V_deadzone=plant["V_deadzone"],
+        scales={"mp": plant["mp_scale"], "Lp": plant["Lp_scale"]})
+    r = simulate(p, DURATION, controller=PendulumController(p), delay=delay, mismatch=m)
+    bal = r["mode"] == BALANCE
+    if not bal.any():
+        return {"catch_time": None, "fell": False}
+    k = int(np.argmax(bal))
+    return {"catch_time": float(r["time"][k]), "fell": bool(not bal[k:].all())}
+
+
 def evaluate(fmu_dir="build") -> dict:
     plants = draws()
     runs = {}
@@ -124,7 +147,8 @@ def evaluate(fmu_dir="build") -> dict:
              for d, r in DELAYS]
     swing = [{"preset": pr, "declared": d, "real": r, **delay_swing(pr, d, r)}
              for pr in SWING_PRESETS for d, r in SWING_DELAYS]
-    return {"setup": SETUP, "draws": plants, "runs": runs, "delay": delay, "delay_swing": swing}
+    qube = {f"delay {d}": [qube_draw(p, d) for p in plants] for d in (0, 1)}
+    return {"setup": SETUP, "draws": plants, "runs": runs, "delay": delay, "delay_swing": swing, "qube": qube}
 
 
 
@@ -133,27 +157,45 @@ def evaluate(fmu_dir="build") -> dict:
 def tally(rows: list[dict]) -> dict:
     ok = [r for r in rows if r["catch_time"] is not None and r["catch_time"] <= CATCH_BY and not r["fell"]]
     times = [r["catch_time"] for r in ok]
+    arm = [r["theta_max_after_catch"] for r in ok if r.get("theta_max_after_catch") is not None]
     return {"caught": len(ok), "of": len(rows), "never": sum(r["catch_time"] is None for r in rows),
             "fell": sum(r["fell"] for r in rows),
-            "catch_min": min(times) if times else None, "catch_max": max(times) if times else None}
+            "catch_min": min(times) if times else None, "catch_max": max(times) if times else None,
+            "arm_median": float(np.median(arm)) if arm else None, "arm_max": max(arm) if arm else None}
 
 
 def report(results: dict) -> str:
     lines = ["# Swing-up robustness: both orders, random rig mismatches", "",
              "Generated by `benchmarks/study_robust.py` from `robust.json`.", "", results["setup"] + ".", "",
-             f"| pump | order | caught within {CATCH_BY:g} s and held | never caught | fell | catch times (s) |",
-             "|---|---|---|---|---|---|"]
+             f"| pump | order | caught within {CATCH_BY:g} s and held | never caught | fell | catch times (s) | "
+             "\\|theta\\| in the second after the catch, median / max (deg) |",
+             "|---|---|---|---|---|---|---|"]
     for key, rows in results["runs"].items():
         pump, order = key.split("/")
         t = tally(rows)
         span = "-" if t["catch_min"] is None else f"{t['catch_min']:.2f}-{t['catch_max']:.2f}"
-        lines.append(f"| {pump} | {order} | {t['caught']} of {t['of']} | {t['never']} | {t['fell']} | {span} |")
+        arm = "-" if t["arm_median"] is None else f"{t['arm_median']:.1f} / {t['arm_max']:.1f}"
+        lines.append(f"| {pump} | {order} | {t['caught']} of {t['of']} | {t['never']} | {t['fell']} | {span} | {arm} |")
     lines += ["", "Draws the pump before missed (pendulum mass and length scales):", ""]
     for key in ("before/gauss-seidel", "before/jacobi"):
         missed = [d for d, r in zip(results["draws"], results["runs"][key], strict=True)
                   if r["catch_time"] is None or r["catch_time"] > CATCH_BY or r["fell"]]
         cells = ", ".join(f"mp x{d['mp_scale']:.2f} Lp x{d['Lp_scale']:.2f}" for d in missed[:12])
         lines.append(f"* {key.split('/')[1]}: {len(missed)}; {cells}{' ...' if len(missed) > 12 else ''}")
+    if "qube" in results:
+        lines += ["", "QUBE-Servo 2 preset, the same draws (Python loop, 12 s; 1e-2 N.m is 2 V of its motor):", "",
+                  f"| delay | caught within {CATCH_BY:g} s and held | never caught | fell | catch times (s) |",
+                  "|---|---|---|---|---|"]
+        for key, rows in results["qube"].items():
+            t = tally(rows)
+            span = "-" if t["catch_min"] is None else f"{t['catch_min']:.2f}-{t['catch_max']:.2f}"
+            lines.append(f"| {key.split()[1]} sample(s) | {t['caught']} of {t['of']} | {t['never']} | {t['fell']} | "
+                         f"{span} |")
+        missed = [d for key in results["qube"] for d, r in zip(results["draws"], results["qube"][key], strict=True)
+                  if r["catch_time"] is None or r["catch_time"] > CATCH_BY or r["fell"]]
+        for d in missed:
+            lines.append(f"\nMissed: Coulomb {d['tau_coulomb']:.1e} N.m, dead zone {d['V_deadzone']:.2f} V, "
+                         f"mp x{d['mp_scale']:.2f}, Lp x{d['Lp_scale']:.2f}.")
     if "delay" in results:
         lines += ["", "## A declared delay (`Tuning.io_delay`) against a real one", "",
                   "Python loop (`cosim.closed_loop.simulate(delay=n)`), SRV02.  Balance: rig-like encoders, "

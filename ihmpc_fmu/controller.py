@@ -21,7 +21,15 @@ from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
 from .opom import OPOM
 from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
-from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, predict_state, swing_up_voltage, wrap_angle
+from .supervisor import (
+    EnergyTarget,
+    Supervisor,
+    SwingUpSettings,
+    VelocityEstimator,
+    predict_state,
+    swing_up_voltage,
+    wrap_angle,
+)
 from .tuning import Tuning
 
 
@@ -214,6 +222,7 @@ class PendulumController:
         self.supervisor = Supervisor(swing, start_mode)
         self.vel_theta = VelocityEstimator(dt, swing.velocity_cutoff)
         self.vel_alpha = VelocityEstimator(dt, swing.velocity_cutoff)
+        self.energy = EnergyTarget(swing)
         self.reset()
 
     @property
@@ -262,6 +271,7 @@ class PendulumController:
         self.supervisor.reset()
         self.vel_theta.reset()
         self.vel_alpha.reset()
+        self.energy.reset()
         self.last = ControllerOutput(mode=self.supervisor.mode)
         self._started_balance = False  # the law is handed the state at the first balance sample
         self.sent = [0.0] * (self.tuning.io_delay + 1)  # the last io_delay + 1 voltages sent, oldest first
@@ -278,6 +288,7 @@ class PendulumController:
             "vel": (self.vel_theta.last, self.vel_theta.rate, self.vel_alpha.last, self.vel_alpha.rate),
             "started": self._started_balance,
             "sent": list(self.sent),
+            "energy": (self.energy.raised, self.energy.armed, self.energy.last_rate, self.energy.last_deficit),
         }
 
     def restore(self, snap: dict):
@@ -292,6 +303,9 @@ class PendulumController:
         self._started_balance = snap["started"]
         if "sent" in snap:
             self.sent = [float(v) for v in snap["sent"]]
+        if "energy" in snap:
+            raised, armed, last_rate, last_deficit = snap["energy"]
+            self.energy.reset(float(raised), bool(armed), float(last_rate), float(last_deficit))
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
@@ -330,7 +344,9 @@ class PendulumController:
             if before == BALANCE:
                 self.law.coast()  # open-loop prediction over the missing sample
         elif mode == SWING_UP:
-            target = swing_up_voltage(theta_s - theta_ref, alpha_s, theta_dot_s, alpha_dot_s, self.params, self.swing)
+            E_target = self.energy.update(alpha_s, alpha_dot_s, self.params)
+            target = swing_up_voltage(theta_s - theta_ref, alpha_s, theta_dot_s, alpha_dot_s, self.params, self.swing,
+                                      E_target)
             target = max(u_min, min(u_max, target))
             self.u += max(-du_max, min(du_max, target - self.u))
         else:  # BALANCE: the law, handed the state at the first balance sample

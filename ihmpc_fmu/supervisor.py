@@ -10,6 +10,9 @@ Eq. 1 gives ``dE/dt = b cos(alpha) alpha_dot theta_ddot``, so the arm accelerati
 
 pumps energy towards ``E_ref`` (the energy error is normalized by the hanging deficit 2d so
 that ``mu`` is in rad/s^2 for every rig); the last two terms keep the arm near its origin.
+The target is raised by what a passage fell short of upright when it turned just outside the catch
+window (:class:`EnergyTarget`): a proportional pump settles short of its target by what the loop
+drains (a delay, a heavier pendulum: ``docs/controller.md``, "Swing-up in both orders").
 The voltage that produces that arm acceleration is Eq. 1 solved for Vm
 (:func:`voltage_for_arm_acceleration`).
 """
@@ -37,8 +40,8 @@ class SwingUpSettings:
     ``mu``: energy gain, rad/s^2 per hanging deficit.  ``acc_max``: its limit, rad/s^2.
     ``k_theta``, ``k_theta_dot``: arm centering, 1/s^2 and 1/s.
     ``v_max``: voltage limit while swinging, V.  ``E_ref``: target energy, J (0 = upright at
-    rest; the presets aim above it, so that the pump's shortfall still reaches the catch window:
-    ``docs/controller.md``, "Swing-up in both orders").
+    rest).  ``E_raise_max``: the most the target is raised after passages that turned short of
+    the catch window, J (0 = never; :class:`EnergyTarget`).
     ``catch_angle``: |alpha| below which balance takes over, rad.  ``catch_rate``: and
     |alpha_dot| below this, rad/s.  ``fall_angle``: |alpha| beyond which balance gives up and
     swing-up resumes, rad.  ``velocity_cutoff``: bandwidth of the velocity estimate, rad/s.
@@ -51,12 +54,13 @@ class SwingUpSettings:
     k_theta: float = 10.0
     k_theta_dot: float = 2.0
     v_max: float = 8.0
-    E_ref: float = 0.05
+    E_ref: float = 0.01
     catch_angle: float = math.radians(20.0)
     catch_rate: float = 8.0
     fall_angle: float = math.radians(45.0)
     velocity_cutoff: float = 2 * math.pi * 25.0
     max_bad_samples: int = 5
+    E_raise_max: float = 0.063
 
     def __post_init__(self):
         positive = ("mu", "acc_max", "v_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
@@ -70,6 +74,9 @@ class SwingUpSettings:
                 raise ValueError(f"swing-up setting {name!r} = {v!r} must be a finite number >= 0")
         if not math.isfinite(self.E_ref):
             raise ValueError(f"swing-up setting 'E_ref' = {self.E_ref!r} must be finite")
+        if not (isinstance(self.E_raise_max, int | float) and math.isfinite(self.E_raise_max)
+                and self.E_raise_max >= 0):
+            raise ValueError(f"swing-up setting 'E_raise_max' = {self.E_raise_max!r} must be a finite number >= 0")
         if self.fall_angle <= self.catch_angle:
             raise ValueError(
                 f"swing-up setting 'fall_angle' ({self.fall_angle:g} rad) must exceed "
@@ -86,9 +93,10 @@ class SwingUpSettings:
         if name == "srv02-rotpen":
             return cls()
         if name == "qube-servo2":
-            # Light, direct-drive pendulum: a faster, gentler pump and the QUBE's +-10 V; E_ref is
-            # 0.24 d as on the SRV02.
-            return cls(mu=1000.0, acc_max=50.0, k_theta=20.0, k_theta_dot=3.0, v_max=6.0, E_ref=0.0036)
+            # Light, direct-drive pendulum: a faster, gentler pump and the QUBE's +-10 V; E_ref and
+            # E_raise_max are 0.05 d and 0.3 d, as on the SRV02.
+            return cls(mu=1000.0, acc_max=50.0, k_theta=20.0, k_theta_dot=3.0, v_max=6.0, E_ref=7.6e-4,
+                       E_raise_max=4.6e-3)
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PendulumParameters.PRESETS)}")
 
     def replace(self, **changes) -> SwingUpSettings:
@@ -127,15 +135,54 @@ def predict_state(z, voltages, p: PendulumParameters, dt: float) -> tuple[float,
 
 
 def swing_up_voltage(theta: float, alpha: float, theta_dot: float, alpha_dot: float,
-                     p: PendulumParameters, s: SwingUpSettings) -> float:
-    """Energy-based swing-up command, V (saturated to ``s.v_max``)."""
+                     p: PendulumParameters, s: SwingUpSettings, E_target: float | None = None) -> float:
+    """Energy-based swing-up command, V (saturated to ``s.v_max``), towards ``E_target`` J
+    (default ``s.E_ref``)."""
+    E_target = s.E_ref if E_target is None else E_target
     E = pendulum_energy(alpha, alpha_dot, p)
     pump = alpha_dot * math.cos(alpha)
     direction = 1.0 if pump >= 0.0 else -1.0  # sign(0) = +1 kicks a pendulum hanging at rest
-    acc = max(-s.acc_max, min(s.acc_max, s.mu * (s.E_ref - E) / (2.0 * p.d) * direction))
+    acc = max(-s.acc_max, min(s.acc_max, s.mu * (E_target - E) / (2.0 * p.d) * direction))
     acc -= s.k_theta * theta + s.k_theta_dot * theta_dot
     v = voltage_for_arm_acceleration(acc, alpha, theta_dot, alpha_dot, p)
     return max(-s.v_max, min(s.v_max, v))
+
+
+#: a passage whose deficit is at least this fraction of the previous one's: the pump has stalled
+STALL_RATIO = 0.9
+
+
+class EnergyTarget:
+    """The pump's target energy, J: ``E_ref`` plus what passages that stopped short fell short by.
+
+    A passage is armed once the pendulum is in the lower half (|alpha| > pi/2); it turns where
+    alpha_dot changes sign.  When it turns in the upper half, its potential deficit
+    ``d (1 - cos(alpha))`` (free of the model's c) is added to the target, up to ``E_raise_max``,
+    if the passage was a near miss (within twice the catch angle) or the pump has stalled (the
+    deficit at least ``STALL_RATIO`` of the previous passage's): the next passage then aims that
+    much higher.  A pump still building up (each passage well above the last) is left alone.
+    ``update`` is called once per swing-up sample with the angle about upright and its rate (the
+    pump's own inputs)."""
+
+    def __init__(self, settings: SwingUpSettings):
+        self.s = settings
+        self.reset()
+
+    def reset(self, raised: float = 0.0, armed: bool = False, last_rate: float = 0.0, last_deficit: float = 0.0):
+        self.raised, self.armed, self.last_rate, self.last_deficit = raised, armed, last_rate, last_deficit
+
+    def update(self, alpha: float, alpha_dot: float, p: PendulumParameters) -> float:
+        s = self.s
+        if abs(alpha) > math.pi / 2:
+            self.armed = True
+        elif self.armed and alpha_dot * self.last_rate < 0.0:
+            self.armed = False
+            deficit = p.d * (1.0 - math.cos(alpha))
+            if abs(alpha) < 2.0 * s.catch_angle or deficit >= STALL_RATIO * self.last_deficit > 0.0:
+                self.raised = min(self.raised + deficit, s.E_raise_max)
+            self.last_deficit = deficit
+        self.last_rate = alpha_dot
+        return s.E_ref + self.raised
 
 
 class VelocityEstimator:

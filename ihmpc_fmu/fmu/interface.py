@@ -74,6 +74,8 @@ _SWING_SCALARS = {
     "k_theta_dot": ("swing-up arm centering, velocity", "1/s"),
     "v_swing": ("voltage limit while swinging", "V"),
     "E_ref": ("swing-up target energy (0 = upright)", "J"),
+    "E_raise_max": ("the most the target energy is raised after passages that turned short of the catch window",
+                    "J"),
     "catch_angle": ("|alpha| below which IHMPC takes over", "rad"),
     "catch_rate": ("|alpha_dot| below which IHMPC takes over", "rad/s"),
     "fall_angle": ("|alpha| beyond which swing-up resumes", "rad"),

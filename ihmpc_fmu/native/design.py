@@ -43,7 +43,7 @@ ENTRY = struct.Struct("<20sIII")
 
 #: order of the values in the ``swing`` entry (SwingUpSettings fields)
 SWING_FIELDS = ("mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref", "catch_angle", "catch_rate",
-                "fall_angle", "velocity_cutoff", "max_bad_samples")
+                "fall_angle", "velocity_cutoff", "max_bad_samples", "E_raise_max")
 #: order of the values in the ``dims`` entry
 DIM_FIELDS = ("nx", "ny", "nu", "m", "nst", "nun", "ni", "nc", "horizon")
 #: order of the values in the ``model_params`` entry (PendulumParameters fields; informational)

@@ -36,7 +36,7 @@ MODEL_HEADERS = ("ihmpc_fmu_model.h",)
 
 #: what a native FMU lets a host set before initialization (the rest is structural)
 SETTABLE = ("start_mode", "u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_swing", "E_ref",
-            "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff", "max_bad_samples")
+            "E_raise_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff", "max_bad_samples")
 
 
 def split_overrides(values: dict) -> tuple[dict, dict]:

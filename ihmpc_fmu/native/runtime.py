@@ -8,7 +8,7 @@ from pathlib import Path
 MAX_NX, MAX_NC, MAX_DELAY = 32, 128, 32  # IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY of ihmpc_runtime.h
 
 SETTING_FIELDS = ("u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref",
-                  "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
+                  "E_raise_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
 
 
 class Settings(ct.Structure):
@@ -29,7 +29,8 @@ class State(ct.Structure):
                 ("alpha_has_last", ct.c_int), ("theta_last", ct.c_double), ("theta_rate", ct.c_double),
                 ("alpha_last", ct.c_double), ("alpha_rate", ct.c_double), ("started_balance", ct.c_int),
                 ("sense", ct.c_int * MAX_NC), ("sent", ct.c_double * (MAX_DELAY + 1)),
-                ("pending", ct.c_double * MAX_DELAY), ("last", Output)]
+                ("pending", ct.c_double * MAX_DELAY), ("E_raised", ct.c_double), ("E_last_rate", ct.c_double),
+                ("E_last_deficit", ct.c_double), ("E_armed", ct.c_int), ("last", Output)]
 
 
 class NativeError(RuntimeError):

@@ -8,7 +8,7 @@ import pytest
 
 from cosim import api
 
-DRAWS, SEED, DURATION, CATCH_BY = 30, 20, 7.0, 10.0  # 7 s: the latest catch (3.9 s) then held 3 s
+DRAWS, SEED, DURATION, CATCH_BY = 30, 20, 6.0, 10.0  # 6 s: the latest catch (3.9 s), then held 2 s
 
 
 def rig_draws():

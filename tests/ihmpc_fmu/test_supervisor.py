@@ -5,6 +5,7 @@ import pytest
 
 from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
 from ihmpc_fmu.supervisor import (
+    EnergyTarget,
     Supervisor,
     SwingUpSettings,
     VelocityEstimator,
@@ -77,7 +78,8 @@ def test_supervisor_catches_falls_and_faults():
     [({"mu": -1.0}, "'mu'"), ({"acc_max": math.nan}, "'acc_max'"), ({"k_theta": -1.0}, "'k_theta'"),
      ({"catch_angle": 0.5, "fall_angle": 0.4}, "'fall_angle'"), ({"catch_angle": 2.0, "fall_angle": 3.0},
                                                                    "'catch_angle'"),
-     ({"max_bad_samples": -1}, "'max_bad_samples'")],
+     ({"max_bad_samples": -1}, "'max_bad_samples'"), ({"E_raise_max": -0.1}, "'E_raise_max'"),
+     ({"E_raise_max": math.inf}, "'E_raise_max'")],
 )
 def test_bad_settings_name_the_field(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -89,3 +91,30 @@ def test_unknown_preset_and_start_mode():
         SwingUpSettings.preset("segway")
     with pytest.raises(ValueError, match="start_mode"):
         Supervisor(SwingUpSettings(), start_mode=FAULT)
+
+
+def _turn(e, deg):
+    """A passage through the lower half that turns at ``deg`` from upright; the target after it."""
+    e.update(math.radians(120.0), 3.0, P)
+    e.update(math.radians(deg), 0.2, P)
+    return e.update(math.radians(deg), -0.1, P)
+
+
+def deficit(deg):
+    return P.d * (1 - math.cos(math.radians(deg)))
+
+
+def test_energy_target_rises_after_a_near_miss_or_a_stall_once_per_passage():
+    e = EnergyTarget(SwingUpSettings(E_ref=0.01, E_raise_max=0.15, catch_angle=math.radians(20.0)))
+    assert e.update(math.radians(30.0), 1.0, P) == 0.01  # not armed yet: nothing below has passed
+    assert e.update(math.radians(30.0), -1.0, P) == 0.01
+    assert _turn(e, 80.0) == 0.01  # the pump building up: 80, then 60 deg short
+    assert _turn(e, 60.0) == 0.01
+    stalled = _turn(e, 58.0)  # hardly closer than the last passage: stalled, raised by its deficit
+    assert stalled == pytest.approx(0.01 + deficit(58.0))
+    near = _turn(e, 25.0)  # a near miss (within twice the catch angle)
+    assert near == pytest.approx(stalled + deficit(25.0))
+    assert e.update(math.radians(25.0), 0.1, P) == near  # a noisy rate flips again: once per passage
+    assert _turn(e, 38.0) == 0.01 + 0.15  # capped at E_raise_max
+    e.reset()
+    assert e.update(0.1, 0.0, P) == 0.01

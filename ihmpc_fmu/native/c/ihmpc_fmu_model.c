@@ -23,6 +23,7 @@ static void settings_of(const IHMPCVariables *v, ihmpc_settings *s)
     s->k_theta_dot = v->k_theta_dot;
     s->v_max = v->v_swing;
     s->E_ref = v->E_ref;
+    s->E_raise_max = v->E_raise_max;
     s->catch_angle = v->catch_angle;
     s->catch_rate = v->catch_rate;
     s->fall_angle = v->fall_angle;

@@ -10,6 +10,7 @@
 
 #define INF_BOUND 1e30       /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
 #define PI 3.141592653589793 /* Python's math.pi */
+#define STALL_RATIO 0.9      /* ihmpc_fmu.supervisor.STALL_RATIO */
 
 struct ihmpc_runtime {
     int nx, horizon, io_delay;
@@ -49,14 +50,34 @@ static double velocity_update(double angle, int* has_last, double* last, double*
     return *rate;
 }
 
-/* ihmpc_fmu.supervisor.swing_up_voltage: Astrom-Furuta energy law on seed Eq. 1 */
+/* ihmpc_fmu.supervisor.EnergyTarget.update: E_ref raised by the near misses' deficits */
+static double energy_target(ihmpc_runtime* rt, double alpha, double alpha_dot) {
+    ihmpc_state* st = rt->st;
+    const ihmpc_settings* s = &rt->s;
+    if (fabs(alpha) > PI / 2) {
+        st->E_armed = 1;
+    } else if (st->E_armed && alpha_dot * st->E_last_rate < 0.0) {
+        st->E_armed = 0;
+        double deficit = rt->pd * (1.0 - cos(alpha));
+        double stalled = STALL_RATIO * st->E_last_deficit;
+        if (fabs(alpha) < 2.0 * s->catch_angle || (deficit >= stalled && stalled > 0.0)) {
+            double raised = st->E_raised + deficit;
+            st->E_raised = raised < s->E_raise_max ? raised : s->E_raise_max; /* Python's min(raised, max) */
+        }
+        st->E_last_deficit = deficit;
+    }
+    st->E_last_rate = alpha_dot;
+    return s->E_ref + st->E_raised;
+}
+
+/* ihmpc_fmu.supervisor.swing_up_voltage: Astrom-Furuta energy law on seed Eq. 1, towards E_target */
 static double swing_up_voltage(const ihmpc_runtime* rt, double theta, double alpha, double theta_dot,
-                               double alpha_dot) {
+                               double alpha_dot, double E_target) {
     const ihmpc_settings* s = &rt->s;
     double E = 0.5 * rt->pc * pow(alpha_dot, 2.0) + rt->pd * (cos(alpha) - 1.0);
     double pump = alpha_dot * cos(alpha);
     double direction = pump >= 0.0 ? 1.0 : -1.0;
-    double acc = clamp(s->mu * (s->E_ref - E) / (2.0 * rt->pd) * direction, -s->acc_max, s->acc_max);
+    double acc = clamp(s->mu * (E_target - E) / (2.0 * rt->pd) * direction, -s->acc_max, s->acc_max);
     acc -= s->k_theta * theta + s->k_theta_dot * theta_dot;
     /* seed Eq. 1, first line, solved for Vm (voltage_for_arm_acceleration) */
     double sa = sin(alpha), ca = cos(alpha);
@@ -178,7 +199,8 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
         out.fault = IHMPC_FAULT_HELD;
         if (before == IHMPC_BALANCE) kalman_predict(rt, apply_move(rt, 0.0)); /* open-loop prediction, input held */
     } else if (st->mode == IHMPC_SWING_UP) {
-        double target = swing_up_voltage(rt, zs[0] - theta_ref, zs[1], zs[2], zs[3]);
+        double E_target = energy_target(rt, zs[1], zs[3]);
+        double target = swing_up_voltage(rt, zs[0] - theta_ref, zs[1], zs[2], zs[3], E_target);
         target = clamp(target, s->u_min, s->u_max);
         st->u += clamp(target - st->u, -du_max, du_max);
     } else {
@@ -233,6 +255,10 @@ static int check_settings(const ihmpc_settings* s, char* err, size_t errlen) {
         snprintf(err, errlen, "setting 'E_ref' = %g must be finite", s->E_ref);
         return -1;
     }
+    if (!(isfinite(s->E_raise_max) && s->E_raise_max >= 0)) {
+        snprintf(err, errlen, "setting 'E_raise_max' = %g must be a finite number >= 0", s->E_raise_max);
+        return -1;
+    }
     if (!(s->fall_angle > s->catch_angle) || !(s->catch_angle < PI / 2)) {
         snprintf(err, errlen, "settings need catch_angle (%g rad) < fall_angle (%g rad) and catch_angle < pi/2",
                  s->catch_angle, s->fall_angle);
@@ -268,7 +294,7 @@ static const double* entry(const ihmpc_data* d, const char* name, int rows, int 
 }
 
 int ihmpc_default_settings(const ihmpc_data* d, ihmpc_settings* s, char* err, size_t errlen) {
-    const double *lim = entry(d, "limits", 1, 3, err, errlen), *sw = lim ? entry(d, "swing", 1, 11, err, errlen) : NULL;
+    const double *lim = entry(d, "limits", 1, 3, err, errlen), *sw = lim ? entry(d, "swing", 1, 12, err, errlen) : NULL;
     const double* sm = sw ? entry(d, "start_mode", 1, 1, err, errlen) : NULL;
     if (!sm) return -1;
     s->u_min = lim[0];
@@ -285,6 +311,7 @@ int ihmpc_default_settings(const ihmpc_data* d, ihmpc_settings* s, char* err, si
     s->fall_angle = sw[8];
     s->velocity_cutoff = sw[9];
     s->max_bad_samples = (int)sw[10];
+    s->E_raise_max = sw[11];
     s->start_mode = (int)sm[0];
     return 0;
 }

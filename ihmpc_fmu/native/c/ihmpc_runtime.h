@@ -35,7 +35,7 @@ extern "C" {
 /* Per-sample values: defaults from the design data, overridable at initialization (SI units). */
 typedef struct {
     double u_min, u_max, du_max;
-    double mu, acc_max, k_theta, k_theta_dot, v_max, E_ref;
+    double mu, acc_max, k_theta, k_theta_dot, v_max, E_ref, E_raise_max;
     double catch_angle, catch_rate, fall_angle, velocity_cutoff;
     int max_bad_samples;
     int start_mode;
@@ -65,6 +65,9 @@ typedef struct {
     int sense[IHMPC_MAX_NC]; /* the QP's warm start: DAQP constraint states of the last solve */
     double sent[IHMPC_MAX_DELAY + 1]; /* the last io_delay + 1 voltages sent, oldest first */
     double pending[IHMPC_MAX_DELAY];  /* the balance moves sent, not yet applied, oldest first */
+    double E_raised, E_last_rate;     /* the pump's target raise (J) and the rate it saw last */
+    double E_last_deficit;            /* the last passage's deficit, J (0: none yet) */
+    int E_armed;                      /* a passage through the lower half, not yet turned */
     ihmpc_output last;
 } ihmpc_state;
 
