@@ -57,7 +57,7 @@ def test_ten_samples_declared_stay_balanced():
 @pytest.mark.parametrize("preset", ["srv02-rotpen", "qube-servo2"])
 def test_swing_up_catches_through_a_declared_delay(preset):
     """10 samples of delay, declared: the pump and the catch test on the state predicted over the pending
-    voltages, the hand-over with them; caught before 2 s and held (undeclared: never caught in 12 s)."""
+    voltages, the hand-over with them; caught before 2 s and held."""
     p = PendulumParameters.preset(preset)
     r = simulate(p, 4.0, controller=PendulumController(p, Tuning(io_delay=10)), delay=10,
                  mismatch=Mismatch.rig_like(p, noise_seed=1))
@@ -66,6 +66,11 @@ def test_swing_up_catches_through_a_declared_delay(preset):
     assert np.all(r["mode"][k:] == BALANCE)
     alpha = (r["alpha_true"] + math.pi) % (2 * math.pi) - math.pi
     assert np.degrees(np.max(np.abs(alpha[k + 1000:]))) < 3.0
+
+
+def test_ten_samples_undeclared_are_never_caught():
+    r = simulate(P, 8.0, controller=PendulumController(P), delay=10, mismatch=Mismatch.rig_like(P, noise_seed=1))
+    assert np.all(r["mode"] == SWING_UP)
 
 
 def test_snapshot_carries_the_pending_moves():
