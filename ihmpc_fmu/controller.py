@@ -24,7 +24,15 @@ from .ihmpc import IHMPC, rowsum
 from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit, ramp_to_zero
 from .opom import OPOM
 from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
-from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, swing_up_voltage, wrap_angle
+from .supervisor import (
+    EnergyTarget,
+    Supervisor,
+    SwingUpSettings,
+    VelocityEstimator,
+    predict_state,
+    swing_up_voltage,
+    wrap_angle,
+)
 from .tuning import Tuning
 
 
@@ -39,6 +47,11 @@ class IHMPCBalance:
     Alone, the first ``step`` after ``reset`` hands over from the measured angles at rest; a bad
     sample (``ihmpc_fmu.measurement``) holds the input, and more than ``max_bad_samples`` in a row
     latch ``FAULT`` and ramp the input to 0 V within ``du_max``.
+
+    With ``tuning.io_delay`` = n > 0 each move reaches the plant n samples after it is computed:
+    the filter's prediction uses the move of n samples ago, and Problem 1 is solved from the state
+    predicted over the n moves still pending (``pending``, oldest first): a Smith predictor on the
+    OPOM extended with the pending inputs (``docs/controller.md``, "A declared delay").
     """
 
     def __init__(self, params: PendulumParameters, tuning: Tuning, terminal: str = "slacked",
@@ -68,10 +81,11 @@ class IHMPCBalance:
         self.engaged = False
         self.gate.reset()
         self.faulted = False
+        self.pending = [0.0] * self.tuning.io_delay  # moves sent, not yet applied, oldest first
 
     def snapshot(self) -> dict:
         return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged,
-                "law_gate": self.gate.snapshot(), "law_faulted": self.faulted}
+                "law_gate": self.gate.snapshot(), "law_faulted": self.faulted, "pending": list(self.pending)}
 
     def restore(self, snap: dict):
         """Take ``snap`` (:meth:`snapshot`) after checking every field (ValueError naming the first bad one;
@@ -83,12 +97,16 @@ class IHMPCBalance:
         if "law_gate" in snap:
             faulted = check.flag(check.field(snap, "law_faulted"), "law_faulted")
             copy.copy(self.gate).restore(snap["law_gate"])  # checked before anything is taken
+        pending = self.pending
+        if "pending" in snap:
+            n = self.tuning.io_delay
+            pending = [] if n == 0 else check.vector(snap["pending"], "pending", n, " V (moves on their way)").tolist()
         sense = None
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
             sense = check.warm_start(snap["qp_sense"], "qp_sense", len(self.mpc._sense), self.mpc._P.shape[0])
         if "law_gate" in snap:
             self.gate.restore(snap["law_gate"])
-        self.u, self.kf.x, self.engaged, self.faulted = u, x, engaged, faulted
+        self.u, self.kf.x, self.engaged, self.faulted, self.pending = u, x, engaged, faulted, pending
         if sense is not None:
             self.mpc._sense[:] = sense
 
@@ -121,17 +139,39 @@ class IHMPCBalance:
             forced = rowsum(Ad, forced) + bu
         return rowsum(self._handover, ys)
 
-    def hand_over(self, z, u: float):
-        """Take over from state ``z = [theta, alpha, theta_dot, alpha_dot]`` (rad, rad/s) with ``u`` V held."""
-        self.kf.x = self.opom_state(z, u)
+    def hand_over(self, z, u: float, sent=None):
+        """Take over from state ``z = [theta, alpha, theta_dot, alpha_dot]`` (rad, rad/s) with ``u`` V held.
+
+        ``sent``: the last ``io_delay + 1`` voltages sent (V, oldest first, the last = ``u``): the
+        plant got ``sent[0]`` over the last sample and the moves between the others are pending.
+        Default: ``u`` held throughout."""
+        n = self.tuning.io_delay
+        sent = [u] * (n + 1) if sent is None else [float(v) for v in sent]
+        if len(sent) != n + 1:
+            raise ValueError(f"hand_over: sent has {len(sent)} voltages, io_delay + 1 = {n + 1} expected")
+        self.kf.x = self.opom_state(z, sent[0])
+        self.pending = [sent[i + 1] - sent[i] for i in range(n)]
         self.u = u
         self.engaged = True
         self.gate.reset(z[0], z[1])
 
+    def _apply(self, du: float) -> float:
+        """Send move ``du``; returns the move the plant gets now (``du`` itself without a delay)."""
+        if not self.pending:
+            return du
+        self.pending.append(du)
+        return self.pending.pop(0)
+
+    def predicted_state(self, x: np.ndarray) -> np.ndarray:
+        """The OPOM state ``x`` after the pending moves: where the next move starts to act."""
+        for du in self.pending:
+            x = rowsum(self.kf.predict_matrix, np.array([*x, du]))
+        return x
+
     def coast(self):
         """A sample without a (good) measurement: open-loop prediction, input held."""
         self.gate.miss()
-        self.kf.predict(np.zeros(1))
+        self.kf.predict(np.array([self._apply(0.0)]))
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
@@ -140,7 +180,7 @@ class IHMPCBalance:
         reason = self.gate.check(theta, alpha, theta_ref)
         if reason or self.faulted:
             if reason:
-                self.kf.predict(np.zeros(1))
+                self.kf.predict(np.array([self._apply(0.0)]))
             if self.gate.bad > self.max_bad_samples:
                 self.faulted = True
             if self.faulted:
@@ -154,11 +194,11 @@ class IHMPCBalance:
         t0 = perf_counter()
         x = self.kf.correct(np.array([theta, alpha]))
         t1 = perf_counter()
-        sol = self.mpc.solve(x, np.array([self.u]), np.array([theta_ref, 0.0]))
+        sol = self.mpc.solve(self.predicted_state(x), np.array([self.u]), np.array([theta_ref, 0.0]))
         t2 = perf_counter()
         du = float(sol.du[0, 0])
         self.u += du
-        self.kf.predict(np.array([du]))
+        self.kf.predict(np.array([self._apply(du)]))
         if timings is not None:
             timings["estimator"], timings["qp"] = (t1 - t0) + (perf_counter() - t2), t2 - t1
         out.delta_y, out.delta_un, out.delta_i = sol.delta_y, sol.delta_un, sol.delta_i
@@ -216,6 +256,9 @@ class PendulumController:
                              "by name: ihmpc_fmu.blocks.balance_law(name, params, tuning)")
         if not math.isclose(self.law.dt, dt, rel_tol=1e-12):
             raise ValueError(f"balance law's dt = {self.law.dt!r} s differs from the tuning's dt = {dt!r} s")
+        if self.tuning.io_delay and not isinstance(self.law, IHMPCBalance):
+            raise ValueError(f"tuning io_delay = {self.tuning.io_delay}: only the IHMPC balance law accounts for "
+                             f"a declared delay, not {type(self.law).__name__}")
         self.supervisor = Supervisor(swing, start_mode)
         if bounds is None:
             bounds = MeasurementBounds.for_controller(params, dt, float(self.tuning.u_min[0]),
@@ -225,6 +268,7 @@ class PendulumController:
             self.law.gate = MeasurementGate(bounds)  # the law judges its samples as the controller does
         self.vel_theta = VelocityEstimator(dt, swing.velocity_cutoff)
         self.vel_alpha = VelocityEstimator(dt, swing.velocity_cutoff)
+        self.energy = EnergyTarget(swing)
         self.reset()
 
     @property
@@ -274,8 +318,10 @@ class PendulumController:
         self.vel_theta.reset()
         self.vel_alpha.reset()
         self.gate.reset()
+        self.energy.reset()
         self.last = ControllerOutput(mode=self.supervisor.mode)
         self._started_balance = False  # the law is handed the state at the first balance sample
+        self.sent = [0.0] * (self.tuning.io_delay + 1)  # the last io_delay + 1 voltages sent, oldest first
 
     def snapshot(self) -> dict:
         """Everything that evolves between samples (for FMU get/set state)."""
@@ -289,6 +335,8 @@ class PendulumController:
             "vel": (self.vel_theta.last, self.vel_theta.rate, self.vel_alpha.last, self.vel_alpha.rate),
             "started": self._started_balance,
             "gate": self.gate.snapshot(),
+            "sent": list(self.sent),
+            "energy": (self.energy.raised, self.energy.armed, self.energy.last_rate, self.energy.last_deficit),
         }
 
     def restore(self, snap: dict):
@@ -305,6 +353,14 @@ class PendulumController:
         started = check.flag(check.field(snap, "started"), "started")
         if "gate" in snap:
             copy.copy(self.gate).restore(snap["gate"])  # checked before anything is taken
+        sent = self.sent
+        if "sent" in snap:
+            n = t.io_delay + 1
+            sent = [check.held_input(v, f"sent[{i}]", float(t.u_min[0]), float(t.u_max[0]))
+                    for i, v in enumerate(check.vector(snap["sent"], "sent", n, " V (voltages sent)"))]
+        energy = None
+        if "energy" in snap:
+            energy = self.energy.checked(snap["energy"])
         self.law.restore(snap)  # checks its own fields before it takes any
         self.u = u
         self.law.u = self.u
@@ -315,6 +371,9 @@ class PendulumController:
         self._started_balance = started
         if "gate" in snap:
             self.gate.restore(snap["gate"])
+        self.sent = sent
+        if energy is not None:
+            self.energy.reset(*energy)
 
     # ---------------------------------------------------------------- step
     def step(self, theta: float, alpha: float, theta_ref: float, timings: dict | None = None) -> ControllerOutput:
@@ -337,7 +396,14 @@ class PendulumController:
         else:
             theta_dot = alpha_dot = math.nan
         before = self.supervisor.mode
-        mode = self.supervisor.next_mode(alpha_w, alpha_dot, good)
+        n = t.io_delay
+        if good and n and before == SWING_UP:
+            # the catch test and the pump see the state the plant will be in when this voltage arrives
+            z = predict_state((theta, alpha_w, theta_dot, alpha_dot), self.sent[1:], self.params, t.dt)
+            theta_s, alpha_s, theta_dot_s, alpha_dot_s = z[0], wrap_angle(z[1]), z[2], z[3]
+        else:
+            theta_s, alpha_s, theta_dot_s, alpha_dot_s = theta, alpha_w, theta_dot, alpha_dot
+        mode = self.supervisor.next_mode(alpha_s, alpha_dot_s, good)
         out = ControllerOutput(mode=mode)
 
         if mode == FAULT:
@@ -351,18 +417,29 @@ class PendulumController:
             if before == BALANCE:
                 self.law.coast()  # open-loop prediction over the missing sample
         elif mode == SWING_UP:
-            target = swing_up_voltage(theta - theta_ref, alpha_w, theta_dot, alpha_dot, self.params, self.swing)
+            E_target = self.energy.update(alpha_s, alpha_dot_s, self.params)
+            target = swing_up_voltage(theta_s - theta_ref, alpha_s, theta_dot_s, alpha_dot_s, self.params, self.swing,
+                                      E_target)
             if not math.isfinite(target):  # not with gated samples; never let a clamp turn NaN into a bound
                 target = self.u
             target = max(u_min, min(u_max, target))
             self.u += max(-du_max, min(du_max, target - self.u))
         else:  # BALANCE: the law, handed the state at the first balance sample
             if before != BALANCE or not self._started_balance:
-                self.law.hand_over([theta, alpha_w, theta_dot, alpha_dot], self.u)
+                z = [theta, alpha_w, theta_dot, alpha_dot]
+                if n:
+                    self.law.hand_over(z, self.u, sent=self.sent)
+                else:
+                    self.law.hand_over(z, self.u)
                 self._started_balance = True
             out = self.law.step(theta, alpha_w, theta_ref, timings=timings)
             out.mode = mode
             self.u = out.Vm
         out.Vm = self.u
+        if n:
+            self.sent.append(self.u)
+            self.sent.pop(0)
+        else:
+            self.sent[0] = self.u
         self.last = out
         return out

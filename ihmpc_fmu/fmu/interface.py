@@ -64,6 +64,8 @@ for _i in range(N_STATES):
 for _i in range(N_OUTPUTS):
     _TUNING_SCALARS[f"Rk[{_i + 1}]"] = (f"Kalman measurement noise, diagonal entry {_i + 1} (theta, alpha)", "rad2")
 _TUNING_SCALARS["Qd"] = ("Kalman process noise on the input, V^2 (adds B Qd B' to Qk; 0 = none)", "")
+_TUNING_SCALARS["io_delay"] = ("samples between an output and the plant's use of it, accounted for by the design "
+                               "(1 for a parallel, Jacobi master)", "")
 
 _SWING_SCALARS = {
     "mu": ("swing-up energy gain", "rad/s2"),
@@ -72,6 +74,8 @@ _SWING_SCALARS = {
     "k_theta_dot": ("swing-up arm centering, velocity", "1/s"),
     "v_swing": ("voltage limit while swinging", "V"),
     "E_ref": ("swing-up target energy (0 = upright)", "J"),
+    "E_raise_max": ("the most the target energy is raised after passages that turned short of the catch window",
+                    "J"),
     "catch_angle": ("|alpha| below which IHMPC takes over", "rad"),
     "catch_rate": ("|alpha_dot| below which IHMPC takes over", "rad/s"),
     "fall_angle": ("|alpha| beyond which swing-up resumes", "rad"),
@@ -79,7 +83,7 @@ _SWING_SCALARS = {
     "max_bad_samples": ("bad measurements in a row (non-finite or implausible) tolerated before fault", ""),
 }
 
-INTEGER_PARAMETERS = {"m", "start_mode", "max_bad_samples"}
+INTEGER_PARAMETERS = {"m", "start_mode", "max_bad_samples", "io_delay"}
 STRING_PARAMETERS = {"preset": "srv02-rotpen", "tuning": "default", "terminal": "slacked", "balance": "ihmpc",
                      "realization": "output"}
 
@@ -98,6 +102,7 @@ def tuning_scalars(t: Tuning) -> dict[str, float]:
     v.update({f"Qk[{i + 1}]": q for i, q in enumerate(np.diag(t.Qk))})
     v.update({f"Rk[{i + 1}]": r for i, r in enumerate(np.diag(t.Rk))})
     v["Qd"] = t.Qd[0, 0]
+    v["io_delay"] = t.io_delay
     return v
 
 
@@ -152,7 +157,7 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
         du_max=t["du_max"], u_min=t["u_min"], u_max=t["u_max"],
         Qk=np.diag([t[f"Qk[{i + 1}]"] for i in range(N_STATES)]),
         Rk=np.diag([t[f"Rk[{i + 1}]"] for i in range(N_OUTPUTS)]), Qd=t["Qd"],
-        realization=_realization(values["realization"]),
+        realization=_realization(values["realization"]), io_delay=t["io_delay"],
     )
 
     s = swing_scalars(SwingUpSettings.preset(preset))

@@ -45,7 +45,7 @@ ENTRY = struct.Struct("<20sIII")
 
 #: order of the values in the ``swing`` entry (SwingUpSettings fields)
 SWING_FIELDS = ("mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref", "catch_angle", "catch_rate",
-                "fall_angle", "velocity_cutoff", "max_bad_samples")
+                "fall_angle", "velocity_cutoff", "max_bad_samples", "E_raise_max")
 #: order of the values in the ``dims`` entry
 DIM_FIELDS = ("nx", "ny", "nu", "m", "nst", "nun", "ni", "nc", "horizon")
 #: order of the values in the ``model_params`` entry (PendulumParameters fields; informational)
@@ -78,6 +78,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "start_mode": [c.supervisor.start_mode],
         "daqp": [DAQP_SETTINGS["primal_tol"], DAQP_SETTINGS["iter_limit"]],
         "gate": c.gate.bounds.as_list(),
+        "io_delay": [t.io_delay],
         # what the design was made from (the runtime does not read these): for modelDescription and reports
         "tuning_Qy": mpc.Qy, "tuning_R": mpc.R, "tuning_Sy": mpc.Sy, "tuning_Sun": mpc.Sun, "tuning_Si": mpc.Si,
         "tuning_Qk": kf.Qk if kf.Qk.shape == (md.nx, md.nx) else kf.Qk[0, 0] * np.eye(md.nx),

@@ -5,10 +5,10 @@ from __future__ import annotations
 import ctypes as ct
 from pathlib import Path
 
-MAX_NX, MAX_NC = 32, 128  # IHMPC_MAX_NX, IHMPC_MAX_NC of ihmpc_runtime.h
+MAX_NX, MAX_NC, MAX_DELAY = 32, 128, 32  # IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY of ihmpc_runtime.h
 
 SETTING_FIELDS = ("u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref",
-                  "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
+                  "E_raise_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
 
 
 class Settings(ct.Structure):
@@ -28,7 +28,9 @@ class State(ct.Structure):
                 ("catches", ct.c_int), ("falls", ct.c_int), ("theta_has_last", ct.c_int),
                 ("alpha_has_last", ct.c_int), ("theta_last", ct.c_double), ("theta_rate", ct.c_double),
                 ("alpha_last", ct.c_double), ("alpha_rate", ct.c_double), ("started_balance", ct.c_int),
-                ("sense", ct.c_int * MAX_NC), ("last", Output), ("gate_has_good", ct.c_int),
+                ("sense", ct.c_int * MAX_NC), ("sent", ct.c_double * (MAX_DELAY + 1)),
+                ("pending", ct.c_double * MAX_DELAY), ("E_raised", ct.c_double), ("E_last_rate", ct.c_double),
+                ("E_last_deficit", ct.c_double), ("E_armed", ct.c_int), ("last", Output), ("gate_has_good", ct.c_int),
                 ("gate_bad", ct.c_int), ("gate_theta", ct.c_double), ("gate_alpha", ct.c_double)]
 
 

@@ -23,6 +23,7 @@ static void settings_of(const IHMPCVariables *v, ihmpc_settings *s)
     s->k_theta_dot = v->k_theta_dot;
     s->v_max = v->v_swing;
     s->E_ref = v->E_ref;
+    s->E_raise_max = v->E_raise_max;
     s->catch_angle = v->catch_angle;
     s->catch_rate = v->catch_rate;
     s->fall_angle = v->fall_angle;
@@ -152,7 +153,7 @@ static int same_settings(const ihmpc_settings *a, const ihmpc_settings *b)
            a->v_max == b->v_max && a->E_ref == b->E_ref && a->catch_angle == b->catch_angle &&
            a->catch_rate == b->catch_rate && a->fall_angle == b->fall_angle &&
            a->velocity_cutoff == b->velocity_cutoff && a->max_bad_samples == b->max_bad_samples &&
-           a->start_mode == b->start_mode;
+           a->E_raise_max == b->E_raise_max && a->start_mode == b->start_mode;
 }
 
 static int restored(void *mm, int mode, char *msg, size_t n)

@@ -10,9 +10,10 @@
 
 #define INF_BOUND 1e30       /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
 #define PI 3.141592653589793 /* Python's math.pi */
+#define STALL_RATIO 0.9      /* ihmpc_fmu.supervisor.STALL_RATIO */
 
 struct ihmpc_runtime {
-    int nx, horizon;
+    int nx, horizon, io_delay;
     double dt;
     double *kf_correct, *kf_predict; /* Kalman: x(k|k) = [IKC K] [x; y], x(k+1|k) = [A B] [x; du] */
     double *kf_correct_t, *kf_predict_t; /* their transposes, as rowsum_t reads them */
@@ -51,14 +52,34 @@ static double velocity_update(double angle, int* has_last, double* last, double*
     return *rate;
 }
 
-/* ihmpc_fmu.supervisor.swing_up_voltage: Astrom-Furuta energy law on seed Eq. 1 */
+/* ihmpc_fmu.supervisor.EnergyTarget.update: E_ref raised by the near misses' deficits */
+static double energy_target(ihmpc_runtime* rt, double alpha, double alpha_dot) {
+    ihmpc_state* st = rt->st;
+    const ihmpc_settings* s = &rt->s;
+    if (fabs(alpha) > PI / 2) {
+        st->E_armed = 1;
+    } else if (st->E_armed && alpha_dot * st->E_last_rate < 0.0) {
+        st->E_armed = 0;
+        double deficit = rt->pd * (1.0 - cos(alpha));
+        double stalled = STALL_RATIO * st->E_last_deficit;
+        if (fabs(alpha) < 2.0 * s->catch_angle || (deficit >= stalled && stalled > 0.0)) {
+            double raised = st->E_raised + deficit;
+            st->E_raised = raised < s->E_raise_max ? raised : s->E_raise_max; /* Python's min(raised, max) */
+        }
+        st->E_last_deficit = deficit;
+    }
+    st->E_last_rate = alpha_dot;
+    return s->E_ref + st->E_raised;
+}
+
+/* ihmpc_fmu.supervisor.swing_up_voltage: Astrom-Furuta energy law on seed Eq. 1, towards E_target */
 static double swing_up_voltage(const ihmpc_runtime* rt, double theta, double alpha, double theta_dot,
-                               double alpha_dot) {
+                               double alpha_dot, double E_target) {
     const ihmpc_settings* s = &rt->s;
     double E = 0.5 * rt->pc * pow(alpha_dot, 2.0) + rt->pd * (cos(alpha) - 1.0);
     double pump = alpha_dot * cos(alpha);
     double direction = pump >= 0.0 ? 1.0 : -1.0;
-    double acc = clamp(s->mu * (s->E_ref - E) / (2.0 * rt->pd) * direction, -s->acc_max, s->acc_max);
+    double acc = clamp(s->mu * (E_target - E) / (2.0 * rt->pd) * direction, -s->acc_max, s->acc_max);
     acc -= s->k_theta * theta + s->k_theta_dot * theta_dot;
     /* seed Eq. 1, first line, solved for Vm (voltage_for_arm_acceleration) */
     double sa = sin(alpha), ca = cos(alpha);
@@ -66,6 +87,25 @@ static double swing_up_voltage(const ihmpc_runtime* rt, double theta, double alp
     double v = (acc * det / rt->pc + rt->pe * theta_dot + rt->pb * sa * pow(alpha_dot, 2.0) -
                 rt->pb * rt->pd * ca * sa / rt->pc) / rt->pf;
     return clamp(v, -s->v_max, s->v_max);
+}
+
+/* ihmpc_fmu.supervisor.predict_state: z after the n voltages v (seed Eq. 1, explicit Euler) */
+static void predict_state(const ihmpc_runtime* rt, double z[4], const double* v, int n) {
+    double theta = z[0], alpha = z[1], theta_dot = z[2], alpha_dot = z[3];
+    for (int j = 0; j < n; j++) {
+        double sa = sin(alpha), ca = cos(alpha);
+        double h1 = rt->pf * v[j] - rt->pe * theta_dot - rt->pb * sa * pow(alpha_dot, 2.0);
+        double h2 = rt->pd * sa;
+        double det = rt->pa * rt->pc - pow(rt->pb * ca, 2.0);
+        double theta_ddot = (rt->pc * h1 + rt->pb * ca * h2) / det;
+        double alpha_ddot = (rt->pb * ca * h1 + rt->pa * h2) / det;
+        double theta_next = theta + rt->dt * theta_dot, alpha_next = alpha + rt->dt * alpha_dot;
+        theta_dot = theta_dot + rt->dt * theta_ddot;
+        alpha_dot = alpha_dot + rt->dt * alpha_ddot;
+        theta = theta_next;
+        alpha = alpha_next;
+    }
+    z[0] = theta, z[1] = alpha, z[2] = theta_dot, z[3] = alpha_dot;
 }
 
 /* PendulumController.opom_state: OPOM state whose free response is the linear pendulum's from z
@@ -94,11 +134,25 @@ static void kalman_correct(ihmpc_runtime* rt, double theta, double alpha) {
     rowsum_t(rt->kf_correct_t, rt->nx, xy, rt->st->x, rt->nx, rt->nx + 2);
 }
 
-static void kalman_predict(ihmpc_runtime* rt, double du) {
+/* x(k+1) = [A B] [x; du], into out (may be x) */
+static void opom_predict(const ihmpc_runtime* rt, const double* x, double du, double* out) {
     double xu[IHMPC_MAX_NX + 1];
-    memcpy(xu, rt->st->x, (size_t)rt->nx * sizeof(double));
+    memcpy(xu, x, (size_t)rt->nx * sizeof(double));
     xu[rt->nx] = du;
-    rowsum_t(rt->kf_predict_t, rt->nx, xu, rt->st->x, rt->nx, rt->nx + 1);
+    rowsum_t(rt->kf_predict_t, rt->nx, xu, out, rt->nx, rt->nx + 1);
+}
+
+static void kalman_predict(ihmpc_runtime* rt, double du) { opom_predict(rt, rt->st->x, du, rt->st->x); }
+
+/* IHMPCBalance._apply: send move du; the move the plant gets now */
+static double apply_move(ihmpc_runtime* rt, double du) {
+    int n = rt->io_delay;
+    if (n == 0) return du;
+    double* p = rt->st->pending;
+    double now = p[0];
+    memmove(p, p + 1, (size_t)(n - 1) * sizeof(double));
+    p[n - 1] = du;
+    return now;
 }
 
 /* MeasurementGate.check: IHMPC_FAULT_NONE for a good sample (it becomes the reference), else why it is
@@ -143,18 +197,25 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
         alpha_dot = velocity_update(alpha, &st->alpha_has_last, &st->alpha_last, &st->alpha_rate, rt->k_vel, rt->dt,
                                     elapsed);
     }
-    /* Supervisor.next_mode */
+    /* the catch test and the pump see the state predicted over the voltages still on their way */
     int before = st->mode;
+    const int n = rt->io_delay;
+    double zs[4] = {theta, alpha_w, theta_dot, alpha_dot};
+    if (finite && n && before == IHMPC_SWING_UP) {
+        predict_state(rt, zs, st->sent + 1, n);
+        zs[1] = wrap_angle(zs[1]);
+    }
+    /* Supervisor.next_mode */
     if (st->mode != IHMPC_FAULT) {
         if (!finite) {
             st->bad_samples++;
             if (st->bad_samples > s->max_bad_samples) st->mode = IHMPC_FAULT;
         } else {
             st->bad_samples = 0;
-            if (st->mode == IHMPC_SWING_UP && fabs(alpha_w) < s->catch_angle && fabs(alpha_dot) < s->catch_rate) {
+            if (st->mode == IHMPC_SWING_UP && fabs(zs[1]) < s->catch_angle && fabs(zs[3]) < s->catch_rate) {
                 st->mode = IHMPC_BALANCE;
                 st->catches++;
-            } else if (st->mode == IHMPC_BALANCE && fabs(alpha_w) > s->fall_angle) {
+            } else if (st->mode == IHMPC_BALANCE && fabs(zs[1]) > s->fall_angle) {
                 st->mode = IHMPC_SWING_UP;
                 st->falls++;
             }
@@ -169,26 +230,38 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
         out.fault = (!finite || before != IHMPC_FAULT) ? IHMPC_FAULT_LATCHED : st->last.fault;
     } else if (!finite) {
         out.fault = reason;
-        if (before == IHMPC_BALANCE) kalman_predict(rt, 0.0); /* open-loop prediction over the missing sample */
+        if (before == IHMPC_BALANCE) kalman_predict(rt, apply_move(rt, 0.0)); /* open-loop prediction, input held */
     } else if (st->mode == IHMPC_SWING_UP) {
-        double target = swing_up_voltage(rt, theta - theta_ref, alpha_w, theta_dot, alpha_dot);
+        double E_target = energy_target(rt, zs[1], zs[3]);
+        double target = swing_up_voltage(rt, zs[0] - theta_ref, zs[1], zs[2], zs[3], E_target);
         if (!isfinite(target)) target = st->u; /* not with gated samples; never let a clamp turn NaN into a bound */
         target = clamp(target, s->u_min, s->u_max);
         st->u += clamp(target - st->u, -du_max, du_max);
     } else {
         if (before != IHMPC_BALANCE || !st->started_balance) {
             double z[4] = {theta, alpha_w, theta_dot, alpha_dot};
-            opom_state(rt, z, st->u, st->x); /* bumpless catch */
+            /* bumpless catch (IHMPCBalance.hand_over): the input the plant got, the pending moves */
+            opom_state(rt, z, n ? st->sent[0] : st->u, st->x);
+            for (int i = 0; i < n; i++) st->pending[i] = st->sent[i + 1] - st->sent[i];
             st->started_balance = 1;
         }
         kalman_correct(rt, theta, alpha_w);
         tq = ihmpc_now();
-        ihmpc_qp_solve(&rt->q, st->x, st->u, theta_ref, st->sense, &out);
+        double xs[IHMPC_MAX_NX]; /* IHMPCBalance.predicted_state: x after the pending moves */
+        memcpy(xs, st->x, (size_t)rt->nx * sizeof(double));
+        for (int i = 0; i < n; i++) opom_predict(rt, xs, st->pending[i], xs);
+        ihmpc_qp_solve(&rt->q, xs, st->u, theta_ref, st->sense, &out);
         double du = rt->q.dv[0];
         st->u += du;
-        kalman_predict(rt, du);
+        kalman_predict(rt, apply_move(rt, du));
     }
     out.Vm = st->u;
+    if (n) {
+        memmove(st->sent, st->sent + 1, (size_t)n * sizeof(double));
+        st->sent[n] = st->u;
+    } else {
+        st->sent[0] = st->u;
+    }
     double t1 = ihmpc_now(); /* one clock read ends both */
     out.step_time = t1 - t0;
     if (tq >= 0.0) out.solve_time = t1 - tq;
@@ -214,6 +287,10 @@ static int check_settings(const ihmpc_settings* s, char* err, size_t errlen) {
     }
     if (!isfinite(s->E_ref)) {
         snprintf(err, errlen, "setting 'E_ref' = %g must be finite", s->E_ref);
+        return -1;
+    }
+    if (!(isfinite(s->E_raise_max) && s->E_raise_max >= 0)) {
+        snprintf(err, errlen, "setting 'E_raise_max' = %g must be a finite number >= 0", s->E_raise_max);
         return -1;
     }
     if (!(s->fall_angle > s->catch_angle) || !(s->catch_angle < PI / 2)) {
@@ -251,7 +328,7 @@ static const double* entry(const ihmpc_data* d, const char* name, int rows, int 
 }
 
 int ihmpc_default_settings(const ihmpc_data* d, ihmpc_settings* s, char* err, size_t errlen) {
-    const double *lim = entry(d, "limits", 1, 3, err, errlen), *sw = lim ? entry(d, "swing", 1, 11, err, errlen) : NULL;
+    const double *lim = entry(d, "limits", 1, 3, err, errlen), *sw = lim ? entry(d, "swing", 1, 12, err, errlen) : NULL;
     const double* sm = sw ? entry(d, "start_mode", 1, 1, err, errlen) : NULL;
     if (!sm) return -1;
     s->u_min = lim[0];
@@ -268,6 +345,7 @@ int ihmpc_default_settings(const ihmpc_data* d, ihmpc_settings* s, char* err, si
     s->fall_angle = sw[8];
     s->velocity_cutoff = sw[9];
     s->max_bad_samples = (int)sw[10];
+    s->E_raise_max = sw[11];
     s->start_mode = (int)sm[0];
     return 0;
 }
@@ -303,6 +381,14 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
             return NULL;
         }
     }
+    const double* delay = entry(d, "io_delay", 1, 1, err, errlen);
+    if (!delay) return NULL;
+    if (!(delay[0] >= 0 && delay[0] <= IHMPC_MAX_DELAY && delay[0] == (int)delay[0])) {
+        snprintf(err, errlen, "design data: io_delay = %g must be a whole number of samples in 0..%d", delay[0],
+                 IHMPC_MAX_DELAY);
+        return NULL;
+    }
+    const int io_delay = (int)delay[0];
     if (!(dt[0] > 0) || !(model[3] != 0 && model[2] != 0 && model[5] != 0)) {
         snprintf(err, errlen, "design data: dt and the model constants c, d, f must be nonzero");
         return NULL;
@@ -364,6 +450,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     q->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
     rt->nx = nx;
     rt->horizon = horizon;
+    rt->io_delay = io_delay;
     rt->dt = dt[0];
     rt->pa = model[0], rt->pb = model[1], rt->pc = model[2], rt->pd = model[3], rt->pe = model[4], rt->pf = model[5];
     memcpy(rt->gate, gate, sizeof rt->gate);

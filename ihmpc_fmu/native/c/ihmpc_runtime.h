@@ -31,11 +31,12 @@ extern "C" {
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32
 #define IHMPC_MAX_NC 128
+#define IHMPC_MAX_DELAY 32 /* io_delay, samples (ihmpc_fmu.tuning.IO_DELAY_MAX) */
 
 /* Per-sample values: defaults from the design data, overridable at initialization (SI units). */
 typedef struct {
     double u_min, u_max, du_max;
-    double mu, acc_max, k_theta, k_theta_dot, v_max, E_ref;
+    double mu, acc_max, k_theta, k_theta_dot, v_max, E_ref, E_raise_max;
     double catch_angle, catch_rate, fall_angle, velocity_cutoff;
     int max_bad_samples;
     int start_mode;
@@ -63,6 +64,11 @@ typedef struct {
     double theta_last, theta_rate, alpha_last, alpha_rate;
     int started_balance;
     int sense[IHMPC_MAX_NC]; /* the QP's warm start: DAQP constraint states of the last solve */
+    double sent[IHMPC_MAX_DELAY + 1]; /* the last io_delay + 1 voltages sent, oldest first */
+    double pending[IHMPC_MAX_DELAY];  /* the balance moves sent, not yet applied, oldest first */
+    double E_raised, E_last_rate;     /* the pump's target raise (J) and the rate it saw last */
+    double E_last_deficit;            /* the last passage's deficit, J (0: none yet) */
+    int E_armed;                      /* a passage through the lower half, not yet turned */
     ihmpc_output last;
 #define GATE_BAD_MAX 1000000000 /* the bad-sample count saturates (ihmpc_fmu.measurement.BAD_COUNT_MAX) */
     int gate_has_good, gate_bad;   /* MeasurementGate: a last good sample?  bad samples since it */

@@ -148,6 +148,29 @@ int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode
     if (check_velocity("theta", st->theta_has_last, st->theta_last, st->theta_rate, msg, n) != 0 ||
         check_velocity("alpha", st->alpha_has_last, st->alpha_last, st->alpha_rate, msg, n) != 0)
         return -1;
+    /* the declared delay's ring of voltages sent (within the limits) and balance moves pending */
+    int drows = 0, dcols = 0;
+    const double *delay = ihmpc_data_get(m->data, "io_delay", &drows, &dcols);
+    const int nd = delay && drows * dcols == 1 ? (int)delay[0] : 0;
+    for (int i = 0; i <= IHMPC_MAX_DELAY; i++) {
+        snprintf(field, sizeof field, "sent[%d]", i);
+        if (i <= nd && (!isfinite(st->sent[i]) || st->sent[i] < lo - tol || st->sent[i] > hi + tol))
+            return bad(msg, n, field, "V (a voltage sent) is not finite within the limits", st->sent[i]);
+        if (i > nd && st->sent[i] != 0.0) return bad(msg, n, field, "is beyond io_delay + 1 and not 0", st->sent[i]);
+    }
+    for (int i = 0; i < IHMPC_MAX_DELAY; i++) {
+        snprintf(field, sizeof field, "pending[%d]", i);
+        if (i < nd && !(fabs(st->pending[i]) <= (hi - lo) + tol))
+            return bad(msg, n, field, "V (a move on its way) is not finite within the limits' span", st->pending[i]);
+        if (i >= nd && st->pending[i] != 0.0) return bad(msg, n, field, "is beyond io_delay and not 0", st->pending[i]);
+    }
+    /* the pump's energy target (EnergyTarget) */
+    if (!(st->E_raised >= 0.0 && st->E_raised <= s->E_raise_max))
+        return bad(msg, n, "E_raised", "J (energy target raise) is not in [0, E_raise_max]", st->E_raised);
+    if (!bounded(st->E_last_rate)) return bad(msg, n, "E_last_rate", "rad/s is not finite within 1e9", st->E_last_rate);
+    if (!(st->E_last_deficit >= 0.0 && bounded(st->E_last_deficit)))
+        return bad(msg, n, "E_last_deficit", "J is not finite and >= 0", st->E_last_deficit);
+    if (st->E_armed != 0 && st->E_armed != 1) return bad(msg, n, "E_armed", "is not 0 or 1", st->E_armed);
     if (st->gate_has_good != 0 && st->gate_has_good != 1)
         return bad(msg, n, "gate_has_good", "(measurement gate) is not 0 or 1", st->gate_has_good);
     if (st->gate_bad < 0 || st->gate_bad > GATE_BAD_MAX)
