@@ -244,11 +244,11 @@ def category(fault) -> int:
 
 
 def test_replay_with_glitches_agrees_with_python_bit_for_bit(lib, design, measurements):
-    """Each glitch kind once in swing-up (from sample 300, 60 apart), once in balance (from 1500), then 6 in a
+    """Each glitch kind once in swing-up (from sample 300, 40 apart), once in balance (from 1500), then 6 in a
     row at 2400 (fault) and more in fault: C and Python agree bit for bit at every sample (Vm, mode, fault
     code); each glitch holds the input, and none alone faults."""
     seq = measurements[:2600].copy()
-    single = [300 + 60 * i for i in range(len(GLITCHES))] + [1500 + 60 * i for i in range(len(GLITCHES))]
+    single = [300 + 40 * i for i in range(len(GLITCHES))] + [1500 + 60 * i for i in range(len(GLITCHES))]
     for k, g in zip(single, GLITCHES * 2, strict=True):
         seq[k] = with_glitch(seq[k], g)
     burst = list(range(2400, 2406)) + [2450, 2500]
@@ -264,7 +264,7 @@ def test_replay_with_glitches_agrees_with_python_bit_for_bit(lib, design, measur
     assert [a for a, _ in faults] == [b for _, b in faults]
     assert {faults[k][0] for k in single} == {1, 3} and faults[2405][0] == 2
     modes = py["mode"]
-    assert np.all(modes[:1000] == SWING_UP) and np.all(modes[1200:2405] == BALANCE) and np.all(modes[2405:] == FAULT)
+    assert np.all(modes[:700] == SWING_UP) and np.all(modes[1000:2405] == BALANCE) and np.all(modes[2405:] == FAULT)
     assert cc["Vm"][-1] == 0.0 and np.all(np.isfinite(cc["Vm"]))
     assert all(cc["Vm"][k] == cc["Vm"][k - 1] for k in single)  # the input held on the glitch's sample
 
