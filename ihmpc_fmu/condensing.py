@@ -18,7 +18,7 @@ import scipy.linalg
 
 from .opom import OPOM
 
-__all__ = ["Condensed", "QPData", "condense", "terminal_weight", "fit_matrix", "fit_vector"]
+__all__ = ["Condensed", "QPData", "condense", "terminal_weight", "travel_rows", "fit_matrix", "fit_vector"]
 
 
 def terminal_weight(model: OPOM, Qy) -> np.ndarray:
@@ -154,3 +154,29 @@ class QPData:
     A: np.ndarray | None
     b: np.ndarray | None
     constant: float
+
+
+
+def travel_rows(model: OPOM, m: int, points) -> tuple[np.ndarray, np.ndarray]:
+    """theta at the samples ahead ``points`` as Th_du du_vec + Th_x x: (Th_du (nt, m nu), Th_x (nt, nx)), the
+    rows of the arm-travel constraint.  Up to m the prediction C x(k+j); beyond it the one the cost of
+    Problem 1 weighs (Eq. 3 with Eqs. 8-10): x_s(k+m) + Psi_st F_st^(j-m) x_st(k+m), the unstable and
+    integrating modes left to their terminal slacks."""
+    A, B, C = model.A, model.B, model.C
+    nu, nx = model.nu, model.nx
+    nv = m * nu
+    I_nx = np.eye(nx)
+    Ss, Sst = I_nx[model.blocks["s"]], I_nx[model.blocks["st"]]
+    rows_du, rows_x = [], []
+    Phi, Gam = np.eye(nx), np.zeros((nx, nv))
+    for j in range(1, min(max(points, default=0), m) + 1):
+        Phi, Gam = A @ Phi, A @ Gam
+        Gam[:, (j - 1) * nu:j * nu] += B
+        if j in points:
+            rows_du.append(C[0] @ Gam)
+            rows_x.append(C[0] @ Phi)
+    for j in sorted(p for p in points if p > m):
+        Mj = (Ss + model.Psi_st @ np.linalg.matrix_power(model.F_st, j - m) @ Sst)[0]
+        rows_du.append(Mj @ Gam)
+        rows_x.append(Mj @ Phi)
+    return np.array(rows_du).reshape(-1, nv), np.array(rows_x).reshape(-1, nx)

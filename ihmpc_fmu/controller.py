@@ -20,7 +20,7 @@ from plant_fmu.parameters import PendulumParameters
 from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
 from .opom import OPOM
-from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
+from .outputs import BALANCE, FAULT, SETPOINT_CLAMPED, SWING_UP, ControllerOutput
 from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, swing_up_voltage, wrap_angle
 from .tuning import Tuning
 
@@ -117,6 +117,9 @@ class IHMPCBalance:
         if not self.engaged:
             self.hand_over([theta, alpha, 0.0, 0.0], self.u)
         out = ControllerOutput(mode=BALANCE)
+        if abs(theta_ref) > self.tuning.theta_max:  # beyond the arm's travel: the limit instead
+            theta_ref = math.copysign(self.tuning.theta_max, theta_ref)
+            out.fault = SETPOINT_CLAMPED
         t0 = perf_counter()
         x = self.kf.correct(np.array([theta, alpha]))
         t1 = perf_counter()
@@ -142,7 +145,8 @@ class PendulumController:
     params : PendulumParameters
         The controller's model of the rig (the OPOM is built from it).
     tuning : Tuning, optional
-        IHMPC and Kalman tuning; default ``Tuning()``.  Its ``dt`` and input limits (``u_min``,
+        IHMPC and Kalman tuning; default ``Tuning.preset(params.name)`` for a preset rig (its
+        amplifier limit), else ``Tuning()``.  Its ``dt`` and input limits (``u_min``,
         ``u_max``, ``du_max``) are also the supervisor's (swing-up, fault ramp).
     swing : SwingUpSettings, optional
         Swing-up, catch and fall settings; default the preset of ``params.name`` if known.
@@ -166,7 +170,9 @@ class PendulumController:
         if tuning is not None and not isinstance(tuning, Tuning):
             raise ValueError(f"tuning must be a Tuning (e.g. Tuning() or Tuning.paper()), got {tuning!r}")
         self.params = params
-        self.tuning = tuning if tuning is not None else Tuning()
+        if tuning is None:  # the rig's own (its amplifier limit), for a known rig
+            tuning = Tuning.preset(params.name) if params.name in params.PRESETS else Tuning()
+        self.tuning = tuning
         if swing is None:
             swing = SwingUpSettings.preset(params.name if params.name in params.PRESETS else "srv02-rotpen")
         self.swing = swing

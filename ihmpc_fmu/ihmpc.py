@@ -27,7 +27,7 @@ import numpy as np
 import piqp
 import scipy.linalg
 
-from .condensing import QPData, condense, terminal_weight
+from .condensing import QPData, condense, terminal_weight, travel_rows
 from .condensing import fit_matrix as _fit
 from .condensing import fit_vector as _fitv
 from .fixed_order import active_set_gain, rowsum
@@ -72,7 +72,8 @@ class Solution:
     iterations : DAQP's or piqp's iterations;  solve_time : s (wall clock inside ``solve``);
     u_prev : (nu,) the input the moves start from;  fast_path : True if DAQP solved it;
     method : ``"unconstrained"`` (DAQP, no constraint active), ``"active-set"`` (DAQP, some
-    active), ``"piqp"`` or ``"fallback"``.
+    active), ``"piqp"`` or ``"fallback"``;  travel_slack : eps of the arm-travel constraint, rad (0
+    without one: ``Tuning.theta_max`` inf).
 
     Unpacks as ``du, delta_y, delta_un, delta_i, cost, status = sol``.
     """
@@ -88,6 +89,7 @@ class Solution:
     u_prev: np.ndarray | None = None
     fast_path: bool = False
     method: str = "piqp"
+    travel_slack: float = 0.0
 
     @property
     def u(self) -> np.ndarray:
@@ -153,10 +155,22 @@ class IHMPC:
         self.tuning = tuning
         self.Qbar = terminal_weight(model, self.Qy)  # Eq. 12
 
-        nv = m * nu
+        nm = m * nu
         cd = condense(model, m, terminal, self.Qy, self.R, self.Sy, self.Sun, self.Si, self.Qbar)
         self._Phi_m, self._Gam_m = cd.Phi_m, cd.Gam_m
         self._Lw, self._Kxw, self._Kyw = cd.Lw, cd.Kxw, cd.Kyw
+        # arm travel (not in the chapter): |theta(k+j)| <= theta_max + eps at the travel points, eps >= 0 one
+        # more variable with the cost S_theta eps^2 (one more residual row), so the QP stays feasible
+        self.theta_max = float(tuning.theta_max)
+        pts = tuning.travel_points
+        self._ne, self._nt = (1, len(pts)) if pts else (0, 0)
+        nv = self._nv = nm + self._ne
+        Th_du, Th_x = travel_rows(model, m, pts)
+        if self._ne:
+            self._Lw = np.block([[self._Lw, np.zeros((self._Lw.shape[0], 1))],
+                                 [np.zeros((1, nm)), np.full((1, 1), np.sqrt(tuning.S_theta))]])
+            self._Kxw = np.vstack([self._Kxw, np.zeros((1, nx))])
+            self._Kyw = np.vstack([self._Kyw, np.zeros((1, ny))])
         # J = || Lw du + Kxw x + Kyw y_sp ||^2 ; QP: 1/2 du' P du + c' du
         self._P = 2.0 * self._Lw.T @ self._Lw
         self._P = 0.5 * (self._P + self._P.T)
@@ -164,9 +178,10 @@ class IHMPC:
         pinv = np.linalg.pinv(self._Lw, rcond=1e-15)
         self._Gx = -pinv @ self._Kxw
         self._Gy = -pinv @ self._Kyw
-        self._Es, self._Eun, self._Ei = cd.Es, cd.Eun, cd.Ei  # terminal maps for the slacks
+        self._Es, self._Eun, self._Ei = ((np.hstack([E[0], np.zeros((E[0].shape[0], self._ne))]), E[1])
+                                         for E in (cd.Es, cd.Eun, cd.Ei))  # terminal maps for the slacks
         # input constraints (14): u_min <= u_prev + T du <= u_max, |du| <= du_max
-        self._T = np.kron(np.tril(np.ones((m, m))), np.eye(nu))
+        self._T = np.hstack([np.kron(np.tril(np.ones((m, m))), np.eye(nu)), np.zeros((nm, self._ne))])
         umin = np.where(np.isfinite(self.u_min), self.u_min, -_BIG)
         umax = np.where(np.isfinite(self.u_max), self.u_max, _BIG)
 
@@ -175,9 +190,13 @@ class IHMPC:
         # u(k) = u_prev + du(k) folded into the box of du(k), so no row is duplicated) and the
         # m - 1 later inputs u(k+j) = u_prev + sum du are the general rows A_gen = T without its
         # first block row.
-        self._G2 = np.vstack([np.eye(nv), self._T[nu:]])
+        # then the travel rows: theta(k+j) - eps <= theta_max, theta(k+j) + eps >= -theta_max (free response
+        # Th_x x moved to the bounds)
+        e = np.ones((self._nt, self._ne))
+        self._G2 = np.vstack([np.eye(nv), self._T[nu:], np.hstack([Th_du, -e]), np.hstack([Th_du, e])])
+        self._nsum = (m - 1) * nu
         self._nc = self._G2.shape[0]
-        self._A_gen = np.ascontiguousarray(self._T[nu:])
+        self._A_gen = np.ascontiguousarray(self._G2[nv:])
         ns = ny + nun + ni
         self._ns = (ny, ny + nun, ns)
         self._SD = np.vstack([self._Es[0], self._Eun[0], self._Ei[0]])  # slacks = SD du + SZ z
@@ -189,9 +208,11 @@ class IHMPC:
         self._M2 = np.ascontiguousarray(np.vstack([self._SD, self._Lw]))  # [slacks; residual] = M2 du + ..
         self._nz = nx + ny
         self._umin, self._umax = umin, umax
-        self._du_box = np.tile(self.du_max, m)
-        self._lo0 = np.concatenate([-self._du_box, np.tile(umin, m - 1)])
-        self._hi0 = np.concatenate([self._du_box, np.tile(umax, m - 1)])
+        self._du_box = np.concatenate([np.tile(self.du_max, m), np.full(self._ne, _BIG)])
+        nt, tm = self._nt, self.theta_max
+        self._lo0 = np.concatenate([-self._du_box[:nm], np.zeros(self._ne), np.tile(umin, m - 1),
+                                    np.full(nt, -_BIG), np.full(nt, -tm)])
+        self._hi0 = np.concatenate([self._du_box, np.tile(umax, m - 1), np.full(nt, tm), np.full(nt, _BIG)])
 
         # The answer is recomputed on DAQP's active set by fixed-order arithmetic (rowsum, active_set_gain), so
         # that it does not depend on how DAQP was compiled: the native runtime repeats it bit for bit.
@@ -201,7 +222,9 @@ class IHMPC:
         self._Gz = np.ascontiguousarray(np.hstack([self._Gx, self._Gy]))  # unconstrained optimum = Gz z
         # [c; slacks; residual; unconstrained optimum d0; its rows G d0] = Mz z + [0; SD du; Lw du; 0; 0]:
         # one product a sample
-        self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ, self._Gz, self._G2 @ self._Gz]))
+        # then the free response of theta at the travel points
+        self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ, self._Gz, self._G2 @ self._Gz,
+                                                   np.hstack([Th_x, np.zeros((self._nt, ny))])]))
         self._PG = np.ascontiguousarray(Pinv @ self._G2.T)  # P^-1 G'
         GPG = self._G2 @ self._PG
         self._GPG = np.ascontiguousarray(0.5 * (GPG + GPG.T))  # G P^-1 G'
@@ -213,7 +236,7 @@ class IHMPC:
         # set up with bounds that always hold (the box of the moves, free sums): each solve sets the real ones
         free = np.full(self._nc - nv, _BIG)
         flag, _ = self._daqp.setup(np.ascontiguousarray(self._P), np.zeros(nv), self._A_gen,
-                                   np.concatenate([self._du_box, free]), np.concatenate([-self._du_box, -free]),
+                                   np.concatenate([self._du_box, free]), np.concatenate([self._lo0[:nv], -free]),
                                    np.zeros(self._nc, dtype=np.intc))
         if flag < 0:
             raise ValueError(f"DAQP refused the QP (exit flag {flag}): the Hessian is not positive definite")
@@ -267,25 +290,32 @@ class IHMPC:
 
         The bound on u(k) is folded into the box of du(k); an infinite input limit is 1e30 (DAQP's infinity).
         """
-        nu, nv = self.model.nu, self.m * self.model.nu
+        nu, nv, ns = self.model.nu, self._nv, self._nsum
         shift = u_prev if nu == 1 else np.tile(u_prev, self.m - 1)
         lo, hi = self._lo0.copy(), self._hi0.copy()  # [-du_max ..; u_min ..], [du_max ..; u_max ..]
-        lo[nv:] -= shift
-        hi[nv:] -= shift
+        lo[nv:nv + ns] -= shift
+        hi[nv:nv + ns] -= shift
         lo[:nu] = np.maximum(lo[:nu], lo[nv:nv + nu] if self.m > 1 else self._umin - u_prev)
         hi[:nu] = np.minimum(hi[:nu], hi[nv:nv + nu] if self.m > 1 else self._umax - u_prev)
         return lo, hi
 
     def slacks(self, du_vec, x, y_sp):
         """(delta_y, delta_un, delta_i) implied by Eqs. 8-10 for the stacked moves ``du_vec``."""
+        du_vec = self._full(du_vec)
         return (self._Es[0] @ du_vec + self._Es[1] @ x - y_sp,
                 self._Eun[0] @ du_vec + self._Eun[1] @ x,
                 self._Ei[0] @ du_vec + self._Ei[1] @ x)
 
     def objective(self, du_vec, x, y_sp) -> float:
-        """J_k of Problem 1 (Eq. 3 finite form) at the stacked moves ``du_vec`` (m nu,)."""
+        """J_k of Problem 1 (Eq. 3 finite form) at the stacked moves ``du_vec`` (m nu,; or with the travel slack)."""
+        du_vec = self._full(du_vec)
         r = self._Lw @ du_vec + self._Kxw @ x + self._Kyw @ y_sp
         return float(r @ r)
+
+    def _full(self, du_vec):
+        """The QP's variables from the moves (m nu,) or the variables themselves: the travel slack 0 if absent."""
+        du_vec = np.asarray(du_vec, dtype=float)
+        return np.concatenate([du_vec, np.zeros(self._ne)]) if du_vec.size == self.m * self.model.nu else du_vec
 
     def _sample(self, x, u_prev, y_sp):
         """This sample's vectors: u_prev, the linear cost c, the slacks' offsets sz, the residual's offset
@@ -293,12 +323,17 @@ class IHMPC:
         nz = self._nz
         w = self._args(x, u_prev, y_sp)
         z, up = w[:nz], w[nz:]
-        nv, ns = self.m * self.model.nu, self._ns[2]
+        nv, ns, nc, nt = self._nv, self._ns[2], self._nc, self._nt
         cz = rowsum(self._Mz, z)
         nr = self._KZ.shape[0]
         c, sz, kz = cz[:nv], cz[nv:nv + ns], cz[nv + ns:nv + ns + nr]
-        d0, g0 = cz[nv + ns + nr:2 * nv + ns + nr], cz[2 * nv + ns + nr:]
+        d0, g0 = cz[nv + ns + nr:2 * nv + ns + nr], cz[2 * nv + ns + nr:2 * nv + ns + nr + nc]
         lo, hi = self.bounds(up)
+        if nt:  # the travel rows' bounds less theta's free response
+            free = cz[2 * nv + ns + nr + nc:]
+            a = nc - 2 * nt
+            hi[a:a + nt] -= free
+            lo[a + nt:] -= free
         return up, c, sz, kz, d0, g0, lo, hi
 
     def qp_data(self, x, u_prev, y_sp) -> QPData:
@@ -387,7 +422,7 @@ class IHMPC:
         """
         t0 = time.perf_counter()
         up, c, sz, kz, d0, g0, lo, hi = self._sample(x, u_prev, y_sp)
-        nv, (a, bb, ns) = self.m * self.model.nu, self._ns
+        nv, (a, bb, ns) = self._nv, self._ns
         dv, fast, method = None, False, "piqp"
         if self.terminal == "slacked" and self.fast_path:
             dv, status, iters, active = self._solve_daqp(c, lo, hi, d0, g0)
@@ -396,7 +431,7 @@ class IHMPC:
         if dv is None:
             dv, status, iters = self._solve_piqp(c, lo, hi, sz)
         if dv is None:
-            dv = self.fallback(up).ravel()
+            dv = np.concatenate([self.fallback(up).ravel(), np.zeros(self._ne)])
             status |= FALLBACK
             method = "fallback"
         elif method == "piqp":
@@ -404,6 +439,8 @@ class IHMPC:
         q = rowsum(self._M2, dv)
         sl = q[:ns] + sz
         r = q[ns:] + kz
-        return Solution(du=dv.reshape(self.m, self.model.nu), delta_y=sl[:a], delta_un=sl[a:bb],
+        nm = self.m * self.model.nu
+        return Solution(du=dv[:nm].reshape(self.m, self.model.nu), delta_y=sl[:a], delta_un=sl[a:bb],
                         delta_i=sl[bb:], cost=float((r * r).sum()), status=int(status), iterations=iters,
-                        solve_time=time.perf_counter() - t0, u_prev=up, fast_path=fast, method=method)
+                        solve_time=time.perf_counter() - t0, u_prev=up, fast_path=fast, method=method,
+                        travel_slack=float(dv[nm]) if self._ne else 0.0)

@@ -21,6 +21,10 @@ SLACK_NAMES = ("delta_y_theta", "delta_y_alpha", "delta_un_1", "delta_un_2", "de
 #: the slacks, cost and iterations are then 0
 QP_NOT_RUN = -1
 
+#: the ``fault`` text of a balance sample whose set point was beyond ``Tuning.theta_max`` (the arm's
+#: travel) and was clamped to it; the input is not held
+SETPOINT_CLAMPED = "set point beyond theta_max (the arm's travel): clamped to it"
+
 
 @dataclass
 class ControllerOutput:
@@ -30,7 +34,7 @@ class ControllerOutput:
     ``delta_y`` (2, rad), ``delta_un`` (2), ``delta_i`` (1) the slacks of Problem 1, Eqs. 8-10
     (``slacks()`` gives them in ``SLACK_NAMES`` order); ``cost`` the QP's optimum; ``qp_status``
     the solver's status (0 solved, ``QP_NOT_RUN``); ``qp_iterations``; ``solve_time`` s;
-    ``fault`` why the input is held or ramped to 0, else empty.
+    ``fault`` why the input is held or ramped to 0 (or ``SETPOINT_CLAMPED``), else empty.
     """
 
     Vm: float = 0.0

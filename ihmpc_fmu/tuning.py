@@ -43,6 +43,17 @@ _DEFAULT_SI = 1e6
 _DEFAULT_QK = (1e-3, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0)
 _DEFAULT_QD = 1e4
 _DEFAULT_R = 1.0
+#: arm travel limit of each preset, rad (``Tuning.theta_max``), and its reason:
+#: SRV02 + ROTPEN: the arm may swing at most a quarter turn either way; the encoder cable and the
+#: pendulum's own cable wind around the shaft (the bridge's default --theta-limit is also 90 deg).
+#: QUBE-Servo 2: the pendulum module's cable to the base limits the arm to about the same.
+TRAVEL = {"srv02-rotpen": math.radians(90.0), "qube-servo2": math.radians(90.0)}
+#: weight of the arm-travel slack (1/rad^2, quadratic): a violation of 1 deg costs as much as
+#: a 30 deg error of delta_y(theta) at the default Sy
+_DEFAULT_S_THETA = 1e8
+#: sample offsets (j, samples ahead) at which |theta(k+j)| <= theta_max is imposed: every move of
+#: the horizon, then the free response after it (input held) out to 0.5 s at dt = 2 ms
+_TRAVEL_POINTS_AFTER = (2, 5, 10, 20, 40, 80, 160, 250)
 
 
 def _matrix(name, value, n=None, semidefinite=False):
@@ -109,6 +120,11 @@ class Tuning:
                        positive semi-definite, 0 = none (the chapter's filter)
     realization : str  OPOM realization the state-space weights (Sun, Si, Qk) are in:
                        "output" or "residue" (``ihmpc_fmu.opom``)
+    theta_max : float  arm travel limit, rad (> 0; inf = none, the chapter's Problem 1): a soft
+                       constraint |theta(k+j)| <= theta_max over the horizon and the free response
+                       after it, slacked by one variable eps >= 0 weighted S_theta eps^2; a set
+                       point beyond it is clamped (``docs/controller.md``)
+    S_theta : float    weight of the travel slack eps, 1/rad^2 (> 0)
     """
 
     m: int = 9
@@ -125,6 +141,8 @@ class Tuning:
     Rk: np.ndarray = field(default_factory=lambda: 2.4e-6 * np.eye(2))
     Qd: np.ndarray = field(default_factory=lambda: np.array([[_DEFAULT_QD]]))
     realization: str = "output"
+    theta_max: float = math.inf
+    S_theta: float = _DEFAULT_S_THETA
 
     def __post_init__(self):
         m = self.m
@@ -165,6 +183,15 @@ class Tuning:
         if self.realization not in REALIZATIONS:
             raise ValueError(f"tuning field 'realization' = {self.realization!r} must be one of "
                              f"{', '.join(REALIZATIONS)}")
+        for name in ("theta_max", "S_theta"):
+            try:
+                v = float(getattr(self, name))
+            except (TypeError, ValueError):
+                raise ValueError(f"tuning field {name!r} must be a number, got {getattr(self, name)!r}") from None
+            if not v > 0 or math.isnan(v) or (name == "S_theta" and not math.isfinite(v)):
+                what = " (inf: no travel limit)" if name == "theta_max" else " and finite"
+                raise ValueError(f"tuning field {name!r} must be > 0{what}, got {getattr(self, name)!r}")
+            setattr(self, name, v)
         if self.du_max.shape != self.u_min.shape and self.du_max.size != 1:
             raise ValueError(f"tuning field 'du_max' has length {self.du_max.size}, 'u_min' {self.u_min.size}")
 
@@ -177,6 +204,26 @@ class Tuning:
             Sun=np.diag([1e2, 6e4]), Si=1e2, du_max=1.0, u_min=-12.0, u_max=12.0,
             Qk=np.eye(9), Rk=2.4e-6 * np.eye(2), Qd=0.0,
         )
+
+    @classmethod
+    def preset(cls, name: str = "srv02-rotpen") -> Tuning:
+        """The shipped tuning of a rig preset (``PendulumParameters.PRESETS``): ``Tuning()`` with the rig's
+        amplifier limit as the input limit; on the QUBE-Servo 2 also R = 10 (its 2048-count encoders and
+        direct-drive motor: with R = 1 one count on alpha moves the input by its full 1 V move limit, |du|
+        at the limit in 28 % of the samples; figures in ``docs/studies/moves.md``)."""
+        from plant_fmu.parameters import PendulumParameters
+
+        v_max = PendulumParameters.preset(name).v_max  # the unknown-preset error names the presets
+        extra = {"R": 10.0} if name == "qube-servo2" else {}
+        return cls(u_min=-v_max, u_max=v_max, **extra)
+
+    @property
+    def travel_points(self) -> tuple[int, ...]:
+        """Samples ahead j at which |theta(k+j)| <= theta_max is imposed: 1..m, then m + TRAVEL_POINTS_AFTER;
+        empty without a travel limit."""
+        if not math.isfinite(self.theta_max):
+            return ()
+        return tuple(range(1, self.m + 1)) + tuple(self.m + j for j in _TRAVEL_POINTS_AFTER)
 
     def replace(self, **changes) -> Tuning:
         """A copy with some fields changed (validated like the constructor)."""

@@ -112,7 +112,8 @@ def parameter_table() -> list[tuple[str, str, object, str, str]]:
     rows: list[tuple[str, str, object, str, str]] = []
     descriptions = {
         "preset": "rig the model parameters default to: srv02-rotpen or qube-servo2",
-        "tuning": "tuning the tuning parameters default to: default (Tuning()) or paper (chapter section 4)",
+        "tuning": "tuning the tuning parameters default to: default (the preset's, Tuning.preset) or paper "
+                  "(chapter section 4)",
         "terminal": "terminal constraints: slacked (Problem 1) or hard",
         "balance": "balance law after the catch: ihmpc (Problem 1), lqmpc (LQ-MPC + Kalman) or lqr (baselines)",
         "realization": "OPOM residue placement, the units of x_un, x_i and so of Sun, Si, Qk: output or residue",
@@ -138,7 +139,7 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
     preset = values["preset"]
     params = PendulumParameters.preset(preset, **{k: values[k] for k in PHYSICAL if k in overridden})
 
-    base = {"default": Tuning, "paper": Tuning.paper}.get(values["tuning"])
+    base = {"default": lambda: Tuning.preset(preset), "paper": Tuning.paper}.get(values["tuning"])
     if base is None:
         raise ValueError(f"parameter 'tuning' = {values['tuning']!r} must be 'default' or 'paper'")
     t = tuning_scalars(base())
