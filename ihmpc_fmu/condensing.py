@@ -156,27 +156,34 @@ class QPData:
     constant: float
 
 
-
-def travel_rows(model: OPOM, m: int, points) -> tuple[np.ndarray, np.ndarray]:
-    """theta at the samples ahead ``points`` as Th_du du_vec + Th_x x: (Th_du (nt, m nu), Th_x (nt, nx)), the
-    rows of the arm-travel constraint.  Up to m the prediction C x(k+j); beyond it the one the cost of
-    Problem 1 weighs (Eq. 3 with Eqs. 8-10): x_s(k+m) + Psi_st F_st^(j-m) x_st(k+m), the unstable and
-    integrating modes left to their terminal slacks."""
+def travel_rows(model: OPOM, m: int, points, Kx: np.ndarray, Ky: np.ndarray):
+    """theta at the samples ahead ``points`` as Th_du du_vec + Th_x x + Th_y y_sp: (Th_du (nt, m nu),
+    Th_x (nt, nx), Th_y (nt, ny)), the rows of the arm-travel constraint.  Up to m the prediction
+    C x(k+j) of the moves; beyond it the OPOM under the unconstrained controller du = Kx x + Ky y_sp (the
+    first move of Problem 1's unconstrained optimum) from x(k+m): a dual-mode prediction, which sees the
+    arm's excursion after the horizon.  The OPOM carries the pendulum's unstable pole once per output and
+    no feedback moves the copy in their difference: an estimate that has it (the filter explaining a
+    torque on the pendulum) predicts a growing excursion, so the constraint acts on the disturbance
+    early; the points stop at 0.4 s (``Tuning.travel_points``), where that copy has grown 20-fold."""
     A, B, C = model.A, model.B, model.C
-    nu, nx = model.nu, model.nx
+    nu, nx, ny = model.nu, model.nx, model.ny
     nv = m * nu
-    I_nx = np.eye(nx)
-    Ss, Sst = I_nx[model.blocks["s"]], I_nx[model.blocks["st"]]
-    rows_du, rows_x = [], []
+    rows_du, rows_x, rows_y = [], [], []
     Phi, Gam = np.eye(nx), np.zeros((nx, nv))
-    for j in range(1, min(max(points, default=0), m) + 1):
+    for j in range(1, m + 1):
         Phi, Gam = A @ Phi, A @ Gam
         Gam[:, (j - 1) * nu:j * nu] += B
         if j in points:
             rows_du.append(C[0] @ Gam)
             rows_x.append(C[0] @ Phi)
-    for j in sorted(p for p in points if p > m):
-        Mj = (Ss + model.Psi_st @ np.linalg.matrix_power(model.F_st, j - m) @ Sst)[0]
-        rows_du.append(Mj @ Gam)
-        rows_x.append(Mj @ Phi)
-    return np.array(rows_du).reshape(-1, nv), np.array(rows_x).reshape(-1, nx)
+            rows_y.append(np.zeros(ny))
+    Acl, Bcl = A + B @ Kx, B @ Ky
+    Fi, Hi = np.eye(nx), np.zeros((nx, ny))  # x(k+m+i) = Fi x(k+m) + Hi y_sp
+    for i in range(1, max(points, default=0) - m + 1):
+        Fi, Hi = Acl @ Fi, Acl @ Hi + Bcl
+        if m + i in points:
+            rows_du.append(C[0] @ Fi @ Gam)
+            rows_x.append(C[0] @ Fi @ Phi)
+            rows_y.append(C[0] @ Hi)
+    return (np.array(rows_du).reshape(-1, nv), np.array(rows_x).reshape(-1, nx),
+            np.array(rows_y).reshape(-1, ny))

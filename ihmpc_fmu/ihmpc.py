@@ -165,7 +165,6 @@ class IHMPC:
         pts = tuning.travel_points
         self._ne, self._nt = (1, len(pts)) if pts else (0, 0)
         nv = self._nv = nm + self._ne
-        Th_du, Th_x = travel_rows(model, m, pts)
         if self._ne:
             self._Lw = np.block([[self._Lw, np.zeros((self._Lw.shape[0], 1))],
                                  [np.zeros((1, nm)), np.full((1, 1), np.sqrt(tuning.S_theta))]])
@@ -178,6 +177,7 @@ class IHMPC:
         pinv = np.linalg.pinv(self._Lw, rcond=1e-15)
         self._Gx = -pinv @ self._Kxw
         self._Gy = -pinv @ self._Kyw
+        Th_du, Th_x, Th_y = travel_rows(model, m, pts, self._Gx[:nu], self._Gy[:nu])
         self._Es, self._Eun, self._Ei = ((np.hstack([E[0], np.zeros((E[0].shape[0], self._ne))]), E[1])
                                          for E in (cd.Es, cd.Eun, cd.Ei))  # terminal maps for the slacks
         # input constraints (14): u_min <= u_prev + T du <= u_max, |du| <= du_max
@@ -224,7 +224,7 @@ class IHMPC:
         # one product a sample
         # then the free response of theta at the travel points
         self._Mz = np.ascontiguousarray(np.vstack([self._Fz, self._SZ, self._KZ, self._Gz, self._G2 @ self._Gz,
-                                                   np.hstack([Th_x, np.zeros((self._nt, ny))])]))
+                                                   np.hstack([Th_x, Th_y])]))
         self._PG = np.ascontiguousarray(Pinv @ self._G2.T)  # P^-1 G'
         GPG = self._G2 @ self._PG
         self._GPG = np.ascontiguousarray(0.5 * (GPG + GPG.T))  # G P^-1 G'

@@ -43,17 +43,18 @@ _DEFAULT_SI = 1e6
 _DEFAULT_QK = (1e-3, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0)
 _DEFAULT_QD = 1e4
 _DEFAULT_R = 1.0
-#: arm travel limit of each preset, rad (``Tuning.theta_max``), and its reason:
-#: SRV02 + ROTPEN: the arm may swing at most a quarter turn either way; the encoder cable and the
-#: pendulum's own cable wind around the shaft (the bridge's default --theta-limit is also 90 deg).
-#: QUBE-Servo 2: the pendulum module's cable to the base limits the arm to about the same.
-TRAVEL = {"srv02-rotpen": math.radians(90.0), "qube-servo2": math.radians(90.0)}
-#: weight of the arm-travel slack (1/rad^2, quadratic): a violation of 1 deg costs as much as
-#: a 30 deg error of delta_y(theta) at the default Sy
-_DEFAULT_S_THETA = 1e8
-#: sample offsets (j, samples ahead) at which |theta(k+j)| <= theta_max is imposed: every move of
-#: the horizon, then the free response after it (input held) out to 0.5 s at dt = 2 ms
-_TRAVEL_POINTS_AFTER = (2, 5, 10, 20, 40, 80, 160, 250)
+#: arm travel limit of each preset, rad (``Tuning.theta_max``):
+#: SRV02 + ROTPEN: a quarter turn either way; the ROTPEN encoder's cable winds around the SRV02 as the
+#: arm turns (the bridge's default --theta-limit is 90 deg too), and the shipped swing-up and catch stay
+#: within 70 deg on it.  QUBE-Servo 2: none; its catch swings the arm to 115-125 deg (nominal and
+#: rig-like), and any limit up to 180 deg makes the nominal catch fall (docs/studies/moves.md).
+TRAVEL = {"srv02-rotpen": math.radians(90.0), "qube-servo2": math.inf}
+#: weight of the arm-travel slack eps, 1/rad^2 (quadratic): the trade between the arm's excursion and the
+#: pendulum's after a torque pulse (docs/studies/moves.md)
+_DEFAULT_S_THETA = 1e7
+#: samples after the horizon's end at which |theta| <= theta_max is imposed on the dual-mode prediction
+#: (the unconstrained controller's closed loop after k+m), out to 0.4 s at dt = 2 ms; and at k+m itself
+_TRAVEL_POINTS_AFTER = (10, 25, 50, 75, 100, 150, 200)
 
 
 def _matrix(name, value, n=None, semidefinite=False):
@@ -121,9 +122,10 @@ class Tuning:
     realization : str  OPOM realization the state-space weights (Sun, Si, Qk) are in:
                        "output" or "residue" (``ihmpc_fmu.opom``)
     theta_max : float  arm travel limit, rad (> 0; inf = none, the chapter's Problem 1): a soft
-                       constraint |theta(k+j)| <= theta_max over the horizon and the free response
-                       after it, slacked by one variable eps >= 0 weighted S_theta eps^2; a set
-                       point beyond it is clamped (``docs/controller.md``)
+                       constraint |theta(k+j)| <= theta_max at the horizon's end and on the
+                       closed-loop prediction after it (``travel_points``), slacked by one variable
+                       eps >= 0 weighted S_theta eps^2; a set point beyond it is clamped
+                       (``docs/controller.md``)
     S_theta : float    weight of the travel slack eps, 1/rad^2 (> 0)
     """
 
@@ -208,22 +210,23 @@ class Tuning:
     @classmethod
     def preset(cls, name: str = "srv02-rotpen") -> Tuning:
         """The shipped tuning of a rig preset (``PendulumParameters.PRESETS``): ``Tuning()`` with the rig's
-        amplifier limit as the input limit; on the QUBE-Servo 2 also R = 10 (its 2048-count encoders and
+        amplifier limit as the input limit and its arm travel (``TRAVEL``) as ``theta_max``; on the
+        QUBE-Servo 2 also R = 10 (its 2048-count encoders and
         direct-drive motor: with R = 1 one count on alpha moves the input by its full 1 V move limit, |du|
         at the limit in 28 % of the samples; figures in ``docs/studies/moves.md``)."""
         from plant_fmu.parameters import PendulumParameters
 
         v_max = PendulumParameters.preset(name).v_max  # the unknown-preset error names the presets
         extra = {"R": 10.0} if name == "qube-servo2" else {}
-        return cls(u_min=-v_max, u_max=v_max, **extra)
+        return cls(u_min=-v_max, u_max=v_max, theta_max=TRAVEL[name], **extra)
 
     @property
     def travel_points(self) -> tuple[int, ...]:
-        """Samples ahead j at which |theta(k+j)| <= theta_max is imposed: 1..m, then m + TRAVEL_POINTS_AFTER;
+        """Samples ahead j at which |theta(k+j)| <= theta_max is imposed: m, then m + _TRAVEL_POINTS_AFTER;
         empty without a travel limit."""
         if not math.isfinite(self.theta_max):
             return ()
-        return tuple(range(1, self.m + 1)) + tuple(self.m + j for j in _TRAVEL_POINTS_AFTER)
+        return (self.m,) + tuple(self.m + j for j in _TRAVEL_POINTS_AFTER)
 
     def replace(self, **changes) -> Tuning:
         """A copy with some fields changed (validated like the constructor)."""

@@ -64,6 +64,8 @@ for _i in range(N_STATES):
 for _i in range(N_OUTPUTS):
     _TUNING_SCALARS[f"Rk[{_i + 1}]"] = (f"Kalman measurement noise, diagonal entry {_i + 1} (theta, alpha)", "rad2")
 _TUNING_SCALARS["Qd"] = ("Kalman process noise on the input, V^2 (adds B Qd B' to Qk; 0 = none)", "")
+_TUNING_SCALARS["theta_max"] = ("arm travel limit |theta| <= theta_max (soft; set points clamped); 0 = none", "rad")
+_TUNING_SCALARS["S_theta"] = ("weight of the arm-travel slack", "1/rad2")
 
 _SWING_SCALARS = {
     "mu": ("swing-up energy gain", "rad/s2"),
@@ -98,6 +100,7 @@ def tuning_scalars(t: Tuning) -> dict[str, float]:
     v.update({f"Qk[{i + 1}]": q for i, q in enumerate(np.diag(t.Qk))})
     v.update({f"Rk[{i + 1}]": r for i, r in enumerate(np.diag(t.Rk))})
     v["Qd"] = t.Qd[0, 0]
+    v["theta_max"], v["S_theta"] = (t.theta_max if math.isfinite(t.theta_max) else 0.0), t.S_theta
     return v
 
 
@@ -121,7 +124,7 @@ def parameter_table() -> list[tuple[str, str, object, str, str]]:
     for name, start in STRING_PARAMETERS.items():
         rows.append((name, "String", start, "", descriptions[name]))
     rows.append(("start_mode", "Integer", SWING_UP, "", "0 swing-up from hanging, 1 balance from near upright"))
-    for name, value in tuning_scalars(Tuning()).items():
+    for name, value in tuning_scalars(Tuning.preset()).items():
         desc, unit = _TUNING_SCALARS[name]
         rows.append((name, "Integer" if name in INTEGER_PARAMETERS else "Real", value, unit, desc))
     for name, value in swing_scalars(SwingUpSettings.preset()).items():
@@ -153,7 +156,7 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
         du_max=t["du_max"], u_min=t["u_min"], u_max=t["u_max"],
         Qk=np.diag([t[f"Qk[{i + 1}]"] for i in range(N_STATES)]),
         Rk=np.diag([t[f"Rk[{i + 1}]"] for i in range(N_OUTPUTS)]), Qd=t["Qd"],
-        realization=_realization(values["realization"]),
+        realization=_realization(values["realization"]), theta_max=t["theta_max"] or math.inf, S_theta=t["S_theta"],
     )
 
     s = swing_scalars(SwingUpSettings.preset(preset))

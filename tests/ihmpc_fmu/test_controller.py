@@ -8,6 +8,7 @@ import pytest
 from cosim.closed_loop import simulate
 from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
+from ihmpc_fmu.tuning import Tuning
 from plant_fmu import PendulumParameters
 from plant_fmu.model import Mismatch
 
@@ -80,7 +81,8 @@ def test_nan_measurement_holds_the_input_then_latches_a_fault():
 
 def test_snapshot_restores_the_controller():
     p = PendulumParameters.preset()
-    assert PendulumController(p).snapshot()["qp_sense"] == [0] * 17
+    assert PendulumController(p, Tuning()).snapshot()["qp_sense"] == [0] * 17  # 9 moves, 8 input sums
+    assert PendulumController(p).snapshot()["qp_sense"] == [0] * 34  # the travel slack and 2 x 8 travel rows
     c = PendulumController(p, start_mode=BALANCE)
     for k in range(100):
         c.step(0.001 * k, 2 * DEG * math.cos(k / 10), 0.1)

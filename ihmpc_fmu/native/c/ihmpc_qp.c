@@ -13,11 +13,12 @@
 
 /* IHMPC.fallback: hold u, or walk back into [u_min, u_max] within the rate limit */
 static void fallback(const ihmpc_qp* q, double u, double* dv) {
-    for (int j = 0; j < q->nv; j++) { /* nu = 1: one move per sample of the horizon */
+    for (int j = 0; j < q->nm; j++) { /* nu = 1: one move per sample of the horizon */
         double target = clamp(u, q->u_min, q->u_max);
         dv[j] = clamp(target - u, -q->du_max, q->du_max);
         u = u + dv[j];
     }
+    for (int j = q->nm; j < q->nv; j++) dv[j] = 0.0; /* the travel slack */
 }
 
 /* ihmpc_fmu.ihmpc.active_set_gain: W = P^-1 G_A' (G_A P^-1 G_A')^-1 (nv x k) in the same scalar order;
@@ -145,20 +146,33 @@ void ihmpc_qp_solve(ihmpc_qp* q, const double* x, double u, double theta_ref, in
     memcpy(z, x, (size_t)q->nx * sizeof(double));
     z[q->nx] = theta_ref;
     z[q->nx + 1] = 0.0;
-    const int nmz = nv + q->ns + q->nr + nv + nc; /* rows of Mz: [c; slacks; residual; d0; G d0] */
+    const int nmz = nv + q->ns + q->nr + nv + nc + q->nt; /* rows of Mz: [c; slacks; residual; d0; G d0; travel] */
     double cz[512];
     rowsum_t(q->Mzt + nv, nmz, z, cz + nv, nmz - nv, nz); /* c only when DAQP runs */
     /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
     double du_max = q->du_max, lo_u = q->umin_qp - u, hi_u = q->umax_qp - u;
-    for (int i = 0; i < nv; i++) {
+    const int nm = q->nm, nt = q->nt, a = nc - 2 * nt; /* a: the first travel row */
+    for (int i = 0; i < nm; i++) {
         q->lo[i] = -du_max;
         q->hi[i] = du_max;
     }
+    for (int i = nm; i < nv; i++) { /* the travel slack, >= 0 */
+        q->lo[i] = 0.0;
+        q->hi[i] = INF_BOUND;
+    }
     q->lo[0] = q->lo[0] >= lo_u ? q->lo[0] : lo_u;
     q->hi[0] = q->hi[0] <= hi_u ? q->hi[0] : hi_u;
-    for (int i = nv; i < nc; i++) {
+    for (int i = nv; i < a; i++) {
         q->lo[i] = lo_u;
         q->hi[i] = hi_u;
+    }
+    /* travel rows: theta(k+j) - eps <= theta_max, theta(k+j) + eps >= -theta_max, less theta's free response */
+    const double* free_theta = cz + 2 * nv + q->ns + q->nr + nc;
+    for (int i = 0; i < nt; i++) {
+        q->lo[a + i] = -INF_BOUND;
+        q->hi[a + i] = q->theta_max - free_theta[i];
+        q->lo[a + nt + i] = -q->theta_max - free_theta[i];
+        q->hi[a + nt + i] = INF_BOUND;
     }
     /* the unconstrained optimum is the answer when it meets every row: DAQP not called */
     const double* g0 = cz + 2 * nv + q->ns + q->nr; /* the rows of the unconstrained optimum d0 */
@@ -207,13 +221,13 @@ void ihmpc_qp_solve(ihmpc_qp* q, const double* x, double u, double theta_ref, in
 }
 
 
-size_t ihmpc_qp_work_size(int nz, int nv, int ns, int nr, int nc) {
-    size_t nmz = (size_t)nv + ns + nr + nv + nc;
+size_t ihmpc_qp_work_size(int nz, int nv, int ns, int nr, int nc, int nt) {
+    size_t nmz = (size_t)nv + ns + nr + nv + nc + nt;
     return nmz * nz + (size_t)(ns + nr) * nv + (size_t)IHMPC_GAIN_SLOTS * 2 * nv * nv;
 }
 
 int ihmpc_qp_setup(ihmpc_qp* q, double* work, double primal_tol, int iter_limit, char* err, size_t errlen) {
-    const int nv = q->nv, nc = q->nc, nmz = nv + q->ns + q->nr + nv + nc;
+    const int nv = q->nv, nc = q->nc, nmz = nv + q->ns + q->nr + nv + nc + q->nt;
     q->Mzt = work;
     q->Mdut = q->Mzt + (size_t)nmz * q->nz;
     q->gain_values = q->Mdut + (size_t)(q->ns + q->nr) * nv;
@@ -226,9 +240,9 @@ int ihmpc_qp_setup(ihmpc_qp* q, double* work, double primal_tol, int iter_limit,
     }
     /* as ihmpc_fmu.ihmpc.IHMPC does with daqp.Model: H and the rows fixed, f and the bounds updated per sample */
     memset(q->f, 0, (size_t)nv * sizeof(double));
-    for (int i = 0; i < nc; i++) { /* bounds that always hold (the moves' box, free sums): each solve sets its own */
-        q->lo[i] = i < nv ? -q->du_max : -INF_BOUND;
-        q->hi[i] = i < nv ? q->du_max : INF_BOUND;
+    for (int i = 0; i < nc; i++) { /* bounds that always hold (the moves' box, free rows): each solve sets its own */
+        q->lo[i] = i < q->nm ? -q->du_max : (i < nv ? 0.0 : -INF_BOUND);
+        q->hi[i] = i < q->nm ? q->du_max : INF_BOUND;
     }
     q->qp.n = nv;
     q->qp.m = nc;

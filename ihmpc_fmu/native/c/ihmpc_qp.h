@@ -22,9 +22,12 @@ typedef struct {
 
 typedef struct {
     int nx, nv, nc, nz, nr, ns;
+    int nm, nt; /* moves (m); travel points: the variables are the nm moves and, with nt > 0, the travel slack */
     double du_max, u_min, u_max, umin_qp, umax_qp; /* umin_qp, umax_qp: +-1e30 for an infinite limit */
+    double theta_max; /* arm travel limit, rad (INFINITY: none, nt = 0) */
     /* design data (not owned): H; general rows Agen; [c; slacks; residual; d0; G d0] = Mz [x; y_sp];
-     * [slacks; residual] += Mdu du; rows G = [I; Agen]; P^-1 G'; G P^-1 G' */
+     * [slacks; residual] += Mdu du; rows G = [I; Agen]; P^-1 G'; G P^-1 G'; with travel points, Mz's last nt rows
+     * are theta's free response at them, and Agen ends with their upper then lower rows */
     double *H, *Agen, *Mz, *Mdu, *G, *PG, *GPG;
     double *Mzt, *Mdut; /* Mz' and Mdu' (owned by the runtime's block), as rowsum_t reads them */
     /* work arrays (not owned) */
@@ -37,7 +40,7 @@ typedef struct {
 } ihmpc_qp;
 
 /* doubles of memory ihmpc_qp_setup lays the transposes and the gain cache out in */
-size_t ihmpc_qp_work_size(int nz, int nv, int ns, int nr, int nc);
+size_t ihmpc_qp_work_size(int nz, int nv, int ns, int nr, int nc, int nt);
 /* DAQP set up once (H and the rows fixed), the transposes and the gain cache in `work` (not owned,
  * ihmpc_qp_work_size doubles); -1 with a message when DAQP refuses the QP */
 int ihmpc_qp_setup(ihmpc_qp* q, double* work, double primal_tol, int iter_limit, char* err, size_t errlen);

@@ -147,9 +147,14 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
             opom_state(rt, z, st->u, st->x); /* bumpless catch */
             st->started_balance = 1;
         }
+        double ref = theta_ref;
+        if (fabs(ref) > rt->q.theta_max) { /* beyond the arm's travel: the limit instead (IHMPCBalance.step) */
+            ref = copysign(rt->q.theta_max, ref);
+            out.fault = IHMPC_FAULT_CLAMPED;
+        }
         kalman_correct(rt, theta, alpha_w);
         tq = ihmpc_now();
-        ihmpc_qp_solve(&rt->q, st->x, st->u, theta_ref, st->sense, &out);
+        ihmpc_qp_solve(&rt->q, st->x, st->u, ref, st->sense, &out);
         double du = rt->q.dv[0];
         st->u += du;
         kalman_predict(rt, du);
@@ -243,14 +248,23 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     if (!dims) return NULL;
     int nx = (int)dims[0], ny = (int)dims[1], nu = (int)dims[2], m = (int)dims[3], nst = (int)dims[4];
     int nun = (int)dims[5], ni = (int)dims[6], nc = (int)dims[7], horizon = (int)dims[8];
-    if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 || nc != 2 * m - 1 ||
-        nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 || m + 5 + (2 * m + nst + m + 5) + m + nc > 512) {
-        snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d are not a pendulum design "
-                 "(nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 <= %d)", nx, ny, nu, m, nun, ni, nc,
-                 IHMPC_MAX_NX, IHMPC_MAX_NC);
+    /* the arm-travel constraint (optional entry): [theta_max, travel points]; none: INFINITY, 0 */
+    int tr_rows = 0, tr_cols = 0;
+    const double* travel = ihmpc_data_get(d, "travel", &tr_rows, &tr_cols);
+    if (travel && (tr_rows != 1 || tr_cols != 2 || !(travel[0] > 0) || travel[1] < 1 || travel[1] > IHMPC_MAX_NC)) {
+        snprintf(err, errlen, "design entry 'travel' must be 1x2 [theta_max > 0, points >= 1]");
         return NULL;
     }
-    int nv = m, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
+    int nt = travel ? (int)travel[1] : 0, ne = nt > 0;
+    int nv = m + ne, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
+    if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 ||
+        nc != 2 * m - 1 + ne + 2 * nt || nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 ||
+        nv + ns + nr + nv + nc + nt > 512 || ns + nr > 256) {
+        snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d (travel points %d) are not a "
+                 "pendulum design (nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 (+ 1 + 2 points) <= %d)", nx, ny,
+                 nu, m, nun, ni, nc, nt, IHMPC_MAX_NX, IHMPC_MAX_NC);
+        return NULL;
+    }
     ihmpc_settings s;
     if (settings) {
         s = *settings;
@@ -268,7 +282,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     }
     struct { const char* name; int rows, cols; } want[] = {
         {"kf_correct", nx, nx + ny}, {"kf_predict", nx, nx + 1}, {"qp_H", nv, nv}, {"qp_A", nc - nv, nv},
-        {"qp_Mz", nv + ns + nr + nv + nc, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv},
+        {"qp_Mz", nv + ns + nr + nv + nc + nt, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv},
         {"qp_PG", nv, nc}, {"qp_GPG", nc, nc}, {"ho_Ad", 4, 4}, {"ho_Bd", 4, 1},
         {"ho_map", nx, ny * horizon}};
     enum { N_WANT = sizeof want / sizeof want[0] };
@@ -279,7 +293,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
         total += (size_t)want[k].rows * want[k].cols;
     }
     /* work arrays: f lo hi xsol lam z dv S L Sinv W, the Kalman transposes, the QP's, then the estimator's ys */
-    size_t qp_work = ihmpc_qp_work_size(nz, nv, ns, nr, nc);
+    size_t qp_work = ihmpc_qp_work_size(nz, nv, ns, nr, nc, nt);
     size_t extra = (size_t)nv + nc + nc + nv + nc + nz + nv + 4 * (size_t)nv * nv + (size_t)(2 * nx + 3) * nx +
                    qp_work + (size_t)ny * horizon;
     ihmpc_runtime* rt = calloc(1, sizeof *rt);
@@ -318,6 +332,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     p += qp_work;
     rt->scratch = p;
     q->nx = nx, q->nv = nv, q->nc = nc, q->nz = nz, q->nr = nr, q->ns = ns;
+    q->nm = m, q->nt = nt, q->theta_max = travel ? travel[0] : INFINITY;
     q->du_max = s.du_max, q->u_min = s.u_min, q->u_max = s.u_max;
     q->umin_qp = isfinite(s.u_min) ? s.u_min : -INF_BOUND;
     q->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
@@ -364,6 +379,7 @@ const char* ihmpc_fault_message(int fault) {
     switch (fault) {
         case IHMPC_FAULT_HELD: return "non-finite measurement or set point: input held";
         case IHMPC_FAULT_LATCHED: return "too many non-finite measurements";
+        case IHMPC_FAULT_CLAMPED: return "set point beyond theta_max (the arm's travel): clamped to it";
         default: return "";
     }
 }

@@ -26,6 +26,7 @@ extern "C" {
 #define IHMPC_FAULT_NONE 0
 #define IHMPC_FAULT_HELD 1    /* non-finite measurement or set point: input held */
 #define IHMPC_FAULT_LATCHED 2 /* too many non-finite measurements */
+#define IHMPC_FAULT_CLAMPED 3 /* set point beyond theta_max: clamped to it (the input is not held) */
 
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32

@@ -88,7 +88,7 @@ def test_overrides_at_initialization_match_python_with_the_same_values(lib, desi
     """Per-sample values set over the data file's defaults (u and du limits, swing-up and catch settings)
     give what the Python controller built with them gives; the structural data stays."""
     swing = PendulumController(P).swing.replace(mu=40.0, catch_angle=math.radians(15.0), max_bad_samples=2)
-    tuning = Tuning(du_max=0.8, u_min=-6.0, u_max=6.0)
+    tuning = Tuning.preset().replace(du_max=0.8, u_min=-6.0, u_max=6.0)  # the design's, with the overrides
     py = replay(PendulumController(P, tuning, swing), measurements[:6000])
     c = replay(NativeController(lib, design, du_max=0.8, u_min=-6.0, u_max=6.0, mu=40.0,
                                 catch_angle=math.radians(15.0), max_bad_samples=2), measurements[:6000])
@@ -189,7 +189,7 @@ def test_reader_refuses_bad_files_with_a_clear_message(lib, design, tmp_path):
 
 def test_runtime_refuses_data_without_an_entry_or_with_a_wrong_shape(lib, tmp_path):
     from ihmpc_fmu.native.design import design_arrays
-    arrays = design_arrays(PendulumController(P))
+    arrays = design_arrays(PendulumController(P, Tuning()))  # without the travel limit: 9 variables
     no_gain = {k: v for k, v in arrays.items() if k != "kf_correct"}
     (tmp_path / "a.dat").write_bytes(pack(no_gain))
     with pytest.raises(NativeError, match="design data has no entry 'kf_correct'"):
