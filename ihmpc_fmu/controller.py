@@ -21,6 +21,7 @@ from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
 from .opom import OPOM
 from .outputs import BALANCE, FAULT, SETPOINT_CLAMPED, SWING_UP, ControllerOutput
+from .reference import MoveShaper
 from .supervisor import Supervisor, SwingUpSettings, VelocityEstimator, swing_up_voltage, wrap_angle
 from .tuning import Tuning
 
@@ -44,6 +45,7 @@ class IHMPCBalance:
         self.kf = KalmanFilter(self.model, tuning.Qk, tuning.Rk, Qd=tuning.Qd)
         self._Ad, self._Bd = params.discretization(dt)
         self._handover = self._handover_map(horizon=4 * self.model.nx)
+        self.shaper = MoveShaper(dt, tuning.move_time, *tuning.move_acc, tuning.move_rate)
         self.reset()
 
     @property
@@ -56,10 +58,12 @@ class IHMPCBalance:
         self.u = 0.0
         self.kf.reset()
         self.mpc.reset()
+        self.shaper.reset()
         self.engaged = False
 
     def snapshot(self) -> dict:
-        return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged}
+        return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged,
+                "move": self.shaper.state()}
 
     def restore(self, snap: dict):
         self.u = float(snap["u"])
@@ -67,6 +71,8 @@ class IHMPCBalance:
         self.engaged = bool(snap.get("engaged", True))
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
             self.mpc._sense[:] = snap["qp_sense"]
+        if "move" in snap:
+            self.shaper.set_state(snap["move"])
 
     # ------------------------------------------------------------ handover
     def _handover_map(self, horizon: int) -> np.ndarray:
@@ -102,6 +108,7 @@ class IHMPCBalance:
         self.kf.x = self.opom_state(z, u)
         self.u = u
         self.engaged = True
+        self.shaper.reset()  # the first set point after the catch is taken as it is
 
     def coast(self):
         """A sample without a measurement: open-loop prediction, input held."""
@@ -120,6 +127,7 @@ class IHMPCBalance:
         if abs(theta_ref) > self.tuning.theta_max:  # beyond the arm's travel: the limit instead
             theta_ref = math.copysign(self.tuning.theta_max, theta_ref)
             out.fault = SETPOINT_CLAMPED
+        theta_ref = self.shaper.step(theta_ref)  # a step of it as a move
         t0 = perf_counter()
         x = self.kf.correct(np.array([theta, alpha]))
         t1 = perf_counter()

@@ -29,10 +29,13 @@ __all__ = ["Tuning"]
 #  - a process noise Qd on the input (the filter's model adds B Qd B' to Qk): a dead zone and
 #    Coulomb friction take part of the voltage, which the diagonal Qk lets the filter see only
 #    seconds late, so the arm crept towards each new level (1.3-6.3 deg left at its end);
-#  - R = 1 instead of 0.098: with the chapter's R, one encoder count on alpha moves the input
-#    by most of du_max and the voltage chatters (Vm std 0.75 V in balance, |du| at 1 V in 15 %
+#  - R = 1 instead of 0.098 (at m = 9): with the chapter's R, one encoder count on alpha moves the
+#    input by most of du_max and the voltage chatters (Vm std 0.75 V in balance, |du| at 1 V in 15 %
 #    of the samples).
 # Evidence for both: docs/studies/rig_grade.md (benchmarks/study_rig.py).
+#  - m = 20, R = 4 and steps of the set point as planned moves (below): m = 20 needs R = 4 for the
+#    same quiet voltage (Vm std 0.34 V with R = 1, 0.18 V with R = 4); docs/studies/moves.md
+#    (benchmarks/study_moves.py).
 
 # Upper bound of the control horizon, checked before anything is built.  Measured (2-core VM,
 # best of 3): building the controller takes 0.03 s at m = 9, 0.14 s at m = 100, 0.54 s at 200,
@@ -42,7 +45,15 @@ _DEFAULT_SUN = (1e6, 1e8)
 _DEFAULT_SI = 1e6
 _DEFAULT_QK = (1e-3, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0)
 _DEFAULT_QD = 1e4
-_DEFAULT_R = 1.0
+_DEFAULT_R = 4.0
+#: m = 20 and the set point's steps as planned moves: with m = 9 (18 ms) the arm cannot be accelerated and
+#: braked within the horizon while the pendulum ends it balanced (the terminal slacks of x_un and x_i), so
+#: it crept at about 20 deg/s on every large move (docs/studies/moves.md); m = 20 moves it as fast as the
+#: pendulum allows, and the shaped steps keep the lean of small moves small
+_DEFAULT_M = 20
+_DEFAULT_MOVE_TIME = 1.6
+_DEFAULT_MOVE_ACC = (0.5, 6.0)
+_DEFAULT_MOVE_RATE = 4.0
 #: arm travel limit of each preset, rad (``Tuning.theta_max``):
 #: SRV02 + ROTPEN: a quarter turn either way; the ROTPEN encoder's cable winds around the SRV02 as the
 #: arm turns (the bridge's default --theta-limit is 90 deg too), and the shipped swing-up and catch stay
@@ -51,7 +62,7 @@ _DEFAULT_R = 1.0
 TRAVEL = {"srv02-rotpen": math.radians(90.0), "qube-servo2": math.inf}
 #: weight of the arm-travel slack eps, 1/rad^2 (quadratic): the trade between the arm's excursion and the
 #: pendulum's after a torque pulse (docs/studies/moves.md)
-_DEFAULT_S_THETA = 1e7
+_DEFAULT_S_THETA = 1e6
 #: samples after the horizon's end at which |theta| <= theta_max is imposed on the dual-mode prediction
 #: (the unconstrained controller's closed loop after k+m), out to 0.4 s at dt = 2 ms; and at k+m itself
 _TRAVEL_POINTS_AFTER = (10, 25, 50, 75, 100, 150, 200)
@@ -127,9 +138,13 @@ class Tuning:
                        eps >= 0 weighted S_theta eps^2; a set point beyond it is clamped
                        (``docs/controller.md``)
     S_theta : float    weight of the travel slack eps, 1/rad^2 (> 0)
+    move_time : float  a step of the set point becomes a trapezoidal move planned to take this
+                       long, s (``ihmpc_fmu.reference.MoveShaper``; 0 = the step as it is, the chapter's)
+    move_acc : (2,)    the moves' acceleration limits (min, max), rad/s^2
+    move_rate : float  the moves' speed limit, rad/s
     """
 
-    m: int = 9
+    m: int = _DEFAULT_M
     dt: float = 0.002
     Qy: np.ndarray = field(default_factory=lambda: np.diag([1.0, 600.0]))
     R: np.ndarray = field(default_factory=lambda: np.array([[_DEFAULT_R]]))
@@ -145,6 +160,9 @@ class Tuning:
     realization: str = "output"
     theta_max: float = math.inf
     S_theta: float = _DEFAULT_S_THETA
+    move_time: float = _DEFAULT_MOVE_TIME
+    move_acc: tuple = _DEFAULT_MOVE_ACC
+    move_rate: float = _DEFAULT_MOVE_RATE
 
     def __post_init__(self):
         m = self.m
@@ -194,17 +212,31 @@ class Tuning:
                 what = " (inf: no travel limit)" if name == "theta_max" else " and finite"
                 raise ValueError(f"tuning field {name!r} must be > 0{what}, got {getattr(self, name)!r}")
             setattr(self, name, v)
+        try:
+            self.move_time, self.move_rate = float(self.move_time), float(self.move_rate)
+            self.move_acc = tuple(float(a) for a in np.ravel(self.move_acc))
+        except (TypeError, ValueError):
+            raise ValueError(f"tuning fields 'move_time', 'move_acc', 'move_rate' must be numbers, got "
+                             f"{self.move_time!r}, {self.move_acc!r}, {self.move_rate!r}") from None
+        if not (math.isfinite(self.move_time) and self.move_time >= 0):
+            raise ValueError(f"tuning field 'move_time' must be finite and >= 0 (0: steps as they are), "
+                             f"got {self.move_time!r}")
+        if len(self.move_acc) != 2 or not (0 < self.move_acc[0] <= self.move_acc[1] < math.inf):
+            raise ValueError(f"tuning field 'move_acc' must be (min, max) with 0 < min <= max < inf, rad/s^2, "
+                             f"got {self.move_acc!r}")
+        if not (math.isfinite(self.move_rate) and self.move_rate > 0):
+            raise ValueError(f"tuning field 'move_rate' must be finite and > 0, rad/s, got {self.move_rate!r}")
         if self.du_max.shape != self.u_min.shape and self.du_max.size != 1:
             raise ValueError(f"tuning field 'du_max' has length {self.du_max.size}, 'u_min' {self.u_min.size}")
 
     @classmethod
     def paper(cls) -> Tuning:
         """The chapter's section 4 tuning, verbatim (dt 2 ms, m = 9, S_un = diag(1e2, 6e4), S_i = 1e2;
-        R = 0.098; no input noise Qd: the chapter's filter)."""
+        R = 0.098; no input noise Qd: the chapter's filter; set-point steps as they are)."""
         return cls(
             m=9, dt=0.002, Qy=np.diag([1.0, 600.0]), R=0.098, Sy=np.diag([1e5, 1e4]),
             Sun=np.diag([1e2, 6e4]), Si=1e2, du_max=1.0, u_min=-12.0, u_max=12.0,
-            Qk=np.eye(9), Rk=2.4e-6 * np.eye(2), Qd=0.0,
+            Qk=np.eye(9), Rk=2.4e-6 * np.eye(2), Qd=0.0, move_time=0.0,
         )
 
     @classmethod

@@ -66,6 +66,10 @@ for _i in range(N_OUTPUTS):
 _TUNING_SCALARS["Qd"] = ("Kalman process noise on the input, V^2 (adds B Qd B' to Qk; 0 = none)", "")
 _TUNING_SCALARS["theta_max"] = ("arm travel limit |theta| <= theta_max (soft; set points clamped); 0 = none", "rad")
 _TUNING_SCALARS["S_theta"] = ("weight of the arm-travel slack", "1/rad2")
+_TUNING_SCALARS["move_time"] = ("a set-point step becomes a move planned to take this long; 0 = steps as they are", "s")
+_TUNING_SCALARS["move_acc_min"] = ("the moves' least acceleration", "rad/s2")
+_TUNING_SCALARS["move_acc_max"] = ("the moves' acceleration limit", "rad/s2")
+_TUNING_SCALARS["move_rate"] = ("the moves' speed limit", "rad/s")
 
 _SWING_SCALARS = {
     "mu": ("swing-up energy gain", "rad/s2"),
@@ -101,6 +105,7 @@ def tuning_scalars(t: Tuning) -> dict[str, float]:
     v.update({f"Rk[{i + 1}]": r for i, r in enumerate(np.diag(t.Rk))})
     v["Qd"] = t.Qd[0, 0]
     v["theta_max"], v["S_theta"] = (t.theta_max if math.isfinite(t.theta_max) else 0.0), t.S_theta
+    v["move_time"], (v["move_acc_min"], v["move_acc_max"]), v["move_rate"] = t.move_time, t.move_acc, t.move_rate
     return v
 
 
@@ -157,6 +162,7 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
         Qk=np.diag([t[f"Qk[{i + 1}]"] for i in range(N_STATES)]),
         Rk=np.diag([t[f"Rk[{i + 1}]"] for i in range(N_OUTPUTS)]), Qd=t["Qd"],
         realization=_realization(values["realization"]), theta_max=t["theta_max"] or math.inf, S_theta=t["S_theta"],
+        move_time=t["move_time"], move_acc=(t["move_acc_min"], t["move_acc_max"]), move_rate=t["move_rate"],
     )
 
     s = swing_scalars(SwingUpSettings.preset(preset))

@@ -21,9 +21,11 @@ Layout (all little-endian; version 1)::
 
 Integers (sizes, counts, modes) are stored as exactly representable doubles.  ``limits``,
 ``swing`` and ``start_mode`` are defaults: the runtime lets the host override them at
-initialization; everything else is structural.  ``travel`` ([theta_max, number of travel points]) is
-there only with an arm-travel limit (``Tuning.theta_max`` finite).  ``A B C Qbar``, the ``tuning_*`` weights and
-``model_params`` record what the design was made from; the runtime does not read them.
+initialization; everything else is structural.  ``travel`` ([theta_max, number of travel
+points]) is there only with an arm-travel limit (``Tuning.theta_max`` finite), ``move``
+([move_time, acc_min, acc_max, rate]) only with shaped set-point steps (``Tuning.move_time`` > 0).
+``A B C Qbar``, the ``tuning_*`` weights and ``model_params`` record what the design was made from;
+the runtime does not read them.
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "start_mode": [c.supervisor.start_mode],
         "daqp": [DAQP_SETTINGS["primal_tol"], DAQP_SETTINGS["iter_limit"]],
         **({"travel": [mpc.theta_max, mpc._nt]} if mpc._nt else {}),
+        **({"move": [t.move_time, *t.move_acc, t.move_rate]} if t.move_time > 0 else {}),
         # what the design was made from (the runtime does not read these): for modelDescription and reports
         "tuning_Qy": mpc.Qy, "tuning_R": mpc.R, "tuning_Sy": mpc.Sy, "tuning_Sun": mpc.Sun, "tuning_Si": mpc.Si,
         "tuning_Qk": kf.Qk if kf.Qk.shape == (md.nx, md.nx) else kf.Qk[0, 0] * np.eye(md.nx),

@@ -28,7 +28,8 @@ class State(ct.Structure):
                 ("catches", ct.c_int), ("falls", ct.c_int), ("theta_has_last", ct.c_int),
                 ("alpha_has_last", ct.c_int), ("theta_last", ct.c_double), ("theta_rate", ct.c_double),
                 ("alpha_last", ct.c_double), ("alpha_rate", ct.c_double), ("started_balance", ct.c_int),
-                ("sense", ct.c_int * MAX_NC), ("last", Output)]
+                ("sense", ct.c_int * MAX_NC), ("last", Output), ("move_started", ct.c_int),
+                ("move_r", ct.c_double), ("move_v", ct.c_double), ("move_goal", ct.c_double), ("move_a", ct.c_double)]
 
 
 class NativeError(RuntimeError):

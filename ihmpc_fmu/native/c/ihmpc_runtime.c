@@ -21,6 +21,7 @@ struct ihmpc_runtime {
     double pa, pb, pc, pd, pe, pf; /* the chapter's constants a..f of the controller's model */
     ihmpc_settings s;
     double k_vel;
+    double move_time, move_acc_min, move_acc_max, move_rate; /* the set point's moves; move_time 0: none */
     ihmpc_qp q;
     ihmpc_state* st; /* &own, or the caller's (ihmpc_attach_state) */
     ihmpc_state own;
@@ -99,6 +100,56 @@ static void kalman_predict(ihmpc_runtime* rt, double du) {
     rowsum_t(rt->kf_predict_t, rt->nx, xu, rt->st->x, rt->nx, rt->nx + 1);
 }
 
+#define MOVE_JUMP (PI / 180.0) /* ihmpc_fmu.reference.JUMP */
+
+static void shaper_reset(ihmpc_runtime* rt) {
+    ihmpc_state* st = rt->st;
+    st->move_started = 0;
+    st->move_r = st->move_v = st->move_goal = 0.0;
+    st->move_a = rt->move_acc_max;
+}
+
+/* ihmpc_fmu.reference.MoveShaper.step: the reference for this sample given the set point `target` */
+static double shaper_step(ihmpc_runtime* rt, double target) {
+    ihmpc_state* st = rt->st;
+    if (rt->move_time <= 0.0 || !st->move_started) {
+        st->move_started = 1;
+        st->move_r = st->move_goal = target;
+        st->move_v = 0.0;
+        return st->move_r;
+    }
+    if (target != st->move_goal) {
+        double jump = fabs(target - st->move_goal);
+        if (st->move_r == st->move_goal && st->move_v == 0.0 && jump <= MOVE_JUMP) {
+            st->move_r = st->move_goal = target; /* a slow change from rest passes */
+            return st->move_r;
+        }
+        if (jump > MOVE_JUMP) { /* a new move: its acceleration makes it take move_time */
+            double d = fabs(target - st->move_r), a = 4.0 * d / (rt->move_time * rt->move_time);
+            a = a > rt->move_acc_min ? a : rt->move_acc_min;
+            st->move_a = a < rt->move_acc_max ? a : rt->move_acc_max;
+        }
+        st->move_goal = target;
+    }
+    if (st->move_r == st->move_goal && st->move_v == 0.0) return st->move_r;
+    double d = st->move_goal - st->move_r;
+    double stop = copysign(sqrt(2.0 * st->move_a * fabs(d)), d); /* the fastest speed that still stops there */
+    double want = stop > -rt->move_rate ? stop : -rt->move_rate;
+    want = want < rt->move_rate ? want : rt->move_rate;
+    double dv = st->move_a * rt->dt, step = want - st->move_v;
+    step = step > -dv ? step : -dv;
+    step = step < dv ? step : dv;
+    st->move_v = st->move_v + step;
+    double r = st->move_r + st->move_v * rt->dt;
+    if ((st->move_goal - r) * d <= 0.0) { /* arrived or passed: on the set point, at rest */
+        st->move_r = st->move_goal;
+        st->move_v = 0.0;
+    } else {
+        st->move_r = r;
+    }
+    return st->move_r;
+}
+
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
     double t0 = ihmpc_now(), tq = -1.0;
     ihmpc_state* st = rt->st;
@@ -146,12 +197,14 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
             double z[4] = {theta, alpha_w, theta_dot, alpha_dot};
             opom_state(rt, z, st->u, st->x); /* bumpless catch */
             st->started_balance = 1;
+            shaper_reset(rt); /* the first set point after the catch is taken as it is */
         }
         double ref = theta_ref;
         if (fabs(ref) > rt->q.theta_max) { /* beyond the arm's travel: the limit instead (IHMPCBalance.step) */
             ref = copysign(rt->q.theta_max, ref);
             out.fault = IHMPC_FAULT_CLAMPED;
         }
+        ref = shaper_step(rt, ref); /* a step of it as a move */
         kalman_correct(rt, theta, alpha_w);
         tq = ihmpc_now();
         ihmpc_qp_solve(&rt->q, st->x, st->u, ref, st->sense, &out);
@@ -256,6 +309,14 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
         return NULL;
     }
     int nt = travel ? (int)travel[1] : 0, ne = nt > 0;
+    /* the set point's moves (optional entry): [move_time, acc_min, acc_max, rate_max]; none: steps as they are */
+    int mv_rows = 0, mv_cols = 0;
+    const double* move = ihmpc_data_get(d, "move", &mv_rows, &mv_cols);
+    if (move && (mv_rows != 1 || mv_cols != 4 || !(move[0] > 0 && isfinite(move[0])) || !(move[1] > 0) ||
+                 !(move[2] >= move[1] && isfinite(move[2])) || !(move[3] > 0 && isfinite(move[3])))) {
+        snprintf(err, errlen, "design entry 'move' must be 1x4 [move_time > 0, 0 < acc_min <= acc_max, rate > 0]");
+        return NULL;
+    }
     int nv = m + ne, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
     if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 ||
         nc != 2 * m - 1 + ne + 2 * nt || nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 ||
@@ -333,6 +394,10 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     rt->scratch = p;
     q->nx = nx, q->nv = nv, q->nc = nc, q->nz = nz, q->nr = nr, q->ns = ns;
     q->nm = m, q->nt = nt, q->theta_max = travel ? travel[0] : INFINITY;
+    rt->move_time = move ? move[0] : 0.0;
+    rt->move_acc_min = move ? move[1] : 1.0;
+    rt->move_acc_max = move ? move[2] : 1.0;
+    rt->move_rate = move ? move[3] : 1.0;
     q->du_max = s.du_max, q->u_min = s.u_min, q->u_max = s.u_max;
     q->umin_qp = isfinite(s.u_min) ? s.u_min : -INF_BOUND;
     q->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
@@ -362,6 +427,7 @@ void ihmpc_free(ihmpc_runtime* rt) {
 
 void ihmpc_reset(ihmpc_runtime* rt) {
     memset(rt->st, 0, sizeof *rt->st);
+    shaper_reset(rt);
     rt->st->mode = rt->s.start_mode;
     rt->st->last.mode = rt->s.start_mode;
     rt->st->last.qp_status = IHMPC_QP_NOT_RUN;

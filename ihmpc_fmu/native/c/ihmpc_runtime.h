@@ -64,6 +64,8 @@ typedef struct {
     int started_balance;
     int sense[IHMPC_MAX_NC]; /* the QP's warm start: DAQP constraint states of the last solve */
     ihmpc_output last;
+    int move_started; /* the set point's move (ihmpc_fmu.reference.MoveShaper): reference, its rate, goal, acceleration */
+    double move_r, move_v, move_goal, move_a;
 } ihmpc_state;
 
 typedef struct ihmpc_runtime ihmpc_runtime;
