@@ -39,7 +39,7 @@ def test_paper_tuning_keeps_the_chapters_filter_and_move_weight():
     t = Tuning.paper()
     assert t.R[0, 0] == 0.098 and np.all(t.Qd == 0.0) and np.array_equal(t.Qk, np.eye(9))
     d = Tuning()
-    assert d.R[0, 0] == 1.0 and d.Qd[0, 0] == 1e4
+    assert d.R[0, 0] == 4.0 and d.Qd[0, 0] == 1e4 and d.m == 20  # R = 1 at m = 9 (docs/studies/moves.md)
 
 
 @pytest.mark.parametrize("bad", [-1.0, [[1.0, 2.0], [2.0, 1.0]], math.nan])
@@ -64,7 +64,7 @@ def test_full_mismatch_arm_reaches_each_level_better_than_the_lq_mpc_peer():
     # the issue's LQ-MPC + KF: 1.95 deg, 358 deg s, 0.3-0.8 deg; Tuning() before: 3.40, 464, 1.23-6.28
     assert alpha_max < 1.95 and iae < 358.0
     assert np.max(ends) < 0.3
-    _, _, ends_before = issue_test(Tuning(R=0.098, Qd=0.0), FULL)
+    _, _, ends_before = issue_test(Tuning(m=9, R=0.098, Qd=0.0, move_time=0.0), FULL)
     assert np.max(ends_before) > 1.0  # the creep this tuning fixes
 
 

@@ -3,6 +3,7 @@ variants, and the same answers as the Python FMU (IHMPCControllerPy.fmu) sample 
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import zipfile
@@ -53,7 +54,8 @@ def test_same_variables_as_the_python_fmu(native_dir, controller_unzipped):
     for name, v in nat.items():
         w = py[name]
         assert (v.type, v.causality, v.unit) == (w.type, w.causality, w.unit), name
-    assert nat["m"].start == "9" and "structural" in nat["m"].description
+    assert nat["m"].start == "20" and "structural" in nat["m"].description
+    assert float(nat["theta_max"].start) == pytest.approx(math.pi / 2) and "structural" in nat["theta_max"].description
     assert nat["u_max"].description == py["u_max"].description
 
 

@@ -213,3 +213,44 @@ def test_a_longer_horizon_agrees_bit_for_bit(lib, measurements, tmp_path):
     np.testing.assert_array_equal(c["Vm"], py["Vm"])
     np.testing.assert_array_equal(c["cost"], py["cost"])
     np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
+
+
+def test_travel_limit_and_shaped_moves_agree_bit_for_bit(lib, tmp_path):
+    """The arm-travel rows active (a 0.5 N.m pulse with theta_max = 60 deg), set-point steps shaped into moves
+    and one beyond the travel clamped: C and Python give the same Vm, cost and DAQP iterations at every
+    sample, and the same clamp (fault 3, its message)."""
+    tuning = Tuning.preset().replace(theta_max=math.radians(60.0))
+    ref = lambda t: 0.0 if t < 1.5 else (math.radians(40.0) if t < 3.0 else math.radians(75.0))  # noqa: E731
+    r = simulate(P, 4.0, controller=PendulumController(P, tuning, start_mode=BALANCE), x0=(0.0, 0.0, 0.0, 0.0),
+                 theta_ref=ref, tau_d=lambda t: 0.5 if 0.5 <= t < 0.52 else 0.0, mismatch=Mismatch.rig_like(P))
+    seq = np.column_stack([r["theta"], r["alpha"], r["theta_ref"]])
+    py_ctrl = PendulumController(P, tuning, start_mode=BALANCE)
+    mpc = py_ctrl.mpc
+    first_travel_row = mpc._nc - 2 * mpc._nt
+    travel_active = 0
+    for theta, alpha, theta_ref in seq[:1000]:  # the pulse: count the samples with a travel row active
+        py_ctrl.step(theta, alpha, theta_ref)
+        travel_active += bool(np.any(mpc._sense[first_travel_row:]))
+    assert travel_active > 20
+    py = replay(PendulumController(P, tuning, start_mode=BALANCE), seq)
+    design = write_design(tmp_path / "travel.dat", PendulumController(P, tuning, start_mode=BALANCE))
+    native = NativeController(lib, design)
+    c = replay(native, seq)
+    np.testing.assert_array_equal(c["Vm"], py["Vm"])
+    np.testing.assert_array_equal(c["cost"], py["cost"])
+    np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
+    assert native.step(seq[-1, 0], seq[-1, 1], math.radians(75.0)).fault == 3
+    assert native.fault_message(3) == "set point beyond theta_max (the arm's travel): clamped to it"
+    assert py_ctrl.step(seq[-1, 0], seq[-1, 1], math.radians(75.0)).fault == native.fault_message(3)
+
+
+@pytest.mark.parametrize("entry, value, message", [
+    ("travel", [[-1.0, 8.0]], "design entry 'travel' must be 1x2"),
+    ("move", [[1.6, 2.0, 1.0, 4.0]], "design entry 'move' must be 1x4")])
+def test_runtime_refuses_bad_travel_or_move_entries(lib, tmp_path, entry, value, message):
+    from ihmpc_fmu.native.design import design_arrays
+    arrays = design_arrays(PendulumController(P))
+    arrays[entry] = np.array(value)
+    (tmp_path / "bad.dat").write_bytes(pack(arrays))
+    with pytest.raises(NativeError, match=message):
+        NativeController(lib, tmp_path / "bad.dat")
