@@ -247,7 +247,7 @@ FINDINGS = """## What causes what
   (Vm std 0.34 V with R = 1, 0.18 V with R = 4).
 * **Arm travel.**  A soft constraint on the horizon's own 40 ms sees nothing of the arm's excursion
   after a pulse; on the prediction after the horizon with the input held it grows without bound; on
-  the OPOM under the unconstrained controller (a dual-mode prediction, out to 0.4 s) it does see the
+  the OPOM under the unconstrained controller (a dual-mode prediction, out to 0.2 s) it does see the
   excursion, and the constraint trades arm travel for pendulum lean: the pulse table.  The QUBE's catch
   swings its arm to 115-125 deg, and a travel limit up to 180 deg drops its nominal catch, so the QUBE
   preset has none.

@@ -53,7 +53,9 @@ FALL = math.radians(45.0)
 #: the issue's peer, a condensed LQ-MPC + steady-state Kalman filter (issue 11's table)
 PEER = {"nominal": dict(alpha_max=1.89, iae=360.0, level_end=(0.07, 0.60)),
         "full": dict(alpha_max=1.95, iae=358.0, level_end=(0.3, 0.8))}
-BEFORE = Tuning().replace(R=0.098, Qd=0.0)  # the shipped default before this study
+#: this study was made at m = 9 with steps as they are (the default then); docs/studies/moves.md has m = 20
+AFTER = Tuning(m=9, R=1.0, move_time=0.0)
+BEFORE = AFTER.replace(R=0.098, Qd=0.0)  # the shipped default before this study
 SETUP = ("SRV02 + ROTPEN, dt 2 ms, balance mode from alpha = 0.05 rad; issue test: +-20 deg square wave "
          "on theta, period 5 s from t = 1 s, 20 s; full = Mismatch.rig_like + 5e-3 N.m Coulomb + 0.1 V dead "
          "zone + 1.5 x Beq, noise seeds 0-2 (worst); balance: Mismatch.rig_like (seed 1), theta_ref = 0, "
@@ -77,7 +79,7 @@ class Variant:
 def variants() -> list[Variant]:
     b = BEFORE
     quant = (2 * math.pi / 4096) ** 2 / 12 + (0.5 * 2 * math.pi / 4096) ** 2  # count^2 / 12 + noise^2
-    out = [Variant("baseline", "before (R 0.098, Qd 0)", b), Variant("baseline", "after: Tuning()", Tuning())]
+    out = [Variant("baseline", "before (R 0.098, Qd 0)", b), Variant("baseline", "after: Tuning()", AFTER)]
     out += [Variant("estimator", f"Rk {k}", b.replace(Rk=v * np.eye(2)))
             for k, v in (("7.8e-7 (count^2/12 + noise^2)", quant), ("x 100", 2.4e-4))]
     out += [Variant("estimator", "Qk x_un 1e-2", b.replace(Qk=_qk(un=1e-2))),
@@ -286,7 +288,7 @@ def plot(path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    for label, tuning in (("before (R 0.098, Qd 0)", BEFORE), ("Tuning()", Tuning())):
+    for label, tuning in (("before (R 0.098, Qd 0)", BEFORE), ("Tuning()", AFTER)):
         ctrl = PendulumController(P, tuning, start_mode=BALANCE)
         r = simulate(P, DURATION, controller=ctrl, x0=X0, theta_ref=square_wave(AMPLITUDE, PERIOD, start=START),
                      mismatch=FULL)

@@ -42,6 +42,8 @@ X0 = (0.0, math.radians(3.0), 0.0, 0.0)
 AMPLITUDE, PERIOD, DURATION = math.radians(20.0), 10.0, 20.0
 FALL = math.radians(45.0)
 FULL = Mismatch.rig_like(P).replace(tau_coulomb=5e-3, V_deadzone=0.1, scales={"Beq": 1.5})
+#: the default this study was made with (m = 9, R = 1, steps as they are); m = 20: docs/studies/moves.md
+DEFAULT_M9 = Tuning(m=9, R=1.0, move_time=0.0)
 PARTS = ("horizon", "slack", "mismatch")
 SETUP = ("SRV02 + ROTPEN, dt 2 ms, alpha0 = 3 deg, balance mode, +-20 deg square wave of period 10 s, "
          "20 s; fell = |alpha| > 45 deg; full mismatch = Mismatch.rig_like + 5e-3 N.m Coulomb + "
@@ -68,7 +70,7 @@ def _qk(xs_theta=1e-3, xs_alpha=1e-6, st=1e-3, un=1.0, i=1.0):
 def cases(parts) -> list[Case]:
     out = []
     if "horizon" in parts:
-        for name, tun in (("paper", Tuning.paper()), ("default", Tuning())):
+        for name, tun in (("paper", Tuning.paper()), ("default", DEFAULT_M9)):
             for m in range(3, 16, 2):
                 for plant, mm in (("nominal", None), ("mismatch", FULL)):
                     out.append(Case("horizon", dict(tuning=name, m=m, plant=plant), tun.replace(m=m), mm))
@@ -84,7 +86,7 @@ def cases(parts) -> list[Case]:
                   ("full", FULL)]
         plants += [(f"full, friction x {k:g}", FULL.replace(tau_coulomb=5e-3 * k, V_deadzone=0.1 * k))
                    for k in (0.25, 0.5, 2.0)]
-        out += [Case("mismatch", dict(plant=label, tuning="default"), Tuning(), mm) for label, mm in plants]
+        out += [Case("mismatch", dict(plant=label, tuning="default"), DEFAULT_M9, mm) for label, mm in plants]
         tunings = [("Qk x_s(theta) 1e-5", dict(xs_theta=1e-5)), ("Qk x_s(theta) 1e-1", dict(xs_theta=1e-1)),
                    ("Qk x_st 1e-5", dict(st=1e-5)), ("Qk x_st 1e-1", dict(st=1e-1)), ("Qk x_un 100", dict(un=100.0)),
                    ("Qk x_un 0.3", dict(un=0.3)), ("Qk x_un 0.2", dict(un=0.2)), ("Qk x_un 0.1", dict(un=0.1)),
@@ -95,7 +97,7 @@ def cases(parts) -> list[Case]:
                 Case("mismatch", dict(plant="full", tuning="Qy_theta 10"), Tuning(Qy=np.diag([10.0, 600.0])), FULL),
                 Case("mismatch", dict(plant="full", tuning="R 0.03"), Tuning(R=0.03), FULL),
                 Case("mismatch", dict(plant="nominal", tuning="Qk x_un 0.1"), Tuning(Qk=_qk(un=0.1)), None),
-                Case("mismatch", dict(plant="full", tuning="default", half_period=20.0), Tuning(), FULL, 40.0, 40.0)]
+                Case("mismatch", dict(plant="full", tuning="default", half_period=20.0), DEFAULT_M9, FULL, 40.0, 40.0)]
     return out
 
 

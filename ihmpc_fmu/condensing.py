@@ -164,7 +164,7 @@ def travel_rows(model: OPOM, m: int, points, Kx: np.ndarray, Ky: np.ndarray):
     arm's excursion after the horizon.  The OPOM carries the pendulum's unstable pole once per output and
     no feedback moves the copy in their difference: an estimate that has it (the filter explaining a
     torque on the pendulum) predicts a growing excursion, so the constraint acts on the disturbance
-    early; the points stop at 0.4 s (``Tuning.travel_points``), where that copy has grown 20-fold."""
+    early; the points stop at 0.2 s (``Tuning.travel_points``), where that copy has grown 4.6-fold."""
     A, B, C = model.A, model.B, model.C
     nu, nx, ny = model.nu, model.nx, model.ny
     nv = m * nu

@@ -64,8 +64,9 @@ TRAVEL = {"srv02-rotpen": math.radians(90.0), "qube-servo2": math.inf}
 #: pendulum's after a torque pulse (docs/studies/moves.md)
 _DEFAULT_S_THETA = 1e6
 #: samples after the horizon's end at which |theta| <= theta_max is imposed on the dual-mode prediction
-#: (the unconstrained controller's closed loop after k+m), out to 0.4 s at dt = 2 ms; and at k+m itself
-_TRAVEL_POINTS_AFTER = (10, 25, 50, 75, 100, 150, 200)
+#: (the unconstrained controller's closed loop after k+m), out to 0.2 s at dt = 2 ms, and at k+m itself: out
+#: to 0.4 s the rows also acted on the small kicks of `cosim run paper` (alpha 10.9 instead of 5.5 deg)
+_TRAVEL_POINTS_AFTER = (10, 25, 50, 75, 100)
 
 
 def _matrix(name, value, n=None, semidefinite=False):
