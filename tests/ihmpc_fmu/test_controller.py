@@ -81,8 +81,9 @@ def test_nan_measurement_holds_the_input_then_latches_a_fault():
 
 def test_snapshot_restores_the_controller():
     p = PendulumParameters.preset()
-    assert PendulumController(p, Tuning()).snapshot()["qp_sense"] == [0] * 17  # 9 moves, 8 input sums
-    assert PendulumController(p).snapshot()["qp_sense"] == [0] * 34  # the travel slack and 2 x 8 travel rows
+    assert PendulumController(p, Tuning(m=9)).snapshot()["qp_sense"] == [0] * 17  # 9 moves, 8 input sums
+    # m = 20: 20 moves, 19 sums, the travel slack and 2 x 6 travel rows
+    assert PendulumController(p).snapshot()["qp_sense"] == [0] * 52
     c = PendulumController(p, start_mode=BALANCE)
     for k in range(100):
         c.step(0.001 * k, 2 * DEG * math.cos(k / 10), 0.1)

@@ -78,7 +78,7 @@ def test_structural_values_cannot_be_changed(native_dir):
     assert "'m' is structural" in msg and "cosim build --set controller.m=" in msg
     msg = fails(inst, inst.fmu.setString, [inst.vars["preset"].valueReference], ["qube-servo2"])
     assert "'preset' is structural" in msg
-    inst.set(m=9, preset="srv02-rotpen", u_max=5.0, start_mode=1)  # the built values, and settable ones
+    inst.set(m=20, preset="srv02-rotpen", u_max=5.0, start_mode=1)  # the built values, and settable ones
     inst.fmu.exitInitializationMode()
     assert "parameter 'u_max' is fixed" in fails(inst, inst.fmu.setReal, [inst.vars["u_max"].valueReference],
                                                   [4.0])

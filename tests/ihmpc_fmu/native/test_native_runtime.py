@@ -79,7 +79,7 @@ def test_replay_agrees_with_the_python_controller(lib, design, measurements):
     np.testing.assert_allclose(c["cost"], py["cost"], rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(c["qp_status"], py["qp_status"])
     assert set(np.unique(py["qp_status"])) == {-1, 0}  # no QP failed; -1: no QP this sample
-    assert np.count_nonzero(py["qp_iterations"] > 1) > 1000  # constrained samples are in it
+    assert np.count_nonzero(py["qp_iterations"] > 1) > 200  # constrained samples are in it (277 at m = 20)
     np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
     assert np.all(np.isfinite(c["Vm"])) and c["Vm"][-1] == 0.0  # ramped to 0 V in fault
 
@@ -189,7 +189,7 @@ def test_reader_refuses_bad_files_with_a_clear_message(lib, design, tmp_path):
 
 def test_runtime_refuses_data_without_an_entry_or_with_a_wrong_shape(lib, tmp_path):
     from ihmpc_fmu.native.design import design_arrays
-    arrays = design_arrays(PendulumController(P, Tuning()))  # without the travel limit: 9 variables
+    arrays = design_arrays(PendulumController(P, Tuning(m=9)))  # m = 9, no travel limit: 9 variables
     no_gain = {k: v for k, v in arrays.items() if k != "kf_correct"}
     (tmp_path / "a.dat").write_bytes(pack(no_gain))
     with pytest.raises(NativeError, match="design data has no entry 'kf_correct'"):
