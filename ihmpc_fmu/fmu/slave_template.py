@@ -74,6 +74,7 @@ class IHMPCControllerPy(Fmi2Slave):
         self._ctrl = None
         self._built_from = None  # the parameter values self._ctrl was made from
         self._t = 0.0
+        self._clamped = False  # the set point is being clamped to theta_max (warned once an episode)
         self._phase = "instantiated"
         self._failed = ""
         for name, _unit, desc in iface.INPUTS:
@@ -171,6 +172,11 @@ class IHMPCControllerPy(Fmi2Slave):
         self._publish(out)
         if out.fault and out.mode == 2:
             self.log(f"IHMPCControllerPy: fault at t = {current_time:g} s: {out.fault}", Fmi2Status.warning)
+        clamped = out.fault.startswith("set point beyond theta_max")
+        if clamped and not self._clamped:  # once a clamp episode
+            self.log(f"IHMPCControllerPy: at t = {current_time:g} s theta_ref = {float(self.theta_ref):g} rad: "
+                     f"{out.fault}", Fmi2Status.warning)
+        self._clamped = clamped
         self._t = current_time + step_size
         return True
 

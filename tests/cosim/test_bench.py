@@ -98,7 +98,7 @@ def test_qp_solver_comparison_on_the_loops_qps():
     qps = []
     b.closed_loop_times(PendulumParameters.preset("srv02-rotpen"), Tuning(), 0.4, True, qps=qps)
     q = b.compare_qp_solvers(qps)
-    assert q["qps"] == 200 and q["variables"] == 9 and q["constraints"] == 17
+    assert q["qps"] == 200 and q["variables"] == 20 and q["constraints"] == 39  # Tuning(): m = 20
     assert q["piqp_dense"]["not_solved"] == q["piqp_sparse"]["not_solved"] == q["daqp"]["not_solved"] == 0
     assert q["piqp_sparse"]["max_rel_objective_diff_vs_piqp_dense"] < 1e-8
     assert q["daqp"]["max_rel_objective_diff_vs_piqp_dense"] < 1e-4
