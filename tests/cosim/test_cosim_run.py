@@ -69,7 +69,11 @@ def _slacks_rise_and_return(s):
     events = s["events"]
     assert {e["kind"] for e in events} == {"setpoint", "disturbance"}
     for e in events:
-        assert e["slack_peak"] > 5 * e["slack_before"], e  # the controller uses its slacks after the event
+        # the controller uses its slacks after a disturbance; a set-point step is a planned move of the
+        # reference (Tuning.move_time), which the arm follows without a jump of the slacks (with
+        # move_time = 0, the chapter's steps, they jump there too)
+        if e["kind"] == "disturbance":
+            assert e["slack_peak"] > 5 * e["slack_before"], e
         # and they return to about zero: the noise floor they had before the event
         assert e["slack_after"] < max(2.0 * e["slack_before"], 0.2 * e["slack_peak"]), e
 
