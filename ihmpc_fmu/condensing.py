@@ -18,7 +18,7 @@ import scipy.linalg
 
 from .opom import OPOM
 
-__all__ = ["Condensed", "QPData", "condense", "terminal_weight", "fit_matrix", "fit_vector"]
+__all__ = ["Condensed", "QPData", "condense", "terminal_weight", "travel_rows", "fit_matrix", "fit_vector"]
 
 
 def terminal_weight(model: OPOM, Qy) -> np.ndarray:
@@ -154,3 +154,36 @@ class QPData:
     A: np.ndarray | None
     b: np.ndarray | None
     constant: float
+
+
+def travel_rows(model: OPOM, m: int, points, Kx: np.ndarray, Ky: np.ndarray):
+    """theta at the samples ahead ``points`` as Th_du du_vec + Th_x x + Th_y y_sp: (Th_du (nt, m nu),
+    Th_x (nt, nx), Th_y (nt, ny)), the rows of the arm-travel constraint.  Up to m the prediction
+    C x(k+j) of the moves; beyond it the OPOM under the unconstrained controller du = Kx x + Ky y_sp (the
+    first move of Problem 1's unconstrained optimum) from x(k+m): a dual-mode prediction, which sees the
+    arm's excursion after the horizon.  The OPOM carries the pendulum's unstable pole once per output and
+    no feedback moves the copy in their difference: an estimate that has it (the filter explaining a
+    torque on the pendulum) predicts a growing excursion, so the constraint acts on the disturbance
+    early; the points stop at 0.2 s (``Tuning.travel_points``), where that copy has grown 4.6-fold."""
+    A, B, C = model.A, model.B, model.C
+    nu, nx, ny = model.nu, model.nx, model.ny
+    nv = m * nu
+    rows_du, rows_x, rows_y = [], [], []
+    Phi, Gam = np.eye(nx), np.zeros((nx, nv))
+    for j in range(1, m + 1):
+        Phi, Gam = A @ Phi, A @ Gam
+        Gam[:, (j - 1) * nu:j * nu] += B
+        if j in points:
+            rows_du.append(C[0] @ Gam)
+            rows_x.append(C[0] @ Phi)
+            rows_y.append(np.zeros(ny))
+    Acl, Bcl = A + B @ Kx, B @ Ky
+    Fi, Hi = np.eye(nx), np.zeros((nx, ny))  # x(k+m+i) = Fi x(k+m) + Hi y_sp
+    for i in range(1, max(points, default=0) - m + 1):
+        Fi, Hi = Acl @ Fi, Acl @ Hi + Bcl
+        if m + i in points:
+            rows_du.append(C[0] @ Fi @ Gam)
+            rows_x.append(C[0] @ Fi @ Phi)
+            rows_y.append(C[0] @ Hi)
+    return (np.array(rows_du).reshape(-1, nv), np.array(rows_x).reshape(-1, nx),
+            np.array(rows_y).reshape(-1, ny))

@@ -23,7 +23,8 @@ from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
 from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit, ramp_to_zero
 from .opom import OPOM
-from .outputs import BALANCE, FAULT, SWING_UP, ControllerOutput
+from .outputs import BALANCE, FAULT, SETPOINT_CLAMPED, SWING_UP, ControllerOutput
+from .reference import MoveShaper
 from .supervisor import (
     EnergyTarget,
     Supervisor,
@@ -66,6 +67,7 @@ class IHMPCBalance:
         self.kf = KalmanFilter(self.model, tuning.Qk, tuning.Rk, Qd=tuning.Qd)
         self._Ad, self._Bd = params.discretization(dt)
         self._handover = self._handover_map(horizon=4 * self.model.nx)
+        self.shaper = MoveShaper(dt, tuning.move_time, *tuning.move_acc, tuning.move_rate)
         self.reset()
 
     @property
@@ -78,6 +80,7 @@ class IHMPCBalance:
         self.u = 0.0
         self.kf.reset()
         self.mpc.reset()
+        self.shaper.reset()
         self.engaged = False
         self.gate.reset()
         self.faulted = False
@@ -85,7 +88,8 @@ class IHMPCBalance:
 
     def snapshot(self) -> dict:
         return {"u": self.u, "kf_x": self.kf.x.copy(), "qp_sense": self.mpc._sense.tolist(), "engaged": self.engaged,
-                "law_gate": self.gate.snapshot(), "law_faulted": self.faulted, "pending": list(self.pending)}
+                "law_gate": self.gate.snapshot(), "law_faulted": self.faulted, "pending": list(self.pending),
+                "move": self.shaper.state()}
 
     def restore(self, snap: dict):
         """Take ``snap`` (:meth:`snapshot`) after checking every field (ValueError naming the first bad one;
@@ -104,11 +108,14 @@ class IHMPCBalance:
         sense = None
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
             sense = check.warm_start(snap["qp_sense"], "qp_sense", len(self.mpc._sense), self.mpc._P.shape[0])
+        move = self.shaper.checked(snap["move"]) if "move" in snap else None
         if "law_gate" in snap:
             self.gate.restore(snap["law_gate"])
         self.u, self.kf.x, self.engaged, self.faulted, self.pending = u, x, engaged, faulted, pending
         if sense is not None:
             self.mpc._sense[:] = sense
+        if move is not None:
+            self.shaper.set_state(move)
 
     # ------------------------------------------------------------ handover
     def _handover_map(self, horizon: int) -> np.ndarray:
@@ -154,6 +161,7 @@ class IHMPCBalance:
         self.u = u
         self.engaged = True
         self.gate.reset(z[0], z[1])
+        self.shaper.reset()  # the first set point after the catch is taken as it is
 
     def _apply(self, du: float) -> float:
         """Send move ``du``; returns the move the plant gets now (``du`` itself without a delay)."""
@@ -191,6 +199,10 @@ class IHMPCBalance:
         if not self.engaged:
             self.hand_over([theta, alpha, 0.0, 0.0], self.u)
         out = ControllerOutput(mode=BALANCE)
+        if abs(theta_ref) > self.tuning.theta_max:  # beyond the arm's travel: the limit instead
+            theta_ref = math.copysign(self.tuning.theta_max, theta_ref)
+            out.fault = SETPOINT_CLAMPED
+        theta_ref = self.shaper.step(theta_ref)  # a step of it as a move
         t0 = perf_counter()
         x = self.kf.correct(np.array([theta, alpha]))
         t1 = perf_counter()
@@ -216,7 +228,8 @@ class PendulumController:
     params : PendulumParameters
         The controller's model of the rig (the OPOM is built from it).
     tuning : Tuning, optional
-        IHMPC and Kalman tuning; default ``Tuning()``.  Its ``dt`` and input limits (``u_min``,
+        IHMPC and Kalman tuning; default ``Tuning.preset(params.name)`` for a preset rig (its
+        amplifier limit), else ``Tuning()``.  Its ``dt`` and input limits (``u_min``,
         ``u_max``, ``du_max``) are also the supervisor's (swing-up, fault ramp).
     swing : SwingUpSettings, optional
         Swing-up, catch and fall settings; default the preset of ``params.name`` if known.
@@ -245,7 +258,9 @@ class PendulumController:
         if tuning is not None and not isinstance(tuning, Tuning):
             raise ValueError(f"tuning must be a Tuning (e.g. Tuning() or Tuning.paper()), got {tuning!r}")
         self.params = params
-        self.tuning = tuning if tuning is not None else Tuning()
+        if tuning is None:  # the rig's own (its amplifier limit), for a known rig
+            tuning = Tuning.preset(params.name) if params.name in params.PRESETS else Tuning()
+        self.tuning = tuning
         if swing is None:
             swing = SwingUpSettings.preset(params.name if params.name in params.PRESETS else "srv02-rotpen")
         self.swing = swing

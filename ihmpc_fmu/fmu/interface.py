@@ -66,6 +66,12 @@ for _i in range(N_OUTPUTS):
 _TUNING_SCALARS["Qd"] = ("Kalman process noise on the input, V^2 (adds B Qd B' to Qk; 0 = none)", "")
 _TUNING_SCALARS["io_delay"] = ("samples between an output and the plant's use of it, accounted for by the design "
                                "(1 for a parallel, Jacobi master)", "")
+_TUNING_SCALARS["theta_max"] = ("arm travel limit |theta| <= theta_max (soft; set points clamped); 0 = none", "rad")
+_TUNING_SCALARS["S_theta"] = ("weight of the arm-travel slack", "1/rad2")
+_TUNING_SCALARS["move_time"] = ("a set-point step becomes a move planned to take this long; 0 = steps as they are", "s")
+_TUNING_SCALARS["move_acc_min"] = ("the moves' least acceleration", "rad/s2")
+_TUNING_SCALARS["move_acc_max"] = ("the moves' acceleration limit", "rad/s2")
+_TUNING_SCALARS["move_rate"] = ("the moves' speed limit", "rad/s")
 
 _SWING_SCALARS = {
     "mu": ("swing-up energy gain", "rad/s2"),
@@ -103,6 +109,8 @@ def tuning_scalars(t: Tuning) -> dict[str, float]:
     v.update({f"Rk[{i + 1}]": r for i, r in enumerate(np.diag(t.Rk))})
     v["Qd"] = t.Qd[0, 0]
     v["io_delay"] = t.io_delay
+    v["theta_max"], v["S_theta"] = (t.theta_max if math.isfinite(t.theta_max) else 0.0), t.S_theta
+    v["move_time"], (v["move_acc_min"], v["move_acc_max"]), v["move_rate"] = t.move_time, t.move_acc, t.move_rate
     return v
 
 
@@ -117,7 +125,8 @@ def parameter_table() -> list[tuple[str, str, object, str, str]]:
     rows: list[tuple[str, str, object, str, str]] = []
     descriptions = {
         "preset": "rig the model parameters default to: srv02-rotpen or qube-servo2",
-        "tuning": "tuning the tuning parameters default to: default (Tuning()) or paper (chapter section 4)",
+        "tuning": "tuning the tuning parameters default to: default (the preset's, Tuning.preset) or paper "
+                  "(chapter section 4)",
         "terminal": "terminal constraints: slacked (Problem 1) or hard",
         "balance": "balance law after the catch: ihmpc (Problem 1), lqmpc (LQ-MPC + Kalman) or lqr (baselines)",
         "realization": "OPOM residue placement, the units of x_un, x_i and so of Sun, Si, Qk: output or residue",
@@ -125,7 +134,7 @@ def parameter_table() -> list[tuple[str, str, object, str, str]]:
     for name, start in STRING_PARAMETERS.items():
         rows.append((name, "String", start, "", descriptions[name]))
     rows.append(("start_mode", "Integer", SWING_UP, "", "0 swing-up from hanging, 1 balance from near upright"))
-    for name, value in tuning_scalars(Tuning()).items():
+    for name, value in tuning_scalars(Tuning.preset()).items():
         desc, unit = _TUNING_SCALARS[name]
         rows.append((name, "Integer" if name in INTEGER_PARAMETERS else "Real", value, unit, desc))
     for name, value in swing_scalars(SwingUpSettings.preset()).items():
@@ -143,7 +152,7 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
     preset = values["preset"]
     params = PendulumParameters.preset(preset, **{k: values[k] for k in PHYSICAL if k in overridden})
 
-    base = {"default": Tuning, "paper": Tuning.paper}.get(values["tuning"])
+    base = {"default": lambda: Tuning.preset(preset), "paper": Tuning.paper}.get(values["tuning"])
     if base is None:
         raise ValueError(f"parameter 'tuning' = {values['tuning']!r} must be 'default' or 'paper'")
     t = tuning_scalars(base())
@@ -158,6 +167,8 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
         Qk=np.diag([t[f"Qk[{i + 1}]"] for i in range(N_STATES)]),
         Rk=np.diag([t[f"Rk[{i + 1}]"] for i in range(N_OUTPUTS)]), Qd=t["Qd"],
         realization=_realization(values["realization"]), io_delay=t["io_delay"],
+        realization=_realization(values["realization"]), theta_max=t["theta_max"] or math.inf, S_theta=t["S_theta"],
+        move_time=t["move_time"], move_acc=(t["move_acc_min"], t["move_acc_max"]), move_rate=t["move_rate"],
     )
 
     s = swing_scalars(SwingUpSettings.preset(preset))

@@ -31,7 +31,9 @@ class State(ct.Structure):
                 ("sense", ct.c_int * MAX_NC), ("sent", ct.c_double * (MAX_DELAY + 1)),
                 ("pending", ct.c_double * MAX_DELAY), ("E_raised", ct.c_double), ("E_last_rate", ct.c_double),
                 ("E_last_deficit", ct.c_double), ("E_armed", ct.c_int), ("last", Output), ("gate_has_good", ct.c_int),
-                ("gate_bad", ct.c_int), ("gate_theta", ct.c_double), ("gate_alpha", ct.c_double)]
+                ("gate_bad", ct.c_int), ("gate_theta", ct.c_double), ("gate_alpha", ct.c_double),
+                ("move_started", ct.c_int), ("move_r", ct.c_double), ("move_v", ct.c_double),
+                ("move_goal", ct.c_double), ("move_a", ct.c_double)]
 
 
 class NativeError(RuntimeError):

@@ -126,13 +126,16 @@ static int step(void *mm, double t, double h, char *msg, size_t n)
         snprintf(msg, n, "communicationStepSize = %.17g s: each doStep is one sample of Ts = %g s", h, m->v.Ts);
         return -1;
     }
-    const int before = m->rs.mode;
+    const int before = m->rs.mode, before_fault = m->rs.last.fault;
     const ihmpc_output *o = ihmpc_step(m->rt, m->v.theta, m->v.alpha, m->v.theta_ref);
     outputs_of(&m->v, o);
     if (o->mode == IHMPC_FAULT && before != IHMPC_FAULT) { /* the fault's reason, once, as a warning */
         int finite = isfinite(m->v.theta) && isfinite(m->v.alpha) && isfinite(m->v.theta_ref);
         snprintf(msg, n, "fault at t = %g s: %s, the last %s (theta %g, alpha %g, theta_ref %g rad); Vm ramps to 0 V",
                  t, ihmpc_fault_message(o->fault), finite ? "implausible" : "non-finite", m->v.theta, m->v.alpha,
+                 m->v.theta_ref);
+    } else if (o->fault == IHMPC_FAULT_CLAMPED && before_fault != IHMPC_FAULT_CLAMPED) { /* once an episode */
+        snprintf(msg, n, "t = %g s: theta_ref = %g rad is beyond the arm's travel theta_max: clamped to it", t,
                  m->v.theta_ref);
     }
     return 0;

@@ -23,6 +23,7 @@ struct ihmpc_runtime {
     double gate[6]; /* MeasurementBounds: theta_max alpha_max theta_move alpha_move theta_quantum alpha_quantum */
     ihmpc_settings s;
     double k_vel;
+    double move_time, move_acc_min, move_acc_max, move_rate; /* the set point's moves; move_time 0: none */
     ihmpc_qp q;
     ihmpc_state* st; /* &own, or the caller's (ihmpc_attach_state) */
     ihmpc_state own;
@@ -182,6 +183,56 @@ static int gate_check(ihmpc_runtime* rt, double theta, double alpha, double thet
     return reason;
 }
 
+#define MOVE_JUMP (PI / 180.0) /* ihmpc_fmu.reference.JUMP */
+
+static void shaper_reset(ihmpc_runtime* rt) {
+    ihmpc_state* st = rt->st;
+    st->move_started = 0;
+    st->move_r = st->move_v = st->move_goal = 0.0;
+    st->move_a = rt->move_acc_max;
+}
+
+/* ihmpc_fmu.reference.MoveShaper.step: the reference for this sample given the set point `target` */
+static double shaper_step(ihmpc_runtime* rt, double target) {
+    ihmpc_state* st = rt->st;
+    if (rt->move_time <= 0.0 || !st->move_started) {
+        st->move_started = 1;
+        st->move_r = st->move_goal = target;
+        st->move_v = 0.0;
+        return st->move_r;
+    }
+    if (target != st->move_goal) {
+        double jump = fabs(target - st->move_goal);
+        if (st->move_r == st->move_goal && st->move_v == 0.0 && jump <= MOVE_JUMP) {
+            st->move_r = st->move_goal = target; /* a slow change from rest passes */
+            return st->move_r;
+        }
+        if (jump > MOVE_JUMP) { /* a new move: its acceleration makes it take move_time */
+            double d = fabs(target - st->move_r), a = 4.0 * d / (rt->move_time * rt->move_time);
+            a = a > rt->move_acc_min ? a : rt->move_acc_min;
+            st->move_a = a < rt->move_acc_max ? a : rt->move_acc_max;
+        }
+        st->move_goal = target;
+    }
+    if (st->move_r == st->move_goal && st->move_v == 0.0) return st->move_r;
+    double d = st->move_goal - st->move_r;
+    double stop = copysign(sqrt(2.0 * st->move_a * fabs(d)), d); /* the fastest speed that still stops there */
+    double want = stop > -rt->move_rate ? stop : -rt->move_rate;
+    want = want < rt->move_rate ? want : rt->move_rate;
+    double dv = st->move_a * rt->dt, step = want - st->move_v;
+    step = step > -dv ? step : -dv;
+    step = step < dv ? step : dv;
+    st->move_v = st->move_v + step;
+    double r = st->move_r + st->move_v * rt->dt;
+    if ((st->move_goal - r) * d <= 0.0) { /* arrived or passed: on the set point, at rest */
+        st->move_r = st->move_goal;
+        st->move_v = 0.0;
+    } else {
+        st->move_r = r;
+    }
+    return st->move_r;
+}
+
 const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, double theta_ref) {
     double t0 = ihmpc_now(), tq = -1.0;
     ihmpc_state* st = rt->st;
@@ -244,13 +295,20 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
             opom_state(rt, z, n ? st->sent[0] : st->u, st->x);
             for (int i = 0; i < n; i++) st->pending[i] = st->sent[i + 1] - st->sent[i];
             st->started_balance = 1;
+            shaper_reset(rt); /* the first set point after the catch is taken as it is */
         }
+        double ref = theta_ref;
+        if (fabs(ref) > rt->q.theta_max) { /* beyond the arm's travel: the limit instead (IHMPCBalance.step) */
+            ref = copysign(rt->q.theta_max, ref);
+            out.fault = IHMPC_FAULT_CLAMPED;
+        }
+        ref = shaper_step(rt, ref); /* a step of it as a move */
         kalman_correct(rt, theta, alpha_w);
         tq = ihmpc_now();
         double xs[IHMPC_MAX_NX]; /* IHMPCBalance.predicted_state: x after the pending moves */
         memcpy(xs, st->x, (size_t)rt->nx * sizeof(double));
         for (int i = 0; i < n; i++) opom_predict(rt, xs, st->pending[i], xs);
-        ihmpc_qp_solve(&rt->q, xs, st->u, theta_ref, st->sense, &out);
+        ihmpc_qp_solve(&rt->q, xs, st->u, ref, st->sense, &out);
         double du = rt->q.dv[0];
         st->u += du;
         kalman_predict(rt, apply_move(rt, du));
@@ -355,14 +413,31 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     if (!dims) return NULL;
     int nx = (int)dims[0], ny = (int)dims[1], nu = (int)dims[2], m = (int)dims[3], nst = (int)dims[4];
     int nun = (int)dims[5], ni = (int)dims[6], nc = (int)dims[7], horizon = (int)dims[8];
-    if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 || nc != 2 * m - 1 ||
-        nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 || m + 5 + (2 * m + nst + m + 5) + m + nc > 512) {
-        snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d are not a pendulum design "
-                 "(nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 <= %d)", nx, ny, nu, m, nun, ni, nc,
-                 IHMPC_MAX_NX, IHMPC_MAX_NC);
+    /* the arm-travel constraint (optional entry): [theta_max, travel points]; none: INFINITY, 0 */
+    int tr_rows = 0, tr_cols = 0;
+    const double* travel = ihmpc_data_get(d, "travel", &tr_rows, &tr_cols);
+    if (travel && (tr_rows != 1 || tr_cols != 2 || !(travel[0] > 0) || travel[1] < 1 || travel[1] > IHMPC_MAX_NC)) {
+        snprintf(err, errlen, "design entry 'travel' must be 1x2 [theta_max > 0, points >= 1]");
         return NULL;
     }
-    int nv = m, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
+    int nt = travel ? (int)travel[1] : 0, ne = nt > 0;
+    /* the set point's moves (optional entry): [move_time, acc_min, acc_max, rate_max]; none: steps as they are */
+    int mv_rows = 0, mv_cols = 0;
+    const double* move = ihmpc_data_get(d, "move", &mv_rows, &mv_cols);
+    if (move && (mv_rows != 1 || mv_cols != 4 || !(move[0] > 0 && isfinite(move[0])) || !(move[1] > 0) ||
+                 !(move[2] >= move[1] && isfinite(move[2])) || !(move[3] > 0 && isfinite(move[3])))) {
+        snprintf(err, errlen, "design entry 'move' must be 1x4 [move_time > 0, 0 < acc_min <= acc_max, rate > 0]");
+        return NULL;
+    }
+    int nv = m + ne, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
+    if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 ||
+        nc != 2 * m - 1 + ne + 2 * nt || nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 ||
+        nv + ns + nr + nv + nc + nt > 512 || ns + nr > 256) {
+        snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d (travel points %d) are not a "
+                 "pendulum design (nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 (+ 1 + 2 points) <= %d)", nx, ny,
+                 nu, m, nun, ni, nc, nt, IHMPC_MAX_NX, IHMPC_MAX_NC);
+        return NULL;
+    }
     ihmpc_settings s;
     if (settings) {
         s = *settings;
@@ -395,7 +470,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     }
     struct { const char* name; int rows, cols; } want[] = {
         {"kf_correct", nx, nx + ny}, {"kf_predict", nx, nx + 1}, {"qp_H", nv, nv}, {"qp_A", nc - nv, nv},
-        {"qp_Mz", nv + ns + nr + nv + nc, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv},
+        {"qp_Mz", nv + ns + nr + nv + nc + nt, nz}, {"qp_Mdu", ns + nr, nv}, {"qp_G", nc, nv},
         {"qp_PG", nv, nc}, {"qp_GPG", nc, nc}, {"ho_Ad", 4, 4}, {"ho_Bd", 4, 1},
         {"ho_map", nx, ny * horizon}};
     enum { N_WANT = sizeof want / sizeof want[0] };
@@ -406,7 +481,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
         total += (size_t)want[k].rows * want[k].cols;
     }
     /* work arrays: f lo hi xsol lam z dv S L Sinv W, the Kalman transposes, the QP's, then the estimator's ys */
-    size_t qp_work = ihmpc_qp_work_size(nz, nv, ns, nr, nc);
+    size_t qp_work = ihmpc_qp_work_size(nz, nv, ns, nr, nc, nt);
     size_t extra = (size_t)nv + nc + nc + nv + nc + nz + nv + 4 * (size_t)nv * nv + (size_t)(2 * nx + 3) * nx +
                    qp_work + (size_t)ny * horizon;
     ihmpc_runtime* rt = calloc(1, sizeof *rt);
@@ -445,6 +520,11 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     p += qp_work;
     rt->scratch = p;
     q->nx = nx, q->nv = nv, q->nc = nc, q->nz = nz, q->nr = nr, q->ns = ns;
+    q->nm = m, q->nt = nt, q->theta_max = travel ? travel[0] : INFINITY;
+    rt->move_time = move ? move[0] : 0.0;
+    rt->move_acc_min = move ? move[1] : 1.0;
+    rt->move_acc_max = move ? move[2] : 1.0;
+    rt->move_rate = move ? move[3] : 1.0;
     q->du_max = s.du_max, q->u_min = s.u_min, q->u_max = s.u_max;
     q->umin_qp = isfinite(s.u_min) ? s.u_min : -INF_BOUND;
     q->umax_qp = isfinite(s.u_max) ? s.u_max : INF_BOUND;
@@ -476,6 +556,7 @@ void ihmpc_free(ihmpc_runtime* rt) {
 
 void ihmpc_reset(ihmpc_runtime* rt) {
     memset(rt->st, 0, sizeof *rt->st);
+    shaper_reset(rt);
     rt->st->mode = rt->s.start_mode;
     rt->st->last.mode = rt->s.start_mode;
     rt->st->last.qp_status = IHMPC_QP_NOT_RUN;
@@ -499,6 +580,7 @@ const char* ihmpc_fault_message(int fault) {
         case IHMPC_FAULT_LATCHED: return "too many bad measurements in a row";
         case IHMPC_FAULT_IMPLAUSIBLE:
             return "implausible measurement (out of range, or a jump no pendulum makes in one sample): input held";
+        case IHMPC_FAULT_CLAMPED: return "set point beyond theta_max (the arm's travel): clamped to it";
         default: return "";
     }
 }

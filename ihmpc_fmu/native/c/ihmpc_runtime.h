@@ -24,9 +24,10 @@ extern "C" {
 #define IHMPC_QP_FALLBACK 16 /* OR-ed in when Vm comes from the safe fallback move */
 
 #define IHMPC_FAULT_NONE 0
-#define IHMPC_FAULT_HELD 1       /* non-finite measurement or set point: input held */
-#define IHMPC_FAULT_LATCHED 2    /* too many bad measurements in a row: ramp to 0 V */
+#define IHMPC_FAULT_HELD 1        /* non-finite measurement or set point: input held */
+#define IHMPC_FAULT_LATCHED 2     /* too many bad measurements in a row: ramp to 0 V */
 #define IHMPC_FAULT_IMPLAUSIBLE 3 /* out of range, or a jump no pendulum makes: input held */
+#define IHMPC_FAULT_CLAMPED 4     /* set point beyond theta_max: clamped to it (the input is not held) */
 
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32
@@ -73,6 +74,8 @@ typedef struct {
 #define GATE_BAD_MAX 1000000000 /* the bad-sample count saturates (ihmpc_fmu.measurement.BAD_COUNT_MAX) */
     int gate_has_good, gate_bad;   /* MeasurementGate: a last good sample?  bad samples since it */
     double gate_theta, gate_alpha; /* the last good sample, rad */
+    int move_started; /* the set point's move (ihmpc_fmu.reference.MoveShaper): reference, its rate, goal, acceleration */
+    double move_r, move_v, move_goal, move_a;
 } ihmpc_state;
 
 typedef struct ihmpc_runtime ihmpc_runtime;

@@ -66,8 +66,8 @@ static int check_outputs(const IHMPCModel *m, char *msg, size_t n)
     }
     if (!valid_qp_status(o->qp_status)) return bad(msg, n, "last.qp_status", "is not a QP status code", o->qp_status);
     if (o->qp_iterations < 0) return bad(msg, n, "last.qp_iterations", "is negative", o->qp_iterations);
-    if (o->fault < IHMPC_FAULT_NONE || o->fault > IHMPC_FAULT_LATCHED)
-        return bad(msg, n, "last.fault", "is not a fault code (0, 1, 2)", o->fault);
+    if (o->fault < IHMPC_FAULT_NONE || o->fault > IHMPC_FAULT_CLAMPED)
+        return bad(msg, n, "last.fault", "is not a fault code (0 .. 4)", o->fault);
     if (o->mode != m->rs.mode) return bad(msg, n, "last.mode", "differs from the supervisor's mode", o->mode);
     if (o->Vm != m->rs.u) return bad(msg, n, "last.Vm", "V differs from the held input u", o->Vm);
     /* what fmi2GetReal/fmi2GetInteger return: exactly the runtime's last output */
@@ -171,6 +171,13 @@ int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode
     if (!(st->E_last_deficit >= 0.0 && bounded(st->E_last_deficit)))
         return bad(msg, n, "E_last_deficit", "J is not finite and >= 0", st->E_last_deficit);
     if (st->E_armed != 0 && st->E_armed != 1) return bad(msg, n, "E_armed", "is not 0 or 1", st->E_armed);
+    /* the set point's move (MoveShaper) */
+    if (st->move_started != 0 && st->move_started != 1)
+        return bad(msg, n, "move_started", "(set-point move) is not 0 or 1", st->move_started);
+    if (!bounded(st->move_r) || !bounded(st->move_v) || !bounded(st->move_goal))
+        return bad(msg, n, "move_r", "/ 'move_v' / 'move_goal' (set-point move) are not finite within 1e9", st->move_r);
+    if (!(st->move_a >= 0.0 && bounded(st->move_a)))
+        return bad(msg, n, "move_a", "rad/s^2 (set-point move) is not finite and >= 0", st->move_a);
     if (st->gate_has_good != 0 && st->gate_has_good != 1)
         return bad(msg, n, "gate_has_good", "(measurement gate) is not 0 or 1", st->gate_has_good);
     if (st->gate_bad < 0 || st->gate_bad > GATE_BAD_MAX)

@@ -79,7 +79,7 @@ def test_replay_agrees_with_the_python_controller(lib, design, measurements):
     np.testing.assert_allclose(c["cost"], py["cost"], rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(c["qp_status"], py["qp_status"])
     assert set(np.unique(py["qp_status"])) == {-1, 0}  # no QP failed; -1: no QP this sample
-    assert np.count_nonzero(py["qp_iterations"] > 1) > 1000  # constrained samples are in it
+    assert np.count_nonzero(py["qp_iterations"] > 1) > 200  # constrained samples are in it (277 at m = 20)
     np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
     assert np.all(np.isfinite(c["Vm"])) and c["Vm"][-1] == 0.0  # ramped to 0 V in fault
 
@@ -88,7 +88,7 @@ def test_overrides_at_initialization_match_python_with_the_same_values(lib, desi
     """Per-sample values set over the data file's defaults (u and du limits, swing-up and catch settings)
     give what the Python controller built with them gives; the structural data stays."""
     swing = PendulumController(P).swing.replace(mu=40.0, catch_angle=math.radians(15.0), max_bad_samples=2)
-    tuning = Tuning(du_max=0.8, u_min=-6.0, u_max=6.0)
+    tuning = Tuning.preset().replace(du_max=0.8, u_min=-6.0, u_max=6.0)  # the design's, with the overrides
     py = replay(PendulumController(P, tuning, swing), measurements[:6000])
     c = replay(NativeController(lib, design, du_max=0.8, u_min=-6.0, u_max=6.0, mu=40.0,
                                 catch_angle=math.radians(15.0), max_bad_samples=2), measurements[:6000])
@@ -189,7 +189,7 @@ def test_reader_refuses_bad_files_with_a_clear_message(lib, design, tmp_path):
 
 def test_runtime_refuses_data_without_an_entry_or_with_a_wrong_shape(lib, tmp_path):
     from ihmpc_fmu.native.design import design_arrays
-    arrays = design_arrays(PendulumController(P))
+    arrays = design_arrays(PendulumController(P, Tuning(m=9)))  # m = 9, no travel limit: 9 variables
     no_gain = {k: v for k, v in arrays.items() if k != "kf_correct"}
     (tmp_path / "a.dat").write_bytes(pack(no_gain))
     with pytest.raises(NativeError, match="design data has no entry 'kf_correct'"):
@@ -240,6 +240,8 @@ def category(fault) -> int:
         return 0
     if fault.startswith("too many"):
         return 2
+    if fault.startswith("set point beyond"):
+        return 4
     return 1 if fault.startswith("non-finite") else 3
 
 
@@ -350,3 +352,44 @@ def test_design_data_io_delay_out_of_range_is_refused(lib, tmp_path):
     path.write_bytes(pack(arrays))
     with pytest.raises(NativeError, match=r"io_delay = 33 must be a whole number of samples in 0..32"):
         NativeController(lib, path)
+
+
+def test_travel_limit_and_shaped_moves_agree_bit_for_bit(lib, tmp_path):
+    """The arm-travel rows active (a 0.5 N.m pulse with theta_max = 60 deg), set-point steps shaped into moves
+    and one beyond the travel clamped: C and Python give the same Vm, cost and DAQP iterations at every
+    sample, and the same clamp (fault 3, its message)."""
+    tuning = Tuning.preset().replace(theta_max=math.radians(60.0))
+    ref = lambda t: 0.0 if t < 1.5 else (math.radians(40.0) if t < 3.0 else math.radians(75.0))  # noqa: E731
+    r = simulate(P, 4.0, controller=PendulumController(P, tuning, start_mode=BALANCE), x0=(0.0, 0.0, 0.0, 0.0),
+                 theta_ref=ref, tau_d=lambda t: 0.5 if 0.5 <= t < 0.52 else 0.0, mismatch=Mismatch.rig_like(P))
+    seq = np.column_stack([r["theta"], r["alpha"], r["theta_ref"]])
+    py_ctrl = PendulumController(P, tuning, start_mode=BALANCE)
+    mpc = py_ctrl.mpc
+    first_travel_row = mpc._nc - 2 * mpc._nt
+    travel_active = 0
+    for theta, alpha, theta_ref in seq[:1000]:  # the pulse: count the samples with a travel row active
+        py_ctrl.step(theta, alpha, theta_ref)
+        travel_active += bool(np.any(mpc._sense[first_travel_row:]))
+    assert travel_active > 20
+    py = replay(PendulumController(P, tuning, start_mode=BALANCE), seq)
+    design = write_design(tmp_path / "travel.dat", PendulumController(P, tuning, start_mode=BALANCE))
+    native = NativeController(lib, design)
+    c = replay(native, seq)
+    np.testing.assert_array_equal(c["Vm"], py["Vm"])
+    np.testing.assert_array_equal(c["cost"], py["cost"])
+    np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
+    assert native.step(seq[-1, 0], seq[-1, 1], math.radians(75.0)).fault == 4  # IHMPC_FAULT_CLAMPED
+    assert native.fault_message(3) == "set point beyond theta_max (the arm's travel): clamped to it"
+    assert py_ctrl.step(seq[-1, 0], seq[-1, 1], math.radians(75.0)).fault == native.fault_message(3)
+
+
+@pytest.mark.parametrize("entry, value, message", [
+    ("travel", [[-1.0, 8.0]], "design entry 'travel' must be 1x2"),
+    ("move", [[1.6, 2.0, 1.0, 4.0]], "design entry 'move' must be 1x4")])
+def test_runtime_refuses_bad_travel_or_move_entries(lib, tmp_path, entry, value, message):
+    from ihmpc_fmu.native.design import design_arrays
+    arrays = design_arrays(PendulumController(P))
+    arrays[entry] = np.array(value)
+    (tmp_path / "bad.dat").write_bytes(pack(arrays))
+    with pytest.raises(NativeError, match=message):
+        NativeController(lib, tmp_path / "bad.dat")
