@@ -167,7 +167,7 @@ def make_controller(values: dict, overridden: set[str]) -> PendulumController:
         Qk=np.diag([t[f"Qk[{i + 1}]"] for i in range(N_STATES)]),
         Rk=np.diag([t[f"Rk[{i + 1}]"] for i in range(N_OUTPUTS)]), Qd=t["Qd"],
         realization=_realization(values["realization"]), io_delay=t["io_delay"],
-        realization=_realization(values["realization"]), theta_max=t["theta_max"] or math.inf, S_theta=t["S_theta"],
+        theta_max=t["theta_max"] or math.inf, S_theta=t["S_theta"],
         move_time=t["move_time"], move_acc=(t["move_acc_min"], t["move_acc_max"]), move_rate=t["move_rate"],
     )
 

@@ -273,6 +273,9 @@ class IHMPCControllerPy(Fmi2Slave):
         checked first; a refused state changes nothing."""
         values, t, phase, overridden, snap = self._checked(state, "fmi2SetFMUstate")
         params = {name: values[name] for name, *_ in self._iface.parameter_table()}
+        # a parameter the state changed without marking it set is still what the state says: the controller
+        # is made from it (and checked), never left reporting one value while it runs another
+        overridden |= {name for name, value in params.items() if value != getattr(self, name)}
         ctrl = self._ctrl
         if snap is not None:
             try:

@@ -16,9 +16,15 @@ from . import interface as I
 #: the Python FMU's one variable the native one has not: where its code was loaded from
 BUNDLE_PATH = Var("bundle_path", "String", "local", None, None, "folder the controller's Python code is loaded from")
 
-#: the ranges the FMUs check at initialization, beyond what the library checks
+#: the largest voltage limit an FMU takes, V: beyond any bench amplifier of these rigs (the presets' own
+#: limits are 12 V and 10 V), so that no setting, and no restored state, can command more
+V_LIMIT = 24.0
+
+#: the ranges the FMUs check at initialization (and in a restored state), beyond what the library checks
 _RANGES = {"start_mode": (0, 1, True, True), "max_bad_samples": (1, 1000000, True, True),
-           "io_delay": (0, IO_DELAY_MAX, True, True)}
+           "io_delay": (0, IO_DELAY_MAX, True, True),
+           "u_min": (-V_LIMIT, 0.0, True, True), "u_max": (0.0, V_LIMIT, True, True),
+           "du_max": (0.0, V_LIMIT, False, True), "v_swing": (0.0, V_LIMIT, False, True)}
 
 
 def _field(name: str) -> str:

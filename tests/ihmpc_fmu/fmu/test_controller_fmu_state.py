@@ -99,6 +99,15 @@ def test_a_bad_field_is_refused_when_deserialized(pair, path, value, named):
     refused(pair, _edit(pair, _set(path, value)), named)
 
 
+def _sense(first):
+    """The warm start's first entries replaced (the rest inactive; None: every row active), whatever the
+    design's row count."""
+    def change(s):
+        rows = len(s["_ctrl"]["qp_sense"])
+        s["_ctrl"]["qp_sense"] = [1] * rows if first is None else first + [0] * (rows - len(first))
+    return change
+
+
 def _held(value):
     def change(s):
         s["Vm"] = s["_ctrl"]["u"] = value
@@ -109,9 +118,12 @@ def _held(value):
     (_held(1e6), "'u' = 1000000.0 V (the held input) is outside the limits [-12, 12] V"),
     (_set(("_ctrl", "vel"), [0.0, float("nan"), 0.0, 0.0]), "vel.theta_rate' = nan"),
     (_set(("_ctrl", "kf_x"), [float("nan")] + [0.0] * 8), "kf_x[0] = nan (Kalman estimate)"),
-    (_set(("_ctrl", "qp_sense"), [0, 0, 7] + [0] * 14), "qp_sense[2] = 7 (QP warm start) is not a constraint state"),
-    (_set(("_ctrl", "qp_sense"), [1] * 10 + [0] * 7), "10 active rows, more than the 9 moves"),
+    (_sense([0, 0, 7]), "qp_sense[2] = 7 (QP warm start) is not a constraint state"),
+    (_sense(None), " active rows, more than the "),
     (_set(("_ctrl", "bad"), -1), "'bad' = -1 is not an integer in [0, 6]"),
+    # a parameter the state changed without marking it set: the controller is made from it, so checked
+    (_set(("u_max",), float("nan")), "'u_max' = nan must be finite"),
+    (_set(("m",), 5), "'qp_sense' (QP warm start) is not"),  # an m = 5 controller cannot take m = 20's warm start
 ])
 def test_a_bad_controller_field_is_refused_when_set(pair, change, named):
     refused(pair, _edit(pair, change), named, at="fmi2SetFMUstate")

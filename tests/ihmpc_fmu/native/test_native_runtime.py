@@ -299,18 +299,18 @@ class ClosedLoop:
 
 
 def test_closed_loop_glitch_in_swing_up_or_balance_vm_returns_to_the_clean_run(lib, design):
-    """The runtime in the loop, each glitch kind alone at sample 820 (swing-up) and 1420 (balance): the input
-    held on its sample, no fault, and Vm within 0.05 V of the clean run's from the next sample on (measured:
-    at most 0.014 V in swing-up, 4e-4 V in balance); after the swing-up glitch the pendulum is caught at the
-    clean run's sample, 1120."""
+    """The runtime in the loop, each glitch kind alone at sample 420 (swing-up) and 1020 (balance): the input
+    held on its sample, no fault, and Vm within 0.05 V of the clean run's from the next sample on; after the
+    swing-up glitch the pendulum is caught at the clean run's sample."""
     loop = ClosedLoop(NativeController(lib, design))
-    loop.run(820)
+    loop.run(420)
     swing = loop.checkpoint()
-    clean, clean_mode = loop.run(700)
+    clean, clean_mode = loop.run(1000)
     loop.rewind(swing)
-    Vm, mode = loop.run(700, {0: GLITCHES[0]})
-    assert 820 + int(np.argmax(clean_mode == BALANCE)) == 820 + int(np.argmax(mode == BALANCE)) == 1120
-    assert np.all(mode[300:] == BALANCE) and np.max(np.abs(Vm[-100:] - clean[-100:])) < 1e-3
+    Vm, mode = loop.run(1000, {0: GLITCHES[0]})
+    caught = int(np.argmax(clean_mode == BALANCE))
+    assert 100 < caught == int(np.argmax(mode == BALANCE)) < 600  # in swing-up at the glitch, caught at the same sample
+    assert np.all(mode[caught:] == BALANCE) and np.max(np.abs(Vm[-100:] - clean[-100:])) < 1e-3
     loop.rewind(swing)
     loop.run(600)
     balance = loop.checkpoint()

@@ -12,6 +12,7 @@ from fmi_host import STATE_HEADER, Instance, fails, resign_state, unzip
 from support import build_state_fuzz, state_layout
 
 from ihmpc_fmu.native.fmu import build_native_fmu
+from ihmpc_fmu.tuning import Tuning
 
 H = 0.002
 
@@ -105,8 +106,10 @@ def test_a_warm_start_with_codes_daqp_does_not_know_is_refused(pair, at):
     ("bad_samples", "<i", -1, "'bad_samples' = -1"),
     ("theta_has_last", "<i", 2, "'theta_has_last' = 2 is not 0 or 1"),
     ("last_qp_status", "<i", 5, "'last.qp_status' = 5 is not a QP status code"),
-    ("m", "<i", 5, "'m' = 5: structural, this build has 9"),
-    ("u_max", "<d", -20.0, "settings need u_min (-12 V) < u_max (-20 V)"),
+    ("m", "<i", 5, f"'m' = 5: structural, this build has {Tuning().m}"),
+    ("u_max", "<d", -20.0, "'u_max'"),
+    ("u_max", "<d", 1e7, "'u_max'"),  # the limits a state carries are bounded too: no 1e6 V held input then
+    ("du_max", "<d", 1e300, "'du_max'"),
 ])
 def test_a_field_out_of_its_range_is_refused_by_name(pair, at, field, fmt, value, named):
     inst, twin = pair
