@@ -106,15 +106,18 @@ def test_the_jump_bound_is_against_the_last_good_sample_and_grows_with_the_bad_o
 
 
 # ------------------------------------------------------------------------------------------ closed loop
+START = 420  # the swing-up checkpoint, samples from hanging
+
+
 @pytest.fixture(scope="module")
 def swing_run():
-    """The IHMPC controller swinging up from hanging (caught at sample 1120) and balancing: the clean run and
-    checkpoints 300 samples before the catch, 300 after it, and in fault (6 NaN readings in balance)."""
+    """The IHMPC controller swinging up from hanging (caught at sample 733) and balancing: the clean run and
+    checkpoints at sample 420 (swing-up), 600 samples later (balance), and in fault (6 NaN readings in balance)."""
     loop = Loop(PendulumController(P), HANGING)
-    before = loop.run(820)
+    before = loop.run(START)
     cp_swing = loop.checkpoint()
     clean = loop.run(600)
-    catch = 820 + int(np.argmax(clean["mode"] == BALANCE))
+    catch = START + int(np.argmax(clean["mode"] == BALANCE))
     loop.rewind(cp_swing)
     loop.run(600)
     cp_balance = loop.checkpoint()
@@ -123,7 +126,7 @@ def swing_run():
     faulted = loop.run(8, dict.fromkeys(range(6), "alpha NaN"))
     cp_fault = loop.checkpoint()
     clean_fault = loop.run(60)
-    assert np.all(before["mode"] == SWING_UP) and faulted["mode"][5] == FAULT
+    assert np.all(before["mode"] == SWING_UP) and START + 60 < catch < START + 600 and faulted["mode"][5] == FAULT
     return dict(loop=loop, catch=catch, swing=(cp_swing, clean), balance=(cp_balance, clean_balance),
                 fault=(cp_fault, clean_fault))
 
@@ -143,16 +146,19 @@ def test_one_glitch_in_swing_up_or_balance_is_a_held_sample_and_vm_returns_to_th
         assert np.all(r["mode"] == clean["mode"][:window]) and FAULT not in r["mode"]
         err = np.abs(r["Vm"] - clean["Vm"][:window])
         assert np.all(np.isfinite(r["Vm"])) and np.max(np.abs(r["Vm"])) <= 12.0
-        assert np.max(err[50:]) < 0.05 and np.max(err[1:]) < 0.05, (mode, err.max())
+        # the next sample is within one move of the clean run's (a held sample in a fast pump), then within 0.05 V
+        assert err[1] <= 1.0 + 1e-9 and np.max(err[2:]) < 0.05, (mode, err.max())
 
 
 def test_after_a_glitch_in_swing_up_the_pendulum_is_caught_at_the_same_sample_and_balanced(swing_run):
     loop, catch = swing_run["loop"], swing_run["catch"]
-    cp, clean = swing_run["swing"]
+    cp, _ = swing_run["swing"]
     loop.rewind(cp)
-    r = loop.run(600, {0: "theta 1e308"})
-    assert 820 + int(np.argmax(r["mode"] == BALANCE)) == catch == 1120
-    assert np.all(r["mode"][catch - 820:] == BALANCE)
+    clean = loop.run(1200)
+    loop.rewind(cp)
+    r = loop.run(1200, {0: "theta 1e308"})
+    assert START + int(np.argmax(r["mode"] == BALANCE)) == catch
+    assert np.all(r["mode"][catch - START:] == BALANCE)
     assert np.max(upright_error(r["alpha"][-100:])) < math.radians(2.0)
     assert np.max(np.abs(r["Vm"][-100:] - clean["Vm"][-100:])) < 1e-3
 

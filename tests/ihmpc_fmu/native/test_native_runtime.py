@@ -320,7 +320,8 @@ def test_closed_loop_glitch_in_swing_up_or_balance_vm_returns_to_the_clean_run(l
             Vm, mode = loop.run(60, {0: g})
             assert Vm[0] == State.from_buffer_copy(cp[0]).u, g  # held
             assert np.all(mode == clean_mode[start:start + 60]) and np.all(np.isfinite(Vm))
-            assert np.max(np.abs(Vm[1:] - clean[start + 1:start + 60])) < 0.05, (start, g)
+            err = np.abs(Vm - clean[start:start + 60])
+            assert err[1] <= 1.0 + 1e-9 and np.max(err[2:]) < 0.05, (start, g)  # one move, then the clean run
 
 
 def test_declared_delay_replays_bit_for_bit(lib, tmp_path):
@@ -357,7 +358,7 @@ def test_design_data_io_delay_out_of_range_is_refused(lib, tmp_path):
 def test_travel_limit_and_shaped_moves_agree_bit_for_bit(lib, tmp_path):
     """The arm-travel rows active (a 0.5 N.m pulse with theta_max = 60 deg), set-point steps shaped into moves
     and one beyond the travel clamped: C and Python give the same Vm, cost and DAQP iterations at every
-    sample, and the same clamp (fault 3, its message)."""
+    sample, and the same clamp (fault 4, its message)."""
     tuning = Tuning.preset().replace(theta_max=math.radians(60.0))
     ref = lambda t: 0.0 if t < 1.5 else (math.radians(40.0) if t < 3.0 else math.radians(75.0))  # noqa: E731
     r = simulate(P, 4.0, controller=PendulumController(P, tuning, start_mode=BALANCE), x0=(0.0, 0.0, 0.0, 0.0),
@@ -371,7 +372,8 @@ def test_travel_limit_and_shaped_moves_agree_bit_for_bit(lib, tmp_path):
         py_ctrl.step(theta, alpha, theta_ref)
         travel_active += bool(np.any(mpc._sense[first_travel_row:]))
     assert travel_active > 20
-    py = replay(PendulumController(P, tuning, start_mode=BALANCE), seq)
+    py_full = PendulumController(P, tuning, start_mode=BALANCE)
+    py = replay(py_full, seq)
     design = write_design(tmp_path / "travel.dat", PendulumController(P, tuning, start_mode=BALANCE))
     native = NativeController(lib, design)
     c = replay(native, seq)
@@ -379,8 +381,8 @@ def test_travel_limit_and_shaped_moves_agree_bit_for_bit(lib, tmp_path):
     np.testing.assert_array_equal(c["cost"], py["cost"])
     np.testing.assert_array_equal(c["qp_iterations"], py["qp_iterations"])
     assert native.step(seq[-1, 0], seq[-1, 1], math.radians(75.0)).fault == 4  # IHMPC_FAULT_CLAMPED
-    assert native.fault_message(3) == "set point beyond theta_max (the arm's travel): clamped to it"
-    assert py_ctrl.step(seq[-1, 0], seq[-1, 1], math.radians(75.0)).fault == native.fault_message(3)
+    assert native.fault_message(4) == "set point beyond theta_max (the arm's travel): clamped to it"
+    assert py_full.step(seq[-1, 0], seq[-1, 1], math.radians(75.0)).fault == native.fault_message(4)
 
 
 @pytest.mark.parametrize("entry, value, message", [

@@ -11,8 +11,10 @@ import pytest
 from fmi_host import STATE_HEADER, Instance, fails, resign_state, unzip
 from support import build_state_fuzz, state_layout
 
+from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.native.fmu import build_native_fmu
 from ihmpc_fmu.tuning import Tuning
+from plant_fmu.parameters import PendulumParameters
 
 H = 0.002
 
@@ -86,12 +88,15 @@ def pair(native_dir):
 def test_a_warm_start_with_codes_daqp_does_not_know_is_refused(pair, at):
     inst, twin = pair
     blob = saved(inst)
-    assert struct.unpack_from("<9i", blob, at["sense"]) != (0,) * 9  # the QP's warm start is in use
+    mpc = PendulumController(PendulumParameters.preset(), Tuning.preset()).mpc  # the shipped build's QP
+    rows, moves = mpc._nc, mpc._P.shape[0]
+    assert struct.unpack_from(f"<{rows}i", blob, at["sense"]) != (0,) * rows  # the QP's warm start is in use
     msg = refused(inst, twin, edited(blob, at["sense"] + 4 * 2, "<i", 7), "'sense[2]' = 7")
     assert "not a constraint state of row 2" in msg
-    refused(inst, twin, edited(blob, at["sense"], "<10i", *([1] * 10)), "10 active rows, more than the 9 moves")
-    refused(inst, twin, edited(blob, at["sense"] + 4 * 17, "<i", 1), "'sense[17]' = 1 (QP warm start): the QP has "
-                                                                      "17 rows")
+    refused(inst, twin, edited(blob, at["sense"], f"<{moves + 1}i", *([1] * (moves + 1))),
+            f"{moves + 1} active rows, more than the ")
+    refused(inst, twin, edited(blob, at["sense"] + 4 * rows, "<i", 1),
+            f"'sense[{rows}]' = 1 (QP warm start): the QP has {rows} rows")
 
 
 @pytest.mark.parametrize("field, fmt, value, named", [
@@ -133,13 +138,13 @@ def test_a_state_of_another_variant_is_refused(pair, tmp_path):
     unzip(build_native_fmu(tmp_path, {"m": 5}), variant)
     other = balancing(variant)
     try:
-        assert other.get("m") == [5] and inst.get("m") == [9]
+        assert other.get("m") == [5] and inst.get("m") == [Tuning().m]
         refused(inst, twin, saved(other), "'guid': saved by the FMU with GUID")
         state = other.fmu.getFMUstate()  # the pointer of another instance, of the other variant
         msg = fails(inst, inst.fmu.setFMUstate, state)
         assert f"GUID '{other.md.guid}', this instance's is '{inst.md.guid}'" in msg, msg
         other.fmu.freeFMUstate(state)
-        assert inst.get("m") == [9] and run(inst, 10) == run(twin, 10)
+        assert inst.get("m") == [Tuning().m] and run(inst, 10) == run(twin, 10)
     finally:
         other.free()
 
