@@ -183,6 +183,9 @@ class MeasurementGate:
         if good is not None and not (isinstance(good, list | tuple) and len(good) == 2
                                      and all(isinstance(v, int | float) and math.isfinite(v) for v in good)):
             raise ValueError(f"measurement gate state: last good sample {good!r} must be 2 finite angles or None")
+        if good is not None and not (abs(good[0]) <= self.bounds.theta_max and abs(good[1]) <= self.bounds.alpha_max):
+            raise ValueError(f"measurement gate state: last good sample {good!r} rad is beyond the plausible range "
+                             f"(|theta| <= {self.bounds.theta_max:g}, |alpha| <= {self.bounds.alpha_max:g})")
         if isinstance(bad, bool) or not isinstance(bad, int) or not 0 <= bad <= BAD_COUNT_MAX:
             raise ValueError(f"measurement gate state: bad-sample count {bad!r} must be an integer in "
                              f"0..{BAD_COUNT_MAX}")

@@ -64,7 +64,11 @@ static const Field CTRL_FIELDS[] = {
     CF("theta_rate", rs.theta_rate, 0, 1), CF("alpha_rate", rs.alpha_rate, 0, 1),
     CF("started_balance", rs.started_balance, 1, 1), CF("sense", rs.sense, 1, IHMPC_MAX_NC),
     CF("last_Vm", rs.last.Vm, 0, 1), CF("last_qp_status", rs.last.qp_status, 1, 1),
-    CF("last_fault", rs.last.fault, 1, 1)};
+    CF("last_fault", rs.last.fault, 1, 1), CF("sent", rs.sent, 0, IHMPC_MAX_DELAY + 1),
+    CF("pending", rs.pending, 0, IHMPC_MAX_DELAY), CF("E_raised", rs.E_raised, 0, 1), CF("E_armed", rs.E_armed, 1, 1),
+    CF("gate_has_good", rs.gate_has_good, 1, 1), CF("gate_bad", rs.gate_bad, 1, 1),
+    CF("gate_theta", rs.gate_theta, 0, 1), CF("gate_alpha", rs.gate_alpha, 0, 1),
+    CF("move_started", rs.move_started, 1, 1), CF("move_r", rs.move_r, 0, 1), CF("move_a", rs.move_a, 0, 1)};
 #define PF(name, member, is_int, count) { name, HEADER + offsetof(PendulumModel, member), is_int, count }
 static const Field PLANT_FIELDS[] = {
     PF("Vm", Vm, 0, 1), PF("tau_d", tau_d, 0, 1), PF("theta", theta, 0, 1), PF("alpha_true", alpha_true, 0, 1),

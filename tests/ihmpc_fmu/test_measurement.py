@@ -103,6 +103,10 @@ def test_the_jump_bound_is_against_the_last_good_sample_and_grows_with_the_bad_o
     assert g.bad == 3 and g.snapshot() == ((0.35, 0.1), 3)
     with pytest.raises(ValueError, match="last good sample \\[nan, 0.0\\] must be 2 finite angles"):
         g.restore(([math.nan, 0.0], 0))
+    with pytest.raises(ValueError, match="beyond the plausible range"):  # it would make every reading a jump
+        g.restore(([11.0, 0.0], 0))
+    with pytest.raises(ValueError, match=r"must be \(last good sample, bad-sample count\)"):
+        g.restore("garbage")
 
 
 # ------------------------------------------------------------------------------------------ closed loop

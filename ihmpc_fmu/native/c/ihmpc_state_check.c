@@ -182,6 +182,12 @@ int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode
         return bad(msg, n, "gate_has_good", "(measurement gate) is not 0 or 1", st->gate_has_good);
     if (st->gate_bad < 0 || st->gate_bad > GATE_BAD_MAX)
         return bad(msg, n, "gate_bad", "(measurement gate) is not a count of bad samples", st->gate_bad);
+    int grows = 0, gcols = 0;
+    const double *gate = ihmpc_data_get(m->data, "gate", &grows, &gcols);
+    if (gate && grows * gcols == 6 && st->gate_has_good &&
+        !(fabs(st->gate_theta) <= gate[0] && fabs(st->gate_alpha) <= gate[1]))
+        return bad(msg, n, "gate_theta", "/ 'gate_alpha' rad (the gate's last good sample) are beyond the "
+                   "plausible range", st->gate_theta);
     if (!bounded(st->gate_theta) || !bounded(st->gate_alpha) ||
         (!st->gate_has_good && (st->gate_theta != 0.0 || st->gate_alpha != 0.0)))
         return bad(msg, n, "gate_theta", "/ 'gate_alpha' rad (the gate's last good sample) are not finite "

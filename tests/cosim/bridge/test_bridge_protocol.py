@@ -109,24 +109,11 @@ def _enable(raw, watchdog=0.3):
     return st
 
 
-class _Sent:
-    """In place of the emulator's socket: keeps what it sends."""
-
-    def __init__(self, sock):
-        self.sock, self.sent = sock, []
-
-    def sendto(self, data, addr):
-        self.sent.append(P.decode(data))
-
-    def close(self):
-        self.sock.close()
-
-
 def test_emulator_rejects_and_counts(plant_fmu):
     """Driven through ``handle`` with explicit arrival times, so that a loaded machine cannot make a
     WRITE late or trip the watchdog: what is applied, rejected and counted."""
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, max_age=0.01)
-    emu.sock = _Sent(emu.sock)
+    emu.sock = _Replies(emu.sock)
     peer, s, t = ("127.0.0.1", 50000), 0x3E11, 10.0
     seq = iter(range(1, 1000))
 
@@ -343,7 +330,7 @@ def test_a_zero_command_is_always_applied(plant_fmu):
     """Driven through ``handle`` with explicit arrival times (a loaded machine cannot make a WRITE late):
     a 0 V WRITE is applied however old the READ it answers, a late non-zero one is not."""
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.3, max_age=0.01)
-    emu.sock = _Sent(emu.sock)
+    emu.sock = _Replies(emu.sock)
     peer, s = ("127.0.0.1", 50000), 0x2E40
     try:
         emu.handle(P.pack(P.Msg.ENABLE, s, 1, value=0.3), peer, 10.0)

@@ -115,6 +115,7 @@ def test_a_warm_start_with_codes_daqp_does_not_know_is_refused(pair, at):
     ("u_max", "<d", -20.0, "'u_max'"),
     ("u_max", "<d", 1e7, "'u_max'"),  # the limits a state carries are bounded too: no 1e6 V held input then
     ("du_max", "<d", 1e300, "'du_max'"),
+    ("gate_theta", "<d", 1e3, "'gate_theta' = 1000"),  # the gate's reference within its range: no run of false jumps
 ])
 def test_a_field_out_of_its_range_is_refused_by_name(pair, at, field, fmt, value, named):
     inst, twin = pair
