@@ -175,3 +175,20 @@ def state_fuzz_args(exe: Path, native_dir: Path, plant_dir: Path, seed: int, cas
         args += [str(Path(d) / "binaries" / "linux64" / f"{name}.so"), read_model_description(str(d)).guid,
                  (Path(d) / "resources").as_uri()]
     return args + [str(seed), str(cases)]
+
+
+class EmulatorSocket:
+    """In place of an emulator's socket (tests that drive ``Emulator.handle`` with explicit arrival
+    times): keeps each datagram it sends, decoded, in ``sent``; with ``addresses``, as (message, address)."""
+
+    def __init__(self, sock, addresses: bool = True):
+        self.sock, self.sent, self.addresses = sock, [], addresses
+
+    def sendto(self, data, addr):
+        from cosim.bridge import protocol
+
+        m = protocol.decode(data)
+        self.sent.append((m, addr) if self.addresses else m)
+
+    def close(self):
+        self.sock.close()

@@ -18,6 +18,7 @@ import struct
 import zlib
 
 import pytest
+from support import EmulatorSocket
 from test_bridge_loop import Emulator as EmulatorProcess
 from test_bridge_protocol import FakeRig
 from test_bridge_sessions import WAIT, Peer
@@ -95,17 +96,6 @@ def is_garbage(data: bytes) -> bool:
 
 
 # ---------------------------------------------------------------- the emulator, datagram by datagram
-class _Sent:
-    def __init__(self, sock):
-        self.sock, self.sent = sock, []
-
-    def sendto(self, data, addr):
-        self.sent.append((P.decode(data), addr))
-
-    def close(self):
-        self.sock.close()
-
-
 def _session_state(emu: Emulator) -> tuple:
     return (emu.session, emu.peer, emu.enabled, emu.voltage, emu.last_received, emu.last_write, emu.last_heard,
             emu.seq_filter.last, emu.last_read_seq, emu.last_read_time, emu.watchdog, emu.watchdog_expired,
@@ -121,7 +111,7 @@ def _voltage_held(emu: Emulator) -> None:
 def test_fuzz_every_emulator_datagram(plant_fmu):
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, max_age=0.01,
                    v_max=10.0, session_timeout=0.5)
-    emu.sock = sock = _Sent(emu.sock)
+    emu.sock = sock = EmulatorSocket(emu.sock)
     rng = random.Random(19)
     owner = ("127.0.0.1", 40000)
     strangers = [("127.0.0.1", 40001), ("127.0.0.2", 40000), ("10.0.0.1", 5005)]

@@ -13,6 +13,7 @@ import time
 import zlib
 
 import pytest
+from support import EmulatorSocket
 
 from cosim.bridge import protocol as P
 from cosim.bridge.backends import BackendError, BackendTimeout, BackendWatchdog, EncoderMap, UDPBackend
@@ -113,7 +114,7 @@ def test_emulator_rejects_and_counts(plant_fmu):
     """Driven through ``handle`` with explicit arrival times, so that a loaded machine cannot make a
     WRITE late or trip the watchdog: what is applied, rejected and counted."""
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, max_age=0.01)
-    emu.sock = _Replies(emu.sock)
+    emu.sock = EmulatorSocket(emu.sock, addresses=False)
     peer, s, t = ("127.0.0.1", 50000), 0x3E11, 10.0
     seq = iter(range(1, 1000))
 
@@ -330,7 +331,7 @@ def test_a_zero_command_is_always_applied(plant_fmu):
     """Driven through ``handle`` with explicit arrival times (a loaded machine cannot make a WRITE late):
     a 0 V WRITE is applied however old the READ it answers, a late non-zero one is not."""
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.3, max_age=0.01)
-    emu.sock = _Replies(emu.sock)
+    emu.sock = EmulatorSocket(emu.sock, addresses=False)
     peer, s = ("127.0.0.1", 50000), 0x2E40
     try:
         emu.handle(P.pack(P.Msg.ENABLE, s, 1, value=0.3), peer, 10.0)
@@ -461,24 +462,11 @@ def _datagram(type_, session, seq, **kw):
     return P.pack(type_, session, seq, **kw)
 
 
-class _Replies:
-    """In place of the emulator's socket: keeps the STATEs it sends."""
-
-    def __init__(self, sock):
-        self.sock, self.sent = sock, []
-
-    def sendto(self, data, addr):
-        self.sent.append(P.decode(data))
-
-    def close(self):
-        self.sock.close()
-
-
 def test_emulator_sessions_are_single_use_and_start_frozen(plant_fmu):
     """Driven through ``handle`` with explicit arrival times: a replayed old session is refused; a new
     session's plant waits for its first WRITE, and its watchdog is not armed before it."""
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, session_timeout=1.0)
-    emu.sock = _Replies(emu.sock)
+    emu.sock = EmulatorSocket(emu.sock, addresses=False)
     sent = emu.sock.sent
     try:
         a, b, addr = 0xA, 0xB, ("127.0.0.1", 9)
@@ -513,7 +501,7 @@ def test_emulator_stall_is_cut_at_the_watchdog_time(plant_fmu):
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05)
     try:
         for e in (ref, emu):
-            e.sock = _Replies(e.sock)
+            e.sock = EmulatorSocket(e.sock, addresses=False)
             addr = ("127.0.0.1", 9)
             e.handle(_datagram(P.Msg.ENABLE, 7, 1, value=0.05), addr, 0.0)
             e.handle(_datagram(P.Msg.READ, 7, 2), addr, 0.0)

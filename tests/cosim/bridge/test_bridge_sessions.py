@@ -11,6 +11,7 @@ import threading
 import time
 
 import pytest
+from support import EmulatorSocket
 from test_bridge_loop import Emulator as EmulatorProcess
 from test_bridge_protocol import FakeRig
 
@@ -159,24 +160,11 @@ def test_the_binding_lasts_as_long_as_the_session(emulator):
         other.close()
 
 
-class _Sent:
-    """In place of the emulator's socket: keeps what it sends, with the address."""
-
-    def __init__(self, sock):
-        self.sock, self.sent = sock, []
-
-    def sendto(self, data, addr):
-        self.sent.append((P.decode(data), addr))
-
-    def close(self):
-        self.sock.close()
-
-
 def test_a_second_source_feeds_neither_the_watchdog_nor_the_session_timeout(plant_fmu):
     """Driven through ``handle`` with explicit arrival times: an intruder sending the session's
     READs and WRITEs every 10 ms keeps neither the watchdog nor the session alive."""
     emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, session_timeout=1.0)
-    emu.sock = _Sent(emu.sock)
+    emu.sock = EmulatorSocket(emu.sock)
     owner, intruder, third = ("127.0.0.1", 50000), ("127.0.0.1", 50001), ("127.0.0.3", 50000)
     s = 0x5E55
     try:
