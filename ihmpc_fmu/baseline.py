@@ -30,8 +30,8 @@ class LQRBalance:
     ``BALANCE``, ``qp_status`` ``QP_NOT_RUN`` (no QP), slacks, cost and iterations 0.  There is no
     supervisor: a fallen pendulum is not detected; a bad sample (non-finite, implausible:
     ``ihmpc_fmu.measurement``) holds the input and says so in ``fault`` (as the LQ-MPC's); more
-    than ``max_bad_samples`` in a row latch ``FAULT`` at 0 V (the LQR has no move limit to ramp
-    with).  As the balance law
+    than ``max_bad_samples`` in a row (or more than one in five: the leaky count) latch ``FAULT``
+    at 0 V (the LQR has no move limit to ramp with).  As the balance law
     of ``PendulumController`` (which handles non-finite input itself) the hooks ``hand_over(z, u)``
     (the filters start at the supervisor's angles and velocities), ``coast()``, ``snapshot()`` and
     ``restore()`` serve; ``u`` is the last voltage.
@@ -95,10 +95,12 @@ class LQRBalance:
         """Take ``snap`` after checking it (ValueError naming the field; nothing changed then)."""
         u = check.number(check.field(snap, "u"), "u", math.inf, " V")  # its limits: the controller's check
         vt_last, vt_rate, va_last, va_rate = check.velocities(check.field(snap, "lqr_vel"), "lqr_vel")
-        faulted = self.faulted
+        faulted, gate = self.faulted, None
         if "law_gate" in snap:
             faulted = check.flag(check.field(snap, "law_faulted"), "law_faulted")
-            self.gate.restore(snap["law_gate"])
+            gate = self.gate.checked(snap["law_gate"])
+        if gate is not None:
+            self.gate.restore(gate)
         self.u, self.faulted = u, faulted
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
@@ -111,11 +113,11 @@ class LQRBalance:
         elapsed = self.gate.bad + 1  # sample times since the last good sample
         reason = self.gate.check(theta, alpha, theta_ref)
         if reason or self.faulted:
-            if self.gate.bad > self.max_bad_samples:
+            if self.gate.too_many(self.max_bad_samples):
                 self.faulted = True
             if self.faulted:
                 self.u = 0.0
-                return ControllerOutput(Vm=0.0, mode=FAULT, fault=f"too many bad measurements in a row ({reason})"
+                return ControllerOutput(Vm=0.0, mode=FAULT, fault=f"too many bad measurements ({reason})"
                                         if reason else "latched fault: 0 V")
             return ControllerOutput(Vm=self.u, mode=BALANCE, fault=f"{reason}: input held")
         e = np.array([theta - theta_ref, alpha, self.vel_theta.update(theta, elapsed),

@@ -10,7 +10,6 @@ controller FMU wraps; it knows nothing of FMI.
 
 from __future__ import annotations
 
-import copy
 import math
 from time import perf_counter
 
@@ -21,7 +20,15 @@ from plant_fmu.parameters import PendulumParameters
 from . import snapshot_check as check
 from .estimator import KalmanFilter
 from .ihmpc import IHMPC, rowsum
-from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit, ramp_to_zero
+from .measurement import (
+    BAD_WEIGHT,
+    MAX_BAD_SAMPLES,
+    MeasurementBounds,
+    MeasurementGate,
+    bad_sample_limit,
+    fault_count_bound,
+    ramp_to_zero,
+)
 from .opom import OPOM
 from .outputs import BALANCE, FAULT, SETPOINT_CLAMPED, SWING_UP, ControllerOutput
 from .reference import MoveShaper
@@ -47,7 +54,7 @@ class IHMPCBalance:
     measurement, :meth:`step` is one balance sample (``alpha`` about upright, not wrapped here).
     Alone, the first ``step`` after ``reset`` hands over from the measured angles at rest; a bad
     sample (``ihmpc_fmu.measurement``) holds the input, and more than ``max_bad_samples`` in a row
-    latch ``FAULT`` and ramp the input to 0 V within ``du_max``.
+    (or more than one in five: the leaky count) latch ``FAULT`` and ramp the input to 0 V within ``du_max``.
 
     With ``tuning.io_delay`` = n > 0 each move reaches the plant n samples after it is computed:
     the filter's prediction uses the move of n samples ago, and Problem 1 is solved from the state
@@ -97,10 +104,10 @@ class IHMPCBalance:
         u = check.number(check.field(snap, "u"), "u", math.inf, " V")
         x = check.vector(check.field(snap, "kf_x"), "kf_x", self.model.nx, " (Kalman estimate)")
         engaged = check.flag(snap.get("engaged", True), "engaged")
-        faulted = self.faulted
+        faulted, gate = self.faulted, None
         if "law_gate" in snap:
             faulted = check.flag(check.field(snap, "law_faulted"), "law_faulted")
-            copy.copy(self.gate).restore(snap["law_gate"])  # checked before anything is taken
+            gate = self.gate.checked(snap["law_gate"])
         pending = self.pending
         if "pending" in snap:
             n = self.tuning.io_delay
@@ -109,8 +116,8 @@ class IHMPCBalance:
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
             sense = check.warm_start(snap["qp_sense"], "qp_sense", len(self.mpc._sense), self.mpc._P.shape[0])
         move = self.shaper.checked(snap["move"]) if "move" in snap else None
-        if "law_gate" in snap:
-            self.gate.restore(snap["law_gate"])
+        if gate is not None:
+            self.gate.restore(gate)
         self.u, self.kf.x, self.engaged, self.faulted, self.pending = u, x, engaged, faulted, pending
         if sense is not None:
             self.mpc._sense[:] = sense
@@ -189,11 +196,11 @@ class IHMPCBalance:
         if reason or self.faulted:
             if reason:
                 self.kf.predict(np.array([self._apply(0.0)]))
-            if self.gate.bad > self.max_bad_samples:
+            if self.gate.too_many(self.max_bad_samples):
                 self.faulted = True
             if self.faulted:
                 self.u = ramp_to_zero(self.u, float(self.tuning.du_max[0]))
-                return ControllerOutput(Vm=self.u, mode=FAULT, fault=f"too many bad measurements in a row ({reason})"
+                return ControllerOutput(Vm=self.u, mode=FAULT, fault=f"too many bad measurements ({reason})"
                                         if reason else "latched fault: input ramped to 0 V")
             return ControllerOutput(Vm=self.u, mode=BALANCE, fault=f"{reason}: input held")
         if not self.engaged:
@@ -246,7 +253,8 @@ class PendulumController:
     bounds : MeasurementBounds, optional
         What a plausible sample is (``ihmpc_fmu.measurement``); default derived from ``params``,
         ``tuning.dt`` and the input limits.  A bad sample (non-finite, out of range, or a jump no
-        pendulum makes) holds the input; more than ``swing.max_bad_samples`` in a row latch
+        pendulum makes) holds the input; more than ``swing.max_bad_samples`` in a row (or more than
+        one in five: the leaky count, ``ihmpc_fmu.measurement``) latch
         ``FAULT`` and ramp the voltage to 0 V.
     """
 
@@ -361,13 +369,16 @@ class PendulumController:
         t = self.tuning
         u = check.held_input(check.field(snap, "u"), "u", float(t.u_min[0]), float(t.u_max[0]))
         mode = check.integer(check.field(snap, "mode"), "mode", SWING_UP, FAULT, " (supervisor mode)")
-        bad = check.integer(check.field(snap, "bad"), "bad", 0, self.swing.max_bad_samples + 1)
+        bad_max = fault_count_bound(self.swing.max_bad_samples, mode == FAULT)
+        bad = check.integer(check.field(snap, "bad"), "bad", 0, bad_max, " (leaky count of bad samples)")
         catches = check.integer(check.field(snap, "catches"), "catches", 0, 2**31 - 1)
         falls = check.integer(check.field(snap, "falls"), "falls", 0, 2**31 - 1)
         vt_last, vt_rate, va_last, va_rate = check.velocities(check.field(snap, "vel"), "vel")
         started = check.flag(check.field(snap, "started"), "started")
-        if "gate" in snap:
-            copy.copy(self.gate).restore(snap["gate"])  # checked before anything is taken
+        gate = self.gate.checked(snap["gate"]) if "gate" in snap else None
+        if gate is not None and mode != FAULT and gate[1] > bad // BAD_WEIGHT:  # it stops counting in fault
+            raise ValueError(f"snapshot field 'gate.bad' = {gate[1]!r} (bad samples in a row) exceeds the leaky "
+                             f"count 'bad' = {bad!r} / {BAD_WEIGHT}")
         sent = self.sent
         if "sent" in snap:
             n = t.io_delay + 1
@@ -384,8 +395,8 @@ class PendulumController:
         self.vel_theta.reset(vt_last, vt_rate)
         self.vel_alpha.reset(va_last, va_rate)
         self._started_balance = started
-        if "gate" in snap:
-            self.gate.restore(snap["gate"])
+        if gate is not None:
+            self.gate.restore(gate)
         self.sent = sent
         if energy is not None:
             self.energy.reset(*energy)
@@ -424,7 +435,7 @@ class PendulumController:
         if mode == FAULT:
             self.u = ramp_to_zero(self.u, du_max)
             if not good or before != FAULT:
-                out.fault = f"too many bad measurements in a row ({reason})"
+                out.fault = f"too many bad measurements ({reason})"
             else:
                 out.fault = self.last.fault
         elif not good:

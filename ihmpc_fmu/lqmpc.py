@@ -93,7 +93,8 @@ class LQMPCBalance:
     with the ``FALLBACK`` flag: the move is then the safe one (hold the input, or walk back into
     ``|u| <= u_max`` within ``du_max``).  A bad sample (non-finite, implausible:
     ``ihmpc_fmu.measurement``) holds the input (the filter predicts over it) and says so in
-    ``fault``; more than ``max_bad_samples`` in a row latch ``FAULT`` and ramp the input to 0 V.
+    ``fault``; more than ``max_bad_samples`` in a row (or more than one in five: the leaky count)
+    latch ``FAULT`` and ramp the input to 0 V.
     """
 
     def __init__(self, params, dt: float = 0.002, horizon: int = 20, Qy=(1.0, 600.0), R=0.098,
@@ -184,10 +185,12 @@ class LQMPCBalance:
         u = check.number(check.field(snap, "u"), "u", math.inf, " V")  # its limits: the controller's check
         z = check.field(snap, "z")
         z = None if z is None else check.vector(z, "z", len(self.Ad), " (Kalman prediction)")
-        faulted = self.faulted
+        faulted, gate = self.faulted, None
         if "law_gate" in snap:
             faulted = check.flag(check.field(snap, "law_faulted"), "law_faulted")
-            self.gate.restore(snap["law_gate"])
+            gate = self.gate.checked(snap["law_gate"])
+        if gate is not None:
+            self.gate.restore(gate)
         self.u, self.z, self.faulted = u, z, faulted
 
     # ---------------------------------------------------------------- step
@@ -222,12 +225,12 @@ class LQMPCBalance:
         if reason or self.faulted:
             if reason:
                 self._predict_held()
-            if self.gate.bad > self.max_bad_samples:
+            if self.gate.too_many(self.max_bad_samples):
                 self.faulted = True
             if self.faulted:
                 self.u = ramp_to_zero(self.u, self.du_max)
                 return ControllerOutput(Vm=self.u, mode=FAULT, qp_status=QP_NOT_RUN,
-                                        fault=f"too many bad measurements in a row ({reason})" if reason
+                                        fault=f"too many bad measurements ({reason})" if reason
                                         else "latched fault: input ramped to 0 V")
             return ControllerOutput(Vm=self.u, mode=BALANCE, qp_status=QP_NOT_RUN, fault=f"{reason}: input held")
         t0 = time.perf_counter()

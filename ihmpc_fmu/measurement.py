@@ -3,8 +3,15 @@
 A sample is *bad* when ``theta``, ``alpha`` or the set point ``theta_ref`` is non-finite, out of its
 plausible range, or when an angle moved further since the last good sample than the pendulum can
 move in that time.  A bad sample is never shown to an estimator or a control law: the block holds
-its input and predicts over the sample as for a missing one (the supervisor counts it and latches
-a fault after ``max_bad_samples`` in a row).
+its input and predicts over the sample as for a missing one.
+
+The fault count is leaky (:func:`leaky_count`): a bad sample adds ``BAD_WEIGHT`` = 4, a good one takes
+1 off (never below 0), and the fault latches when the count exceeds ``4 max_bad_samples``
+(:func:`too_many_bad`).  A run of bad samples from a clean count therefore faults at its
+``max_bad_samples + 1``-th sample, as a count of bad samples in a row would; bad samples that keep
+coming between good ones fault too when they are more than one sample in five (each bad one adds
+4, the 4 good ones after it take them off again): with every other sample bad and the default 5,
+at the 13th sample.
 
 The bounds (:meth:`MeasurementBounds.from_parameters`, derivation in ``docs/controller.md``):
 
@@ -26,8 +33,11 @@ from dataclasses import dataclass
 
 from plant_fmu.parameters import PendulumParameters
 
+from . import snapshot_check as check
+
 __all__ = ["MeasurementBounds", "MeasurementGate", "SPEED_MARGIN", "THETA_TURNS", "ALPHA_TURNS",
-           "NON_FINITE", "MAX_BAD_SAMPLES", "bad_sample_limit", "ramp_to_zero"]
+           "NON_FINITE", "MAX_BAD_SAMPLES", "MAX_BAD_SAMPLES_LIMIT", "BAD_WEIGHT", "bad_sample_limit",
+           "leaky_count", "too_many_bad", "fault_count_bound", "ramp_to_zero"]
 
 #: the plausible speeds are this many times the nominal ones (disturbances, model mismatch)
 SPEED_MARGIN = 4.0
@@ -36,19 +46,40 @@ THETA_TURNS, ALPHA_TURNS = 10.0, 1000.0
 #: the reason of a non-finite sample (as the native runtime's ``ihmpc_fault_message(1)``)
 NON_FINITE = "non-finite measurement or set point"
 
-#: the count of bad samples saturates here (the native runtime's is a C int)
+#: the counts of bad samples saturate here (the native runtime's are C ints)
 BAD_COUNT_MAX = 1_000_000_000
 #: bad samples in a row a standalone balance law tolerates (the supervisor's: ``SwingUpSettings``)
 MAX_BAD_SAMPLES = 5
+#: the largest ``max_bad_samples`` (the FMUs' range): the fault count's bound 4 (max + 1) stays a C int
+MAX_BAD_SAMPLES_LIMIT = 1_000_000
+#: what a bad sample adds to the leaky fault count (a good one takes 1 off)
+BAD_WEIGHT = 4
 
 TWO_PI = 2.0 * math.pi
 
 
-def bad_sample_limit(value) -> int:
-    """``max_bad_samples`` of a balance law, checked: an integer >= 0."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"max_bad_samples = {value!r} must be an integer >= 0")
+def bad_sample_limit(value, name: str = "max_bad_samples") -> int:
+    """``max_bad_samples`` of a balance law, checked: an integer >= 0, at most ``MAX_BAD_SAMPLES_LIMIT``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_BAD_SAMPLES_LIMIT:
+        raise ValueError(f"{name} = {value!r} must be an integer >= 0 (at most {MAX_BAD_SAMPLES_LIMIT})")
     return value
+
+
+def leaky_count(count: int, bad: bool) -> int:
+    """The fault count after one more sample: ``BAD_WEIGHT`` more for a bad one (saturating at
+    ``BAD_COUNT_MAX``), 1 less for a good one (floor 0)."""
+    return min(count + BAD_WEIGHT, BAD_COUNT_MAX) if bad else max(count - 1, 0)
+
+
+def too_many_bad(count: int, max_bad_samples: int) -> bool:
+    """Whether the fault count ``count`` latches the fault of a block tolerating ``max_bad_samples``."""
+    return count > BAD_WEIGHT * max_bad_samples
+
+
+def fault_count_bound(max_bad_samples: int, faulted: bool) -> int:
+    """The largest fault count a block tolerating ``max_bad_samples`` holds: ``4 max_bad_samples``
+    before its fault, one bad sample more once latched (the count stops there)."""
+    return BAD_WEIGHT * (max_bad_samples + 1 if faulted else max_bad_samples)
 
 
 def ramp_to_zero(u: float, du_max: float) -> float:
@@ -113,7 +144,9 @@ def _counts(n: int, per_rev: int) -> float:
 class MeasurementGate:
     """Decides per sample whether ``(theta, alpha, theta_ref)`` is good (:meth:`check`), remembering the
     last good angles and how many bad samples followed them.  ``bad`` counts the bad samples in a
-    row.  The native runtime repeats :meth:`check` operation for operation."""
+    row (the jump bound and the velocity estimates use it); ``fault_count`` is the leaky count a
+    block latches its fault on (:func:`leaky_count`, :meth:`too_many`).  The native runtime repeats
+    :meth:`check` operation for operation."""
 
     def __init__(self, bounds: MeasurementBounds):
         if not isinstance(bounds, MeasurementBounds):
@@ -125,10 +158,16 @@ class MeasurementGate:
         """Forget the history; with ``theta``, ``alpha`` (rad) they are the last good sample."""
         self.good = None if theta is None or alpha is None else (float(theta), float(alpha))
         self.bad = 0
+        self.fault_count = 0
 
     def miss(self):
         """A sample judged bad elsewhere (the block's caller): counted like one of ours."""
         self.bad = min(self.bad + 1, BAD_COUNT_MAX)
+        self.fault_count = leaky_count(self.fault_count, True)
+
+    def too_many(self, max_bad_samples: int) -> bool:
+        """Whether the bad samples so far latch the fault of a block tolerating ``max_bad_samples``."""
+        return too_many_bad(self.fault_count, max_bad_samples)
 
     def check(self, theta: float, alpha: float, theta_ref: float) -> str:
         """``""`` for a good sample (it becomes the reference), else why it is bad (and it is counted)."""
@@ -138,6 +177,7 @@ class MeasurementGate:
         else:
             self.good = (theta, alpha)
             self.bad = 0
+            self.fault_count = leaky_count(self.fault_count, False)
         return reason
 
     def _reason(self, theta: float, alpha: float, theta_ref: float) -> str:
@@ -172,22 +212,30 @@ class MeasurementGate:
         return "implausible measurement"  # not reached: _reason refused it for one of the above
 
     def snapshot(self) -> tuple:
-        return (self.good, self.bad)
+        return (self.good, self.bad, self.fault_count)
+
+    def checked(self, snap) -> tuple:
+        """``snap`` (a :meth:`snapshot`) after checking it, for :meth:`restore`; ValueError naming the field."""
+        try:
+            good, bad, fault_count = snap
+        except (TypeError, ValueError):
+            raise ValueError(f"measurement gate state {snap!r} must be (last good sample, bad samples in a row, "
+                             "fault count)") from None
+        if good is not None and not (isinstance(good, list | tuple) and len(good) == 2):
+            raise ValueError(f"measurement gate state: last good sample {good!r} must be 2 finite angles or None")
+        if good is not None:
+            good = tuple(check.number(v, f"gate.good[{i}]", math.inf, " rad (the gate's last good sample)")
+                         for i, v in enumerate(good))
+            if not (abs(good[0]) <= self.bounds.theta_max and abs(good[1]) <= self.bounds.alpha_max):
+                raise ValueError(f"measurement gate state: last good sample {list(good)!r} rad is beyond the "
+                                 f"plausible range (|theta| <= {self.bounds.theta_max:g}, "
+                                 f"|alpha| <= {self.bounds.alpha_max:g})")
+        bad = check.integer(bad, "gate.bad", 0, BAD_COUNT_MAX, " (bad samples in a row)")
+        fault_count = check.integer(fault_count, "gate.fault_count", min(BAD_WEIGHT * bad, BAD_COUNT_MAX),
+                                    BAD_COUNT_MAX, f" (leaky fault count: at least {BAD_WEIGHT} x the bad samples "
+                                    "in a row)")
+        return good, bad, fault_count
 
     def restore(self, snap):
-        """Back to a :meth:`snapshot`; ValueError naming the field if it is not one."""
-        try:
-            good, bad = snap
-        except (TypeError, ValueError):
-            raise ValueError(f"measurement gate state {snap!r} must be (last good sample, bad-sample count)") from None
-        if good is not None and not (isinstance(good, list | tuple) and len(good) == 2
-                                     and all(isinstance(v, int | float) and math.isfinite(v) for v in good)):
-            raise ValueError(f"measurement gate state: last good sample {good!r} must be 2 finite angles or None")
-        if good is not None and not (abs(good[0]) <= self.bounds.theta_max and abs(good[1]) <= self.bounds.alpha_max):
-            raise ValueError(f"measurement gate state: last good sample {good!r} rad is beyond the plausible range "
-                             f"(|theta| <= {self.bounds.theta_max:g}, |alpha| <= {self.bounds.alpha_max:g})")
-        if isinstance(bad, bool) or not isinstance(bad, int) or not 0 <= bad <= BAD_COUNT_MAX:
-            raise ValueError(f"measurement gate state: bad-sample count {bad!r} must be an integer in "
-                             f"0..{BAD_COUNT_MAX}")
-        self.good = None if good is None else (float(good[0]), float(good[1]))
-        self.bad = bad
+        """Back to a :meth:`snapshot`; ValueError naming the field if it is not one (nothing changed then)."""
+        self.good, self.bad, self.fault_count = self.checked(snap)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 from plant_fmu.parameters import PendulumParameters
 
+from .measurement import bad_sample_limit, leaky_count, too_many_bad
 from .outputs import BALANCE, FAULT, MODE_NAMES, SWING_UP
 
 
@@ -45,8 +46,9 @@ class SwingUpSettings:
     ``catch_angle``: |alpha| below which balance takes over, rad.  ``catch_rate``: and
     |alpha_dot| below this, rad/s.  ``fall_angle``: |alpha| beyond which balance gives up and
     swing-up resumes, rad.  ``velocity_cutoff``: bandwidth of the velocity estimate, rad/s.
-    ``max_bad_samples``: consecutive non-finite measurements tolerated (input held) before the
-    controller latches into fault and ramps the voltage to 0.
+    ``max_bad_samples``: bad measurements in a row tolerated (input held) before the controller
+    latches into fault and ramps the voltage to 0 (the count is leaky: more than one bad sample in
+    five faults too, ``ihmpc_fmu.measurement``).
     """
 
     mu: float = 200.0
@@ -84,8 +86,7 @@ class SwingUpSettings:
             )
         if self.catch_angle >= math.pi / 2:
             raise ValueError(f"swing-up setting 'catch_angle' = {self.catch_angle:g} rad must be below pi/2")
-        if not (isinstance(self.max_bad_samples, int) and self.max_bad_samples >= 0):
-            raise ValueError(f"swing-up setting 'max_bad_samples' = {self.max_bad_samples!r} must be an integer >= 0")
+        bad_sample_limit(self.max_bad_samples, "swing-up setting 'max_bad_samples'")
 
     @classmethod
     def preset(cls, name: str = "srv02-rotpen") -> SwingUpSettings:
@@ -230,7 +231,8 @@ class VelocityEstimator:
 
 class Supervisor:
     """Chooses the mode from the measurements: swing-up until the catch window, balance until
-    the pendulum falls past ``fall_angle``, fault after too many non-finite measurements."""
+    the pendulum falls past ``fall_angle``, fault after too many bad measurements: ``bad_samples``
+    is the leaky count of ``ihmpc_fmu.measurement.leaky_count``."""
 
     def __init__(self, settings: SwingUpSettings, start_mode: int = SWING_UP):
         if start_mode not in (SWING_UP, BALANCE):
@@ -250,12 +252,11 @@ class Supervisor:
         """Mode for this sample; ``alpha`` wrapped about upright (rad)."""
         if self.mode == FAULT:
             return FAULT
+        self.bad_samples = leaky_count(self.bad_samples, not finite)
         if not finite:
-            self.bad_samples += 1
-            if self.bad_samples > self.s.max_bad_samples:
+            if too_many_bad(self.bad_samples, self.s.max_bad_samples):
                 self.mode = FAULT
             return self.mode
-        self.bad_samples = 0
         if self.mode == SWING_UP and abs(alpha) < self.s.catch_angle and abs(alpha_dot) < self.s.catch_rate:
             self.mode = BALANCE
             self.catches += 1

@@ -86,7 +86,8 @@ _SWING_SCALARS = {
     "catch_rate": ("|alpha_dot| below which IHMPC takes over", "rad/s"),
     "fall_angle": ("|alpha| beyond which swing-up resumes", "rad"),
     "velocity_cutoff": ("bandwidth of the velocity estimates", "rad/s"),
-    "max_bad_samples": ("bad measurements in a row (non-finite or implausible) tolerated before fault", ""),
+    "max_bad_samples": ("bad measurements in a row (non-finite or implausible) tolerated before fault; more "
+                        "than one in five fault too", ""),
 }
 
 INTEGER_PARAMETERS = {"m", "start_mode", "max_bad_samples", "io_delay"}

@@ -100,13 +100,15 @@ def test_the_jump_bound_is_against_the_last_good_sample_and_grows_with_the_bad_o
     assert g.check(0.35, 0.0, 11.0) == "implausible measurement: theta_ref = 11 rad, beyond +-10 rad"
     assert g.check(0.35, -100.5, 0.0) == "implausible measurement: alpha = -100.5 rad, beyond +-100 rad"
     assert g.check(0.35, math.nan, 0.0) == "non-finite measurement or set point"
-    assert g.bad == 3 and g.snapshot() == ((0.35, 0.1), 3)
-    with pytest.raises(ValueError, match="last good sample \\[nan, 0.0\\] must be 2 finite angles"):
-        g.restore(([math.nan, 0.0], 0))
+    # the leaky count: 4 a bad sample, -1 a good one: 4, 8, 7, 6, 10, 14, 18
+    assert g.bad == 3 and g.snapshot() == ((0.35, 0.1), 3, 18)
+    with pytest.raises(ValueError, match=r"'gate.good\[0\]' = nan rad \(the gate's last good sample\) is not finite"):
+        g.restore(([math.nan, 0.0], 0, 0))
     with pytest.raises(ValueError, match="beyond the plausible range"):  # it would make every reading a jump
-        g.restore(([11.0, 0.0], 0))
-    with pytest.raises(ValueError, match=r"must be \(last good sample, bad-sample count\)"):
+        g.restore(([11.0, 0.0], 0, 0))
+    with pytest.raises(ValueError, match=r"must be \(last good sample, bad samples in a row, fault count\)"):
         g.restore("garbage")
+    assert g.snapshot() == ((0.35, 0.1), 3, 18)  # a refused state changes nothing
 
 
 # ------------------------------------------------------------------------------------------ closed loop
@@ -175,7 +177,7 @@ def test_a_glitch_in_fault_changes_nothing(swing_run, kind):
     r = loop.run(60, {0: kind, 30: kind})
     np.testing.assert_array_equal(r["Vm"], clean["Vm"])
     assert np.all(r["mode"] == FAULT) and clean["Vm"][-1] == 0.0
-    assert r["fault"][0].startswith("too many bad measurements in a row (implausible measurement") or \
+    assert r["fault"][0].startswith("too many bad measurements (implausible measurement") or \
         kind == "theta inf"
 
 
@@ -186,7 +188,7 @@ def test_max_bad_samples_plus_one_glitches_in_a_row_fault_and_ramp_to_0_v(swing_
     loop.rewind(cp)
     r = loop.run(25, dict.fromkeys(range(6), kind))
     assert np.all(r["mode"][:5] == BALANCE) and np.all(r["Vm"][:5] == cp[0]["u"])
-    assert np.all(r["mode"][5:] == FAULT) and r["fault"][5].startswith("too many bad measurements in a row")
+    assert np.all(r["mode"][5:] == FAULT) and r["fault"][5].startswith("too many bad measurements")
     steps = np.abs(np.diff(r["Vm"][4:]))
     assert np.max(steps) <= 1.0 + 1e-12 and r["Vm"][-1] == 0.0
 
@@ -222,3 +224,109 @@ def test_every_balance_law_holds_a_glitch_and_faults_on_too_many(law):
     assert np.all(r["mode"][:5] == BALANCE) and np.all(r["mode"][5:] == FAULT)
     assert r["Vm"][-1] == 0.0 and np.all(np.isfinite(r["Vm"]))
     assert np.max(upright_error(r["alpha"][:5])) < 0.2
+
+
+# ------------------------------------------------------------------------------------------ bad-sample patterns
+def every(period: int, kind: str, n: int, first: int = 0) -> dict[int, str]:
+    """One bad sample of ``kind`` every ``period`` samples from ``first`` on, ``n`` samples."""
+    return dict.fromkeys(range(first, n, period), kind)
+
+
+PATTERN_LAWS = {
+    "ihmpc in the controller": lambda: PendulumController(P, start_mode=BALANCE),
+    "lqmpc in the controller": LAWS["lqmpc in the controller"],
+    "ihmpc law alone": LAWS["ihmpc law alone"],
+    "lqmpc alone": LAWS["lqmpc alone"],
+}
+
+
+@pytest.mark.parametrize("kind", ["alpha NaN", "theta 1e308"])
+@pytest.mark.parametrize("law", PATTERN_LAWS)
+def test_every_other_sample_bad_faults_at_the_13th_and_ramps_to_0_v(law, kind):
+    """The leaky count (4 a bad sample, -1 a good one, fault above 4 x 5): with every other sample bad the
+    count is 4, 3, 7, 6, ..., 19, 18, 22 and the fault latches on the 13th sample of the pattern; the input
+    (|Vm| <= 12 V) then ramps to 0 V within du_max = 1 V a sample: 0 V by the 25th sample."""
+    loop = Loop(PATTERN_LAWS[law](), NEAR_UPRIGHT)
+    loop.run(300)
+    r = loop.run(60, every(2, kind, 60))
+    latched = int(np.argmax(r["mode"] == FAULT))
+    assert latched == 12 and np.all(r["mode"][:12] == BALANCE) and np.all(r["mode"][12:] == FAULT), r["mode"]
+    assert r["fault"][12].startswith("too many bad measurements (")
+    assert np.max(np.abs(np.diff(r["Vm"][11:]))) <= 1.0 + 1e-12
+    assert np.all(r["Vm"][24:] == 0.0) and np.all(np.isfinite(r["Vm"]))
+
+
+@pytest.mark.parametrize("law", ["lqr in the controller", "lqr alone"])
+def test_every_other_sample_bad_faults_the_lqr_at_0_v(law):
+    loop = Loop(LAWS[law](), NEAR_UPRIGHT)
+    loop.run(300)
+    r = loop.run(40, every(2, "alpha NaN", 40))
+    assert int(np.argmax(r["mode"] == FAULT)) == 12 and np.all(r["mode"][12:] == FAULT)
+    assert np.all(r["Vm"][12:] == 0.0)
+
+
+@pytest.mark.parametrize("law", PATTERN_LAWS)
+def test_one_bad_sample_in_five_never_faults_one_in_four_does(law):
+    """A bad sample adds 4 and the 4 good ones after it take the 4 off: one in five (or one in ten) never
+    faults; one in four leaves 1 a period: the k-th bad sample brings the count to 4 + k, the 18th (sample
+    68) to 21 > 20, the fault; the balance holds meanwhile (|alpha| < 0.1 rad)."""
+    loop = Loop(PATTERN_LAWS[law](), NEAR_UPRIGHT)
+    loop.run(300)
+    cp = loop.checkpoint()
+    for period in (10, 5):
+        loop.rewind(cp)
+        r = loop.run(1000, every(period, "alpha NaN", 1000))
+        assert FAULT not in r["mode"] and np.max(upright_error(r["alpha"])) < 0.1, (period, law)
+    loop.rewind(cp)
+    r = loop.run(100, every(4, "alpha NaN", 100))
+    assert int(np.argmax(r["mode"] == FAULT)) == 68 and np.all(r["mode"][68:] == FAULT)
+
+
+def test_the_leaky_count_faults_a_solid_run_at_max_bad_samples_plus_one_from_a_clean_count():
+    from ihmpc_fmu.measurement import BAD_COUNT_MAX, leaky_count, too_many_bad
+
+    for max_bad in (0, 1, 5, 17):
+        count, n = 0, 0
+        while not too_many_bad(count, max_bad):
+            count, n = leaky_count(count, True), n + 1
+        assert n == max_bad + 1
+    assert leaky_count(0, False) == 0 and leaky_count(BAD_COUNT_MAX - 1, True) == BAD_COUNT_MAX
+    with pytest.raises(ValueError, match=r"max_bad_samples = 1000001 must be an integer >= 0 \(at most 1000000\)"):
+        make_block("lqmpc", P, max_bad_samples=1_000_001)
+
+
+def test_a_restored_count_is_checked_against_its_bounds():
+    """The supervisor's leaky count: at most 4 x max_bad_samples before the fault, 4 more in fault; the gate's
+    fault count at least 4 x its bad samples in a row (each added 4); a refused state changes nothing."""
+    c = PendulumController(P, start_mode=BALANCE)
+    for _ in range(20):
+        c.step(0.0, 0.01, 0.0)
+    snap = copy.deepcopy(c.snapshot())
+    c.restore(dict(snap, bad=20))  # the bound itself
+    with pytest.raises(ValueError, match=r"'bad' = 21 \(leaky count of bad samples\) is not an integer in \[0, 20\]"):
+        c.restore(dict(snap, bad=21))
+    c.restore(dict(snap, bad=24, mode=FAULT))
+    with pytest.raises(ValueError, match=r"'bad' = 25 .* in \[0, 24\]"):
+        c.restore(dict(snap, bad=25, mode=FAULT))
+    with pytest.raises(ValueError, match=r"'gate.bad' = 3 \(bad samples in a row\) exceeds the leaky count 'bad' = 11"):
+        c.restore(dict(snap, bad=11, gate=(snap["gate"][0], 3, 12)))
+    with pytest.raises(ValueError, match=r"'gate.fault_count' = 11 \(leaky fault count: at least 4 x the bad"):
+        c.restore(dict(snap, bad=12, gate=(snap["gate"][0], 3, 11)))
+    with pytest.raises(ValueError, match=r"'gate.fault_count' = True"):
+        c.restore(dict(snap, gate=(snap["gate"][0], 0, True)))
+    c.restore(dict(snap, bad=12, gate=(snap["gate"][0], 3, 12)))
+    assert c.supervisor.bad_samples == 12 and c.gate.snapshot()[1:] == (3, 12)
+
+
+@pytest.mark.parametrize("start, x0", [(SWING_UP, HANGING), (BALANCE, NEAR_UPRIGHT)])
+@pytest.mark.parametrize("kind", ["theta +10 rad", "alpha +10 rad"])
+def test_a_glitch_as_the_first_sample_after_reset_latches_the_fault_within_du_max_of_0_v(start, x0, kind):
+    """The first sample has no reference: a glitch within the plausible range becomes it, the genuine readings
+    after it are jumps (the bound grows by one move a sample, 10 rad is 60 of them) and the fault latches on
+    the 6th; the voltage never leaves du_max = 1 V of 0 V (one move, then held, then ramped) and is 0 V on
+    the 7th sample (a latched fault needs a reset, the safe side)."""
+    loop = Loop(PendulumController(P, start_mode=start), x0)
+    r = loop.run(40, {0: kind})
+    assert FAULT not in r["mode"][:6] and np.all(r["mode"][6:] == FAULT), r["mode"]  # alpha + 10: a fall
+    assert np.max(np.abs(r["Vm"])) <= 1.0 + 1e-12 and np.all(r["Vm"][7:] == 0.0)
+    assert all(f.endswith("input held") for f in r["fault"][1:6])

@@ -59,7 +59,7 @@ def put(key, value, index=None):
     (put("vel", [0.0, math.inf, 0.0, 0.0]), "vel.theta_rate' = inf (velocity estimator)"),
     (put("vel", [None, 2.0, 0.0, 0.0]), "vel.theta_rate = 2.0 before any sample"),
     (put("mode", 4), "'mode' = 4 (supervisor mode) is not an integer in [0, 2]"),
-    (put("bad", 99), "'bad' = 99 is not an integer in [0, 6]"),
+    (put("bad", 99), "'bad' = 99 (leaky count of bad samples) is not an integer in [0, 20]"),
     (put("catches", -3), "'catches' = -3"),
     (put("started", 2), "'started' = 2 is not a boolean"),
     (lambda s: s.pop("falls"), "snapshot field 'falls' is missing"),

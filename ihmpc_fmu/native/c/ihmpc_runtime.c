@@ -258,11 +258,12 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
     }
     /* Supervisor.next_mode */
     if (st->mode != IHMPC_FAULT) {
-        if (!finite) {
-            st->bad_samples++;
-            if (st->bad_samples > s->max_bad_samples) st->mode = IHMPC_FAULT;
+        if (!finite) { /* the leaky count: a bad sample adds GATE_BAD_WEIGHT, a good one takes 1 off */
+            st->bad_samples = st->bad_samples < GATE_BAD_MAX - GATE_BAD_WEIGHT ? st->bad_samples + GATE_BAD_WEIGHT
+                                                                                : GATE_BAD_MAX;
+            if (st->bad_samples > GATE_BAD_WEIGHT * s->max_bad_samples) st->mode = IHMPC_FAULT;
         } else {
-            st->bad_samples = 0;
+            if (st->bad_samples > 0) st->bad_samples--;
             if (st->mode == IHMPC_SWING_UP && fabs(zs[1]) < s->catch_angle && fabs(zs[3]) < s->catch_rate) {
                 st->mode = IHMPC_BALANCE;
                 st->catches++;
@@ -356,8 +357,9 @@ static int check_settings(const ihmpc_settings* s, char* err, size_t errlen) {
                  s->catch_angle, s->fall_angle);
         return -1;
     }
-    if (s->max_bad_samples < 0) {
-        snprintf(err, errlen, "setting 'max_bad_samples' = %d must be >= 0", s->max_bad_samples);
+    if (s->max_bad_samples < 0 || s->max_bad_samples > IHMPC_MAX_BAD_SAMPLES) {
+        snprintf(err, errlen, "setting 'max_bad_samples' = %d must be >= 0 (at most %d)", s->max_bad_samples,
+                 IHMPC_MAX_BAD_SAMPLES);
         return -1;
     }
     if (s->start_mode != IHMPC_SWING_UP && s->start_mode != IHMPC_BALANCE) {
@@ -577,7 +579,7 @@ int ihmpc_check_settings(const ihmpc_settings* settings, char* err, size_t errle
 const char* ihmpc_fault_message(int fault) {
     switch (fault) {
         case IHMPC_FAULT_HELD: return "non-finite measurement or set point: input held";
-        case IHMPC_FAULT_LATCHED: return "too many bad measurements in a row";
+        case IHMPC_FAULT_LATCHED: return "too many bad measurements";
         case IHMPC_FAULT_IMPLAUSIBLE:
             return "implausible measurement (out of range, or a jump no pendulum makes in one sample): input held";
         case IHMPC_FAULT_CLAMPED: return "set point beyond theta_max (the arm's travel): clamped to it";

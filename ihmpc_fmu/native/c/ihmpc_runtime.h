@@ -25,7 +25,7 @@ extern "C" {
 
 #define IHMPC_FAULT_NONE 0
 #define IHMPC_FAULT_HELD 1        /* non-finite measurement or set point: input held */
-#define IHMPC_FAULT_LATCHED 2     /* too many bad measurements in a row: ramp to 0 V */
+#define IHMPC_FAULT_LATCHED 2     /* too many bad measurements (the leaky count): ramp to 0 V */
 #define IHMPC_FAULT_IMPLAUSIBLE 3 /* out of range, or a jump no pendulum makes: input held */
 #define IHMPC_FAULT_CLAMPED 4     /* set point beyond theta_max: clamped to it (the input is not held) */
 
@@ -33,6 +33,8 @@ extern "C" {
 #define IHMPC_MAX_NX 32
 #define IHMPC_MAX_NC 128
 #define IHMPC_MAX_DELAY 32 /* io_delay, samples (ihmpc_fmu.tuning.IO_DELAY_MAX) */
+#define IHMPC_MAX_BAD_SAMPLES 1000000 /* max_bad_samples (ihmpc_fmu.measurement.MAX_BAD_SAMPLES_LIMIT) */
+#define GATE_BAD_WEIGHT 4 /* a bad sample adds this to the fault count (ihmpc_fmu.measurement.BAD_WEIGHT) */
 
 /* Per-sample values: defaults from the design data, overridable at initialization (SI units). */
 typedef struct {
@@ -60,7 +62,8 @@ typedef struct {
 typedef struct {
     double u;
     double x[IHMPC_MAX_NX];
-    int mode, bad_samples, catches, falls;
+    int mode, bad_samples, catches, falls; /* bad_samples: the leaky fault count (GATE_BAD_WEIGHT a bad
+                                              sample, -1 a good one, ihmpc_fmu.measurement.leaky_count) */
     int theta_has_last, alpha_has_last;
     double theta_last, theta_rate, alpha_last, alpha_rate;
     int started_balance;

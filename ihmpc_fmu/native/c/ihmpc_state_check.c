@@ -139,8 +139,13 @@ int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode
     }
     if (st->mode < IHMPC_SWING_UP || st->mode > IHMPC_FAULT)
         return bad(msg, n, "mode", "is not a supervisor mode (0 swing-up, 1 balance, 2 fault)", st->mode);
-    if (st->bad_samples < 0 || st->bad_samples > s->max_bad_samples + 1)
-        return bad(msg, n, "bad_samples", "is not a count in [0, max_bad_samples + 1]", st->bad_samples);
+    /* the leaky fault count: at most 4 max_bad_samples before the fault, one bad sample more once latched
+     * (ihmpc_fmu.measurement.fault_count_bound) */
+    if (st->bad_samples < 0 ||
+        st->bad_samples > GATE_BAD_WEIGHT * (s->max_bad_samples + (st->mode == IHMPC_FAULT ? 1 : 0)))
+        return bad(msg, n, "bad_samples", st->mode == IHMPC_FAULT
+                   ? "(leaky count of bad samples) is not in [0, 4 (max_bad_samples + 1)] in fault"
+                   : "(leaky count of bad samples) is not in [0, 4 max_bad_samples] before a fault", st->bad_samples);
     if (st->catches < 0) return bad(msg, n, "catches", "is negative", st->catches);
     if (st->falls < 0) return bad(msg, n, "falls", "is negative", st->falls);
     if (st->started_balance != 0 && st->started_balance != 1)
@@ -183,6 +188,10 @@ int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode
     if (st->gate_bad < 0 || st->gate_bad > GATE_BAD_MAX)
         return bad(msg, n, "gate_bad", "(measurement gate) is not a count of bad samples", st->gate_bad);
     int grows = 0, gcols = 0;
+    /* each bad sample in a row added GATE_BAD_WEIGHT to the supervisor's count (it stops counting in fault) */
+    if (st->mode != IHMPC_FAULT && st->gate_bad > st->bad_samples / GATE_BAD_WEIGHT)
+        return bad(msg, n, "gate_bad", "(bad samples in a row) exceeds the leaky count 'bad_samples' / 4",
+                   st->gate_bad);
     const double *gate = ihmpc_data_get(m->data, "gate", &grows, &gcols);
     if (gate && grows * gcols == 6 && st->gate_has_good &&
         !(fabs(st->gate_theta) <= gate[0] && fabs(st->gate_alpha) <= gate[1]))

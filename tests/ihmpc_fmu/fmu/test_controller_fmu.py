@@ -255,5 +255,23 @@ def test_an_impossible_reading_is_held_then_faults_with_the_reason_logged(contro
         inst.free()
     assert once[0] == good[-1, 0] and once[1] == 1 and np.all(after[:, 1] == 1) and np.all(np.isfinite(after))
     assert np.all(burst[:5, 1] == 1) and np.all(burst[5:, 1] == 2) and burst[-1, 0] == 0.0
-    assert any("too many bad measurements in a row (implausible measurement: theta = 1e+308 rad" in line
+    assert any("too many bad measurements (implausible measurement: theta = 1e+308 rad" in line
                for line in inst.log), inst.log
+
+
+def test_every_other_reading_impossible_faults_on_the_13th_and_ramps_to_0_v(controller_unzipped, balance_run):
+    """theta = 1e308 every other sample (the leaky count: 4 a bad one, -1 a good one, fault above 20): the
+    input is held on the bad ones, the fault latches on the 13th sample and Vm is 0 V by the 25th."""
+    inst = Instance(controller_unzipped).init(start_mode=1)
+    try:
+        drive(inst, balance_run, 100)
+        out = []
+        for k in range(40):
+            inst.set(theta=1e308 if k % 2 == 0 else float(balance_run["theta"][100]),
+                     alpha=float(balance_run["alpha"][100]), theta_ref=0.0)
+            inst.step(H)
+            out.append(inst.get("Vm", "mode"))
+        out = np.array(out)
+    finally:
+        inst.free()
+    assert np.all(out[:12, 1] == 1) and np.all(out[12:, 1] == 2) and np.all(out[24:, 0] == 0.0), out

@@ -120,7 +120,7 @@ def _held(value):
     (_set(("_ctrl", "kf_x"), [float("nan")] + [0.0] * 8), "kf_x[0] = nan (Kalman estimate)"),
     (_sense([0, 0, 7]), "qp_sense[2] = 7 (QP warm start) is not a constraint state"),
     (_sense(None), " active rows, more than the "),
-    (_set(("_ctrl", "bad"), -1), "'bad' = -1 is not an integer in [0, 6]"),
+    (_set(("_ctrl", "bad"), -1), "'bad' = -1 (leaky count of bad samples) is not an integer in [0, 20]"),
     # a parameter the state changed without marking it set: the controller is made from it, so checked
     (_set(("u_max",), float("nan")), "'u_max' = nan must be finite"),
     (_set(("m",), 5), "'qp_sense' (QP warm start) is not"),  # an m = 5 controller cannot take m = 20's warm start

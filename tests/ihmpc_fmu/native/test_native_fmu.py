@@ -150,7 +150,22 @@ def test_an_impossible_reading_is_held_then_faults_with_the_reason_logged(native
     assert once[0, 0] == before[-1, 0] and once[0, 1] == 1 and np.all(after[:, 1] == 1)
     assert np.all(burst[:5, 1] == 1) and np.all(burst[5:, 1] == 2) and burst[-1, 0] == 0.0
     assert len(log) == 1 and log[0].startswith("logEvents: fmi2DoStep: fault at t = 0.41 s: too many bad "
-                                               "measurements in a row, the last implausible (theta 1e+308"), log
+                                               "measurements, the last implausible (theta 1e+308"), log
+
+
+def test_every_other_reading_impossible_faults_on_the_13th_and_ramps_to_0_v(native_dir):
+    """As the Python FMU: theta = 1e308 every other sample latches the fault on the 13th, 0 V by the 25th."""
+    inst = Instance(native_dir, "ctrl").init(start_mode=1)
+    try:
+        out = []
+        for k in range(140):
+            inst.set(theta=1e308 if k >= 100 and k % 2 == 0 else 0.0, alpha=0.01, theta_ref=0.0)
+            inst.step(H)
+            out.append(inst.get("Vm", "mode"))
+        out = np.array(out)[100:]
+    finally:
+        inst.free()
+    assert np.all(out[:12, 1] == 1) and np.all(out[12:, 1] == 2) and np.all(out[24:, 0] == 0.0), out
 
 
 # ------------------------------------------------------------------ variants

@@ -142,7 +142,7 @@ def test_fault_messages_and_never_nan(lib, design):
     held = [c.step(0.0, math.nan, 0.0) for _ in range(5)]
     assert all(o.mode == BALANCE and o.fault == 1 for o in held)
     latched = c.step(math.inf, 0.0, 0.0)
-    assert latched.mode == FAULT and c.fault_message(latched.fault) == "too many bad measurements in a row"
+    assert latched.mode == FAULT and c.fault_message(latched.fault) == "too many bad measurements"
     assert c.fault_message(1) == "non-finite measurement or set point: input held"
     assert all(math.isfinite(c.step(0.0, 0.0, math.nan).Vm) for _ in range(20))
 
@@ -395,3 +395,19 @@ def test_runtime_refuses_bad_travel_or_move_entries(lib, tmp_path, entry, value,
     (tmp_path / "bad.dat").write_bytes(pack(arrays))
     with pytest.raises(NativeError, match=message):
         NativeController(lib, tmp_path / "bad.dat")
+
+
+@pytest.mark.parametrize("bad, period", [(math.nan, 2), (1e308, 2), (math.nan, 4), (1e308, 5), (math.nan, 10)])
+def test_patterns_of_bad_samples_replay_python_bit_for_bit(lib, design, bad, period):
+    """The leaky fault count in C: every other sample bad faults on the 13th sample of the pattern, one in
+    four on the 69th, one in five or ten never; Vm, mode and fault code equal to Python's at every sample."""
+    calm = [(0.01 * math.sin(0.01 * k), 0.03 * math.cos(0.02 * k), 0.0) for k in range(800)]
+    seq = [(bad if k >= 200 and (k - 200) % period == 0 else th, al, ref) for k, (th, al, ref) in enumerate(calm)]
+    py, c = PendulumController(P, start_mode=BALANCE), NativeController(lib, design, start_mode=BALANCE)
+    a, b = [py.step(*s) for s in seq], [c.step(*s) for s in seq]
+    assert [o.Vm for o in b] == [o.Vm for o in a] and [o.mode for o in b] == [o.mode for o in a]
+    assert [o.fault != 0 for o in b] == [bool(o.fault) for o in a]
+    modes = np.array([o.mode for o in b])
+    latched = {2: 200 + 12, 4: 200 + 68}.get(period, len(seq))  # never for one in five or ten
+    assert np.all(modes[:latched] == BALANCE) and np.all(modes[latched:] == FAULT), np.flatnonzero(modes == FAULT)[:1]
+    assert b[-1].Vm == (0.0 if latched < len(seq) else b[-1].Vm) and all(math.isfinite(o.Vm) for o in b)
