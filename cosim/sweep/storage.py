@@ -104,8 +104,16 @@ def check_same_settings(manifest_path: Path, identity: dict) -> None:
                         "differ); use another --out folder or delete that one")
 
 
-def _is_number(v) -> bool:
-    return v is None or isinstance(v, int | float)  # bool: a flag (completed, fell) is a number too
+def _is_metric(v) -> bool:
+    """A metric as a sweep writes it: a finite number (flags such as ``completed`` are 0/1), or null
+    (none: ``fall_time`` of a run that did not fall).  JSON's ``true``, ``NaN`` and ``1e999`` are not."""
+    return v is None or (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v))
+
+
+def _json_text(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return repr(v) if isinstance(v, float) else json_kind(v)
 
 
 def point_record_problem(id_: str, rec: dict) -> str | None:
@@ -113,9 +121,9 @@ def point_record_problem(id_: str, rec: dict) -> str | None:
     m = rec.get("metrics")
     if not isinstance(m, dict):
         return f"its 'metrics' is {json_kind(m)}, not an object"
-    bad = [c for c in (*METRICS, *TIMING) if not _is_number(m.get(c))]
+    bad = [c for c in (*METRICS, *TIMING) if not _is_metric(m.get(c))]
     if bad:
-        return f"its metric '{bad[0]}' is {json_kind(m[bad[0]])}, not a number"
+        return f"its metric '{bad[0]}' is {_json_text(m[bad[0]])}, not a finite number"
     if not isinstance(rec.get("error"), str | None):
         return f"its 'error' is {json_kind(rec['error'])}, not a string"
     return None

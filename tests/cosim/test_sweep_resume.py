@@ -61,7 +61,7 @@ def test_a_damaged_point_record_is_named_and_its_point_rerun(fmu_dir, sweep, cap
     assert rc == 0 and "Traceback" not in err, err
     notes = [line for line in err.splitlines() if line.startswith("cosim sweep: note:")]
     reasons = ["(a list, not an object)", "(its 'metrics' is a string, not an object)", "(not complete JSON (",
-               "(not UTF-8 text)", "(its metric 'fell' is a string, not a number)"]
+               "(not UTF-8 text)", "(its metric 'fell' is a string, not a finite number)"]
     assert len(notes) == 5, err
     for f, reason in zip(files, reasons, strict=False):
         [line] = [n for n in notes if str(f) in n]
@@ -70,6 +70,26 @@ def test_a_damaged_point_record_is_named_and_its_point_rerun(fmu_dir, sweep, cap
     assert files[5].read_bytes() == good  # the good point is kept, not rerun
     assert all(isinstance(json.loads(f.read_text())["metrics"], dict) for f in files)
     assert _metrics(out) == before  # the reruns give the same rows (each point is deterministic)
+
+
+def test_a_metric_that_is_not_a_finite_number_is_damage_and_its_point_rerun(fmu_dir, sweep, capsys):
+    """JSON's true, NaN and 1e999 (inf) parse as numbers in Python; a sweep never writes them (flags are
+    0/1, json.dumps(allow_nan=False)): the record is named with the metric and its point rerun."""
+    out, files = sweep["out"], sweep["files"]
+    before = _metrics(out)
+    for f, value in zip(files, ("true", "NaN", "1e999", "-Infinity"), strict=False):
+        f.write_text(f.read_text().replace('"completed": 1', f'"completed": {value}', 1))
+    rc = main(_argv(fmu_dir, out))
+    err = capsys.readouterr().err
+    assert rc == 0 and "Traceback" not in err, err
+    notes = [line for line in err.splitlines() if line.startswith("cosim sweep: note:")]
+    assert len(notes) == 4, err
+    for f, shown in zip(files, ("true", "nan", "inf", "-inf"), strict=False):
+        [line] = [n for n in notes if str(f) in n]
+        assert f"(its metric 'completed' is {shown}, not a finite number); its point is rerun" in line, line
+    assert "6 points: 4 run, 2 already done, 0 failed" in err
+    assert all(json.loads(f.read_text())["metrics"]["completed"] == 1 for f in files)
+    assert _metrics(out) == before
 
 
 def test_a_folder_in_place_of_a_point_record_refuses_the_resume(fmu_dir, sweep, capsys):
