@@ -59,8 +59,28 @@ class ResultWriteError(OSError):
             if not dropped:
                 return self
             f.truncate(start + cut)
-        return ResultWriteError(self.path, self.rows_kept - dropped, self.rows, self,
-                                f" ({dropped} rows dropped to make room for {why})")
+        cut_back = ResultWriteError(self.path, self.rows_kept - dropped, self.rows, self,
+                                    f" ({dropped} rows dropped to make room for {why})")
+        cut_back._undo = (self, start + cut, tail[cut:])
+        return cut_back
+
+    def undo_drop(self) -> ResultWriteError:
+        """Put back the rows :meth:`drop_rows` cut (the room they made was not enough): the error
+        before the cut, or, if they no longer fit, this one (the file still ends on a whole line)."""
+        undo = getattr(self, "_undo", None)
+        if undo is None:
+            return self
+        before, offset, rows = undo
+        fd = os.open(self.path, os.O_WRONLY)
+        try:
+            os.lseek(fd, offset, os.SEEK_SET)
+            _write_all(fd, rows)
+            return before
+        except OSError:
+            os.ftruncate(fd, offset)
+            return self
+        finally:
+            os.close(fd)
 
 
 class _ShortWrite(OSError):

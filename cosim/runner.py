@@ -282,17 +282,22 @@ def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, st
             return True
         except OSError as e:
             files.remove("summary.json")  # write_summary is atomic: no summary.json is left
-            summary.setdefault("write_error", f"cannot write {out / 'summary.json'}: {e.strerror}")
+            summary_failed[:] = [f"cannot write {out / 'summary.json'}: {e.strerror}"]
+            summary.setdefault("write_error", summary_failed[0])
             return False
 
+    summary_failed: list[str] = []
     if not summary_file():
         if csv_error is None or not csv_error.rows_kept or csv_error.errno not in (errno.ENOSPC, errno.EDQUOT):
+            if csv_error is not None:  # both files: the error names both causes
+                summary["write_error"] = f"{csv_error}; {summary_failed[0]}"
             return
         # the disk is full of result.csv: its last rows make room for the summary (and its .part)
         need = len(json.dumps(summary, indent=2, default=str)) + 8192
         csv_error = csv_error.drop_rows(need, "summary.json")
         summary["write_error"] = str(csv_error)
-        summary_file()
+        if not summary_file():  # the room was not enough: the rows go back, the error says why
+            summary["write_error"] = f"{csv_error.undo_drop()}; {summary_failed[0]}"
     if "write_error" in summary:
         return
     try:

@@ -96,3 +96,52 @@ def test_a_failing_write_cuts_the_file_back_to_whole_rows(tmp_path, monkeypatch)
     cols = read_csv(tmp_path / "result.csv")
     assert len(cols["time"]) == kept and np.all(cols["mode"] == 1)
     assert not (tmp_path / "result.csv.part").exists()
+
+
+
+def _fill(mnt, leave: int) -> None:
+    """Fill the tmpfs at ``mnt`` but ``leave`` bytes (a filler file)."""
+    fd = os.open(mnt / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
+        while True:
+            os.write(fd, b"\0" * 4096)
+    except OSError:
+        pass
+    os.ftruncate(fd, max(0, os.fstat(fd).st_size - leave))
+    os.close(fd)
+
+
+def test_with_4_kb_free_the_rows_stay_when_the_summary_cannot_be_written(fmus, small_disk, tmp_path, capsys):
+    """One tmpfs page free: result.csv takes it (about 30 rows); cutting every row frees nothing (the header's
+    page stays), so the summary cannot be written: the rows are put back, and the one error line names both
+    files and their cause; no summary.json, no 'wrote' line, exit 1."""
+    scn = mock_scenario(tmp_path, fmus, duration=20.0)
+    out = small_disk / "out"
+    out.mkdir()
+    _fill(small_disk, 4096)
+    rc = main(["run", str(scn), "--out", str(out), "--no-figures"])
+    written, err = capsys.readouterr()
+    assert rc == 1 and written == "" and "Traceback" not in err, err
+    [error] = [line for line in err.splitlines() if line.startswith("cosim run: error")]
+    cols = read_csv(out / "result.csv")
+    kept = len(cols["time"])
+    assert kept > 10, kept  # the rows that reached the disk, not cut for a summary that did not fit
+    np.testing.assert_allclose(cols["time"], np.arange(kept) * 0.002, rtol=0, atol=1e-12)
+    assert error == (f"cosim run: error: cannot write {out}/result.csv: No space left on device; it holds {kept} of "
+                     f"10000 rows, ending on a whole line; cannot write {out}/summary.json: No space left on device; "
+                     "no summary.json")
+    assert sorted(p.name for p in out.iterdir()) == ["result.csv"]
+
+
+def test_rows_cut_for_a_summary_are_put_back_whole(tmp_path, monkeypatch):
+    write_csv(_result(2000), tmp_path / "full.csv")
+    full = (tmp_path / "full.csv").read_bytes()
+    (tmp_path / "result.csv").write_bytes(full)
+    err = ResultWriteError(tmp_path / "result.csv", 2000, 5000, OSError(errno.ENOSPC, "No space left on device"))
+    cut = err.drop_rows(10000, "summary.json")
+    assert cut.rows_kept < 2000 and "rows dropped to make room for summary.json" in str(cut)
+    assert cut.undo_drop() is err and (tmp_path / "result.csv").read_bytes() == full
+    cut = err.drop_rows(10000, "summary.json")
+    size = (tmp_path / "result.csv").stat().st_size
+    monkeypatch.setattr(results.os, "write", lambda fd, data: (_ for _ in ()).throw(OSError(errno.ENOSPC, "full")))
+    assert cut.undo_drop() is cut and (tmp_path / "result.csv").stat().st_size == size  # still whole rows
