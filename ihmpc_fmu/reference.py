@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import math
 
+from . import snapshot_check as check
+
 __all__ = ["MoveShaper", "JUMP"]
 
 #: a set-point change of more than this in one sample is a step (a new move), rad (1 deg)
@@ -44,12 +46,13 @@ class MoveShaper:
         """``s`` (a :meth:`state`) after checking it, for :meth:`set_state`; ValueError naming the field."""
         if not (isinstance(s, list | tuple) and len(s) == 5):
             raise ValueError(f"'move' = {s!r} (the set point's move) must be [started, r, v, goal, a]")
-        for name, v in zip(("started", "r", "v", "goal", "a"), s, strict=True):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or abs(v) > 1e9:
-                raise ValueError(f"'move.{name}' = {v!r} is not a finite number within 1e9")
-        if s[0] not in (0, 1) or not s[4] >= 0.0:
-            raise ValueError(f"'move' = {s!r}: 'started' must be 0 or 1 and the acceleration 'a' >= 0")
-        return [float(v) for v in s]
+        started, r, v, goal, a = (check.number(x, f"move.{name}", what=" (the set point's move)")
+                                  for name, x in zip(("started", "r", "v", "goal", "a"), s, strict=True))
+        if started not in (0.0, 1.0):
+            raise ValueError(f"snapshot field 'move.started' = {started!r} (the set point's move) is not 0 or 1")
+        if not a >= 0.0:
+            raise ValueError(f"snapshot field 'move.a' = {a!r} rad/s^2 (the move's acceleration) must be >= 0")
+        return [started, r, v, goal, a]
 
     def set_state(self, s) -> None:
         s = self.checked(s)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 from plant_fmu.parameters import PendulumParameters
 
+from . import snapshot_check as check
 from .measurement import bad_sample_limit, leaky_count, too_many_bad
 from .outputs import BALANCE, FAULT, MODE_NAMES, SWING_UP
 
@@ -179,15 +180,13 @@ class EnergyTarget:
             raised, armed, last_rate, last_deficit = snap
         except (TypeError, ValueError):
             raise ValueError(f"'energy' = {snap!r} must be (raised, armed, last_rate, last_deficit)") from None
-        for name, v in (("raised", raised), ("last_rate", last_rate), ("last_deficit", last_deficit)):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or abs(v) > 1e9:
-                raise ValueError(f"'energy.{name}' = {v!r} (energy target) is not a finite number within 1e9")
+        raised = check.number(raised, "energy.raised", what=" J (energy target raise)")
+        last_rate = check.number(last_rate, "energy.last_rate", what=" rad/s")
+        last_deficit = check.number(last_deficit, "energy.last_deficit", what=" J")
         if not 0.0 <= raised <= self.s.E_raise_max or last_deficit < 0.0:
             raise ValueError(f"'energy.raised' = {raised!r} J must be in [0, E_raise_max = {self.s.E_raise_max:g}] "
                              f"and 'energy.last_deficit' = {last_deficit!r} J >= 0")
-        if not isinstance(armed, bool | int) or armed not in (0, 1):
-            raise ValueError(f"'energy.armed' = {armed!r} is not a flag")
-        return float(raised), bool(armed), float(last_rate), float(last_deficit)
+        return raised, check.flag(armed, "energy.armed"), last_rate, last_deficit
 
     def update(self, alpha: float, alpha_dot: float, p: PendulumParameters) -> float:
         s = self.s

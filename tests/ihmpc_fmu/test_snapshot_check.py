@@ -83,3 +83,42 @@ def test_a_good_snapshot_still_repeats_a_run_bit_for_bit():
     a = run(c, 100)
     c.restore(snap)
     np.testing.assert_array_equal(run(c, 100), a)
+
+
+@pytest.mark.parametrize("snap, message", [
+    ("garbage", "'energy' = 'garbage' must be (raised, armed, last_rate, last_deficit)"),
+    ((math.nan, False, 0.0, 0.0), "snapshot field 'energy.raised' = nan J (energy target raise) is not finite"),
+    ((0.0, False, True, 0.0), "snapshot field 'energy.last_rate' = True is not a number"),
+    ((0.0, False, 0.0, 1e10), "snapshot field 'energy.last_deficit' = 10000000000.0 J is not finite within 1e+09"),
+    ((0.0, 2, 0.0, 0.0), "snapshot field 'energy.armed' = 2 is not a boolean"),
+    ((1.0, False, 0.0, 0.0), "'energy.raised' = 1.0 J must be in [0, E_raise_max = 0.063]"),
+    ((0.0, False, 0.0, -1.0), "and 'energy.last_deficit' = -1.0 J >= 0"),
+])
+def test_the_energy_target_refuses_a_state_by_field(snap, message):
+    from ihmpc_fmu.supervisor import EnergyTarget, SwingUpSettings
+
+    target = EnergyTarget(SwingUpSettings())
+    with pytest.raises(ValueError) as e:
+        target.checked(snap)
+    assert message in str(e.value), str(e.value)
+    assert target.checked((0.063, True, -2.5, 0.01)) == (0.063, True, -2.5, 0.01)
+
+
+@pytest.mark.parametrize("snap, message", [
+    ([1.0, 0.0], "'move' = [1.0, 0.0] (the set point's move) must be [started, r, v, goal, a]"),
+    ([0.5, 0.0, 0.0, 0.0, 1.0], "snapshot field 'move.started' = 0.5 (the set point's move) is not 0 or 1"),
+    ([1.0, math.inf, 0.0, 0.0, 1.0], "snapshot field 'move.r' = inf (the set point's move) is not finite"),
+    ([1.0, 0.0, "x", 0.0, 1.0], "snapshot field 'move.v' = 'x' is not a number"),
+    ([1.0, 0.0, 0.0, False, 1.0], "snapshot field 'move.goal' = False is not a number"),
+    ([1.0, 0.0, 0.0, 0.0, -1.0], "snapshot field 'move.a' = -1.0 rad/s^2 (the move's acceleration) must be >= 0"),
+])
+def test_the_set_point_move_refuses_a_state_by_field(snap, message):
+    from ihmpc_fmu.reference import MoveShaper
+
+    shaper = MoveShaper(0.002, 1.0, 1.0, 10.0, 1.0)
+    with pytest.raises(ValueError) as e:
+        shaper.set_state(snap)
+    assert message in str(e.value), str(e.value)
+    assert shaper.state() == [0.0, 0.0, 0.0, 0.0, 10.0]  # a refused state changes nothing
+    shaper.set_state([1, 0.5, 0.1, 1.0, 2.0])
+    assert shaper.state() == [1.0, 0.5, 0.1, 1.0, 2.0]
