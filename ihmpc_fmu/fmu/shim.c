@@ -22,6 +22,10 @@
  *   (allowed in the error state), which run on a new inner instance made for that.  The failed
  *   inner instance is never called again, not even freed (its Python objects are already released;
  *   the C++ object left behind is a few hundred bytes);
+ * - a state the slave refuses (fmi2SetFMUstate, fmi2DeSerializeFMUstate) is fmi2Error with the slave's
+ *   reason logged, and the instance goes on from its own state: the slave logs the refusal instead of
+ *   raising (an exception ends a pythonfmu instance), and the shim returns fmi2Error for a
+ *   fmi2SetFMUstate that logged an error and for a deserialized refusal marker (freed, NULL);
  * - passes the inner instance's log messages to the host: Python errors reach the host even with
  *   debug logging off (pythonfmu drops every message then), '%' in a Python message is no longer
  *   read as a format directive, and pythonfmu's fmi2Fatal messages are logged as fmi2Error;
@@ -95,6 +99,7 @@ typedef struct {
     fmi2Boolean logging_on;         /* the host's debug logging */
     const char *poisoned;           /* NULL, or the function whose Python error made the instance unusable */
     int inner_failed;               /* the inner instance had a Python error: never call it again */
+    unsigned long errors_logged;    /* errors the inner instance logged: a state call that logged one failed */
     fmi2Boolean visible;
     char location[PATH_MAX + 8];    /* file://<resources folder>, as given to the inner instance */
     char name[];                    /* the instance name, for the logger */
@@ -134,6 +139,7 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Statu
     Shim *s = (Shim *)env;
     if (!s || s->magic != SHIM_MAGIC || !message) return;
     if (status == fmi2Fatal) status = fmi2Error;
+    if (status >= fmi2Error) s->errors_logged++;
     if (!s->logging_on && status < fmi2Warning) return;
     if (!category || !*category) category = status >= fmi2Error ? "logStatusError" : "logAll";
     host_log(s->logger, s->env, name ? name : s->name, status, category, message);
@@ -692,7 +698,10 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     if (refuse_state_call(s, "fmi2SetFMUstate")) return fmi2Error;
     const char *poisoned = s->poisoned;
     s->poisoned = NULL;
+    unsigned long errors = s->errors_logged;
     fmi2Status status = checked(s, "fmi2SetFMUstate", inner.fmi2SetFMUstate(s->inner, FMUstate));
+    /* the slave refuses a state by logging why and keeping its own (an exception would end it) */
+    if (status == fmi2OK && s->errors_logged != errors) status = fmi2Error;
     if (status != fmi2OK && !s->poisoned) s->poisoned = poisoned; /* still in the error state */
     return status;
 }
@@ -723,13 +732,46 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     return checked(s, "fmi2SerializeFMUstate", inner.fmi2SerializeFMUstate(s->inner, FMUstate, serializedState, size));
 }
 
+/* The slave refuses serialized bytes by returning a marker state (an exception would end the instance)
+ * whose own bytes are REFUSED_MAGIC and the reason: 1 (the reason logged as an error) for such a state. */
+#define REFUSED_MAGIC "IHMPCControllerPy-refused\n"
+static int refused_state(Shim *s, fmi2FMUstate state)
+{
+    size_t n = 0, magic = sizeof REFUSED_MAGIC - 1;
+    if (!state || inner.fmi2SerializedFMUstateSize(s->inner, state, &n) != fmi2OK || n < magic) return 0;
+    char head[sizeof REFUSED_MAGIC + SHIM_MSG];
+    if (n > magic + SHIM_MSG - 1) { /* a real state is longer than a reason; read only its head if it is one */
+        char *all = (char *)malloc(n);
+        if (!all) return 0;
+        int is_marker = inner.fmi2SerializeFMUstate(s->inner, state, (fmi2Byte *)all, n) == fmi2OK &&
+                        memcmp(all, REFUSED_MAGIC, magic) == 0;
+        if (is_marker) snprintf(head, sizeof head, "%.*s", (int)(SHIM_MSG - 1), all + magic);
+        free(all);
+        if (!is_marker) return 0;
+    } else {
+        if (inner.fmi2SerializeFMUstate(s->inner, state, (fmi2Byte *)head, n) != fmi2OK ||
+            memcmp(head, REFUSED_MAGIC, magic) != 0)
+            return 0;
+        memmove(head, head + magic, n - magic);
+        head[n - magic] = '\0';
+    }
+    shim_log(s->logger, s->env, s->name, fmi2Error, head);
+    return 1;
+}
+
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate)
 {
     Shim *s = (Shim *)c;
     if (refuse_state_call(s, "fmi2DeSerializeFMUstate")) return fmi2Error;
-    return checked(s, "fmi2DeSerializeFMUstate",
-                   inner.fmi2DeSerializeFMUstate(s->inner, serializedState, size, FMUstate));
+    fmi2Status status = checked(s, "fmi2DeSerializeFMUstate",
+                                inner.fmi2DeSerializeFMUstate(s->inner, serializedState, size, FMUstate));
+    if (status == fmi2OK && refused_state(s, *FMUstate)) {
+        inner.fmi2FreeFMUstate(s->inner, FMUstate);
+        *FMUstate = NULL;
+        return fmi2Error;
+    }
+    return status;
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,

@@ -29,6 +29,9 @@ _TIME_REL_TOL, _TIME_STEP_TOL = 1e-9, 1e-6
 # round-off, a few ulp of t: |h - Ts| <= max(1e-9 Ts, 64 ulp(t)).
 _STEP_REL_TOL, _STEP_ULPS = 1e-9, 64
 _STATE_MAGIC = "IHMPCControllerPy-state-1"  # first word of a serialized state; the CRC-32 of the rest follows
+# A refused deserialization returns this marker (a Python exception would end the instance in pythonfmu):
+# its bytes are _REFUSED_MAGIC and the reason, which the shim logs as fmi2Error before it frees it
+_REFUSED_KEY, _REFUSED_MAGIC = "_refused", b"IHMPCControllerPy-refused\n"
 _PHASE_NAMES = {"instantiated": "instantiated", "init": "initialization mode", "step": "step mode",
                 "terminated": "terminated"}
 
@@ -232,18 +235,30 @@ class IHMPCControllerPy(Fmi2Slave):
         return state
 
     def _refuse(self, function, reason):
-        self._error(f"IHMPCControllerPy: {function}: state refused: {reason}")
+        """Log the refusal as an error and go on from the state the instance had: no exception, which in
+        pythonfmu would end the instance (the shim returns fmi2Error for a call that logged an error)."""
+        self.log(f"IHMPCControllerPy: {function}: state refused: {reason}", Fmi2Status.error)
 
     # pythonfmu calls these two on the class: the GUID and the interface are those of this file's FMU
     @staticmethod
     def _fmu_state_to_bytes(state):
+        if isinstance(state, dict) and _REFUSED_KEY in state:
+            return _REFUSED_MAGIC + str(state[_REFUSED_KEY]).encode()
         payload = json.dumps(state).encode()
         return f"{_STATE_MAGIC} {zlib.crc32(payload):08x}\n".encode() + payload
 
     @staticmethod
     def _fmu_state_from_bytes(blob):
         """A serialized state, checked: its checksum, then its GUID and outputs (the controller's fields
-        when it is set).  A refusal raises; pythonfmu logs the message and returns fmi2Error."""
+        when it is set).  A refused one is the marker {_REFUSED_KEY: reason}: the shim logs the reason,
+        frees it and returns fmi2Error (an exception would end the instance in pythonfmu)."""
+        try:
+            return IHMPCControllerPy._checked_bytes(blob)
+        except ValueError as e:
+            return {_REFUSED_KEY: str(e)}
+
+    @staticmethod
+    def _checked_bytes(blob):
         head, newline, payload = bytes(blob).partition(b"\n")
         words = head.decode("ascii", "replace").split(" ")
         refused = "IHMPCControllerPy: fmi2DeSerializeFMUstate: state refused: "
@@ -262,16 +277,24 @@ class IHMPCControllerPy(Fmi2Slave):
         return state
 
     def _checked(self, state, function):
+        """_check_state of ``state``, or None when it is refused (logged)."""
+        if isinstance(state, dict) and _REFUSED_KEY in state:  # a refused deserialization, set all the same
+            self._refuse(function, "it is a refused fmi2DeSerializeFMUstate's")
+            return None
         try:
             return _check_state(state, self._guid, self._iface, {v.name for v in self.vars.values()} - {"bundle_path"})
-        except (TypeError, KeyError, ValueError) as e:
+        except (TypeError, KeyError, ValueError, AttributeError) as e:
             self._refuse(function, e)
+            return None
 
     def _set_fmu_state(self, state):
         """Restore a state of any instance of this FMU (made by fmi2GetFMUstate or deserialized), also
         on a fresh instance: the controller is made again when its parameters differ.  Every field is
-        checked first; a refused state changes nothing."""
-        values, t, phase, overridden, snap = self._checked(state, "fmi2SetFMUstate")
+        checked first; a refused state changes nothing (fmi2Error, and the instance goes on from its own)."""
+        checked = self._checked(state, "fmi2SetFMUstate")
+        if checked is None:
+            return
+        values, t, phase, overridden, snap = checked
         params = {name: values[name] for name, *_ in self._iface.parameter_table()}
         # a parameter the state changed without marking it set is still what the state says: the controller
         # is made from it (and checked), never left reporting one value while it runs another
@@ -282,8 +305,9 @@ class IHMPCControllerPy(Fmi2Slave):
                 if ctrl is None or self._built_from != params:
                     ctrl = self._iface.make_controller(params, overridden)
                 ctrl.restore(snap)  # checks every field before it takes any
-            except (TypeError, KeyError, ValueError) as e:
+            except (TypeError, KeyError, ValueError, AttributeError) as e:
                 self._refuse("fmi2SetFMUstate", e)
+                return
         for name, value in values.items():
             setattr(self, name, value)
         self._t, self._phase, self._overridden = t, phase, overridden

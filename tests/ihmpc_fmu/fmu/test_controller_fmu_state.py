@@ -1,6 +1,6 @@
 """IHMPCControllerPy.fmu: a restored state is checked before it is taken (checksum and GUID of the
 serialized bytes, outputs, the controller's fields); a refused one is fmi2Error naming the field and
-changes nothing: restoring the last good state, the instance runs on as if it had never seen it."""
+changes nothing: the next doStep runs on from the instance's own state, as if it had never seen it."""
 
 from __future__ import annotations
 
@@ -51,10 +51,12 @@ def refused(pair, blob: bytes, named: str, at: str = "fmi2DeSerializeFMUstate"):
         msg = fails(inst, inst.fmu.setFMUstate, state)
         inst.fmu.freeFMUstate(state)
     assert f"{at}: state refused: " in msg and named in msg, msg
-    inst.fmu.setFMUstate(good)  # the shim's error state is left by the last good state
+    after = run(inst, 20)  # the next doStep goes on from the state before: no error state
+    assert after == run(twin, 20)
+    inst.fmu.setFMUstate(good)  # and that state is still taken
     inst.fmu.freeFMUstate(good)
     inst.t = t
-    assert run(inst, 20) == run(twin, 20)
+    assert run(inst, 20) == after
 
 
 def test_the_bytes_carry_a_checksum(pair):
