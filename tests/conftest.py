@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 from fmi_host import unzip
-from support import build_mock
+from support import build_mock, build_state_fuzz, state_layout
 
 from cosim import fmus as project
 from cosim.cli import main
@@ -51,3 +51,13 @@ def controller_unzipped(controller_fmu, tmp_path_factory):
 @pytest.fixture(scope="session")
 def plant_unzipped(plant_fmu, tmp_path_factory):
     return unzip(plant_fmu, tmp_path_factory.mktemp("plant_unzipped"))
+
+
+@pytest.fixture(scope="session")
+def state_fuzz_host(native_fmu, plant_fmu, tmp_path_factory) -> dict:
+    """tests/c_host/state_fuzz.c compiled once against the native FMUs' sources: {"exe", "native" and "plant"
+    (the FMUs unzipped), "layout": {"controller.u": offset in a serialized state, ...}}."""
+    d = tmp_path_factory.mktemp("state_fuzz")
+    native, plant = unzip(native_fmu, d / "native"), unzip(plant_fmu, d / "plant")
+    exe = build_state_fuzz(native, plant, d)
+    return {"exe": exe, "native": native, "plant": plant, "layout": state_layout(exe)}

@@ -11,41 +11,6 @@
  */
 #include "host_common.h"
 
-typedef struct {
-    host_lib lib;
-    fmi2Component c;
-    fmi2InstantiateTYPE *instantiate;
-    fmi2SetupExperimentTYPE *setup;
-    fmi2EnterInitializationModeTYPE *enter;
-    fmi2ExitInitializationModeTYPE *exit_init;
-    fmi2SetRealTYPE *set_real;
-    fmi2SetIntegerTYPE *set_int;
-    fmi2GetRealTYPE *get_real;
-    fmi2GetIntegerTYPE *get_int;
-    fmi2DoStepTYPE *do_step;
-    fmi2TerminateTYPE *terminate;
-    fmi2FreeInstanceTYPE *free_instance;
-} Fmu;
-
-static int load(Fmu *f, const char *path)
-{
-    f->lib = host_open(path);
-    if (!f->lib) {
-        fprintf(stderr, "cannot load %s: %s\n", path, host_error());
-        return -1;
-    }
-#define SYM(field, name)                                                                                     \
-    if (!(f->field = (name##TYPE *)host_sym(f->lib, #name))) {                                               \
-        fprintf(stderr, "missing %s in %s\n", #name, path);                                                  \
-        return -1;                                                                                           \
-    }
-    SYM(instantiate, fmi2Instantiate) SYM(setup, fmi2SetupExperiment) SYM(enter, fmi2EnterInitializationMode)
-    SYM(exit_init, fmi2ExitInitializationMode) SYM(set_real, fmi2SetReal) SYM(set_int, fmi2SetInteger)
-    SYM(get_real, fmi2GetReal) SYM(get_int, fmi2GetInteger) SYM(do_step, fmi2DoStep)
-    SYM(terminate, fmi2Terminate) SYM(free_instance, fmi2FreeInstance)
-    return 0;
-}
-
 #define OK(call)                                                                                             \
     do {                                                                                                     \
         if ((call) > fmi2Warning) {                                                                          \
@@ -69,7 +34,7 @@ int main(int argc, char **argv)
     }
     long steps = atol(argv[8]);
     Fmu p, k;
-    if (load(&p, argv[1]) || load(&k, argv[4])) return 2;
+    if (load_fmu(&p, argv[1]) || load_fmu(&k, argv[4])) return 2;
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     p.c = p.instantiate("plant", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False, fmi2False);
     k.c = k.instantiate("controller", fmi2CoSimulation, argv[5], argv[6], &cb, fmi2False, fmi2False);

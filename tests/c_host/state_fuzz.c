@@ -27,25 +27,6 @@
 #define H 0.002
 
 typedef struct {
-    host_lib lib;
-    fmi2InstantiateTYPE *instantiate;
-    fmi2SetupExperimentTYPE *setup;
-    fmi2EnterInitializationModeTYPE *enter;
-    fmi2ExitInitializationModeTYPE *exit_init;
-    fmi2SetRealTYPE *set_real;
-    fmi2SetIntegerTYPE *set_int;
-    fmi2GetRealTYPE *get_real;
-    fmi2DoStepTYPE *do_step;
-    fmi2FreeInstanceTYPE *free_instance;
-    fmi2GetFMUstateTYPE *get_state;
-    fmi2SetFMUstateTYPE *set_state;
-    fmi2FreeFMUstateTYPE *free_state;
-    fmi2SerializedFMUstateSizeTYPE *ser_size;
-    fmi2SerializeFMUstateTYPE *serialize;
-    fmi2DeSerializeFMUstateTYPE *deserialize;
-} Fmu;
-
-typedef struct {
     const char *name;
     size_t offset; /* in the blob */
     int is_int;
@@ -106,27 +87,6 @@ static void quiet_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
     if (status < fmi2Error) return;
     errors_logged++;
     snprintf(last_error, sizeof last_error, "%s", message); /* fmukit escapes '%': not a format here */
-}
-
-static int load(Fmu *f, const char *path)
-{
-    f->lib = host_open(path);
-    if (!f->lib) {
-        fprintf(stderr, "cannot load %s: %s\n", path, host_error());
-        return -1;
-    }
-#define SYM(field, name)                                                                                     \
-    if (!(f->field = (name##TYPE *)host_sym(f->lib, #name))) {                                               \
-        fprintf(stderr, "missing %s in %s\n", #name, path);                                                  \
-        return -1;                                                                                           \
-    }
-    SYM(instantiate, fmi2Instantiate) SYM(setup, fmi2SetupExperiment) SYM(enter, fmi2EnterInitializationMode)
-    SYM(exit_init, fmi2ExitInitializationMode) SYM(set_real, fmi2SetReal) SYM(set_int, fmi2SetInteger)
-    SYM(get_real, fmi2GetReal) SYM(do_step, fmi2DoStep) SYM(free_instance, fmi2FreeInstance)
-    SYM(get_state, fmi2GetFMUstate) SYM(set_state, fmi2SetFMUstate) SYM(free_state, fmi2FreeFMUstate)
-    SYM(ser_size, fmi2SerializedFMUstateSize) SYM(serialize, fmi2SerializeFMUstate)
-    SYM(deserialize, fmi2DeSerializeFMUstate)
-    return 0;
 }
 
 #define MAX_SAVED 8
@@ -280,7 +240,7 @@ int main(int argc, char **argv)
     rng_state = strtoull(argv[7], NULL, 10);
     long cases = atol(argv[8]);
     Fmu k, p;
-    if (load(&k, argv[1]) || load(&p, argv[4])) return 2;
+    if (load_fmu(&k, argv[1]) || load_fmu(&p, argv[4])) return 2;
     fmi2CallbackFunctions cb = {quiet_logger, calloc, free, NULL, NULL};
     fmi2Component kc = k.instantiate("controller", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False, fmi2False);
     fmi2Component kv = k.instantiate("controller2", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False, fmi2False);

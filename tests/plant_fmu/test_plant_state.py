@@ -9,7 +9,6 @@ import struct
 
 import pytest
 from fmi_host import Instance, fails, resign_state, unzip
-from support import build_state_fuzz, state_layout
 
 H = 0.002
 START = dict(alpha0=0.3, noise_theta=1e-3, noise_alpha=1e-3, noise_seed=3, counts_alpha=4096)
@@ -21,10 +20,8 @@ def plant_dir(plant_fmu, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def at(plant_dir, native_fmu, tmp_path_factory):
-    d = tmp_path_factory.mktemp("plant_layout")
-    exe = build_state_fuzz(unzip(native_fmu, d / "native"), plant_dir, d)
-    return {k.split(".", 1)[1]: v for k, v in state_layout(exe).items() if k.startswith("plant.")}
+def at(state_fuzz_host):
+    return {k.split(".", 1)[1]: v for k, v in state_fuzz_host["layout"].items() if k.startswith("plant.")}
 
 
 def run(p, n):

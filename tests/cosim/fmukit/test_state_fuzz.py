@@ -9,15 +9,12 @@ import re
 import subprocess
 
 import pytest
-from fmi_host import unzip
-from support import build_state_fuzz, state_fuzz_args
+from support import state_fuzz_args
 
 
 @pytest.fixture(scope="module")
-def fuzz(native_fmu, plant_fmu, tmp_path_factory):
-    d = tmp_path_factory.mktemp("state_fuzz")
-    native, plant = unzip(native_fmu, d / "native"), unzip(plant_fmu, d / "plant")
-    return build_state_fuzz(native, plant, d), native, plant
+def fuzz(state_fuzz_host):
+    return state_fuzz_host["exe"], state_fuzz_host["native"], state_fuzz_host["plant"]
 
 
 @pytest.mark.parametrize("seed", [1, 20261222])

@@ -217,8 +217,11 @@ def test_reset_works_after_an_error(controller_unzipped, reference_vm, fault):
         with pytest.raises(FMICallException) as e:
             fault(inst)
         assert e.value.status == FMI_ERROR
-        with pytest.raises(FMICallException):
-            inst.get("Vm")  # the error state until recovery
+        if fault is _bad_blob:  # a refused state: the instance keeps its own and goes on (as the native FMU)
+            assert inst.get("Vm")[0] == reference_vm[4] and _steps(inst, 15)[-1] == reference_vm[19]
+        else:
+            with pytest.raises(FMICallException):
+                inst.get("Vm")  # the error state until recovery
         inst.fmu.reset()
         inst.init(start_mode=1)
         np.testing.assert_array_equal(_steps(inst, 20), reference_vm)

@@ -9,7 +9,6 @@ import struct
 
 import pytest
 from fmi_host import STATE_HEADER, Instance, fails, resign_state, unzip
-from support import build_state_fuzz, state_layout
 
 from ihmpc_fmu.controller import PendulumController
 from ihmpc_fmu.native.fmu import build_native_fmu
@@ -25,11 +24,9 @@ def native_dir(native_fmu, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def at(native_dir, plant_fmu, tmp_path_factory):
+def at(state_fuzz_host):
     """Offsets of the controller's fields in a serialized state."""
-    d = tmp_path_factory.mktemp("layout")
-    exe = build_state_fuzz(native_dir, unzip(plant_fmu, d / "plant"), d)
-    return {k.split(".", 1)[1]: v for k, v in state_layout(exe).items() if k.startswith("controller.")}
+    return {k.split(".", 1)[1]: v for k, v in state_fuzz_host["layout"].items() if k.startswith("controller.")}
 
 
 def balancing(native_dir, steps=3):
