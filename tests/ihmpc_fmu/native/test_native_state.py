@@ -106,6 +106,9 @@ def test_a_warm_start_with_codes_daqp_does_not_know_is_refused(pair, at):
     ("x", "<d", float("nan"), "'x[0]' = nan (Kalman estimate) is not finite"),
     ("mode", "<i", 7, "'mode' = 7 is not a supervisor mode"),
     ("bad_samples", "<i", -1, "'bad_samples' = -1"),
+    # the leaky count: at most 4 max_bad_samples (20) before a fault, else one bad sample would fault at once
+    ("bad_samples", "<i", 21, "'bad_samples' = 21 (leaky count of bad samples) is not in [0, 4 max_bad_samples]"),
+    ("gate_bad", "<i", 1, "'gate_bad' = 1 (bad samples in a row) exceeds the leaky count 'bad_samples' / 4"),
     ("theta_has_last", "<i", 2, "'theta_has_last' = 2 is not 0 or 1"),
     ("last_qp_status", "<i", 5, "'last.qp_status' = 5 is not a QP status code"),
     ("m", "<i", 5, f"'m' = 5: structural, this build has {Tuning().m}"),
