@@ -41,11 +41,28 @@ def _row(point: Point, rec: dict, names: list[str], has_sample: bool) -> list[st
     return cells
 
 
+def _named(e: OSError, path: Path) -> OSError:
+    """``e`` naming ``path`` (a failed write names no file): what the CLI's one error line shows."""
+    return e if e.filename else OSError(e.errno, e.strerror or str(e), str(path))
+
+
+def _atomic_write(path: Path, write) -> None:
+    """``write(file)`` into ``path``'s ``.part``, then in its place; on a failure (a full disk) the ``.part``
+    is removed, the old ``path`` kept, and the OSError names ``path``."""
+    part = path.with_name(path.name + f".{os.getpid()}.part")
+    try:
+        with open(part, "w", newline="") as f:
+            write(f)
+        os.replace(part, path)
+    except OSError as e:
+        part.unlink(missing_ok=True)
+        raise _named(e, path) from None
+
+
 def write_json(path: Path, data) -> None:
     """Atomic (a complete file or the old one), safe for several processes writing at once."""
-    part = path.with_name(path.name + f".{os.getpid()}.part")
-    part.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
-    os.replace(part, path)
+    text = json.dumps(data, indent=1, allow_nan=False) + "\n"
+    _atomic_write(path, lambda f: f.write(text))
 
 
 MAX_RECORD_BYTES = 16 << 20  # a point's record is a few kB: a larger file is not one
@@ -183,18 +200,20 @@ class SweepTable:
         self.header = columns(names, has_sample)
 
     def write_all(self, records: dict[str, dict]) -> None:
-        part = self.path.with_name(self.path.name + ".part")
-        with open(part, "w", newline="") as f:
+        def write(f):
             w = csv.writer(f)
             w.writerow(self.header)
             for p in self.points:
                 if p.id in records:
                     w.writerow(_row(p, records[p.id], self.names, self.has_sample))
-        os.replace(part, self.path)
+        _atomic_write(self.path, write)
 
     def append(self, point: Point, rec: dict) -> None:
-        with open(self.path, "a", newline="") as f:
-            csv.writer(f).writerow(_row(point, rec, self.names, self.has_sample))
+        try:
+            with open(self.path, "a", newline="") as f:
+                csv.writer(f).writerow(_row(point, rec, self.names, self.has_sample))
+        except OSError as e:  # the rewrite at the end (write_all) replaces a partial row
+            raise _named(e, self.path) from None
 
 
 def read_sweep_csv(path: str | Path) -> list[dict]:

@@ -145,3 +145,22 @@ def test_rows_cut_for_a_summary_are_put_back_whole(tmp_path, monkeypatch):
     size = (tmp_path / "result.csv").stat().st_size
     monkeypatch.setattr(results.os, "write", lambda fd, data: (_ for _ in ()).throw(OSError(errno.ENOSPC, "full")))
     assert cut.undo_drop() is cut and (tmp_path / "result.csv").stat().st_size == size  # still whole rows
+
+
+def test_a_sweep_onto_a_nearly_full_disk_names_the_file_and_leaves_no_part_file(fmu_dir, small_disk, capsys):
+    """8 kB free: the sweep stops with one error line naming the file it could not write (no traceback, exit
+    1), leaves no half-written .part file, and, once there is room, the same command completes the sweep."""
+    out = small_disk / "sweep"
+    out.mkdir()
+    _fill(small_disk, 8192)
+    argv = ["sweep", "balance", "--grid", "plant.alpha_dot0=0,0.05,0.1", "--duration", "0.05", "--workers", "1",
+            "--no-figures", "-q", "--fmu-dir", str(fmu_dir), "--out", str(out)]
+    rc = main(argv)
+    err = capsys.readouterr().err
+    [error] = [line for line in err.splitlines() if line.startswith("cosim sweep: error")]
+    assert rc == 1 and "Traceback" not in err, err
+    assert error.startswith(f"cosim sweep: error: cannot write {out}/") and "No space left on device" in error, error
+    assert not [p for p in out.rglob("*.part")], sorted(out.rglob("*"))
+    (small_disk / "filler").unlink()
+    assert main(argv) == 0
+    assert len(list((out / "points").glob("*.json"))) == 3
