@@ -411,3 +411,14 @@ def test_patterns_of_bad_samples_replay_python_bit_for_bit(lib, design, bad, per
     latched = {2: 200 + 12, 4: 200 + 68}.get(period, len(seq))  # never for one in five or ten
     assert np.all(modes[:latched] == BALANCE) and np.all(modes[latched:] == FAULT), np.flatnonzero(modes == FAULT)[:1]
     assert b[-1].Vm == (0.0 if latched < len(seq) else b[-1].Vm) and all(math.isfinite(o.Vm) for o in b)
+
+
+@pytest.mark.parametrize("start", [SWING_UP, BALANCE])
+def test_a_glitch_as_the_first_sample_replays_python_bit_for_bit(lib, design, start):
+    """The first sample after a reset 10 rad off (within the range: it becomes the gate's reference): the
+    genuine readings after it are jumps, the fault latches on the 6th sample, |Vm| stays within du_max."""
+    seq = [(10.0 if k == 0 else 0.0, math.pi if start == SWING_UP else 0.02, 0.0) for k in range(40)]
+    py, c = PendulumController(P, start_mode=start), NativeController(lib, design, start_mode=start)
+    a, b = [py.step(*s) for s in seq], [c.step(*s) for s in seq]
+    assert [o.Vm for o in b] == [o.Vm for o in a] and [o.mode for o in b] == [o.mode for o in a]
+    assert [o.mode for o in b][5:7] == [start, FAULT] and max(abs(o.Vm) for o in b) <= 1.0 and b[-1].Vm == 0.0
