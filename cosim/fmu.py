@@ -302,6 +302,11 @@ class FMUComponent:
                   "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}[var.type]
         return self._call(f"fmi2Get{var.type}", getter, [var.valueReference], variable=name)[0]
 
+    def reset(self) -> None:
+        """``fmi2Reset``: the instance as after ``fmi2Instantiate`` (every start value at its default)."""
+        self._call("fmi2Reset", self.fmu.reset)
+        self.stepping = False
+
     def enter_initialization_mode(self) -> None:
         self._call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
 

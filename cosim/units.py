@@ -73,12 +73,18 @@ class Unit:
 class FMUUnit(Unit):
     """An FMI 2.0 co-simulation FMU as a unit of the loop."""
 
-    def __init__(self, name: str, path: str | Path, log_to=None, logging_on: bool = False):
+    def __init__(self, name: str, path: str | Path, log_to=None, logging_on: bool = False, keep: bool = False):
+        """``keep``: the instance outlives a run, for a worker that runs many (a sweep's, a study's):
+        instantiated at the first ``setup``, ``fmi2Reset`` at the next ones (FMI 2.0: back to the
+        state after ``fmi2Instantiate``, every start value at its default, then the run's are set);
+        ``close`` after a run keeps it unless it failed, :meth:`release` frees it."""
         self.name = name
         self.comp = FMUComponent(path, name, log_to=log_to)
         self.logging_on = logging_on
+        self.keep = keep
         self._inputs: list[str] = []
         self._outputs: list[str] = []
+        self._ports: tuple | None = None
 
     def describe(self) -> str:
         return self.comp.label
@@ -98,14 +104,18 @@ class FMUUnit(Unit):
 
     def setup(self, start: float, stop: float, parameters: dict[str, object]) -> None:
         c = self.comp
-        c.instantiate(logging_on=self.logging_on)
+        if c.component is None:
+            c.instantiate(logging_on=self.logging_on)
+        else:  # a kept instance, after a run
+            c.reset()
         c.setup_experiment(start, stop)
         for name, value in parameters.items():
             c.set_value(name, value)
-        self.in_port = c.port(self._inputs, "set")
-        self.out_port = c.port(self._outputs, "get")
+        key = (tuple(self._inputs), tuple(self._outputs), c.component)
+        if self._ports is None or self._ports[0] != key:
+            self._ports = (key, c.port(self._inputs, "set"), c.port(self._outputs, "get"), c.make_stepper())
+        _key, self.in_port, self.out_port, self._step = self._ports
         self.in_values, self.out_values = self.in_port.values, self.out_port.values
-        self._step = c.make_stepper()
         self.write_inputs = self.in_port.set
         self.read_outputs = self.out_port.get
 
@@ -119,4 +129,13 @@ class FMUUnit(Unit):
         self._step(t, h)
 
     def close(self) -> None:
+        if not self.keep:
+            self.comp.close()
+        elif self.comp.failed or self.comp.fatal:  # a failed instance is not reused: the next run loads a fresh one
+            self.release()
+            self.comp = FMUComponent(self.comp.path, self.name, log_to=self.comp._log_to)
+
+    def release(self) -> None:
+        """Free the instance (and the extracted FMU) of a kept unit; nothing to do for another."""
+        self._ports = None
         self.comp.close()

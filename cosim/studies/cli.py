@@ -25,7 +25,8 @@ def _domain(args) -> int:
                               controllers=tuple(c.strip() for c in args.controllers.split(",")),
                               duration=args.duration, limits_size=args.limits_size)
     res = run_domain(settings, out=args.out, workers=args.workers, scheduler=args.scheduler,
-                     progress=not args.quiet, figures=not args.no_figures)
+                     progress=not args.quiet, figures=not args.no_figures, loop=args.loop, fmu_dir=args.fmu_dir,
+                     auto_build=not args.no_build)
     print(f"cosim study domain: {res.ran} tasks run, {res.skipped} already done; {res.wall_time:.1f} s",
           file=sys.stderr)
     for a in res.areas:
@@ -59,6 +60,12 @@ def register(sub) -> None:
                                                            "to resume")
     d.add_argument("--workers", type=int, help="local worker processes (default: the CPUs available)")
     d.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed scheduler")
+    d.add_argument("--loop", choices=("native", "python"), default="native",
+                   help="native: the plant and controller FMUs in the C loop (the controller in Python "
+                        "against the plant FMU for a law without a native build); python: the Python "
+                        "library's closed loop, the reference (default native)")
+    d.add_argument("--fmu-dir", default="build", help="folder of the FMUs (default build/)")
+    d.add_argument("--no-build", action="store_true", help="fail instead of building a missing FMU")
     d.add_argument("--no-figures", action="store_true", help="skip domain.png and domain_limits.png")
     d.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     d.set_defaults(func=_domain)

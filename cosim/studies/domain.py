@@ -33,6 +33,7 @@ HOLD_ANGLE = math.radians(20.0)  # |alpha| must stay below it (the supervisor's 
 SETTLE_ANGLE = math.radians(2.0)  # ... and end within it
 END_WINDOW = 0.5  # s: "the end" of a run
 PRESET = "srv02-rotpen"
+DT = 0.002  # s: the sample time of every block (the tuning's Ts) and the FMUs' step
 
 
 def _ihmpc(name: str):
@@ -40,7 +41,7 @@ def _ihmpc(name: str):
         from ihmpc_fmu.blocks import make_block
         from ihmpc_fmu.tuning import Tuning
 
-        return make_block(name, params, tuning=Tuning().replace(du_max=du_max, u_min=-u_max, u_max=u_max))
+        return make_block(name, params, tuning=Tuning.preset(PRESET).replace(du_max=du_max, u_min=-u_max, u_max=u_max))
     return make
 
 
@@ -208,23 +209,56 @@ def make_tasks(s: DomainSettings) -> list[dict]:
     return tasks
 
 
-def run_task(task: dict) -> dict:
-    """One task (in a worker): its row of points, each ``Outcome`` as a dict plus ``alpha0_deg``,
-    ``error`` and ``wall_time`` (s).  A point whose run raises is recorded with its error, not held."""
+_LOOPS: dict = {}  # (law, FMU files) -> the worker's loop, its FMU instances kept across tasks
+
+
+def _loop(law: str, paths: dict):
+    from .loop import PlantLoop, StudyLoop
+
+    key = (law, *(str(p) for p in paths.values()))
+    if key not in _LOOPS:
+        _LOOPS[key] = (StudyLoop(paths["plant"], paths["controller"]) if paths.get("controller")
+                       else PlantLoop(paths["plant"]))
+    return _LOOPS[key]
+
+
+def _run_point(task: dict, params, x0: tuple, du: float, paths: dict | None) -> dict:
+    """One point's run: on the native FMUs when the task names them (:mod:`.loop`: the C loop, or the
+    Python block against the plant FMU), else ``closed_loop.simulate`` (the Python reference)."""
     from cosim.closed_loop import simulate
+
+    law, duration, u_max = task["controller"], task["duration"], task["u_max"]
+    plant = {"alpha0": x0[1], "alpha_dot0": x0[3]}
+    if paths is not None and paths.get("controller"):
+        return _loop(law, paths).run(duration, plant, {"start_mode": 1, "du_max": du, "u_min": -u_max,
+                                                       "u_max": u_max}, stop_angle=HOLD_ANGLE)
+    block = BLOCKS[law].make(params, du, u_max)  # a fresh block: no state (warm start) from the last point
+    if paths is not None:
+        return _loop(law, paths).run(block, duration, plant, stop_angle=HOLD_ANGLE)
+    return simulate(params, duration, controller=block, x0=x0, stop_angle=HOLD_ANGLE)
+
+
+def run_task(task: dict, blobs: dict | None = None) -> dict:
+    """One task (in a worker): its row of points, each ``Outcome`` as a dict plus ``alpha0_deg``,
+    ``error`` and ``wall_time`` (s).  A point whose run raises is recorded with its error, not held.
+    ``task["fmus"]`` (the sweep's FMU entries, ``blobs`` their bytes on a cluster): run on those FMUs;
+    absent: the Python reference."""
     from plant_fmu.parameters import PendulumParameters
 
+    from ..sweep.worker import materialize
+
     params = PendulumParameters.preset(PRESET)
-    make = BLOCKS[task["controller"]].make
     du = task["du_max"] if task["du_max"] is not None else 1.0  # a block without a move limit ignores it
+    paths = None
+    if task.get("fmus"):
+        paths = materialize({k: v for k, v in task["fmus"].items() if v}, blobs)
     points = []
     for a0 in task["alpha0_deg"]:
         t0 = time.perf_counter()
         x0 = (0.0, math.radians(a0), 0.0, task["alpha_dot0"])
         try:
-            block = make(params, du, task["u_max"])  # a fresh block: no state (warm start) from the last point
-            run = simulate(params, task["duration"], controller=block, x0=x0, stop_angle=HOLD_ANGLE)
-            rec, error = asdict(classify(run, task["duration"], block.dt)), None
+            run = _run_point(task, params, x0, du, paths)
+            rec, error = asdict(classify(run, task["duration"], DT)), None
         except Exception as e:  # noqa: BLE001 - a failing point is recorded, not fatal
             rec = asdict(Outcome(False, None, None, math.nan, -1))
             error = f"{type(e).__name__}: {' '.join(str(e).split())}"

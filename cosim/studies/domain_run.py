@@ -14,6 +14,30 @@ from ..errors import UserError
 from . import domain_report
 from .domain import DomainSettings, infra_record, make_tasks, run_task, task_record_problem, worker_init
 
+LOOPS = ("native", "python")
+
+
+def _fmu_files(fmu_dir, laws: list[str], auto_build: bool) -> dict[str, dict]:
+    """law -> {"plant", "controller"}: the sweep's FMU entries (name, SHA-256, path) of the FMUs it runs
+    on (:func:`.loop.fmu_paths`; a law without a native build has no controller entry)."""
+    from ..sweep.worker import file_sha256
+    from .loop import fmu_paths
+
+    out, seen = {}, {}
+    for law in laws:
+        try:
+            paths = fmu_paths(fmu_dir, law, auto_build)
+        except ValueError as e:
+            raise UserError(f"the native controller for {law}: {e}") from None
+        entries = {}
+        for inst, p in paths.items():
+            if p is not None and p not in seen:
+                seen[p] = {"name": Path(p).name, "sha": file_sha256(p), "path": str(Path(p).resolve())}
+            if p is not None:
+                entries[inst] = seen[p]
+        out[law] = entries
+    return out
+
 
 @dataclass
 class DomainResult:
@@ -30,9 +54,12 @@ class DomainResult:
 
 def run_domain(settings: DomainSettings | None = None, *, out: str | Path = "results/domain",
                workers: int | None = None, scheduler: str | None = None, progress: bool = True,
-               figures: bool = True) -> DomainResult:
-    """Run the study (the tasks not done yet in ``out``) and write its files (:mod:`.domain_report`)."""
-    from ..sweep.executors import run_dask, run_local
+               figures: bool = True, loop: str = "native", fmu_dir: str | Path = "build",
+               auto_build: bool = True) -> DomainResult:
+    """Run the study (the tasks not done yet in ``out``) and write its files (:mod:`.domain_report`).
+    ``loop``: ``"native"`` (the FMUs in ``fmu_dir``, built there when missing and ``auto_build``:
+    :mod:`.loop`) or ``"python"`` (``closed_loop.simulate``, the reference)."""
+    from ..sweep.executors import _fmu_blobs, run_dask, run_local
     from ..sweep.run import SweepProgress
     from ..sweep.storage import load_finished, write_json
 
@@ -43,6 +70,8 @@ def run_domain(settings: DomainSettings | None = None, *, out: str | Path = "res
         raise UserError("--workers and --scheduler exclude each other: give one")
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
+    if loop not in LOOPS:
+        raise UserError(f"--loop {loop}: choose {' or '.join(LOOPS)}")
     out = Path(out)
     folder = out / "domain_points"
     try:
@@ -54,6 +83,9 @@ def run_domain(settings: DomainSettings | None = None, *, out: str | Path = "res
     records = load_finished(folder, {t["id"]: t["key"] for t in tasks}, label="cosim study domain", what="task",
                             check=functools.partial(task_record_problem, by_id))
     todo = [t for t in tasks if t["id"] not in records]
+    if loop == "native" and todo:
+        files = _fmu_files(fmu_dir, sorted({t["controller"] for t in todo}), auto_build)
+        todo = [{**t, "fmus": files[t["controller"]]} for t in todo]
     result = DomainResult(out, s, records, skipped=len(records))
     if progress and records:
         print(f"cosim study domain: {len(records)} of {len(tasks)} tasks already done in {folder}/; skipped",
@@ -70,7 +102,8 @@ def run_domain(settings: DomainSettings | None = None, *, out: str | Path = "res
 
     try:
         if todo and scheduler:
-            run_dask(scheduler, todo, finished, function=run_task, shared=None, failed=infra_record)
+            run_dask(scheduler, todo, finished, function=run_task, shared=_fmu_blobs if loop == "native" else None,
+                     failed=infra_record)
         elif todo:
             run_local(todo, workers, finished, function=run_task, initializer=worker_init, failed=infra_record)
     finally:

@@ -89,6 +89,36 @@ def test_first_samples_of_the_three_controllers():
     assert all(p["error"] is None for p in rows.values())
 
 
+def _native_tasks(fmu_dir, controllers, rows):
+    from cosim.studies.domain_run import _fmu_files
+
+    s = DomainSettings(size=5, du_max=(1.0,), u_max=(12.0,), controllers=controllers, duration=1.0)
+    files = _fmu_files(fmu_dir, list(controllers), auto_build=False)
+    return [(t, {**t, "fmus": files[t["controller"]]}) for t in make_tasks(s) if t["row"] in rows]
+
+
+def test_the_native_fmus_give_the_python_references_outcomes(fmu_dir):
+    """The study on the FMUs (the native IHMPC in the C loop; the LQR, a Python block, against the plant
+    FMU) against ``closed_loop.simulate``: the same outcomes.  The LQR's runs are the same bit for bit
+    (the plant FMU is the Python plant's arithmetic); the C loop's steps are the nanosecond grid's
+    differences, within an ulp of the Python loop's 2 ms, so the IHMPC's runs agree to 1e-9."""
+    for python, native in _native_tasks(fmu_dir, ("ihmpc", "lqr"), rows=(1, 2)):
+        ref, fmu = run_task(python)["points"], run_task(native)["points"]
+        assert [p["error"] for p in fmu] == [None] * 5
+        assert [p["held"] for p in fmu] == [p["held"] for p in ref]
+        assert [p["first_qp_status"] for p in fmu] == [p["first_qp_status"] for p in ref]
+        for a, b in zip(ref, fmu, strict=True):
+            for field in ("left_time", "end_alpha", "peak_u"):
+                if python["controller"] == "lqr" or a[field] is None:
+                    assert b[field] == a[field], (python["id"], field)
+                else:
+                    assert b[field] == pytest.approx(a[field], abs=1e-9), (python["id"], field)
+    [(_python, native)] = _native_tasks(fmu_dir, ("ihmpc",), rows=(2,))
+    at_rest = [(p["held"], p["left_time"]) for p in run_task(native)["points"]]  # alpha0 = -30, -15, 0, 15, 30 deg
+    assert at_rest == [(False, 0.0), (False, None), (True, None), (False, None), (False, 0.0)]  # 15 deg: caught,
+    # not settled within 2 deg by 1 s; 30 deg: out of the 20 deg at once
+
+
 # ---------------------------------------------------------------- options
 @pytest.mark.parametrize("argv", [
     ["--size", "1"], ["--size", "x"], ["--du-max", "0"], ["--du-max", "1,a"], ["--du-max", "1,1"],
@@ -112,10 +142,11 @@ def test_settings_are_checked_in_the_api():
 
 
 # ---------------------------------------------------------------- local pool, resume and Dask
-def test_dask_cluster_equals_local_pool_and_rerun_skips(dask_cluster, tmp_path):  # noqa: F811
+def test_dask_cluster_equals_local_pool_and_rerun_skips(dask_cluster, tmp_path, fmu_dir):  # noqa: F811
     s = DomainSettings(size=3, du_max=(1.0,), u_max=(12.0,), controllers=("ihmpc", "lqr"), duration=1.0)
-    local = run_domain(s, out=tmp_path / "local", workers=2, progress=False)
-    dist = run_domain(s, out=tmp_path / "dask", scheduler=dask_cluster, progress=False, figures=False)
+    local = run_domain(s, out=tmp_path / "local", workers=2, progress=False, fmu_dir=fmu_dir)
+    dist = run_domain(s, out=tmp_path / "dask", scheduler=dask_cluster, progress=False, figures=False,
+                      fmu_dir=fmu_dir)
     assert local.ran == dist.ran == 6 and local.infra == dist.infra == 0
     a, b = (tmp_path / "local" / "domain.csv").read_text(), (tmp_path / "dask" / "domain.csv").read_text()
     assert a == b  # exactly: every point is deterministic
@@ -133,7 +164,7 @@ def test_dask_cluster_equals_local_pool_and_rerun_skips(dask_cluster, tmp_path):
     assert {p.name for p in local.files} >= {"domain.csv", "domain.json", "domain.md", "domain.png",
                                              "domain_limits.png"}
     assert "| IHMPC slacked | 12 |" in (tmp_path / "local" / "domain.md").read_text()
-    again = run_domain(s, out=tmp_path / "local", workers=2, progress=False, figures=False)
+    again = run_domain(s, out=tmp_path / "local", workers=2, progress=False, figures=False, fmu_dir=fmu_dir)
     assert (again.ran, again.skipped) == (0, 6)
     assert (tmp_path / "local" / "domain.csv").read_text() == a
 
@@ -160,20 +191,22 @@ def test_a_task_of_another_controller_code_has_another_resume_key(monkeypatch):
     assert not set(keys) & {t["key"] for t in make_tasks(s)}
 
 
-def test_an_output_that_cannot_be_written_is_one_line_and_keeps_the_finished_tasks(capsys, tmp_path):
+def test_an_output_that_cannot_be_written_is_one_line_and_keeps_the_finished_tasks(capsys, tmp_path, fmu_dir):
     out = tmp_path / "d"
     (out / "domain.csv").mkdir(parents=True)  # a folder where the table goes
     rc = main(["study", "domain", "--out", str(out), "--quiet", "--size", "3", "--limits-size", "3", "--du-max", "1",
-               "--u-max", "12", "--controllers", "lqr", "--duration", "1", "--workers", "1", "--no-figures"])
+               "--u-max", "12", "--controllers", "lqr", "--duration", "1", "--workers", "1", "--no-figures",
+               "--fmu-dir", str(fmu_dir)])
     err = capsys.readouterr().err
     assert rc == 1 and "Traceback" not in err and "cannot write" in err and "domain.csv" in err, err
     assert len(list((out / "domain_points").glob("*.json"))) == 3  # the three rows ran and are kept
 
 
-def test_a_damaged_task_record_is_named_and_its_task_rerun(capsys, tmp_path):
+def test_a_damaged_task_record_is_named_and_its_task_rerun(capsys, tmp_path, fmu_dir):
     out = tmp_path / "d"
     argv = ["study", "domain", "--out", str(out), "--quiet", "--size", "3", "--limits-size", "3", "--du-max", "1",
-            "--u-max", "12", "--controllers", "lqr", "--duration", "1", "--workers", "1", "--no-figures"]
+            "--u-max", "12", "--controllers", "lqr", "--duration", "1", "--workers", "1", "--no-figures",
+            "--fmu-dir", str(fmu_dir)]
     assert main(argv) == 0
     table = (out / "domain.csv").read_text()
     files = sorted((out / "domain_points").glob("*.json"))
