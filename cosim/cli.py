@@ -13,7 +13,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import api
 from .errors import BuildError, SimulationError, UserError
 from .options import OneLineParser, add_fmu_options
 from .stopping import EarlyStop, StopRequest, restore_handlers
@@ -40,6 +39,8 @@ def _variant(items: list[str]) -> dict:
 
 
 def _build(args) -> int:
+    from . import api
+
     variant = _variant(args.set)
     try:
         paths = api.build(args.out, only=args.only, variant=variant, platforms=args.platform)
@@ -53,6 +54,8 @@ def _build(args) -> int:
 
 
 def _run(args) -> int:
+    from . import api
+
     scn = api.load_scenario(args.scenario, args.set)
     out = Path(args.out) if args.out else Path("results") / scn.name
     res, summary = api.run(scn, out=out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
@@ -90,6 +93,8 @@ def _timing(res, summary: dict) -> list[str]:
 
 
 def _ssp(args) -> int:
+    from . import api
+
     path, notes = api.ssp(args.scenario, out=args.out, overrides=args.set, fmu_dir=args.fmu_dir,
                           auto_build=not args.no_build, controller=args.controller)
     print(f"wrote {path}")
@@ -99,6 +104,8 @@ def _ssp(args) -> int:
 
 
 def _scenarios(args) -> int:
+    from . import api
+
     for name, scn in api.scenarios().items():
         print(f"{name:12s} {scn.duration:6g} s  {scn.description}")
     return 0

@@ -66,8 +66,7 @@ from ihmpc_fmu.outputs import BALANCE
 from .scenario import SUMMARY_DEFAULTS
 
 REQUIRED = ("theta", "alpha", "theta_ref", "Vm", "mode")  # the columns the metrics need (and qp_status if recorded)
-DEFAULT_TRANSIENT = 1.5  # s excluded from the steady state after each set-point change
-DEFAULT_FALL_DEG = 45.0  # |alpha| after the catch that counts as fallen
+from .metric_settings import DEFAULT_FALL_DEG, DEFAULT_TRANSIENT  # noqa: E402, F401 - the shared defaults
 
 LIMIT_TOL = 1e-6  # V: a move or a voltage this close to its limit counts as at the limit
 LEVEL_END_WINDOW = 0.1  # s at the end of a set-point level over which the arm error is averaged

@@ -61,8 +61,11 @@ def native_controller(values: dict, fmu_dir: str | Path, origin) -> Path | None:
     structural ones select it; built when missing, even with --no-build, which concerns the shipped
     FMUs), or None for the shipped design (or when a value does not convert: the master reports it).
     A bad value is a UserError naming where it came from (``origin(name)``)."""
+    from ihmpc_fmu.native.settable import SETTABLE
+
+    if _as_built({k: v for k, v in values.items() if k not in SETTABLE}, fmu_dir):
+        return None  # the shipped design, told without importing the controller library (scipy, QP solvers)
     from ihmpc_fmu.fmu.interface import parameter_table
-    from ihmpc_fmu.native.fmu import SETTABLE
 
     given = _typed(values, parameter_table())
     structural = {k: v for k, v in (given or {}).items() if k not in SETTABLE}
@@ -75,6 +78,36 @@ def native_controller(values: dict, fmu_dir: str | Path, origin) -> Path | None:
 
 
 CONTROLLER_FMUS = (fmus.CONTROLLER_FMU, fmus.CONTROLLER_PY_FMU)
+
+
+def _as_built(values: dict, fmu_dir: str | Path) -> bool:
+    """Is every one of the structural ``values`` the start value the shipped native controller was built
+    with (then it is the design they make)?  Read from its model description; False when in doubt."""
+    from .fmu_file import read_fmu_description
+
+    shipped = Path(fmu_dir) / fmus.CONTROLLER_FMU
+    if not values or not shipped.is_file():
+        return not values
+    try:
+        built = {v.name: v for v in read_fmu_description(shipped).modelVariables}
+    except UserError:
+        return False
+    for name, value in values.items():
+        var = built.get(name)
+        if var is None or var.causality != "parameter" or var.start is None or isinstance(value, bool):
+            return False
+        try:
+            if var.type == "String":
+                same = isinstance(value, str) and value == var.start
+            elif var.type == "Real":
+                same = isinstance(value, int | float) and float(value) == float(var.start)
+            else:
+                same = isinstance(value, int | float) and value == int(var.start)
+        except (TypeError, ValueError):
+            return False
+        if not same:
+            return False
+    return True
 
 
 def _typed(values: dict, table) -> dict | None:

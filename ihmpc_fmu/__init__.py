@@ -1,12 +1,26 @@
 """IHMPC controller library (pure Python, no FMI): OPOM model, Problem 1 QP, Kalman filter, LQR baseline,
-and the output type every controller block returns."""
+and the output type every controller block returns.
 
-from .baseline import LQRBalance
-from .estimator import KalmanFilter
-from .ihmpc import FALLBACK, IHMPC, INFEASIBLE, MAX_ITER, NUMERICS, SOLVED, Solution
-from .opom import OPOM
-from .outputs import ControllerOutput
-from .tuning import Tuning
+The names below load their module on first use (PEP 562), so that a process which needs one small
+module of the package (``ihmpc_fmu.outputs``: the mode codes) does not import scipy and the QP solvers."""
+
+import importlib
+
+_HOME = {"LQRBalance": "baseline", "KalmanFilter": "estimator", "OPOM": "opom", "ControllerOutput": "outputs",
+         "Tuning": "tuning", **dict.fromkeys(("FALLBACK", "IHMPC", "INFEASIBLE", "MAX_ITER", "NUMERICS", "SOLVED",
+                                              "Solution"), "ihmpc")}
 
 __all__ = ["OPOM", "Tuning", "IHMPC", "Solution", "KalmanFilter", "LQRBalance", "ControllerOutput",
            "SOLVED", "MAX_ITER", "INFEASIBLE", "NUMERICS", "FALLBACK"]
+
+
+def __getattr__(name: str):
+    if name in _HOME:
+        value = getattr(importlib.import_module(f".{_HOME[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -31,8 +31,17 @@ how other QP solvers do on its QPs: ``benchmarks/bench_controller_step.py`` and 
 """
 
 from .cli import register
-from .report import format_table
-from .run import run_bench
-from .summary import TARGETS
+
+_HOME = {"format_table": ".report", "run_bench": ".run", "TARGETS": ".summary"}
 
 __all__ = ["TARGETS", "format_table", "register", "run_bench"]
+
+
+def __getattr__(name: str):  # PEP 562: a name loads its module on first use (``cosim --help`` loads none)
+    import importlib
+
+    if name in _HOME:
+        value = getattr(importlib.import_module(_HOME[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

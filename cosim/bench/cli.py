@@ -5,11 +5,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .report import format_table
-from .run import run_bench
-
 
 def _cli(args) -> int:
+    from .report import format_table
+    from .run import run_bench
+
     out = Path(args.out)
     s = run_bench(out_dir=out, scenario=args.scenario, duration=args.duration, overrides=args.set, fmu_dir=args.fmu_dir,
                   auto_build=not args.no_build, cpu=args.cpu, repeat=args.repeat,

@@ -10,7 +10,18 @@
 from __future__ import annotations
 
 from .cli import register
-from .domain import BLOCKS, DomainSettings, Outcome, classify
-from .domain_run import DomainResult, run_domain
+
+_HOME = {"BLOCKS": ".controllers", "DomainSettings": ".domain", "Outcome": ".domain", "classify": ".domain",
+         "DomainResult": ".domain_run", "run_domain": ".domain_run"}
 
 __all__ = ["BLOCKS", "DomainResult", "DomainSettings", "Outcome", "classify", "register", "run_domain"]
+
+
+def __getattr__(name: str):  # PEP 562: a name loads its module on first use (``cosim --help`` loads none)
+    import importlib
+
+    if name in _HOME:
+        value = getattr(importlib.import_module(_HOME[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

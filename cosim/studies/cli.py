@@ -6,8 +6,7 @@ import re
 import sys
 
 from ..errors import UserError
-from .domain import BLOCKS, DomainSettings
-from .domain_run import run_domain
+from .controllers import BLOCKS
 
 
 def _numbers(option: str, text: str) -> tuple[float, ...]:
@@ -18,6 +17,9 @@ def _numbers(option: str, text: str) -> tuple[float, ...]:
 
 
 def _domain(args) -> int:
+    from .domain import DomainSettings
+    from .domain_run import run_domain
+
     if args.scheduler and not re.match(r"^[a-z]+://", args.scheduler):
         raise UserError(f"--scheduler {args.scheduler}: expected an address like tcp://HOST:PORT")
     settings = DomainSettings(size=args.size, du_max=_numbers("--du-max", args.du_max),

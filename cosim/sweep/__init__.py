@@ -28,10 +28,19 @@ fails is recorded with its error; the sweep goes on.
 from __future__ import annotations
 
 from .cli import register
-from .run import SweepResult, run_sweep
-from .spec import MAX_POINTS, Dist, Point, make_points, parse_grid, parse_random
-from .storage import read_sweep_csv
-from .worker import run_point
+
+_HOME = {"SweepResult": ".run", "run_sweep": ".run", "read_sweep_csv": ".storage", "run_point": ".worker",
+         **dict.fromkeys(("MAX_POINTS", "Dist", "Point", "make_points", "parse_grid", "parse_random"), ".spec")}
 
 __all__ = ["MAX_POINTS", "Dist", "Point", "SweepResult", "make_points", "parse_grid", "parse_random",
            "read_sweep_csv", "register", "run_point", "run_sweep"]
+
+
+def __getattr__(name: str):  # PEP 562: a name loads its module on first use (``cosim --help`` loads none)
+    import importlib
+
+    if name in _HOME:
+        value = getattr(importlib.import_module(_HOME[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

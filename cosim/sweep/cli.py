@@ -7,13 +7,14 @@ import sys
 from pathlib import Path
 
 from ..errors import UserError
-from ..metrics import DEFAULT_FALL_DEG, DEFAULT_TRANSIENT
+from ..metric_settings import DEFAULT_FALL_DEG, DEFAULT_TRANSIENT
 from ..options import add_fmu_options
-from .run import run_sweep
-from .spec import parse_grid, parse_random
 
 
 def _cli(args) -> int:  # SIGTERM stops it like Ctrl-C: cosim.cli.main sees to that for every such command
+    from .run import run_sweep
+    from .spec import parse_grid, parse_random
+
     grid = [parse_grid(g) for g in args.grid]
     random = [parse_random(r) for r in args.random]
     if args.workers is not None and args.workers < 1:

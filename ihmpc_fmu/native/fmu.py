@@ -34,9 +34,7 @@ C_DIR = Path(__file__).with_name("c")
 MODEL_SOURCES = ("ihmpc_fmu_model.c", "ihmpc_state_check.c")
 MODEL_HEADERS = ("ihmpc_fmu_model.h",)
 
-#: what a native FMU lets a host set before initialization (the rest is structural)
-SETTABLE = ("start_mode", "u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_swing", "E_ref",
-            "E_raise_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff", "max_bad_samples")
+from .settable import SETTABLE  # noqa: E402 - what a host may set before initialization (the rest is structural)
 
 
 def split_overrides(values: dict) -> tuple[dict, dict]:
