@@ -353,17 +353,21 @@ class Master:
 
 
 def build_master(scn, fmu_paths: dict[str, Path], *, order: str | None = None, clock=None,
-                 plant: Unit | None = None, log_to=None) -> Master:
+                 plant: Unit | None = None, log_to=None, units: dict[str, Unit] | None = None) -> Master:
     """A :class:`Master` for a :class:`~cosim.scenario.Scenario`.
 
     ``fmu_paths``: instance -> FMU file.  ``plant``: a unit to use for the instance ``plant``
-    instead of its FMU (the bridge's hardware backend).
+    instead of its FMU (the bridge's hardware backend).  ``units``: instance -> a unit to use
+    instead of loading its FMU (a sweep worker's kept instances).
     """
-    units: dict[str, Unit] = {}
+    given = dict(units or {})
+    units = {}
     try:
         for name in scn.instances:
             if name == "plant" and plant is not None:
                 units[name] = plant
+            elif name in given:
+                units[name] = given[name]
             else:
                 units[name] = FMUUnit(name, fmu_paths[name], log_to=log_to, logging_on=log_to is not None)
         params = {name: inst.parameters for name, inst in scn.instances.items()}
@@ -371,6 +375,7 @@ def build_master(scn, fmu_paths: dict[str, Path], *, order: str | None = None, c
                       parameters=params, step=scn.step, order=order or scn.order, sequence=scn.sequence,
                       start=scn.start, clock=clock)
     except BaseException:
-        for u in units.values():
-            u.close()
+        for name, u in units.items():
+            if name not in given:
+                u.close()
         raise

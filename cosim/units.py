@@ -70,6 +70,30 @@ class Unit:
         pass
 
 
+_KEPT_UNITS: list = []  # every kept unit of this process, released when it exits
+
+
+def release_at_exit(unit) -> None:
+    """Free ``unit`` (a kept :class:`FMUUnit`, or anything with ``release()``) when the process ends: at
+    interpreter exit, and in a worker of a ``multiprocessing`` pool (which skips ``atexit``) at its exit, so
+    that no extracted FMU is left in the scratch folder."""
+    if not _KEPT_UNITS:
+        import atexit
+        from multiprocessing import util
+
+        atexit.register(_release_all)
+        util.Finalize(None, _release_all, exitpriority=10)
+    _KEPT_UNITS.append(unit)
+
+
+def _release_all() -> None:
+    while _KEPT_UNITS:
+        try:
+            _KEPT_UNITS.pop().release()
+        except Exception:  # noqa: BLE001 - at exit: free what can be freed
+            pass
+
+
 class FMUUnit(Unit):
     """An FMI 2.0 co-simulation FMU as a unit of the loop."""
 

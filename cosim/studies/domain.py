@@ -176,12 +176,14 @@ _LOOPS: dict = {}  # (law, FMU files) -> the worker's loop, its FMU instances ke
 
 
 def _loop(law: str, paths: dict):
+    from ..units import release_at_exit
     from .loop import PlantLoop, StudyLoop
 
     key = (law, *(str(p) for p in paths.values()))
     if key not in _LOOPS:
         _LOOPS[key] = (StudyLoop(paths["plant"], paths["controller"]) if paths.get("controller")
                        else PlantLoop(paths["plant"]))
+        release_at_exit(_LOOPS[key])
     return _LOOPS[key]
 
 

@@ -103,7 +103,7 @@ class StudyLoop:
         rec["mode"], rec["qp_status"] = rec["mode"].astype(int), rec["qp_status"].astype(int)
         return _truncate(rec, stop_angle)
 
-    def close(self) -> None:
+    def release(self) -> None:
         for u in self.units.values():
             u.release()
 
@@ -159,5 +159,5 @@ class PlantLoop:
         rec = {"time": time, **cols, "mode": mode, "qp_status": status}
         return {k: v[:done] for k, v in rec.items()}
 
-    def close(self) -> None:
+    def release(self) -> None:
         self.unit.release()

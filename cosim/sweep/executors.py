@@ -15,7 +15,7 @@ import threading
 from pathlib import Path
 
 from ..errors import UserError
-from .worker import WORKER_STOP_TIMEOUT, failed_metrics, one_line, run_point, worker_init
+from .worker import WORKER_STOP_TIMEOUT, failed_metrics, one_line, run_point, warm_up, worker_init
 
 _SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -39,21 +39,42 @@ def _fmu_blobs(tasks: list[dict]) -> dict:
     return {sha: Path(path).read_bytes() for sha, path in files.items()}
 
 
-def run_local(tasks: list[dict], workers: int | None, finished, *, function=run_point,
-              initializer=worker_init, failed=_infra_record) -> None:
-    """``workers`` processes (default: the CPUs available), ``spawn`` context, one thread each;
-    ``initializer`` runs once in each (a module-level function, as ``function``)."""
+def start_pool(workers: int | None, n_tasks: int, *, initializer=worker_init, warm_up=warm_up):
+    """The local pool of :func:`run_local`, started now: ``workers`` processes (default: the CPUs
+    available, at most ``n_tasks``), ``spawn`` context, one thread each; ``initializer`` runs once in
+    each (a module-level function), then ``warm_up`` (imports what a task needs), so that the
+    workers start while the caller still checks its tasks."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
 
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    n = max(1, min(workers or cpus, len(tasks)))
+    n = max(1, min(workers or cpus, n_tasks))
     ctx = multiprocessing.get_context("spawn")
     saved = {k: os.environ.get(k) for k in _SINGLE_THREAD}
     os.environ.update({k: v for k, v in _SINGLE_THREAD.items() if saved[k] is None})  # as Dask workers do
-    ex = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=initializer)
+    try:
+        ex = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=initializer)
+        if warm_up is not None:
+            for _ in range(n):
+                ex.submit(warm_up)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+    return ex
+
+
+def run_local(tasks: list[dict], workers: int | None, finished, *, function=run_point,
+              initializer=worker_init, failed=_infra_record, pool=None) -> None:
+    """``workers`` processes (default: the CPUs available), ``spawn`` context, one thread each;
+    ``initializer`` runs once in each (a module-level function, as ``function``).  ``pool``: one
+    :func:`start_pool` started (it is shut down here)."""
+    import multiprocessing
+    from concurrent.futures import as_completed
+
+    ex = pool if pool is not None else start_pool(workers, len(tasks), initializer=initializer, warm_up=None)
     try:
         futs = {ex.submit(function, t): t for t in tasks}
         for f in as_completed(futs):
@@ -74,9 +95,6 @@ def run_local(tasks: list[dict], workers: int | None, finished, *, function=run_
         raise
     finally:
         ex.shutdown(wait=True)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
 
 
 def run_dask(address: str, tasks: list[dict], finished, *, function=run_point, shared=_fmu_blobs,

@@ -14,7 +14,7 @@ from .. import scenario as scenario_mod
 from ..errors import UserError
 from ..metrics import DEFAULT_FALL_DEG, DEFAULT_TRANSIENT, REQUIRED
 from ..progress import ProgressBar
-from .executors import main_thread, raise_interrupt, run_dask, run_local
+from .executors import main_thread, raise_interrupt, run_dask, run_local, start_pool
 from .spec import Point, jsonable, make_points
 from .storage import SweepTable, check_same_settings, columns, finished_records, read_sweep_csv, write_json
 from .worker import file_sha256
@@ -96,12 +96,11 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
     """Run the sweep; ``grid``: [(name, values)], ``random``: [(name, Dist)] (see
     :func:`~cosim.sweep.parse_grid`, :func:`~cosim.sweep.parse_random`).  Returns a
     :class:`SweepResult`; writes ``out``."""
-    from ..runner import resolve_fmus
-
     t_start = time.perf_counter()
     grid, random = list(grid), list(random)
     _check_settings(grid, random, duration, transient, fall_angle_deg)
     points = make_points(grid, random, samples, seed)
+
     path = scenario_mod.resolve_path(scenario)
     raw = scenario_mod.read_raw(path)
     if duration is not None:
@@ -117,9 +116,34 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise UserError(f"{path}: a sweep needs the columns {', '.join(REQUIRED)} in [record]; "
                         f"missing {', '.join(missing)}")
     scn_points = [(p, scenario_mod.from_dict(raw, path, base + p.overrides())) for p in points]
+    # the local workers start (spawn, imports) while this process checks every point
+    pool = start_pool(workers, len(points)) if not scheduler and points else None
+    try:
+        return _check_and_run(raw, path, base, scn0, points, scn_points, grid, random, samples, seed, out, workers,
+                              scheduler, fmu_dir, auto_build, progress, figures, transient, fall_angle_deg,
+                              retry_failed, controller, pool, t_start)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)  # run_local shut it down, unless a check failed
+
+
+def _check_and_run(raw, path, base, scn0, points, scn_points, grid, random, samples, seed, out, workers, scheduler,
+                   fmu_dir, auto_build, progress, figures, transient, fall_angle_deg, retry_failed, controller, pool,
+                   t_start) -> SweepResult:
+    from ..runner import resolve_fmus
+
     fmu_paths = resolve_fmus(scn0, fmu_dir, auto_build, controller=controller)
     # a point that sets structural controller values (m, weights) runs its own native variant
-    point_paths = {p.id: resolve_fmus(s, fmu_dir, auto_build, controller=controller) for p, s in scn_points}
+    point_paths = {}
+    by_values: dict[str, dict] = {}  # the FMU files, looked up once per distinct native controller's values
+    from ..fmus import CONTROLLER_FMU
+
+    for p, s in scn_points:
+        values = repr(sorted((n, inst.fmu, sorted((k, repr(v.value)) for k, v in inst.parameters.items())
+                              if inst.fmu == CONTROLLER_FMU else ()) for n, inst in s.instances.items()))
+        if values not in by_values:
+            by_values[values] = resolve_fmus(s, fmu_dir, auto_build, controller=controller)
+        point_paths[p.id] = by_values[values]
     _check_points(scn0, scn_points, fmu_paths)
 
     out = Path(out)
@@ -181,7 +205,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
             if scheduler:
                 run_dask(scheduler, tasks, finished)
             else:
-                run_local(tasks, workers, finished)
+                run_local(tasks, workers, finished, pool=pool)
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -55,6 +55,29 @@ def failed_metrics(error: str) -> dict:
     return run_metrics({c: np.zeros(0) for c in ("time", *REQUIRED)}, 0.002, None, error=error)
 
 
+_KEPT: dict[tuple[str, str], object] = {}  # (instance, FMU file) -> its unit, kept across the worker's points
+
+
+def _kept_units(paths: dict[str, Path]) -> dict:
+    """A unit per instance whose FMU may be reset between points (:class:`cosim.units.FMUUnit` ``keep``):
+    the project's native FMUs, which implement ``fmi2Reset`` as a fresh instance; a point that sets
+    structural values runs another file (a variant), so another instance.  Other FMUs (the Python
+    controller, a user's) are loaded afresh for every point."""
+    from ..fmus import CONTROLLER_PY_FMU, PLANT_FMU
+    from ..units import FMUUnit, release_at_exit
+
+    out = {}
+    for inst, path in paths.items():
+        name = Path(path).name
+        if name == PLANT_FMU or (name.startswith("IHMPCController") and name != CONTROLLER_PY_FMU):
+            key = (inst, str(path))
+            if key not in _KEPT:
+                _KEPT[key] = FMUUnit(inst, path, keep=True)
+                release_at_exit(_KEPT[key])
+            out[inst] = _KEPT[key]
+    return out
+
+
 def run_point(task: dict, blobs: dict | None = None) -> dict:
     """Run one point (in a worker process): returns {"id", "key", "metrics", "error", "infra"}.
     Never raises for a failing simulation: the error is in the result."""
@@ -69,7 +92,7 @@ def run_point(task: dict, blobs: dict | None = None) -> dict:
         scn = scenario_mod.from_dict(task["raw"], Path(task["source"]), task["base"] + task["overrides"])
         # record only what the metrics use: each recorded controller output is read from Python every step
         scn.record = {c: r for c, r in scn.record.items() if c in (*REQUIRED, "qp_status")}
-        master = build_master(scn, paths)
+        master = build_master(scn, paths, units=_kept_units(paths) if task.get("reuse", True) else None)
         res = master.run(scn.duration, stop=lambda: bool(_WORKER_STOP))
         if res.interrupted:
             error, infra = "interrupted", True
@@ -88,6 +111,16 @@ def run_point(task: dict, blobs: dict | None = None) -> dict:
     metrics["rtf"] = (metrics.get("sim_time") or 0.0) / wall if wall > 0 else None
     return {"id": task["id"], "key": task["key"], "metrics": metrics, "error": error, "infra": infra,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
+
+
+def warm_up() -> None:
+    """Import what a point needs (the master, fmpy, the metrics' controller limits), while the parent
+    still checks the points."""
+    from fmpy import fmi2  # noqa: F401
+
+    from ihmpc_fmu import blocks  # noqa: F401 - run_limits: the balance laws' limits
+
+    from .. import master, results  # noqa: F401
 
 
 def worker_init() -> None:

@@ -302,3 +302,32 @@ def test_robustness_map_of_a_2x2_grid_shows_the_csv(fmu_dir, tmp_path):
     assert [row["fell"] for row in rows if row["controller.tuning"] == "default"] == [0, 0, 0, 0]
     assert [row["fell"] for row in rows if row["controller.tuning"] == "paper"] == [1, 1, 1, 1]
     assert all(row["theta_err_level_end_deg"] > 0 for row in rows if not row["fell"])
+
+
+def test_points_on_kept_fmu_instances_equal_fresh_instances(fmu_dir, tmp_path, monkeypatch):
+    """A worker resets its FMU instances between points (fmi2Reset, then the point's start values):
+    every metric equals that of a fresh instance, after a point that failed too (its instance is
+    replaced) and with the noise seed swept (the plant's generator restarts)."""
+    from cosim.sweep import run as run_mod
+    from cosim.sweep import worker
+
+    def in_process(reuse):
+        def run_local(tasks, _workers, finished, **_kw):
+            for t in tasks:
+                finished(worker.run_point({**t, "reuse": reuse}))
+        return run_local
+
+    grid = [parse_grid("plant.alpha_dot0=0.0,1e200,0.3"), parse_grid("plant.noise_seed=2,5")]
+    metrics = {}
+    for reuse in (True, False):
+        worker._KEPT.clear()
+        monkeypatch.setattr(run_mod, "run_local", in_process(reuse))
+        r = run_sweep("balance", grid=grid, duration=0.3, out=tmp_path / str(reuse), fmu_dir=fmu_dir, progress=False,
+                      figures=False)
+        assert (r.ran, r.failed) == (6, 2)
+        metrics[reuse] = {k: {m: v for m, v in rec["metrics"].items() if m not in ("wall_time", "rtf")}
+                          for k, rec in r.records.items()}
+        if reuse:
+            assert len(worker._KEPT) == 2  # one plant, one controller instance for all six points
+    assert metrics[True] == metrics[False]
+    worker._KEPT.clear()
