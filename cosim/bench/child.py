@@ -1,5 +1,7 @@
-"""One engine run in a fresh child process, pinned to one CPU, with the controller FMU's Python
-imports done before any clock starts (``python -m cosim.bench.child ENGINE SPEC.json OUT.json``)."""
+"""One engine run in a fresh child process, pinned to one CPU (``python -m cosim.bench.child ENGINE
+SPEC.json OUT.json``).  The process loads what its engine uses and nothing else: with the Python
+controller FMU, its imports (numpy, scipy, piqp, daqp) are done before any clock starts, so that no
+engine pays them; with the native one, none of them (ecos then runs without numpy)."""
 
 from __future__ import annotations
 
@@ -9,9 +11,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-# the controller FMU's imports, and our master's libraries (fmpy, the lxml it reads model descriptions
-# with), as libcosim's and ecos's are loaded by their imports
-PRELOAD = ("numpy", "scipy", "scipy.linalg", "piqp", "daqp", "control", "fmpy.fmi2", "lxml.etree")
+# the Python controller FMU's imports (python-control only for the LQR baseline: not in a benchmark run)
+PYTHON_CONTROLLER = ("numpy", "scipy", "scipy.linalg", "piqp", "daqp")
+# each engine's own libraries (its import of its engine module loads the rest before its clock starts)
+PRELOAD = {"ours": ("numpy", "fmpy.fmi2", "lxml.etree"), "ours_lean": ("numpy", "fmpy.fmi2", "lxml.etree"),
+           "ours_ssp": ("numpy", "fmpy.fmi2", "lxml.etree"), "fmpy_ssp": ("numpy", "fmpy.fmi2", "lxml.etree"),
+           "libcosim": ("numpy", "libcosimpy.CosimExecution"), "ecos": ("ecospy",), "floor": ("fmpy",)}
+WATCHED = ("numpy", "scipy", "piqp", "daqp", "control", "fmpy", "lxml", "libcosimpy", "ecospy", "matplotlib")
 SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -29,12 +35,14 @@ def main(argv) -> int:
     engine, spec_path, out_path = argv
     spec = json.loads(Path(spec_path).read_text())
     _pin(spec.get("cpu"))
-    for m in PRELOAD:
+    wanted = PRELOAD.get(engine, ()) + (PYTHON_CONTROLLER if spec.get("controller") == "python" else ())
+    for m in wanted:
         try:
             __import__(m)
         except ImportError:
             pass
     res = ENGINES[engine](spec)
+    res["modules"] = sorted({m.split(".")[0] for m in sys.modules} & set(WATCHED))  # what the process loaded
     Path(out_path).write_text(json.dumps(res, indent=1))
     return 0
 

@@ -1,17 +1,17 @@
 """The engines ``cosim bench`` times, each run in its own child process (:mod:`cosim.bench.child`).
 
 Each takes the child's spec (scenario, overrides, FMU paths, SSP, duration, step) and returns what it
-measured: wall times (``total_s`` from opening the FMUs to the end, ``setup_s``, ``loop_s``), ``rtf``,
-the plant's ``final`` state at t_N - h (the last row our master records) and ``balance_fraction``
-(share of the controller's samples in mode 1).
+measured: wall times (``total_s``: the same work in every engine, from reading its own input (our
+scenario file, the others' SSP) to the FMUs freed, ``setup_s``, ``loop_s``), ``rtf``, the plant's
+``final`` state at t_N - h (the last row our master records) and ``balance_fraction`` (share of the
+controller's samples in mode 1).  No module-level import beyond the standard library: an engine's
+process loads only what that engine uses (ecos no numpy).
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
-
-import numpy as np
 
 LEAN_RECORD = ("theta", "alpha", "theta_ref", "Vm", "mode")  # what a study needs
 FINAL = ("theta_true", "alpha_true")  # the plant state compared between engines
@@ -20,6 +20,8 @@ ECOS_MODE_EVERY = 10  # ecos: the controller's mode read every this many steps (
 
 def stats_us(x) -> dict:
     """mean, p50, p99, max (us) and count of the times ``x`` (s)."""
+    import numpy as np
+
     x = np.asarray(x, dtype=float) * 1e6
     if not x.size:
         return {}
@@ -37,17 +39,22 @@ def _scenario(spec, ssp_equiv: bool):
 
 def ours(spec, ssp_equiv: bool = False, lean: bool = False) -> dict:
     """Our master (no file writing) on the scenario, or on its SSP system (``ssp_equiv``).  The
-    compiled C loop is loaded before the clock starts, like the libraries in ``child.PRELOAD``."""
+    compiled C loop is loaded before the clock starts, like the libraries in ``child.PRELOAD``; the
+    scenario file is read inside it, as libcosim and ecos parse their SSP inside theirs."""
+    import numpy as np
+
+    from .. import scenario as scenario_mod  # noqa: F401 - the module imported before the clock starts
+    from .. import ssp  # noqa: F401
     from ..fastloop import library
     from ..master import build_master
 
     library()
 
+    t0 = time.perf_counter()
     scn = _scenario(spec, ssp_equiv)
     if lean:  # record only what a study needs: fewer controller outputs to read each step
         scn.record = {c: r for c, r in scn.record.items() if c in LEAN_RECORD}
     paths = {n: Path(p) for n, p in spec["fmus"].items()}
-    t0 = time.perf_counter()
     master = build_master(scn, paths)
     res = master.run(scn.duration)
     total = time.perf_counter() - t0
@@ -67,7 +74,12 @@ def ours(spec, ssp_equiv: bool = False, lean: bool = False) -> dict:
 
 
 def libcosim(spec) -> dict:
-    """libcosimpy (Open Simulation Platform's C++ engine) on the SSP."""
+    """libcosimpy (Open Simulation Platform's C++ engine) on the SSP, single-threaded (the bench's SSP
+    sets ``numWorkerThreads="0"``: two FMUs on one pinned CPU gain nothing from a thread pool); its
+    teardown (the execution freed) is inside the clock, as ours is."""
+    import gc
+
+    import numpy as np
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimObserver import CosimObserver
@@ -102,7 +114,7 @@ def libcosim(spec) -> dict:
                 final[name] = float(obs.last_real_values(info.index, [v.reference])[0])
     t_read = time.perf_counter() - t_mid
     ok = ok and ex.step(1)
-    t2 = time.perf_counter() - t_read
+    t_end = time.perf_counter()
     if not ok:
         raise RuntimeError("libcosim: simulate_until failed")
     sim = ex.status().current_time * 1e-9
@@ -110,14 +122,21 @@ def libcosim(spec) -> dict:
     if mode_ref is not None:
         _times, _steps, modes = series.time_series_integer_samples(*mode_ref, from_step=0, sample_count=n_steps + 10)
         fraction = float(np.mean(np.asarray(modes) == 1)) if len(modes) else None
-    return {"engine": "libcosim", "sim_time": sim, "total_s": t2 - t0, "setup_s": t1 - t0, "loop_s": t2 - t1,
-            "rtf": sim / (t2 - t1), "rtf_total": sim / (t2 - t0), "final": final, "balance_fraction": fraction,
+    t_off = time.perf_counter()
+    del ex, obs, series  # the execution, its slaves and their FMU instances freed
+    gc.collect()
+    t2 = time.perf_counter() - t_read - (t_off - t_end)
+    t_loop_end = t_end - t_read
+    return {"engine": "libcosim", "sim_time": sim, "total_s": t2 - t0, "setup_s": t1 - t0,
+            "loop_s": t_loop_end - t1, "steps": n_steps, "rtf": sim / (t_loop_end - t1), "rtf_total": sim / (t2 - t0),
+            "final": final, "balance_fraction": fraction,
             "note": "loop_s includes the FMUs' initialization (libcosim initializes on the first step)"}
 
 
 def fmpy_ssp(spec) -> dict:
     """``fmpy.ssp.simulation.simulate_ssp`` on the SSP (parameters from its bindings)."""
     import fmpy.ssp.simulation  # noqa: F401 - imported before the clock starts
+    import numpy as np
 
     from ..ssp import simulate_fmpy
 
@@ -166,15 +185,23 @@ def ecos(spec) -> dict:
     final = {c: sim.get_real(f"plant::{c}") for c in FINAL}
     t_read = time.perf_counter() - t_mid
     sim.step(1)
-    t2 = time.perf_counter() - t_read
+    t_loop = time.perf_counter() - t_read
     t_sim = sim.get_time()
     sim.terminate()
     sim.free()
-    return {"engine": "ecos", "sim_time": t_sim, "total_s": t2 - t0, "setup_s": t1 - t0, "loop_s": t2 - t1,
-            "rtf": t_sim / (t2 - t1), "rtf_total": t_sim / (t2 - t0), "final": final,
-            "balance_fraction": float(np.mean(np.asarray(modes) == 1)) if modes else None,
+    t2 = time.perf_counter() - t_read
+    return {"engine": "ecos", "sim_time": t_sim, "total_s": t2 - t0, "setup_s": t1 - t0, "loop_s": t_loop - t1,
+            "steps": n,
+            "rtf": t_sim / (t_loop - t1), "rtf_total": t_sim / (t2 - t0), "final": final,
+            "balance_fraction": sum(m == 1 for m in modes) / len(modes) if modes else None,
             "note": f"balance_fraction from the mode every {ECOS_MODE_EVERY} steps"}
 
 
-ENGINES = {"ours": ours, "ours_ssp": lambda s: ours(s, ssp_equiv=True), "ours_lean": lambda s: ours(s, lean=True),
-           "libcosim": libcosim, "fmpy_ssp": fmpy_ssp, "ecos": ecos}
+def floor(spec) -> dict:
+    from .floor import floor as run
+
+    return run(spec)
+
+
+ENGINES = {"floor": floor, "ours": ours, "ours_ssp": lambda s: ours(s, ssp_equiv=True),
+           "ours_lean": lambda s: ours(s, lean=True), "libcosim": libcosim, "fmpy_ssp": fmpy_ssp, "ecos": ecos}

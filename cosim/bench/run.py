@@ -16,7 +16,25 @@ from .engines import ecos_unavailable
 from .summary import summarize
 
 TIMED = ("ours", "ours_lean")  # on the scenario as it is
-ENGINES = ("ours", "ours_lean", "ours_ssp", "libcosim", "fmpy_ssp", "ecos")  # the others: on the SSP system
+ENGINES = ("ours", "ours_lean", "ours_ssp", "floor", "libcosim", "fmpy_ssp", "ecos")  # the others: the SSP system
+
+
+def single_threaded(ssp: Path) -> Path:
+    """``ssp`` with ``numWorkerThreads="0"`` on its OSP fixed-step algorithm (unless it says how many):
+    libcosim then steps the FMUs in its own thread, its best on two FMUs pinned to one CPU."""
+    import re
+    import zipfile
+
+    with zipfile.ZipFile(ssp) as z:
+        items = {n: z.read(n) for n in z.namelist()}
+    ssd = items["SystemStructure.ssd"].decode()
+    if "numWorkerThreads" not in ssd:
+        ssd = re.sub(r"<((?:\w+:)?FixedStepAlgorithm)\b", r'<\1 numWorkerThreads="0"', ssd, count=1)
+        items["SystemStructure.ssd"] = ssd.encode()
+        with zipfile.ZipFile(ssp, "w", zipfile.ZIP_DEFLATED) as z:
+            for n, data in items.items():
+                z.writestr(n, data)
+    return ssp
 
 
 def _check(scenario, duration, overrides, cpu, repeat, controllers, out: Path):
@@ -50,17 +68,20 @@ def _best(runs: list[dict]) -> dict:
     ok = [x for x in runs if "error" not in x]
     if not ok:
         return runs[-1]
-    return dict(min(ok, key=lambda x: x["total_s"]), repeats_total_s=[x["total_s"] for x in ok])
+    per_step = [x["loop_s"] / x["steps"] * 1e6 for x in ok if x.get("loop_s") and x.get("steps")]
+    return dict(min(ok, key=lambda x: x["total_s"]), repeats_total_s=[x["total_s"] for x in ok],
+                repeats_loop_us_per_step=per_step)
 
 
 def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper", duration: float | None = None,
               overrides=(), fmu_dir: str | Path = "build", auto_build: bool = True, cpu: int | None = None,
               repeat: int = 3, engines=ENGINES, log=print, controllers=("native", "python"),
-              compare: str = "balance") -> dict:
+              compare: str = "balance", throughputs: bool = True) -> dict:
     """Time each engine (``ours`` and ``ours_lean`` on ``scenario``, the others on the SSP system of the
     ``compare`` scenario) with each controller FMU, ``repeat`` runs each in rotating order, the fastest
     reported; write ``OUT_DIR/bench.json`` and return its contents.  ``ecos`` runs only where ecospy loads
-    (else a note says why).  A bad argument is a UserError."""
+    (else a note says why).  ``throughputs``: also the study's and a sweep's (:mod:`.throughput`).  A bad
+    argument is a UserError."""
     from .. import scenario as scenario_mod
     from ..runner import resolve_fmus
     from ..ssp import export_ssp, python_fmu_host_env
@@ -88,9 +109,10 @@ def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper",
             paths = resolve_fmus(scn, fmu_dir, auto_build, controller=ctl)
             cmp_paths = resolve_fmus(cmp_scn, fmu_dir, auto_build, controller=ctl)
             ssp, ssp_notes = export_ssp(cmp_scn, cmp_paths, work / f"{cmp_scn.name}_{ctl}.ssp")
+            ssp = single_threaded(ssp)
             notes += [f"SSP ({ctl}): {n}" for n in ssp_notes]
             base = {"overrides": ov, "step": scn.step, "cpu": cpu, "ssp": str(ssp),
-                    "ssp_parameter_set": cmp_scn.name}
+                    "ssp_parameter_set": cmp_scn.name, "controller": ctl}
             spec = dict(base, scenario=str(scenario), duration=scn.duration,
                         fmus={n: str(Path(p).resolve()) for n, p in paths.items()})
             spec_cmp = dict(base, scenario=str(compare), duration=cmp_scn.duration,
@@ -99,10 +121,17 @@ def run_bench(out_dir: str | Path = "results/bench", *, scenario: str = "paper",
             for r in range(repeat):
                 for name in order[r % len(order):] + order[:r % len(order)]:  # rotate: spread the noise
                     log(f"cosim bench: {ctl} controller, run {r + 1}/{repeat}: {name} ...")
-                    env = python_fmu_host_env() if name == "libcosim" and ctl == "python" else None
+                    env = python_fmu_host_env() if name in ("libcosim", "floor") and ctl == "python" else None
                     runs[name].append(spawn(name, spec if name in TIMED else spec_cmp, work, env))
             eng[ctl] = {name: _best(rs) for name, rs in runs.items()}
     summary = summarize(eng, scn=scn, cmp_scn=cmp_scn, repeat=repeat, cpu=cpu, notes=notes)
+    if throughputs:
+        from .throughput import study_throughput, sweep_throughput
+
+        log("cosim bench: the study's closed loop, native and Python ...")
+        summary["study"] = study_throughput(fmu_dir)
+        log("cosim bench: a sweep of the comparison scenario, 1 and 2 workers ...")
+        summary["sweep"] = sweep_throughput(compare, fmu_dir, work_dir=out)
     (out / "bench.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
     return summary
 

@@ -12,9 +12,11 @@ TARGETS = {  # name: (comparison, value) - goals of the project, not tests
     "rtf": (">=", 100.0),
     "controller_step_p50_us": ("<=", 10.0),
     "controller_step_p99_us": ("<=", 25.0),
-    "ratio_vs_libcosim": (">=", 2.0),
+    "ratio_vs_libcosim": (">=", 3.0),  # libcosim single-threaded (numWorkerThreads="0"), its best here
     "ratio_vs_fmpy_ssp": (">=", 1.0),
+    "master_vs_floor_median": ("<=", 1.15),  # ours_ssp's loop per step over the minimal C host's, medians
 }
+ON_SSP = ("ours_ssp", "libcosim", "ecos")  # the engines with a loop time on the floor's system
 BALANCE_MIN = 0.9  # an engine that balanced less of the comparison run than this makes no ratio
 COMPARED = ("libcosim", "fmpy_ssp", "ecos")  # the other engines, each against ours_ssp
 
@@ -44,6 +46,12 @@ def _ratio(engines: dict, name: str, ctl: str, notes: list) -> float | None:
     return o["total_s"] / ref["total_s"]
 
 
+def _median(xs) -> float | None:
+    import statistics
+
+    return statistics.median(xs) if xs else None
+
+
 def summarize(eng: dict[str, dict[str, dict]], *, scn, cmp_scn, repeat: int, cpu: int | None,
               notes: list[str]) -> dict:
     """The contents of ``bench.json`` from ``eng[controller][engine]`` (each engine's best run)."""
@@ -66,6 +74,12 @@ def summarize(eng: dict[str, dict[str, dict]], *, scn, cmp_scn, repeat: int, cpu
             if name in eng[ctl]:
                 s[f"ratio_vs_{name}{sfx}"] = _ratio(eng[ctl], name, ctl, notes)
         s[f"balance_fraction{sfx}"] = {n: e.get("balance_fraction") for n, e in eng[ctl].items()}
+        floor = _median(eng[ctl].get("floor", {}).get("repeats_loop_us_per_step"))
+        s[f"floor_us_per_step{sfx}"] = floor
+        s[f"ratio_to_floor{sfx}"] = {
+            n: _median(eng[ctl][n].get("repeats_loop_us_per_step")) / floor for n in ON_SSP
+            if floor and _median(eng[ctl].get(n, {}).get("repeats_loop_us_per_step"))}
+        s[f"master_vs_floor_median{sfx}"] = s[f"ratio_to_floor{sfx}"].get("ours_ssp")
     ours = eng[main].get("ours", {})
     s.update({
         "rtf": ours.get("rtf"), "rtf_total": ours.get("rtf_total"),

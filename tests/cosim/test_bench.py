@@ -19,13 +19,15 @@ from plant_fmu import PendulumParameters
 
 
 def test_bench_short_run(fmus, tmp_path):
-    s = run_bench(tmp_path, scenario="balance", duration=1.0, fmu_dir=fmus["dir"], repeat=1, log=lambda m: None)
+    s = run_bench(tmp_path, scenario="balance", duration=1.0, fmu_dir=fmus["dir"], repeat=1, log=lambda m: None,
+                  throughputs=False)
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["rtf"] == s["rtf"]
     for key in ("rtf", "ratio_vs_libcosim", "ratio_vs_fmpy_ssp", "controller_step_p99_us", "rtf_native", "rtf_python",
                 "controller_step_native_p50_us", "controller_step_native_p99_us", "controller_step_python_p50_us",
                 "controller_step_python_p99_us", "ratio_vs_libcosim_python", "ratio_vs_fmpy_ssp_python",
-                "master_overhead_per_step_us", "rtf_lean_record"):
+                "master_overhead_per_step_us", "rtf_lean_record", "floor_us_per_step", "floor_us_per_step_python",
+                "master_vs_floor_median"):
         assert isinstance(data[key], float) and data[key] > 0, (key, data["engines"])
     assert data["rtf"] == data["rtf_native"] and data["controllers"] == ["native", "python"]
     compared = ["ours_ssp", "libcosim", "fmpy_ssp"]
@@ -45,7 +47,14 @@ def test_bench_short_run(fmus, tmp_path):
     # the same system: libcosim's state equals ours, ecos's to round-off; fmpy.ssp's differs a little (it starts
     # every connector at 0 instead of exchanging the initial outputs, so its first controller sample differs)
     diffs = data["final_state_diff_vs_ours_ssp"]
-    assert diffs["libcosim"] <= 1e-9 and diffs["fmpy_ssp"] < 0.05, diffs
+    assert diffs["libcosim"] <= 1e-9 and diffs["floor"] <= 1e-9 and diffs["fmpy_ssp"] < 0.05, diffs
+    assert set(data["ratio_to_floor"]) >= {"ours_ssp", "libcosim"}
+    # each engine's process loaded what it uses: with the native controller, none of the Python controller's
+    # libraries (ecos, where it runs, not even numpy)
+    for name, e in data["engines"].items():
+        assert not set(e["modules"]) & {"scipy", "piqp", "daqp", "control", "matplotlib"}, (name, e["modules"])
+    if ecos_note is None:
+        assert "numpy" not in data["engines"]["ecos"]["modules"]
     if ecos_note is None:  # ecos adds its time up in floating point: its plant steps differ in the last bits
         assert diffs["ecos"] <= 1e-9, diffs
     assert "controller" not in data and "qp_solvers" not in data  # benchmarks/, not cosim bench
