@@ -13,9 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import api
+from . import __version__, api
 from .errors import BuildError, SimulationError, UserError
-from .options import OneLineParser, add_fmu_options
+from .options import OneLineParser, add_fmu_options, scenario_argument, take_scenario
 from .stopping import EarlyStop, StopRequest, restore_handlers
 
 __all__ = ["main", "parser"]
@@ -42,7 +42,7 @@ def _variant(items: list[str]) -> dict:
 def _build(args) -> int:
     variant = _variant(args.set)
     try:
-        paths = api.build(args.out, only=args.only, variant=variant, platforms=args.platform)
+        paths = api.build(args.out, only=args.only, variant=variant, platform=args.platform)
     except UserError as e:  # with a variant: its values
         if variant:
             raise UserError(f"--set: {e}") from None
@@ -55,9 +55,12 @@ def _build(args) -> int:
 def _run(args) -> int:
     scn = api.load_scenario(args.scenario, args.set)
     out = Path(args.out) if args.out else Path("results") / scn.name
-    res, summary = api.run(scn, out=out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
-                           progress=not args.quiet, figures=not args.no_figures, realtime=args.realtime,
-                           fmu_log=args.fmu_log, stop=args.stop, controller=args.controller)
+    try:
+        res, summary = api.run(scn, out=out, order=args.order, fmu_dir=args.fmu_dir, auto_build=not args.no_build,
+                               progress=not args.quiet, figures=not args.no_figures, realtime=args.realtime,
+                               fmu_log=args.fmu_log, stop=args.stop, controller=args.controller)
+    except api.RunError as e:  # the rows so far are written: the messages below say where
+        res, summary = e.result, e.summary
     if not args.quiet:
         print(f"cosim run: {scn.name}: " + "; ".join(_timing(res, summary)), file=sys.stderr)
         if summary.get("files"):  # the files written whole (a partial result.csv is the error's line)
@@ -82,7 +85,7 @@ def _timing(res, summary: dict) -> list[str]:
     if tm.get("real_time_factor"):
         parts.append(f"real-time factor {tm['real_time_factor']:.2f}")
     if ctl:
-        p50, p99 = ctl["doStep_p50_ms"] * 1e3, ctl["doStep_p99_ms"] * 1e3
+        p50, p99 = ctl["doStep_p50_us"], ctl["doStep_p99_us"]
         parts.append(f"controller doStep p50 {p50:.1f} us, p99 {p99:.1f} us")
     if summary.get("catch_time") is not None:
         parts.append(f"catch at {summary['catch_time']:.3f} s")
@@ -90,7 +93,7 @@ def _timing(res, summary: dict) -> list[str]:
 
 
 def _ssp(args) -> int:
-    path, notes = api.ssp(args.scenario, out=args.out, overrides=args.set, fmu_dir=args.fmu_dir,
+    path, notes = api.ssp(take_scenario(args, "ssp"), out=args.out, overrides=args.set, fmu_dir=args.fmu_dir,
                           auto_build=not args.no_build, controller=args.controller)
     print(f"wrote {path}")
     for n in notes:
@@ -107,6 +110,7 @@ def _scenarios(args) -> int:
 def parser() -> argparse.ArgumentParser:
     ap = OneLineParser(prog="cosim", description="Co-simulation of the IHMPC pendulum FMUs: build, run, export, "
                        "sweep, study, benchmark, and drive a rig (or its emulator).")
+    ap.add_argument("--version", action="version", version=f"cosim {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     b = sub.add_parser("build", help="build the FMUs (RotaryPendulum.fmu, IHMPCController.fmu native, "
@@ -124,7 +128,7 @@ def parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario: result.csv, summary.json, figures")
     r.add_argument("scenario", nargs="?", default="paper",
-                   help="a shipped scenario (paper, balance, ...; see `cosim scenarios`) or a .toml file "
+                   help="a shipped scenario (paper, balance, tracking: `cosim scenarios`) or a .toml file "
                         "(default: paper)")
     r.add_argument("--out", help="output folder (default: results/<scenario>/)")
     r.add_argument("--order", choices=("gauss-seidel", "jacobi"),
@@ -138,7 +142,7 @@ def parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_run)
 
     s = sub.add_parser("ssp", help="export the two FMUs, connections and parameters as an SSP 1.0 archive")
-    s.add_argument("--scenario", default="paper", help="scenario whose parameters are exported (default: paper)")
+    scenario_argument(s)
     s.add_argument("--out", required=True, help="the .ssp file to write")
     add_fmu_options(s)
     s.set_defaults(func=_ssp)

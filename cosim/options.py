@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
+
+from .errors import UserError
 
 
 def add_fmu_options(p: argparse.ArgumentParser, set_help: str | None = None, *, controller: bool = True,
@@ -32,3 +35,24 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def scenario_argument(p: argparse.ArgumentParser, default: str | None = "paper") -> None:
+    """The scenario, positional as in every command (``cosim run paper``, ``cosim ssp paper --out ...``);
+    ``--scenario NAME`` still works, deprecated (a note says so)."""
+    p.add_argument("scenario", nargs="?" if default else None, default=default,
+                   help="a shipped scenario (paper, balance, tracking: `cosim scenarios`) or a .toml file"
+                        + (f" (default: {default})" if default else ""))
+    p.add_argument("--scenario", dest="scenario_option", metavar="SCENARIO", help=argparse.SUPPRESS)
+
+
+def take_scenario(args, command: str) -> str:
+    """The scenario of ``args`` (positional or the deprecated ``--scenario``)."""
+    old = getattr(args, "scenario_option", None)
+    if old is None:
+        return args.scenario
+    if args.scenario not in (None, "paper") and args.scenario != old:
+        raise UserError(f"two scenarios: {args.scenario} and --scenario {old}; give one (positional)")
+    print(f"cosim {command}: note: --scenario is deprecated; give the scenario first: cosim {command} {old} ...",
+          file=sys.stderr)
+    return old

@@ -6,7 +6,6 @@ theta_ref Vm mode qp_status delta_* tau_d``); columns that a run did not record 
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -80,8 +79,19 @@ def _write_all(fd: int, data: bytes) -> None:
         raise _ShortWrite(e, done) from None
 
 
+def csv_lines(block: np.ndarray, integer: list[bool]) -> str:
+    """The rows of ``block`` (k, columns) as CSV lines: each float the shortest text that reads back
+    as the same double (``repr``: ``0.004``, not ``0.0040000000000000001``), ``-0`` as ``0``, and
+    the ``integer`` columns as integers."""
+    b = block + 0.0  # -0.0 + 0.0 is +0.0
+    cols = [map(str, b[:, j].astype(np.int64).tolist()) if integer[j] else map(repr, b[:, j].tolist())
+            for j in range(b.shape[1])]
+    return "".join(",".join(row) + "\n" for row in zip(*cols, strict=True))
+
+
 def write_csv(res: Result, path: str | Path) -> Path:
-    """All recorded rows (up to a failure), header ``time,<columns>``, SI units, full precision.
+    """All recorded rows (up to a failure), header ``time,<columns>``, SI units, full precision
+    (:func:`csv_lines`: shortest round-trip numbers, no ``-0``).
 
     Written to ``<path>.part`` and renamed.  If a write fails (disk full), the file is cut back
     to the last whole row that reached it, still renamed to ``path`` (readable by
@@ -90,11 +100,8 @@ def write_csv(res: Result, path: str | Path) -> Path:
     n = res.n_rows
     cols = ["time", *res.columns]
     table = np.column_stack([res.time[:n], res.data[:n]]) if n else np.zeros((0, len(cols)))
-    fmts = ["%.17g" if c not in INTEGER_COLUMNS else "%d" for c in cols]
-    for j, c in enumerate(cols):
-        # integer columns may hold NaN only if the FMU never wrote them: print as float then
-        if c in INTEGER_COLUMNS and n and not np.all(np.isfinite(table[:, j])):
-            fmts[j] = "%.17g"
+    # integer columns may hold NaN only if the FMU never wrote them: printed as floats then
+    integer = [c in INTEGER_COLUMNS and bool(np.all(np.isfinite(table[:, j]))) for j, c in enumerate(cols)]
     tmp = path.with_name(path.name + ".part")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     good, kept = 0, 0  # bytes and rows of the whole lines in the file
@@ -104,9 +111,7 @@ def write_csv(res: Result, path: str | Path) -> Path:
             _write_all(fd, head)
             good = len(head)
             for a in range(0, n, CSV_CHUNK_ROWS):
-                buf = io.StringIO()
-                np.savetxt(buf, table[a:a + CSV_CHUNK_ROWS], fmt=fmts, delimiter=",")
-                data = buf.getvalue().encode()
+                data = csv_lines(table[a:a + CSV_CHUNK_ROWS], integer).encode()
                 try:
                     _write_all(fd, data)
                 except _ShortWrite as e:  # keep the rows of this chunk that reached the file whole
@@ -285,13 +290,13 @@ def summarize(res: Result, scn=None, wall_time: float | None = None, limits: dic
     timing = {}
     for name, st in res.step_times.items():
         if st.size:
-            timing[name] = {"doStep_p50_ms": _f(np.percentile(st, 50) * 1e3),
-                            "doStep_p99_ms": _f(np.percentile(st, 99) * 1e3),
-                            "doStep_max_ms": _f(np.max(st) * 1e3),
-                            "doStep_mean_ms": _f(np.mean(st) * 1e3)}
+            timing[name] = {"doStep_p50_us": _f(np.percentile(st, 50) * 1e6),  # one unit per step: us
+                            "doStep_p99_us": _f(np.percentile(st, 99) * 1e6),
+                            "doStep_max_us": _f(np.max(st) * 1e6),
+                            "doStep_mean_us": _f(np.mean(st) * 1e6)}
     if "solve_time" in col and np.any(balance):
-        timing["qp_solve_time_p50_ms"] = _pct(col["solve_time"][balance] * 1e3, 50)
-        timing["qp_solve_time_p99_ms"] = _pct(col["solve_time"][balance] * 1e3, 99)
+        timing["qp_solve_time_p50_us"] = _pct(col["solve_time"][balance] * 1e6, 50)
+        timing["qp_solve_time_p99_us"] = _pct(col["solve_time"][balance] * 1e6, 99)
     wall = res.wall_time if wall_time is None else wall_time
     timing["setup_time_s"] = _f(res.setup_time)
     timing["loop_time_s"] = _f(res.loop_time)
@@ -300,7 +305,7 @@ def summarize(res: Result, scn=None, wall_time: float | None = None, limits: dic
     timing["real_time_factor_total"] = _f(res.sim_time / wall) if wall > 0 else None
     if res.clock is not None:
         timing["overruns"] = res.clock.overruns
-        timing["max_late_s"] = _f(res.clock.max_late)
+        timing["max_late_us"] = _f(res.clock.max_late * 1e6)
     out["timing"] = timing
     return out
 

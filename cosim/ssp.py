@@ -296,5 +296,9 @@ def run_libcosim(ssp: str | Path, stop: float, refs: list[str], out: str | Path,
     return d["time"], {ref: d["data"][:, j] for j, ref in enumerate(refs)}
 
 
+from ._callable import make_callable  # noqa: E402
+
+make_callable(__name__, "ssp")  # cosim.ssp(...) is cosim.api.ssp(...)
+
 if __name__ == "__main__":
     sys.exit(_libcosim_main())

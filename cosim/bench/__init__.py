@@ -36,3 +36,7 @@ from .run import run_bench
 from .summary import TARGETS
 
 __all__ = ["TARGETS", "format_table", "register", "run_bench"]
+
+from .._callable import make_callable
+
+make_callable(__name__, "bench")  # cosim.bench(...) is cosim.api.bench(...)

@@ -10,8 +10,11 @@ from .run import run_bench
 
 
 def _cli(args) -> int:
+    from ..options import take_scenario
+
     out = Path(args.out)
-    s = run_bench(out_dir=out, scenario=args.scenario, duration=args.duration, overrides=args.set, fmu_dir=args.fmu_dir,
+    s = run_bench(out_dir=out, scenario=take_scenario(args, "bench"), duration=args.duration, overrides=args.set,
+                  fmu_dir=args.fmu_dir,
                   auto_build=not args.no_build, cpu=args.cpu, repeat=args.repeat,
                   log=(lambda m: print(m, file=sys.stderr)) if not args.quiet else (lambda m: None),
                   controllers=("native", "python") if args.controller == "native" else ("python",))
@@ -23,12 +26,12 @@ def _cli(args) -> int:
 
 def register(sub) -> None:
     """Add ``cosim bench`` to the CLI's subparsers."""
-    from ..options import add_fmu_options
+    from ..options import add_fmu_options, scenario_argument
 
     b = sub.add_parser("bench", help="time our master against libcosim, fmpy.ssp and ecos on the same FMUs")
     b.add_argument("--out", default="results/bench", help="output folder for bench.json (default results/bench/)")
     b.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's, 45 s for paper)")
-    b.add_argument("--scenario", default="paper", help="scenario to time (default paper)")
+    scenario_argument(b)
     add_fmu_options(b, "override, as in cosim run")
     b.add_argument("--cpu", type=int, help="CPU to pin every timed process to (default: the last one available)")
     b.add_argument("--repeat", type=int, default=3, help="runs of each engine; the fastest is reported (default 3)")

@@ -7,6 +7,7 @@ the plant instance is a :class:`~cosim.bridge.hardware.HardwareUnit`, the loop i
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -19,7 +20,7 @@ from .. import scenario as scenario_mod
 from ..clock import RealtimeClock
 from ..errors import SimulationError, UserError
 from ..master import build_master
-from ..results import summarize
+from ..results import run_limits, summarize
 from ..runner import check_physics
 from ..stopping import StopRequest
 from . import bounds
@@ -180,11 +181,13 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     if own_stop:
         stop = StopRequest().install()
     hw = HardwareUnit(backend, limits, stop=stop)
-    log = BridgeLog(out / "bridge.csv", hw, n, flush_rows=flush_rows)
+    log = BridgeLog(out / "bridge.csv", hw, n, flush_rows=flush_rows, step=step,
+                    warn=functools.partial(warn_deadlines, priority=priority, cpus=cpus, spin=spin))
     clock = RealtimeClock(step=step, spin=spin, idle=log.idle, strict=True, priority=priority, cpus=cpus)
-    res = err = lock = summary_file = None
+    res = err = lock = summary_file = input_limits = None
     try:
         master = build_master(scn, {"controller": fmu_path}, clock=clock, plant=hw)
+        input_limits = run_limits(scn, master)
         try:  # the controller's parameters by the FMU's own rules, before anything touches the rig
             check_physics(scn, {"controller": master.parameters.get("controller", {})})
             lock, summary_file = claim_output(out, log.path)
@@ -222,7 +225,7 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
                        "realtime_notes": notes,
                        "limits": {"v_max": limits.v_max, "theta_limit_deg": theta_limit_deg,
                                   "alpha_limit_deg": alpha_limit_deg},
-                       "run": summarize(res, scn) if res is not None else None}
+                       "run": summarize(res, scn, limits=input_limits) if res is not None else None}
             try:
                 summary_file.write(summary)
             except OSError as e:
@@ -231,6 +234,25 @@ def run_bridge(hardware: str, fmu_path: str | Path, *, duration: float = 60.0, o
     finally:
         if lock is not None:
             lock.close()
+
+
+def warn_deadlines(missed: int, deadlines: int, seconds: float, *, priority: int | None, cpus, spin: float,
+                   stream=None) -> None:
+    """The bridge's warning, early in a run, that this machine misses the loop's deadlines, with what
+    to try (a run that keeps missing them may end in a trip: the controller acts on late samples)."""
+    tries = []
+    if not priority:
+        tries.append("--priority 80 (SCHED_FIFO; needs root or CAP_SYS_NICE)")
+    else:
+        tries.append(f"a priority that applies (--priority {priority} was asked for: see the note on it)")
+    if not cpus:
+        tries.append("--cpu N (a CPU of its own)")
+    if spin < 1.5e-3:
+        tries.append("--spin 1500")
+    tries.append("fewer other processes, and the same --priority for `cosim emulate`")
+    print(f"cosim bridge: warning: {missed} of the first {deadlines} deadlines ({seconds:.1f} s) were missed or "
+          f"skipped ({100 * missed / max(deadlines, 1):.0f} %): this machine is too busy for a 2 ms loop; try "
+          + ", ".join(tries), file=stream if stream is not None else sys.stderr, flush=True)
 
 
 def classify(err: BaseException | None, res, log: BridgeLog, stop, report, duration: float,

@@ -86,6 +86,9 @@ def register(sub) -> None:
     e.add_argument("--status", metavar="FILE", help="write a JSON status (counters, last voltage) here, "
                                                     "every 0.5 s and on exit")
     e.add_argument("--priority", type=int, metavar="PRIO", help="try SCHED_FIFO at this priority (1-99)")
+    e.add_argument("--keep-state", action="store_true",
+                   help="a new session goes on from the pendulum's state at the end of the last one (default: each "
+                        "session after the first resets the plant to its initial state)")
     add_fmu_options(e, set_option=False, controller=False)
     e.set_defaults(func=_emulate)
 
@@ -139,7 +142,8 @@ def run_emulator(args) -> int:
     check_plant_values(params, lambda k: f"--set {k}")
     emu = Emulator(fmu, host, port, parameters=params, encoder=enc, step=args.step, watchdog=args.watchdog,
                    max_age=args.max_age, v_max=rig.v_max if args.v_max is None else args.v_max,
-                   session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr)
+                   session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr,
+                   keep_state=args.keep_state)
     for sig in STOP_SIGNALS:
         signal.signal(sig, emu.request_stop)
     if getattr(args, "stop", None) is not None and args.stop():  # a signal while the plant was loading

@@ -7,6 +7,10 @@ WRITE within ``watchdog`` s sets 0 V.  A session is bound to the source (address
 ENABLE that opened it: its datagrams from any other source are refused (flag WRONG_SOURCE) and
 counted (``rejected_wrong_source``), never answered with the rig's state, never applied.
 
+Each new session starts from the plant's initial state (``--set alpha0=...``): the plant is reset
+(fmi2Reset) at the ENABLE of every session after the first, unless ``keep_state`` (``--keep-state``:
+a session goes on from where the last one left the pendulum).
+
 Timing: the plant (RotaryPendulum.fmu, fmpy) is frozen from a session's ENABLE until its first
 WRITE (a bridge takes a while to load its controller) and from its DISABLE on; in between plant
 time follows the monotonic wall clock.  The plant steps at most ``step`` (2 ms) at a time, and each step is cut
@@ -49,9 +53,11 @@ class Emulator:
     def __init__(self, fmu_path: str | Path, host: str = "127.0.0.1", port: int = 0, *,
                  parameters: dict | None = None, encoder: EncoderMap | None = None, step: float = 0.002,
                  watchdog: float = 0.05, max_age: float = 0.010, v_max: float = 12.0,
-                 session_timeout: float = 5.0, status_path: str | Path | None = None, log=None):
+                 session_timeout: float = 5.0, status_path: str | Path | None = None, log=None,
+                 keep_state: bool = False):
         from ..fmu import FMUComponent
 
+        self.keep_state = keep_state
         self.step = bounds.check("--step", step)
         self.watchdog_default = bounds.check("--watchdog", watchdog)
         self.max_age = bounds.check("--max-age", max_age)
@@ -117,7 +123,7 @@ class Emulator:
         self.stats = {"datagrams": 0, "reads": 0, "writes": 0, "enables": 0, "disables": 0, "rejected_garbage": 0,
                       "rejected_duplicate": 0, "rejected_out_of_order": 0, "rejected_late": 0,
                       "rejected_foreign": 0, "rejected_wrong_source": 0, "rejected_disabled": 0, "rejected_invalid": 0,
-                      "refused_busy": 0, "refused_used_session": 0,
+                      "refused_busy": 0, "refused_used_session": 0, "plant_resets": 0,
                       "refused_bad_request": 0, "watchdog_trips": 0, "status_write_failures": 0, "steps": 0,
                       "step_late": 0}
         self._stop = False
@@ -125,10 +131,22 @@ class Emulator:
 
     # ---------------------------------------------------------------- plant
     def _init_plant(self):
+        self.comp.instantiate()
+        self._start_plant()
+
+    def reset_plant(self) -> None:
+        """The plant back to its initial state (fmi2Reset, then the start values and initialization
+        again): what each new session meets unless ``keep_state``."""
+        c = self.comp
+        c._call("fmi2Reset", c.fmu.reset)
+        c.stepping = False
+        self._start_plant()
+        self.stats["plant_resets"] += 1
+
+    def _start_plant(self):
         from ..errors import SimulationError
 
         c = self.comp
-        c.instantiate()
         c.setup_experiment(0.0)
         for k, v in self.parameters.items():
             c.set_value(k, v, f"--set {k}")
@@ -251,6 +269,8 @@ class Emulator:
         self.advance(now)
         if m.session != self.session:  # a new session: the plant waits for its first WRITE
             self.running = False
+            if self.session is not None and not self.keep_state:  # and starts where the first one did
+                self.reset_plant()
         self.used_sessions.add(m.session)
         if m.session != self.session:
             self.warned_sources = set()

@@ -29,6 +29,8 @@ _ROW = "%.6f,%.9g,%.9g,%.6g,%.6g,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%d,%d,%d,%.6f,%.
 RECORDED = ("theta", "alpha", "Vm", "mode", "qp_status", "delta_y_theta", "delta_y_alpha", "delta_un_1",
             "delta_un_2", "delta_i")  # the scenario's record columns a row takes (NaN if not recorded)
 DEADLINE, WOKE, READ_START, READ, CONTROLLER, DONE = range(6)  # columns of BridgeLog.timing (s)
+WARN_FIRST, WARN_EVERY, WARN_UNTIL = 0.5, 1.0, 10.0  # s of loop time: when the misses are looked at
+WARN_FRACTION = 0.02  # of the deadlines so far, missed or skipped: the run is warned (a busy machine)
 
 
 class LogWriteError(SimulationError):
@@ -47,8 +49,12 @@ class BridgeLog(Observer):
     DEADLINE .. DONE, relative to the clock's t0); ``error``: a :class:`LogWriteError` found at
     ``finish`` (a failure mid-run raises instead)."""
 
-    def __init__(self, path, hardware, n: int, *, flush_rows: int = 50, timed: str = "controller"):
+    def __init__(self, path, hardware, n: int, *, flush_rows: int = 50, timed: str = "controller",
+                 step: float = 0.002, warn=None):
         self.path, self.hw, self.flush_rows, self.timed = path, hardware, int(flush_rows), timed
+        self.step = step
+        self.warn = warn  # warn(missed, deadlines, seconds): called once, when the first seconds miss deadlines
+        self._next_check = WARN_FIRST
         self.timing = np.zeros((int(n), 6))
         self.cycles = self.rows = 0
         self.error: LogWriteError | None = None
@@ -118,6 +124,21 @@ class BridgeLog(Observer):
             *v[5:], c0, c1, fault, row[DONE], row[READ] * 1e6, row[CONTROLLER] * 1e6,
             (row[WOKE] - row[DEADLINE]) * 1e6, (row[DONE] - row[DEADLINE]) * 1e6))
         self.cycles = k + 1
+        if self.warn is not None and row[DEADLINE] >= self._next_check:
+            self._check_misses(row[DEADLINE])
+
+    def _check_misses(self, now: float) -> None:
+        """At 0.5 s of loop time, then every second up to 10 s: when more than 2 % of the deadlines so
+        far were missed (the voltage written after the next deadline) or skipped (a stall), ``warn``
+        once, while the run goes on (the end of the run may be a trip by then)."""
+        self._next_check = now + WARN_EVERY if now + WARN_EVERY <= WARN_UNTIL else math.inf
+        t = self.timing[:self.cycles]
+        skipped = self._clock.skipped
+        missed = int(np.count_nonzero(t[:, DONE] - t[:, DEADLINE] > self.step)) + skipped
+        deadlines = self.cycles + skipped
+        if missed > WARN_FRACTION * deadlines:
+            warn, self.warn = self.warn, None
+            warn(missed, deadlines, now)
 
     def flush(self) -> None:
         """Write the pending rows; a failure cuts the file back to its last whole row and raises

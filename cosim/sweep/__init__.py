@@ -35,3 +35,7 @@ from .worker import run_point
 
 __all__ = ["MAX_POINTS", "Dist", "Point", "SweepResult", "make_points", "parse_grid", "parse_random",
            "read_sweep_csv", "register", "run_point", "run_sweep"]
+
+from .._callable import make_callable
+
+make_callable(__name__, "sweep")  # cosim.sweep(...) is cosim.api.sweep(...)

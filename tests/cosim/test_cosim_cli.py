@@ -52,13 +52,11 @@ def test_api_run_is_what_cosim_run_does(fmus, tmp_path):
     assert summary["completed"] is True and not list(tmp_path.iterdir())  # out=None writes nothing
 
 
-def test_the_other_commands_are_their_modules_functions():
-    from cosim.bench import run_bench
-    from cosim.bridge.bridge import run_bridge
-    from cosim.bridge.emulator import Emulator
-    from cosim.sweep import run_sweep
+def test_the_commands_are_cosim_names():
+    import cosim
 
-    assert (api.sweep, api.bench, api.bridge, api.emulate) == (run_sweep, run_bench, run_bridge, Emulator)
+    assert (cosim.run, cosim.build, cosim.study, cosim.load_scenario) == (api.run, api.build, api.study,
+                                                                          api.load_scenario)
 
 
 def test_stale_note_watches_every_file_that_goes_into_an_fmu():

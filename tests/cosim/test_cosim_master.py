@@ -141,7 +141,7 @@ def test_step_times_and_realtime_clock(fmus, tmp_path):
     p = mock_scenario(tmp_path, fmus, duration=0.2)
     res, summary = run_scenario(scenario_mod.load(str(p)), None, fmu_dir=fmus["dir"], realtime=1.0)
     assert set(res.step_times) == {"controller", "plant"} and res.step_times["controller"].size == 100
-    assert summary["timing"]["controller"]["doStep_p50_ms"] > 0
+    assert summary["timing"]["controller"]["doStep_p50_us"] > 0
     assert "overruns" in summary["timing"]
 
 

@@ -55,7 +55,7 @@ def _files_and_columns(out, d, s, duration):
     t = s["timing"]
     for key in ("real_time_factor", "wall_time_s"):
         assert t[key] is not None and t[key] > 0
-    assert t["controller"]["doStep_p50_ms"] > 0 and t["controller"]["doStep_p99_ms"] >= t["controller"]["doStep_p50_ms"]
+    assert t["controller"]["doStep_p50_us"] > 0 and t["controller"]["doStep_p99_us"] >= t["controller"]["doStep_p50_us"]
 
 
 def _balance_mode_limits(d):

@@ -134,7 +134,7 @@ def test_balance_and_swing_up_on_the_emulator(fmu_dir, tmp_path):
     assert summary["deadline"]["cycles"] == len(rows)
     run = summary["run"]  # the master's Result, summarized as cosim run does
     assert run["rows"] == len(rows) and run["completed"] and run["catch_time"] > 0
-    assert 0 < run["balance_fraction"] < 1 and run["timing"]["controller"]["doStep_p50_ms"] > 0
+    assert 0 < run["balance_fraction"] < 1 and run["timing"]["controller"]["doStep_p50_us"] > 0
     for status in (tmp_path / "emu_b.json", tmp_path / "emu_s.json"):
         assert _status(status)["voltage_at_disable"] == 0.0
 

@@ -462,29 +462,37 @@ def _datagram(type_, session, seq, **kw):
     return P.pack(type_, session, seq, **kw)
 
 
-def test_emulator_sessions_are_single_use_and_start_frozen(plant_fmu):
+@pytest.mark.parametrize("keep_state", [False, True], ids=["reset", "keep-state"])
+def test_emulator_sessions_are_single_use_and_start_frozen(plant_fmu, keep_state):
     """Driven through ``handle`` with explicit arrival times: a replayed old session is refused; a new
-    session's plant waits for its first WRITE, and its watchdog is not armed before it."""
-    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, session_timeout=1.0)
+    session's plant waits for its first WRITE, and its watchdog is not armed before it; it starts from
+    the plant's initial state (reset), or with ``keep_state`` where the last session left it."""
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, session_timeout=1.0,
+                   keep_state=keep_state)
     emu.sock = EmulatorSocket(emu.sock, addresses=False)
     sent = emu.sock.sent
     try:
         a, b, addr = 0xA, 0xB, ("127.0.0.1", 9)
+        initial = emu.counts
         emu.handle(_datagram(P.Msg.ENABLE, a, 1, value=0.05), addr, 10.0)
         emu.handle(_datagram(P.Msg.READ, a, 2), addr, 10.001)
         emu.handle(_datagram(P.Msg.WRITE, a, 3, ack=2, value=1.0), addr, 10.002)
         emu.handle(_datagram(P.Msg.READ, a, 4), addr, 10.1)
         emu.handle(_datagram(P.Msg.DISABLE, a, 5), addr, 10.101)
-        t_a = emu.t_plant
+        t_a, counts_a = emu.t_plant, emu.counts
         assert 0.09 < t_a < 0.11 and emu.stats["watchdog_trips"] == 1  # the plant ran under session a
+        assert counts_a != initial  # 1 V for 50 ms moved the arm
         # session b: frozen, watchdog not armed, until its first WRITE
         emu.handle(_datagram(P.Msg.ENABLE, b, 1, value=0.05), addr, 11.0)
         emu.handle(_datagram(P.Msg.READ, b, 2), addr, 11.2)
         st = sent[-1]
-        assert st.ack == 2 and not st.flags & (P.Flag.WATCHDOG | P.Flag.RUNNING) and emu.t_plant == t_a
+        t_b = t_a if keep_state else 0.0
+        assert st.ack == 2 and not st.flags & (P.Flag.WATCHDOG | P.Flag.RUNNING) and emu.t_plant == t_b
+        assert (st.counts0, st.counts1) == (counts_a if keep_state else initial)
+        assert emu.stats["plant_resets"] == (0 if keep_state else 1)
         emu.handle(_datagram(P.Msg.WRITE, b, 3, ack=2, value=0.0), addr, 11.201)
         emu.handle(_datagram(P.Msg.READ, b, 4), addr, 11.221)
-        assert sent[-1].flags & P.Flag.RUNNING and emu.t_plant == pytest.approx(t_a + 0.02, abs=1e-6)
+        assert sent[-1].flags & P.Flag.RUNNING and emu.t_plant == pytest.approx(t_b + 0.02, abs=1e-6)
         emu.handle(_datagram(P.Msg.DISABLE, b, 5), addr, 11.222)
         # a replay of session a's capture: refused, and the refusal says nothing of the rig
         emu.handle(_datagram(P.Msg.ENABLE, a, 1, value=0.05), addr, 12.0)
