@@ -4,14 +4,14 @@ these modules is callable, as the function of :mod:`cosim.api` it is named after
 
 from __future__ import annotations
 
+import importlib
 import sys
 import types
 
 
 class _CallableModule(types.ModuleType):
     def __call__(self, *args, **kwargs):
-        from . import api
-
+        api = importlib.import_module("cosim.api")  # at call time: cosim.api imports these modules' packages
         return getattr(api, self.__dict__["_api_function"])(*args, **kwargs)
 
 

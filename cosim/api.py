@@ -38,12 +38,12 @@ from typing import TYPE_CHECKING, Any
 from . import fmus
 from . import scenario as scenario_mod
 from .errors import SimulationError, UserError
-from .progress import Progress, reporting, stderr_lines
+from .progress import Progress, current, reporting, stderr_lines
 
 if TYPE_CHECKING:  # the return types, imported when used
     from .bridge.bridge import BridgeOutcome
     from .bridge.emulator import Emulator
-    from .master import Result
+    from .result import Result
     from .studies.domain_run import DomainResult
     from .sweep.run import SweepResult
 
@@ -64,7 +64,7 @@ class RunError(SimulationError):
 
     Attributes
     ----------
-    result : cosim.master.Result
+    result : cosim.result.Result
         The rows recorded up to the failure.
     summary : dict
         The run's summary (as in ``summary.json``, when written).
@@ -200,9 +200,9 @@ def run(scenario: str | Path | scenario_mod.Scenario = "paper", *, out: str | Pa
 
     Returns
     -------
-    result : cosim.master.Result
+    result : cosim.result.Result
         ``result.time`` (n,) s, ``result.data`` (n, len(result.columns)) in SI units, one row per
-        2 ms communication step; ``result.column("alpha")`` one column.
+        2 ms communication step; ``result["alpha"]`` one column.
     summary : dict
         What summary.json holds (metrics, limits, timing in microseconds per step).
 
@@ -224,7 +224,7 @@ def run(scenario: str | Path | scenario_mod.Scenario = "paper", *, out: str | Pa
     scn = load_scenario(scenario, overrides)
     cb = _callback(progress, "cosim run") if progress is not True else None
     bar = SimTimeProgress(cb, f"run {scn.name}", scn.step) if cb else bool(progress)
-    with reporting(cb if cb else stderr_lines("cosim")):
+    with reporting(cb or current() or stderr_lines("cosim")):
         res, summary = run_scenario(scn, out, order=order, fmu_dir=fmu_dir, auto_build=auto_build, progress=bar,
                                     figures=figures, realtime=realtime, fmu_log=fmu_log, stop=stop,
                                     controller=controller)
@@ -258,7 +258,7 @@ def ssp(scenario: str | Path = "paper", *, out: str | Path, overrides: Sequence[
     from .ssp import export_ssp
 
     scn = load_scenario(scenario, overrides)
-    with reporting(stderr_lines("cosim")):
+    with reporting(current() or stderr_lines("cosim")):
         paths = resolve_fmus(scn, fmu_dir, auto_build=auto_build, controller=controller)
     return export_ssp(scn, paths, out)
 
@@ -448,7 +448,7 @@ def bench(scenario: str = "paper", *, out: str | Path = "results/bench", duratio
             pass
     if controller not in fmus.CONTROLLERS:
         raise UserError(f"--controller {controller!r}: choose {' or '.join(fmus.CONTROLLERS)}")
-    with reporting(cb if cb else stderr_lines("cosim")):
+    with reporting(cb or current() or stderr_lines("cosim")):
         return run_bench(out_dir=Path(out), scenario=str(scenario), duration=duration, overrides=list(overrides),
                          fmu_dir=fmu_dir, auto_build=auto_build, cpu=cpu, repeat=repeat, log=log,
                          controllers=("native", "python") if controller == "native" else ("python",))
@@ -512,7 +512,7 @@ def bridge(hardware: str, *, fmu: str | Path | None = None, duration: float = 60
     check_options(duration=duration, step=0.002, timeout=timeout, watchdog=watchdog, spin=spin * 1e-6,
                   theta_limit_deg=theta_limit, alpha_limit_deg=alpha_limit, theta_ref=theta_ref, priority=priority)
     if fmu is None:
-        with reporting(stderr_lines("cosim")):
+        with reporting(current() or stderr_lines("cosim")):
             fmu = default_controller(controller, list(overrides), fmu_dir, auto_build=auto_build,
                                      preset=rig or rig_preset_for(hardware))
     return run_bridge(hardware, fmu, duration=duration, out_dir=out, overrides=list(overrides), rig=rig, v_max=v_max,

@@ -16,6 +16,7 @@ from pathlib import Path
 from . import __version__, api
 from .errors import BuildError, SimulationError, UserError
 from .options import OneLineParser, add_fmu_options, scenario_argument, take_scenario
+from .progress import reporting, stderr_lines
 from .stopping import EarlyStop, StopRequest, restore_handlers
 
 __all__ = ["main", "parser"]
@@ -183,7 +184,8 @@ def main(argv: list[str] | None = None, early: EarlyStop | None = None) -> int:
             return 130
     args.stop = stop
     try:
-        return args.func(args)
+        with reporting(stderr_lines(f"cosim {args.command}")):  # builds, variants, a sweep's preparation
+            return args.func(args)
     except UserError as e:
         if stop():  # e.g. a terminal's Ctrl-C also stopped the build of a missing FMU (a child process)
             print(f"cosim {args.command}: interrupted by {stop.signal} before the run", file=sys.stderr)

@@ -5,16 +5,12 @@ every other moment, never a kill by the signal nor a traceback (:mod:`cosim.stop
 SIGINT or SIGHUP stays ignored, as under ``nohup``; SIGTERM always stops).  The window before,
 the interpreter's own start-up, is measured in docs/cosim.md."""
 
-import os
-
-from .stopping import TEST_PAUSE_ENV, EarlyStop, pause_for_test
+from .stopping import EarlyStop
 
 _EARLY = EarlyStop().install()
 
 
 def main() -> int:
-    if os.environ.get(TEST_PAUSE_ENV) == "start":
-        pause_for_test("start", lambda: bool(_EARLY.pending))
     try:
         from .cli import main as cli_main
 

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from .errors import BuildError, UserError
+from .progress import current, report
 
 PLANT_FMU = "RotaryPendulum.fmu"
 CONTROLLER_FMU = "IHMPCController.fmu"  # native
@@ -41,7 +42,18 @@ def controller_variant(fmu_dir: str | Path, structural: dict) -> Path | None:
 
     if native.is_default_design(structural):
         return None
-    return native.variant(fmu_dir, structural)
+    values = ", ".join(f"{k}={v}" for k, v in sorted(structural.items()))
+    try:  # already built: no report (a sweep asks once per point)
+        built = (Path(fmu_dir) / "variants" / f"{native.MODEL_IDENTIFIER}-{native.design_key(structural)[:16]}.fmu"
+                 ).is_file()
+    except (AttributeError, ValueError):
+        built = False
+    if not built:
+        report("native controller variant", 0, 1, "FMUs", f"{values}, into {fmu_dir}/variants/")
+    path = native.variant(fmu_dir, structural)
+    if not built:
+        report("native controller variant", 1, 1, "FMUs", f"{values}: {path.name}")
+    return path
 _BUILD_CODE = """import sys
 from cosim.fmukit import BuildError
 from {module} import build_fmu
@@ -190,6 +202,9 @@ def resolve(fmu: str, fmu_dir: str | Path, auto_build: bool = True) -> Path:
         _warn_if_stale(fmu, path)
         return path
     if auto_build and fmu in BUILDERS:
-        print(f"cosim: building {fmu} into {fmu_dir}/ ...", file=sys.stderr)
+        if current() is None:
+            print(f"cosim: building {fmu} into {fmu_dir}/ ...", file=sys.stderr)
+        else:
+            report(f"building {fmu}", 0, 1, "FMUs", f"missing in {fmu_dir}/")
         return build(fmu, fmu_dir)
     raise UserError(f"FMU not found: {path}")

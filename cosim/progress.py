@@ -13,8 +13,6 @@ from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
 
-from tqdm import tqdm
-
 _FORMAT = "{desc} {percentage:5.1f}%|{bar}| {unit}"  # the unit field carries the detail text
 
 
@@ -31,6 +29,9 @@ class ProgressBar:
         self._last_decile = -1
         self._first = None
         self._ncols = len(label) + width + 60  # the bar gets `width` columns of them
+        from tqdm import tqdm  # here: the progress events (report) are imported by every build
+
+        self._tqdm = tqdm
         self._bar = tqdm(total=100.0, desc=label, file=self.stream, bar_format=_FORMAT, ascii=".#",
                          ncols=self._ncols, mininterval=0.1, disable=not self.tty)
 
@@ -51,7 +52,7 @@ class ProgressBar:
         decile = int(frac * 10)
         if decile != self._last_decile and self._last_decile < 10**9:
             self._last_decile = decile
-            line = tqdm.format_meter(100.0 * frac, 100.0, time.perf_counter() - self._t0, ncols=self._ncols,
+            line = self._tqdm.format_meter(100.0 * frac, 100.0, time.perf_counter() - self._t0, ncols=self._ncols,
                                      prefix=self.label, ascii=".#", bar_format=_FORMAT, unit=detail)
             self.stream.write(line + "\n")
             self.stream.flush()
@@ -83,6 +84,8 @@ class CountProgress(ProgressBar):
         self(self.done, self.total)
 
     def eta(self) -> float:
+        if self.done <= 0:
+            return math.nan
         now = time.perf_counter()
         if self._first_done is None:
             self._first_done = (now, self.done)
@@ -145,7 +148,8 @@ def current() -> ProgressCallback | None:
 
 
 class LinePrinter:
-    """A callback writing one line per report, ``cosim: building RotaryPendulum.fmu 1/3 FMUs: linux64, win64``
+    """A callback writing one line per report, ``cosim build: building RotaryPendulum.fmu (0 of 3 FMUs done;
+    linux64, win64)``
     (what the CLI shows for builds and a sweep's preparation, where no bar fits).  The bars of the
     CLI draw themselves beside it (a :class:`CountProgress` sends its events only to other callbacks)."""
 
@@ -154,8 +158,9 @@ class LinePrinter:
 
     def __call__(self, p: Progress) -> None:
         s = self.stream if self.stream is not None else sys.stderr
-        count = f" {p.done:g}/{p.total:g} {p.unit}" if p.total else ""
-        s.write(f"{self.prefix}: {p.task}{count}" + (f": {p.detail}" if p.detail else "") + "\n")
+        parts = [f"{p.done:g} of {p.total:g} {p.unit} done"] if p.total else []
+        parts += [p.detail] if p.detail else []
+        s.write(f"{self.prefix}: {p.task}" + (f" ({'; '.join(parts)})" if parts else "") + "\n")
         s.flush()
 
 

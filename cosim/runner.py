@@ -5,7 +5,6 @@ from __future__ import annotations
 import errno
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -17,14 +16,6 @@ from .figures import write_figures
 from .master import FMUUnit, Result, Unit, build_master
 from .progress import ProgressBar
 from .results import ResultWriteError, run_limits, summarize, write_csv, write_summary
-from .stopping import TEST_PAUSE_ENV, pause_for_test
-
-
-def _test_pause(point: str, stop) -> None:
-    """Wait here until a stop is requested when the tests ask for it (TEST_PAUSE_ENV: "loading",
-    "writing"; "start" is the entry point's)."""
-    if stop is not None and os.environ.get(TEST_PAUSE_ENV) == point:
-        pause_for_test(point, stop)
 
 
 def resolve_fmus(scn, fmu_dir: str | Path = "build", auto_build: bool = True, skip=(),
@@ -233,7 +224,6 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
                 u.close()
         raise
     bar = ProgressBar(scn.name, scn.step) if progress else None
-    _test_pause("loading", stop)
     res = master.run(scn.duration, progress=bar, stop=stop)  # closes the units on every exit path
     if bar is not None:
         bar.close()
@@ -271,7 +261,6 @@ def _write_results(res: Result, summary: dict, scn, out: Path, figures: bool, st
         csv_error, summary["write_error"] = e, str(e)
     except OSError as e:
         summary["write_error"] = f"cannot write {out / 'result.csv'}: {e.strerror}"
-    _test_pause("writing", stop)
     stopped_now()
 
     def summary_file() -> bool:

@@ -8,18 +8,6 @@ from __future__ import annotations
 import signal
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or ssh session closed
-TEST_PAUSE_ENV = "COSIM_TEST_PAUSE_AT"  # "start", "loading" or "writing": the tests' way to signal at a known moment
-
-
-def pause_for_test(point: str, stopped) -> None:
-    """Wait (up to 10 min) until ``stopped()``: the tests send their signal at ``point``."""
-    import sys
-    import time
-
-    print(f"cosim: test pause at {point}", file=sys.stderr, flush=True)
-    deadline = time.monotonic() + 600.0
-    while not stopped() and time.monotonic() < deadline:
-        time.sleep(0.01)
 
 
 class StopRequest:

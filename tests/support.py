@@ -1,13 +1,23 @@
-"""Helpers shared by the test modules (not a test module): the mock controller FMU and its
-scenario.  The project's FMUs are built once per session by the ``fmus`` fixture of conftest.py."""
+"""Helpers shared by the test modules (no test module imports another): the mock controller FMU and
+its scenario, the CLI's one-line error check, the bridge's peers (a scripted rig, a raw UDP peer,
+``cosim emulate`` and ``cosim bridge`` as processes).  The project's FMUs are built once per session by
+the ``fmus`` fixture of conftest.py."""
 
 from __future__ import annotations
 
+import csv
+import os
+import re
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
+import threading
+import time
 from pathlib import Path
+
+from cosim.bridge import protocol as P
 
 TESTS = Path(__file__).resolve().parent  #: the tests folder (conftest.py, support.py, c_host/)
 WAIT = 600.0  # s: the bound of a wait for a process's event (a line, a file); a loaded machine may take minutes
@@ -192,3 +202,169 @@ class EmulatorSocket:
 
     def close(self):
         self.sock.close()
+
+
+# ---------------------------------------------------------------- the CLI's one-line errors
+def run_cli(capsys, *argv):
+    """``cosim ARGV`` in this process: (exit code, stdout, stderr)."""
+    from cosim.cli import main
+
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+PROGRESS_LINE = re.compile(r"^cosim[^:]*: (?!error:).* \(\d+ of \d+ \w+ done[;)]")  # cosim.progress.LinePrinter's
+
+
+def assert_one_line_error(rc, err, *needles, code=2):
+    """Exit ``code`` and one line on stderr (besides progress lines: builds, variants) with each needle."""
+    assert rc == code, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip() and not PROGRESS_LINE.match(ln)]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert lines[0].startswith("cosim ")
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+
+
+# ---------------------------------------------------------------- the bridge's peers
+class FakeRig:
+    """Answers each READ with a scripted list of datagrams (garbage, stale, duplicate, then good)."""
+
+    def __init__(self):
+        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.s.bind(("127.0.0.1", 0))
+        self.port = self.s.getsockname()[1]
+        self.script = None  # callable(msg, addr) -> list of bytes
+        self.received = []
+        self.out_seq = 100
+        self._stop = False
+        self.th = threading.Thread(target=self.loop, daemon=True)
+        self.th.start()
+
+    def state(self, m, ack=None, seq=None, session=None, c0=10, c1=20):
+        if seq is None:
+            self.out_seq += 1
+            seq = self.out_seq
+        return P.pack(P.Msg.STATE, m.session if session is None else session, seq,
+                      m.seq if ack is None else ack, c0, c1, 0.0, int(P.Flag.ENABLED))
+
+    def loop(self):
+        self.s.settimeout(0.05)
+        while not self._stop:
+            try:
+                data, addr = self.s.recvfrom(100)
+            except TimeoutError:
+                continue
+            m = P.decode(data)
+            self.received.append(m)
+            replies = self.script(m) if self.script else [self.state(m)]
+            for r in replies:
+                self.s.sendto(r, addr)
+
+    def close(self):
+        self._stop = True
+        self.th.join(1)
+        self.s.close()
+
+
+def wait_until(condition, what: str, timeout: float = WAIT) -> None:
+    t_end = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < t_end, f"timed out waiting for {what}"
+        time.sleep(1e-3)
+
+
+class Peer:
+    """A raw UDP socket talking to the rig at ``port`` from ``host`` (any 127/8 address on loopback)."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1", session: int | None = None):
+        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.s.bind((host, 0))
+        self.s.connect(("127.0.0.1", port))
+        self.session = int.from_bytes(os.urandom(4), "big") if session is None else session
+        self.seq = 0
+
+    @property
+    def source(self) -> tuple:
+        return P.source(self.s.getsockname())
+
+    def send(self, type_, seq: int | None = None, session: int | None = None, **kw) -> int:
+        if seq is None:
+            self.seq += 1
+            seq = self.seq
+        self.s.send(P.pack(type_, self.session if session is None else session, seq, **kw))
+        return seq
+
+    def recv(self, timeout: float = WAIT) -> P.Message | None:
+        """The next datagram; ``timeout`` 0: only one already queued, else None."""
+        if timeout == 0:
+            self.s.setblocking(False)
+        else:
+            self.s.settimeout(timeout)
+        try:
+            return P.decode(self.s.recv(100))
+        except (TimeoutError, BlockingIOError):
+            return None
+
+    def close(self):
+        self.s.close()
+
+
+class EmulatorProcess:
+    """`cosim emulate` in a process of its own, on a free loopback port (``uri``)."""
+
+    def __init__(self, fmu_dir: Path, sets: list[str], status: Path | None = None, extra: list[str] | None = None):
+        cmd = [sys.executable, "-m", "cosim", "emulate", "--listen", "udp://127.0.0.1:0",
+               "--fmu", str(fmu_dir / "RotaryPendulum.fmu")]
+        for s in sets:
+            cmd += ["--set", s]
+        if status is not None:
+            cmd += ["--status", str(status)]
+        cmd += extra if extra is not None else ["--priority", "60"]  # the "rig" answers before the bridge runs
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=default_signals)
+        line = self.proc.stdout.readline()  # "cosim emulate: listening on udp://127.0.0.1:PORT"
+        assert "listening on udp://" in line, (line, self.proc.stderr.read() if self.proc.poll() is not None else "")
+        self.uri = line.strip().rsplit(" ", 1)[-1]
+        self.port = int(self.uri.rsplit(":", 1)[1])
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = WAIT) -> tuple[int, str, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        out, err = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out, err
+
+
+def start_bridge(fmu_dir: Path, uri: str, out: Path, duration: float, sets: list[str],
+                 extra: list[str] | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "cosim", "bridge", "--hardware", uri, "--fmu", str(fmu_dir / "IHMPCController.fmu"),
+           "--duration", str(duration), "--out", str(out)]
+    for s in sets:
+        cmd += ["--set", s]
+    cmd += extra or []
+    env = dict(os.environ)
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=default_signals)
+
+
+def read_log(path: Path) -> tuple[list[str], list[list[float]]]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    return header, [[float(x) for x in r] for r in body]
+
+
+def wait_rows(path: Path, n: int, timeout: float) -> int:
+    """Wait until the bridge's log holds at least ``n`` data rows; returns the count seen."""
+    t_end = time.monotonic() + timeout
+    seen = 0
+    while time.monotonic() < t_end:
+        if path.is_file():
+            with open(path) as f:
+                seen = max(0, sum(1 for _ in f) - 1)
+            if seen >= n:
+                return seen
+        time.sleep(0.05)
+    return seen

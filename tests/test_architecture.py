@@ -4,6 +4,7 @@ controller library needs nothing of the co-simulation master; the CLI is a layer
 
 from __future__ import annotations
 
+import ast
 from pathlib import Path
 
 from ihmpc_fmu.fmu.bundle import PACKAGES, ROOT, imports_of, module_name
@@ -79,16 +80,42 @@ def test_the_controller_library_does_not_import_the_master():
 
 def test_the_cli_only_parses_and_calls_the_api():
     direct = import_graph()["cosim.cli"]
-    assert direct <= {"cosim.api", "cosim.errors", "cosim.options", "cosim.stopping", "cosim.scenario",
-                      "cosim.sweep", "cosim.studies", "cosim.bench", "cosim.bridge.cli"}, direct  # last 4: register()
+    allowed = {"cosim", "cosim.api", "cosim.errors", "cosim.options", "cosim.progress", "cosim.stopping",  # cosim:
+               "cosim.scenario", "cosim.sweep", "cosim.studies", "cosim.bench",  # __version__; progress: the lines
+               "cosim.bridge.cli"}  # of builds; the last 4: register()
+    assert direct <= allowed, direct
     users = {m for m, deps in import_graph().items() if "cosim.cli" in deps}
     assert users == {"cosim.entry"}, users  # `cosim` and `python -m cosim`; nothing else imports the CLI
 
 
-def test_report_module_sizes():
-    """Not asserted (the style asks for ~400 lines at most): the line counts, printed with -s."""
-    sizes = {m: len(Path(ROOT, *m.split(".")).with_suffix(".py").read_text().splitlines())
+MAX_CODE_LINES = 400  # the style's "short modules": lines of code, docstrings and comments left out
+
+
+def code_lines(text: str) -> int:
+    """Lines of ``text`` (a module's source) that are code: not blank, not a comment, not in a docstring."""
+    tree = ast.parse(text)
+    doc: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value,
+                                                                                                     str):
+                doc.update(range(first.lineno, first.end_lineno + 1))
+    return sum(1 for i, ln in enumerate(text.splitlines(), 1)
+               if i not in doc and ln.strip() and not ln.strip().startswith("#"))
+
+
+def test_code_lines_leave_out_docstrings_and_comments():
+    text = 'def f():\n    """A\n    docstring."""\n\n    # a comment\n    return 1  # code\n'
+    assert code_lines(text) == 2
+
+
+def test_every_product_module_is_short():
+    """At most MAX_CODE_LINES lines of code per module (the sizes, largest first, printed with -s)."""
+    sizes = {m: code_lines(Path(ROOT, *m.split(".")).with_suffix(".py").read_text())
              for m in product_modules() if Path(ROOT, *m.split(".")).with_suffix(".py").is_file()}
-    for m, n in sorted(sizes.items(), key=lambda kv: -kv[1]):
+    for m, n in sorted(sizes.items(), key=lambda kv: -kv[1])[:10]:
         print(f"{n:5d}  {m}")
-    assert sizes
+    assert len(sizes) > 50  # the modules were found
+    too_long = {m: n for m, n in sizes.items() if n > MAX_CODE_LINES}
+    assert not too_long, too_long

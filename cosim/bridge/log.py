@@ -29,7 +29,7 @@ _ROW = "%.6f,%.9g,%.9g,%.6g,%.6g,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%d,%d,%d,%.6f,%.
 RECORDED = ("theta", "alpha", "Vm", "mode", "qp_status", "delta_y_theta", "delta_y_alpha", "delta_un_1",
             "delta_un_2", "delta_i")  # the scenario's record columns a row takes (NaN if not recorded)
 DEADLINE, WOKE, READ_START, READ, CONTROLLER, DONE = range(6)  # columns of BridgeLog.timing (s)
-WARN_FIRST, WARN_EVERY, WARN_UNTIL = 0.5, 1.0, 10.0  # s of loop time: when the misses are looked at
+WARN_FIRST, WARN_EVERY, WARN_UNTIL = 0.5, 0.5, 10.0  # s of loop time: when the misses are looked at
 WARN_FRACTION = 0.02  # of the deadlines so far, missed or skipped: the run is warned (a busy machine)
 
 
@@ -112,7 +112,7 @@ class BridgeLog(Observer):
     def _complete(self) -> None:
         hw, clock, k = self.hw, self._clock, self.cycles
         d = self._result.data[k]
-        v = [float(d[j]) if j >= 0 else math.nan for j in self._cols]
+        v = [float(d[j]) + 0.0 if j >= 0 else math.nan for j in self._cols]  # + 0.0: never -0 in the CSV
         t0 = clock.t0
         row = self.timing[k]
         row[:] = (clock.deadline, clock.woke, hw.read_started - t0, hw.read_done - hw.read_started,
@@ -120,7 +120,7 @@ class BridgeLog(Observer):
         fault = hw.trip is not None
         c0, c1 = hw.counts
         self._pending.append(_ROW % (
-            self._result.time[k], v[0], v[1], hw.volts, v[2], FAULT_MODE if fault else _int(v[3]), _int(v[4]),
+            self._result.time[k], v[0], v[1], hw.volts + 0.0, v[2], FAULT_MODE if fault else _int(v[3]), _int(v[4]),
             *v[5:], c0, c1, fault, row[DONE], row[READ] * 1e6, row[CONTROLLER] * 1e6,
             (row[WOKE] - row[DEADLINE]) * 1e6, (row[DONE] - row[DEADLINE]) * 1e6))
         self.cycles = k + 1
@@ -128,7 +128,7 @@ class BridgeLog(Observer):
             self._check_misses(row[DEADLINE])
 
     def _check_misses(self, now: float) -> None:
-        """At 0.5 s of loop time, then every second up to 10 s: when more than 2 % of the deadlines so
+        """At 0.5 s of loop time, then every 0.5 s up to 10 s: when more than 2 % of the deadlines so
         far were missed (the voltage written after the next deadline) or skipped (a stall), ``warn``
         once, while the run goes on (the end of the run may be a trip by then)."""
         self._next_check = now + WARN_EVERY if now + WARN_EVERY <= WARN_UNTIL else math.inf

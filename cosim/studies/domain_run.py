@@ -58,15 +58,15 @@ def run_domain(settings: DomainSettings | None = None, *, out: str | Path = "res
     if progress and records:
         print(f"cosim study domain: {len(records)} of {len(tasks)} tasks already done in {folder}/; skipped",
               file=sys.stderr)
-    bar = SweepProgress("domain (a task: one alpha_dot0)", len(todo)) if progress and todo else None
+    bar = SweepProgress("domain", sum(len(t["alpha0_deg"]) for t in todo)) if progress and todo else None
 
     def finished(rec: dict) -> None:
         if not rec.get("infra"):
             write_json(folder / f"{rec['id']}.json", rec)
         records[rec["id"]] = rec
         result.ran += 1
-        if bar is not None:
-            bar.update(bool(rec.get("infra")))
+        if bar is not None:  # counted in points: a task is one alpha_dot0's row of them
+            bar.update(bool(rec.get("infra")), n=len(by_id[rec["id"]]["alpha0_deg"]))
 
     try:
         if todo and scheduler:

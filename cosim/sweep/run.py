@@ -13,7 +13,7 @@ from pathlib import Path
 from .. import scenario as scenario_mod
 from ..errors import UserError
 from ..metrics import DEFAULT_FALL_DEG, DEFAULT_TRANSIENT, REQUIRED
-from ..progress import ProgressBar
+from ..progress import CountProgress, report
 from .executors import main_thread, raise_interrupt, run_dask, run_local
 from .spec import Point, jsonable, make_points
 from .storage import SweepTable, check_same_settings, columns, finished_records, read_sweep_csv, write_json
@@ -35,23 +35,13 @@ class SweepResult:
     wall_time: float = 0.0
 
 
-class SweepProgress(ProgressBar):
-    """``[####......]  40.0%  12/30 points  2 failed  ETA 35 s`` (cosim.progress.ProgressBar)."""
+class SweepProgress(CountProgress):
+    """``sweep paper   0.0%|..........| 0/30 points  0 failed  ETA    -`` at once (the workers take a
+    while to start), then per finished item (:class:`cosim.progress.CountProgress`)."""
 
-    def __init__(self, label: str, total: int, stream=None):
-        super().__init__(label, 1.0, stream)
-        self.total, self.done, self.failed = total, 0, 0
-
-    def update(self, failed: bool) -> None:
-        self.done += 1
-        self.failed += int(failed)
-        self(self.done, self.total)
-
-    def __call__(self, k: int, n: int) -> None:
-        frac = k / n if n else 1.0
-        elapsed = time.perf_counter() - self._t0
-        eta = elapsed / k * (n - k) if k else float("nan")
-        self.show(frac, f"{k}/{n} points  {self.failed} failed  ETA {eta:5.0f} s")
+    def __init__(self, label: str, total: int, stream=None, unit: str = "points"):
+        super().__init__(label, total, unit, stream)
+        self(0, total)
 
 
 def _check_settings(grid, random, duration, transient, fall_angle_deg) -> None:
@@ -117,6 +107,7 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise UserError(f"{path}: a sweep needs the columns {', '.join(REQUIRED)} in [record]; "
                         f"missing {', '.join(missing)}")
     scn_points = [(p, scenario_mod.from_dict(raw, path, base + p.overrides())) for p in points]
+    report(f"sweep {scn0.name}: preparing", 0, len(points), "points", "the FMUs, the variants, every point checked")
     fmu_paths = resolve_fmus(scn0, fmu_dir, auto_build, controller=controller)
     # a point that sets structural controller values (m, weights) runs its own native variant
     point_paths = {p.id: resolve_fmus(s, fmu_dir, auto_build, controller=controller) for p, s in scn_points}

@@ -27,7 +27,7 @@ def _cell(v) -> str:
     if isinstance(v, bool):
         return str(int(v))
     if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ""
+        return repr(v + 0.0) if math.isfinite(v) else ""  # the shortest round trip; + 0.0: never -0
     return str(v)
 
 

@@ -58,7 +58,7 @@ def test_bench_bad_arguments_exit_2(capsys, tmp_path):
     assert main(["bench", "--out", str(tmp_path), "--repeat", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("cosim bench: error: ") and len(err.splitlines()) == 1
-    assert main(["bench", "--out", str(tmp_path), "--scenario", "nosuch"]) == 2
+    assert main(["bench", "nosuch", "--out", str(tmp_path)]) == 2
 
 
 def test_bench_library_does_not_import_the_cli():

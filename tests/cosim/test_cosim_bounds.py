@@ -8,8 +8,7 @@ import subprocess
 import tempfile
 
 import pytest
-from support import mock_scenario
-from test_cosim_errors import assert_one_line_error, run_cli
+from support import assert_one_line_error, mock_scenario, run_cli
 
 from cosim import scenario as scenario_mod
 from cosim.closed_loop import simulate
@@ -191,7 +190,7 @@ def read_only_dir(tmp_path):
 
 @pytest.mark.parametrize("where", ["x.ssp", "sub/x.ssp"])
 def test_ssp_out_read_only(fmus, read_only_dir, capsys, where):
-    rc, _, err = run_cli(capsys, "ssp", "--scenario", "balance", "--fmu-dir", fmus["dir"], "--out",
+    rc, _, err = run_cli(capsys, "ssp", "balance", "--fmu-dir", fmus["dir"], "--out",
                          read_only_dir / where)
     assert_one_line_error(rc, err, f"cannot write {read_only_dir / where}: Read-only file system")
 

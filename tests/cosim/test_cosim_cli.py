@@ -33,6 +33,8 @@ def test_a_compiler_failure_exits_1_with_the_compilers_message(tmp_path, monkeyp
     monkeypatch.setenv("CC", str(cc))
     assert main(["build", "--only", "plant", "--out", str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err
+    progress, _, err = err.partition("\n")  # the progress line, then the error
+    assert progress.startswith("cosim build: building RotaryPendulum.fmu (0 of 1 FMUs done; linux64")
     assert err.startswith("cosim build: error: compiling RotaryPendulum failed")
     assert "pendulum.c:1:1: error: the compiler says no" in err and "Traceback" not in err
     assert not (tmp_path / "out" / "RotaryPendulum.fmu").exists()

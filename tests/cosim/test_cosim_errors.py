@@ -10,27 +10,11 @@ import zipfile
 
 import numpy as np
 import pytest
-from support import mock_scenario
+from support import assert_one_line_error, mock_scenario, run_cli
 
 from cosim.cli import main
 from cosim.results import read_csv
 from cosim.scenario import SCENARIO_DIR
-
-
-def run_cli(capsys, *argv):
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def assert_one_line_error(rc, err, *needles, code=2):
-    assert rc == code, err
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    assert lines[0].startswith("cosim ")
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
 
 
 # ---------------------------------------------------------------- bad input: exit 2
@@ -127,7 +111,7 @@ def test_bad_order_and_ssp_name(capsys, tmp_path, fmus):
         main(["run", "balance", "--order", "random"])
     assert e.value.code == 2
     capsys.readouterr()
-    rc, _, err = run_cli(capsys, "ssp", "--scenario", "balance", "--fmu-dir", fmus["dir"], "--out",
+    rc, _, err = run_cli(capsys, "ssp", "balance", "--fmu-dir", fmus["dir"], "--out",
                          tmp_path / "x.zip")
     if "controller" in fmus:
         assert_one_line_error(rc, err, "must end in .ssp")

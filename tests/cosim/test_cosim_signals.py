@@ -2,9 +2,9 @@
 so far in a readable result.csv, summary.json marked interrupted, no FMU failure, no extracted FMU
 left in TMPDIR, no worker or resource tracker left behind.
 
-The moments are reached deterministically: ``COSIM_TEST_PAUSE_AT=loading|writing`` makes the run
-wait there (FMUs loaded, or result.csv written) until the signal; mid-run, the signal is sent when
-the progress output reaches a given fraction."""
+The moments are reached deterministically: ``tests/pause_at.py start|loading|writing`` runs the command
+with a wait there (handlers installed, FMUs loaded, or result.csv written) until the signal; mid-run,
+the signal is sent when the progress output reaches a given fraction."""
 
 from __future__ import annotations
 
@@ -17,22 +17,22 @@ import time
 from pathlib import Path
 
 import pytest
-from support import WAIT, default_signals, mock_scenario
+from support import TESTS, WAIT, default_signals, mock_scenario
 
 from cosim.results import read_csv
-from cosim.runner import TEST_PAUSE_ENV
+
+pytestmark = pytest.mark.processes  # signals to `cosim run` and `cosim sweep` processes
 
 BALANCE_ROWS = 11500  # balance.toml: 23 s at 2 ms
 
 
 def _start(argv, tmp_path: Path, pause: str | None = None, preexec_fn=default_signals) -> tuple[subprocess.Popen, Path]:
+    """``cosim ARGV`` in a process (with ``pause``: waiting at that point, tests/pause_at.py)."""
     tmpdir = tmp_path / "tmpdir"
     tmpdir.mkdir()
     env = {**os.environ, "TMPDIR": str(tmpdir), "COSIM_TMPDIR": str(tmpdir)}  # where runs extract their FMUs
-    env.pop(TEST_PAUSE_ENV, None)
-    if pause:
-        env[TEST_PAUSE_ENV] = pause
-    p = subprocess.Popen([sys.executable, "-m", "cosim", *map(str, argv)], stdout=subprocess.PIPE,
+    head = [str(TESTS / "pause_at.py"), pause] if pause else ["-m", "cosim"]
+    p = subprocess.Popen([sys.executable, *head, *map(str, argv)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path, preexec_fn=preexec_fn)
     return p, tmpdir
 
@@ -93,7 +93,7 @@ def test_signal_at_any_moment_of_a_run(fmu_dir, tmp_path, sig, moment):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"])
 def test_a_signal_before_the_command_line_has_loaded_is_a_stop_request(fmu_dir, tmp_path, sig):
     """The entry point's first statements install the handlers: a signal while the modules load
-    (here: before, at the entry point's test pause) is the run's stop request, not a kill."""
+    (here: before, paused right after the entry point's first statements) is the run's stop request, not a kill."""
     out = tmp_path / "out"
     p, tmpdir = _start(["run", "balance", "--fmu-dir", fmu_dir, "--no-build", "--out", out, "--no-figures", "-q"],
                        tmp_path, "start")

@@ -9,7 +9,6 @@ import math
 
 import numpy as np
 import pytest
-from test_sweep import dask_cluster  # noqa: F401 - the fixture: a scheduler and two workers, separate processes
 
 from cosim.cli import main
 from cosim.errors import UserError
@@ -112,7 +111,7 @@ def test_settings_are_checked_in_the_api():
 
 
 # ---------------------------------------------------------------- local pool, resume and Dask
-def test_dask_cluster_equals_local_pool_and_rerun_skips(dask_cluster, tmp_path):  # noqa: F811
+def test_dask_cluster_equals_local_pool_and_rerun_skips(dask_cluster, tmp_path):
     s = DomainSettings(size=3, du_max=(1.0,), u_max=(12.0,), controllers=("ihmpc", "lqr"), duration=1.0)
     local = run_domain(s, out=tmp_path / "local", workers=2, progress=False)
     dist = run_domain(s, out=tmp_path / "dask", scheduler=dask_cluster, progress=False, figures=False)

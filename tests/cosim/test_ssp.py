@@ -28,7 +28,7 @@ REFS = ["plant.theta_true", "plant.alpha_true", "plant.theta", "plant.alpha", "c
 @pytest.fixture(scope="module")
 def ssp(fmus, tmp_path_factory):
     path = tmp_path_factory.mktemp("ssp") / "balance.ssp"
-    rc = main(["ssp", "--scenario", "balance", "--out", str(path), "--fmu-dir", str(fmus["dir"]),
+    rc = main(["ssp", "balance", "--out", str(path), "--fmu-dir", str(fmus["dir"]),
                "--set", f"scenario.duration={DURATION}"])
     assert rc == 0
     return path
@@ -92,7 +92,7 @@ def test_libcosim_swings_the_paper_ssp_up_and_balances_to_the_end(fmus, tmp_path
     parallel (Jacobi) engine: caught within 10 s, in balance to the end; io_delay = 1 (the value for a
     parallel master) catches earlier (docs/controller.md, "Swing-up in both orders")."""
     path = tmp_path / "paper.ssp"
-    assert main(["ssp", "--scenario", "paper", "--out", str(path), "--fmu-dir", str(fmus["dir"]),
+    assert main(["ssp", "paper", "--out", str(path), "--fmu-dir", str(fmus["dir"]),
                  "--set", f"controller.io_delay={io_delay}"]) == 0
     t, v = run_libcosim(path, 45.0, ["controller.mode", "plant.alpha_true"], tmp_path / "run.npz")
     mode = v["controller.mode"]

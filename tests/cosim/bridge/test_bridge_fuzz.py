@@ -18,10 +18,7 @@ import struct
 import zlib
 
 import pytest
-from support import EmulatorSocket
-from test_bridge_loop import Emulator as EmulatorProcess
-from test_bridge_protocol import FakeRig
-from test_bridge_sessions import WAIT, Peer
+from support import WAIT, EmulatorProcess, EmulatorSocket, FakeRig, Peer
 
 from cosim.bridge import protocol as P
 from cosim.bridge.backends import (

@@ -5,7 +5,6 @@ an angle-limit trip."""
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -16,64 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-from support import ROOT, WAIT, default_signals
+from support import ROOT, WAIT, default_signals, read_log, start_bridge, wait_rows
+from support import EmulatorProcess as Emulator
 
-
-class Emulator:
-    def __init__(self, fmu_dir: Path, sets: list[str], status: Path | None = None, extra: list[str] | None = None):
-        cmd = [sys.executable, "-m", "cosim", "emulate", "--listen", "udp://127.0.0.1:0",
-               "--fmu", str(fmu_dir / "RotaryPendulum.fmu")]
-        for s in sets:
-            cmd += ["--set", s]
-        if status is not None:
-            cmd += ["--status", str(status)]
-        cmd += extra if extra is not None else ["--priority", "60"]  # the "rig" answers before the bridge runs
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     preexec_fn=default_signals)
-        line = self.proc.stdout.readline()  # "cosim emulate: listening on udp://127.0.0.1:PORT"
-        assert "listening on udp://" in line, (line, self.proc.stderr.read() if self.proc.poll() is not None else "")
-        self.uri = line.strip().rsplit(" ", 1)[-1]
-        self.port = int(self.uri.rsplit(":", 1)[1])
-
-    def stop(self, sig=signal.SIGTERM, timeout: float = WAIT) -> tuple[int, str, str]:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        out, err = self.proc.communicate(timeout=timeout)
-        return self.proc.returncode, out, err
-
-
-def start_bridge(fmu_dir: Path, uri: str, out: Path, duration: float, sets: list[str],
-                 extra: list[str] | None = None) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "cosim", "bridge", "--hardware", uri, "--fmu", str(fmu_dir / "IHMPCController.fmu"),
-           "--duration", str(duration), "--out", str(out)]
-    for s in sets:
-        cmd += ["--set", s]
-    cmd += extra or []
-    env = dict(os.environ)
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            preexec_fn=default_signals)
-
-
-def read_log(path: Path) -> tuple[list[str], list[list[float]]]:
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    header, body = rows[0], rows[1:]
-    return header, [[float(x) for x in r] for r in body]
-
-
-def wait_rows(path: Path, n: int, timeout: float) -> int:
-    """Wait until the bridge's log holds at least ``n`` data rows; returns the count seen."""
-    t_end = time.monotonic() + timeout
-    seen = 0
-    while time.monotonic() < t_end:
-        if path.is_file():
-            with open(path) as f:
-                seen = max(0, sum(1 for _ in f) - 1)
-            if seen >= n:
-                return seen
-        time.sleep(0.05)
-    return seen
-
+pytestmark = pytest.mark.processes  # `cosim emulate` and `cosim bridge` as processes
 
 # ---------------------------------------------------------------- tests
 STEP = 0.002
@@ -381,3 +326,57 @@ def test_sighup_stops_the_bridge_at_zero(fmu_dir, tmp_path):
     status = _status(tmp_path / "emu.json")
     assert status["voltage_at_disable"] == 0.0 and status["enabled"] is False
     assert _status(tmp_path / "b" / "bridge_summary.json")["exit_code"] == 130
+
+
+def test_a_stalled_bridge_warns_early_with_what_to_try(fmu_dir, tmp_path):
+    """The bridge stopped for 0.2 s (SIGSTOP) early in its run, as a busy machine stalls it: it skips the
+    deadlines that passed and warns at its next check (every 0.5 s of loop time), naming --priority and
+    --cpu; the run goes on (a watchdog of 1 s, no trip limits)."""
+    emu = Emulator(fmu_dir, ["alpha0=0.05"])
+    br = start_bridge(fmu_dir, emu.uri, tmp_path, 2.0, ["controller.start_mode=1"],
+                      ["--timeout", "0.5", "--watchdog", "1.0", "--alpha-limit", "0", "--theta-limit", "0"])
+    try:
+        assert wait_rows(tmp_path / "bridge.csv", 50, WAIT) >= 50
+        br.send_signal(signal.SIGSTOP)
+        time.sleep(0.2)
+        br.send_signal(signal.SIGCONT)
+        out, err = br.communicate(timeout=WAIT)
+    finally:
+        emu.stop()
+    assert br.returncode == 0, err
+    warnings = [ln for ln in err.splitlines() if "cosim bridge: warning:" in ln]
+    assert len(warnings) == 1, err  # once
+    w = warnings[0]
+    assert "this machine is too busy for a 2 ms loop" in w and "--priority 80" in w and "--cpu N" in w, w
+    summary = _status(tmp_path / "bridge_summary.json")
+    assert summary["deadline"]["skipped_deadlines"] >= 50  # 0.2 s at 2 ms, at least half of it seen as a stall
+    header, rows = read_log(tmp_path / "bridge.csv")
+    col = {c: i for i, c in enumerate(header)}
+    wall = [r[col["wall_time"]] for r in rows]  # loop time (s after t0): a stall is a gap in it
+    stall = next(a for a, b in zip(wall, wall[1:], strict=False) if b - a > 0.05)
+    warned_at = float(w.split("deadlines (")[1].split(" s)")[0])
+    assert warned_at <= max(0.5, stall + 0.3) + 0.5 + 0.01, (stall, warned_at)  # the first check after it
+
+
+def test_each_new_session_starts_from_the_initial_state_and_the_summary_has_the_limits(fmu_dir, tmp_path):
+    """Two bridge runs, one after the other, on one emulator: the second meets the pendulum as the first
+    did (the emulator resets the plant for a new session), not where the first left it; the summary
+    carries the controller's input limits."""
+    emu = Emulator(fmu_dir, ["alpha0=0.05", "theta0=0.3"], tmp_path / "emu.json")
+    try:
+        for run in ("a", "b"):
+            br = start_bridge(fmu_dir, emu.uri, tmp_path / run, 1.0, ["controller.start_mode=1"], ROBUST)
+            _out, err = br.communicate(timeout=WAIT)
+            assert br.returncode == 0, err
+    finally:
+        emu.stop()
+    logs = {}
+    for run in ("a", "b"):
+        header, rows = read_log(tmp_path / run / "bridge.csv")
+        col = {c: i for i, c in enumerate(header)}
+        logs[run] = [(r[col["counts_theta"]], r[col["counts_alpha"]]) for r in rows]
+    assert logs["a"][0] == logs["b"][0]  # the same first READ: the plant frozen at its initial state
+    assert logs["a"][-1][0] != logs["a"][0][0]  # the first run moved the arm (theta0 = 0.3 rad, set point 0)
+    assert _status(tmp_path / "emu.json")["plant_resets"] == 1
+    limits = _status(tmp_path / "b" / "bridge_summary.json")["run"]["steady_balance"]["limits"]
+    assert limits == {"du_max": pytest.approx(1.0), "u_min": pytest.approx(-12.0), "u_max": pytest.approx(12.0)}

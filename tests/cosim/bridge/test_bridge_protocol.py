@@ -13,7 +13,7 @@ import time
 import zlib
 
 import pytest
-from support import EmulatorSocket
+from support import EmulatorSocket, FakeRig
 
 from cosim.bridge import protocol as P
 from cosim.bridge.backends import BackendError, BackendTimeout, BackendWatchdog, EncoderMap, UDPBackend
@@ -194,46 +194,6 @@ def test_plant_frozen_until_first_write_then_runs(emulator):
 
 
 # ---------------------------------------------------------------- UDP backend against a fake rig
-class FakeRig:
-    """Answers each READ with a scripted list of datagrams (garbage, stale, duplicate, then good)."""
-
-    def __init__(self):
-        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.s.bind(("127.0.0.1", 0))
-        self.port = self.s.getsockname()[1]
-        self.script = None  # callable(msg, addr) -> list of bytes
-        self.received = []
-        self.out_seq = 100
-        self._stop = False
-        self.th = threading.Thread(target=self.loop, daemon=True)
-        self.th.start()
-
-    def state(self, m, ack=None, seq=None, session=None, c0=10, c1=20):
-        if seq is None:
-            self.out_seq += 1
-            seq = self.out_seq
-        return P.pack(P.Msg.STATE, m.session if session is None else session, seq,
-                      m.seq if ack is None else ack, c0, c1, 0.0, int(P.Flag.ENABLED))
-
-    def loop(self):
-        self.s.settimeout(0.05)
-        while not self._stop:
-            try:
-                data, addr = self.s.recvfrom(100)
-            except TimeoutError:
-                continue
-            m = P.decode(data)
-            self.received.append(m)
-            replies = self.script(m) if self.script else [self.state(m)]
-            for r in replies:
-                self.s.sendto(r, addr)
-
-    def close(self):
-        self._stop = True
-        self.th.join(1)
-        self.s.close()
-
-
 def test_udp_backend_rejects_bad_answers():
     rig = FakeRig()
     b = UDPBackend("127.0.0.1", rig.port, EncoderMap(4096, 4096, 1), timeout=0.2)

@@ -5,15 +5,11 @@ takes replies only from the address it sent to."""
 from __future__ import annotations
 
 import json
-import os
 import socket
 import threading
-import time
 
 import pytest
-from support import EmulatorSocket
-from test_bridge_loop import Emulator as EmulatorProcess
-from test_bridge_protocol import FakeRig
+from support import EmulatorProcess, EmulatorSocket, FakeRig, Peer, wait_until
 
 from cosim.bridge import protocol as P
 from cosim.bridge.backends import BackendWrongSource, EncoderMap, UDPBackend
@@ -21,49 +17,6 @@ from cosim.bridge.emulator import Emulator
 
 HIGH_SEQ = 0xFFFFFF00  # an intruder's try at locking the owner out ("out of order")
 WAIT = 120.0  # s: generous, for a loaded machine; a pass never waits for it
-
-
-def wait_until(condition, what: str, timeout: float = WAIT) -> None:
-    t_end = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < t_end, f"timed out waiting for {what}"
-        time.sleep(1e-3)
-
-
-class Peer:
-    """A raw UDP socket talking to the rig at ``port`` from ``host`` (any 127/8 address on loopback)."""
-
-    def __init__(self, port: int, host: str = "127.0.0.1", session: int | None = None):
-        self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.s.bind((host, 0))
-        self.s.connect(("127.0.0.1", port))
-        self.session = int.from_bytes(os.urandom(4), "big") if session is None else session
-        self.seq = 0
-
-    @property
-    def source(self) -> tuple:
-        return P.source(self.s.getsockname())
-
-    def send(self, type_, seq: int | None = None, session: int | None = None, **kw) -> int:
-        if seq is None:
-            self.seq += 1
-            seq = self.seq
-        self.s.send(P.pack(type_, self.session if session is None else session, seq, **kw))
-        return seq
-
-    def recv(self, timeout: float = WAIT) -> P.Message | None:
-        """The next datagram; ``timeout`` 0: only one already queued, else None."""
-        if timeout == 0:
-            self.s.setblocking(False)
-        else:
-            self.s.settimeout(timeout)
-        try:
-            return P.decode(self.s.recv(100))
-        except (TimeoutError, BlockingIOError):
-            return None
-
-    def close(self):
-        self.s.close()
 
 
 @pytest.fixture

@@ -26,6 +26,8 @@ from ihmpc_fmu.native.fmu import build_native_fmu
 from plant_fmu.build import VR as PVR
 from plant_fmu.build import build_fmu as build_plant
 
+pytestmark = [pytest.mark.wine, pytest.mark.fmu]  # builds the FMUs for win64 and runs them under Wine
+
 HOST_SRC = C_HOST / "loop_host.c"
 OBJDUMP = "x86_64-w64-mingw32-objdump"
 STEPS = 5000  # 10 s at the 2 ms step
