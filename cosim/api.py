@@ -322,7 +322,7 @@ def sweep(scenario: str | Path, *, grid: Sequence = (), random: Sequence = (), s
         figure7.png and robustness.png.
     progress : bool or callable
         The bar on stderr, or :class:`~cosim.progress.Progress` events (unit ``"points"``; the
-        preparation, unit ``"FMUs"``, before the first point) to a callable.
+        variants built before the first point, unit ``"FMUs"``) to a callable.
 
     Returns
     -------
@@ -339,7 +339,7 @@ def sweep(scenario: str | Path, *, grid: Sequence = (), random: Sequence = (), s
     if workers is not None and workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     out = Path(out) if out is not None else Path("results") / f"sweep-{Path(scenario).stem}"
-    with reporting(_callback(progress, "cosim sweep")):  # True: lines for the preparation, the bar for the points
+    with reporting(_callback(progress, "cosim sweep")):  # True: lines for the builds, the bar for the points
         return run_sweep(str(scenario), grid=grid, random=random, samples=samples, seed=seed, duration=duration,
                          out=out, workers=workers, scheduler=scheduler, overrides=list(overrides), fmu_dir=fmu_dir,
                          auto_build=auto_build, progress=bool(progress), figures=figures,

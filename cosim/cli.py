@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None, early: EarlyStop | None = None) -> int:
             return 130
     args.stop = stop
     try:
-        with reporting(stderr_lines(f"cosim {args.command}")):  # builds, variants, a sweep's preparation
+        with reporting(stderr_lines(f"cosim {args.command}")):  # builds and variants, as lines
             return args.func(args)
     except UserError as e:
         if stop():  # e.g. a terminal's Ctrl-C also stopped the build of a missing FMU (a child process)

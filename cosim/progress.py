@@ -1,5 +1,5 @@
 """Progress of long work: the bars of ``cosim run``, ``cosim sweep`` and ``cosim study`` on stderr (drawn
-by tqdm), and the :class:`Progress` events that builds, variants and a sweep's preparation report
+by tqdm), and the :class:`Progress` events that builds and variants report
 (:func:`report`) to the callback of the enclosing :func:`reporting` block: the ``progress`` argument
 of :mod:`cosim.api`'s functions, or the CLI's line printer :func:`stderr_lines`."""
 
@@ -134,7 +134,7 @@ def reporting(callback: ProgressCallback | None):
 
 
 def report(task: str, done: float, total: float | None = None, unit: str = "", detail: str = "") -> None:
-    """A step of long work (a build, a variant, a sweep's preparation): to the callback of the
+    """A step of long work (a build, a variant): to the callback of the
     enclosing :func:`reporting` block, if any.  Any code that takes long calls this; it costs nothing
     when nobody listens."""
     cb = _CALLBACK.get()
@@ -150,7 +150,7 @@ def current() -> ProgressCallback | None:
 class LinePrinter:
     """A callback writing one line per report, ``cosim build: building RotaryPendulum.fmu (0 of 3 FMUs done;
     linux64, win64)``
-    (what the CLI shows for builds and a sweep's preparation, where no bar fits).  The bars of the
+    (what the CLI shows for builds and variants, where no bar fits).  The bars of the
     CLI draw themselves beside it (a :class:`CountProgress` sends its events only to other callbacks)."""
 
     def __init__(self, prefix: str = "cosim", stream=None):

@@ -187,7 +187,7 @@ def check_parameters(scn, variables: dict[str, dict], seen: set | None = None) -
 
 
 def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = None,
-                 fmu_dir: str | Path = "build", auto_build: bool = True, progress: bool = False,
+                 fmu_dir: str | Path = "build", auto_build: bool = True, progress=False,
                  figures: bool = True, plant: Unit | None = None, realtime: float | None = None,
                  fmu_log: bool = False, stop=None, controller: str = "native") -> tuple[Result, dict]:
     """Run a :class:`~cosim.scenario.Scenario` (or a scenario name/path) and, if ``out_dir`` is
@@ -223,7 +223,7 @@ def run_scenario(scn, out_dir: str | Path | None = None, *, order: str | None = 
             if isinstance(u, FMUUnit):
                 u.close()
         raise
-    bar = ProgressBar(scn.name, scn.step) if progress else None
+    bar = progress if callable(progress) else ProgressBar(scn.name, scn.step) if progress else None  # or bar(k, n)
     res = master.run(scn.duration, progress=bar, stop=stop)  # closes the units on every exit path
     if bar is not None:
         bar.close()

@@ -13,7 +13,7 @@ from pathlib import Path
 from .. import scenario as scenario_mod
 from ..errors import UserError
 from ..metrics import DEFAULT_FALL_DEG, DEFAULT_TRANSIENT, REQUIRED
-from ..progress import CountProgress, report
+from ..progress import CountProgress
 from .executors import main_thread, raise_interrupt, run_dask, run_local
 from .spec import Point, jsonable, make_points
 from .storage import SweepTable, check_same_settings, columns, finished_records, read_sweep_csv, write_json
@@ -107,7 +107,6 @@ def run_sweep(scenario: str, *, grid=(), random=(), samples: int | None = None, 
         raise UserError(f"{path}: a sweep needs the columns {', '.join(REQUIRED)} in [record]; "
                         f"missing {', '.join(missing)}")
     scn_points = [(p, scenario_mod.from_dict(raw, path, base + p.overrides())) for p in points]
-    report(f"sweep {scn0.name}: preparing", 0, len(points), "points", "the FMUs, the variants, every point checked")
     fmu_paths = resolve_fmus(scn0, fmu_dir, auto_build, controller=controller)
     # a point that sets structural controller values (m, weights) runs its own native variant
     point_paths = {p.id: resolve_fmus(s, fmu_dir, auto_build, controller=controller) for p, s in scn_points}

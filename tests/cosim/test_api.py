@@ -150,14 +150,21 @@ def test_a_failed_run_raises_run_error_with_the_rows_so_far(fmus, tmp_path):
                  "--no-figures", "-q"]) == 1  # the CLI's exit code is kept
 
 
-def test_api_sweep_reports_its_preparation_then_its_points_to_a_callback(fmu_dir, tmp_path, monkeypatch):
+def test_api_sweep_reports_its_points_to_a_callback_from_the_start(fmu_dir, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the default out: results/sweep-balance/, as the CLI's
     seen: list[Progress] = []
     r = cosim.sweep("balance", grid=["plant.Beq_scale=1,1.5"], duration=0.2, workers=1, fmu_dir=fmu_dir,
                     auto_build=False, figures=False, progress=seen.append)
     assert r.ran == 2 and r.failed == 0
     assert r.csv_path.resolve() == tmp_path.resolve() / "results" / "sweep-balance" / "sweep.csv"
-    assert seen[0] == Progress("sweep balance: preparing", 0, 2, "points",
-                               "the FMUs, the variants, every point checked")
     counts = [(p.done, p.total, p.unit) for p in seen if p.task == "sweep balance"]
     assert counts == [(0, 2, "points"), (1, 2, "points"), (2, 2, "points")]  # at once, then per finished point
+
+
+def test_api_run_reports_simulated_seconds_to_a_callback(fmus):
+    seen: list[Progress] = []
+    res, summary = cosim.run("balance", overrides=["scenario.duration=1"], fmu_dir=fmus["dir"], auto_build=False,
+                             progress=seen.append)
+    assert summary["completed"] and seen and all(p.task == "run balance" and p.unit == "s" for p in seen)
+    assert seen[-1].done == seen[-1].total == pytest.approx(1.0)
+    assert [p.done for p in seen] == sorted(p.done for p in seen) and len(seen) <= 102  # at most every 1 %
