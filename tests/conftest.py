@@ -28,8 +28,15 @@ NAME_MARKS = {
     "ihmpc_fmu/test_rig_grade.py": {"test_": "sim"},
     "ihmpc_fmu/test_controller.py": {"test_swing_up_catch_and_balance": "sim", "test_first_balance_move": "sim"},
     "ihmpc_fmu/test_baseline.py": {"test_lqr_balances_nonlinear_plant": "sim", "test_lqr_follows_arm_reference": "sim"},
-    "ihmpc_fmu/test_io_delay.py": {"test_five_samples": "sim"},
-    "ihmpc_fmu/test_moves.py": {"test_the_qube_does_not_chatter": "sim", "test_large_square_waves": "sim"},
+    "ihmpc_fmu/test_io_delay.py": {"test_five_samples": "sim", "test_ten_samples": "sim",
+                                   "test_swing_up_catches": "sim"},
+    "ihmpc_fmu/test_moves.py": {"test_the_qube_does_not_chatter": "sim", "test_large_square_waves": "sim",
+                                "test_a_torque_pulse": "sim"},
+    "ihmpc_fmu/test_opom.py": {"test_generated_mimo": "sim", "test_terminal_weight_eq12": "sim",
+                               "test_a_realization_is_a_change_of_coordinates": "sim"},
+    "ihmpc_fmu/test_measurement.py": {"test_after_a_glitch_in_swing_up": "sim"},
+    "ihmpc_fmu/test_lqmpc.py": {"test_balances_from_0_05_rad": "sim"},
+    "plant_fmu/test_plant_fmu.py": {"test_build_cli": "fmu"},
     "ihmpc_fmu/test_blocks.py": {"test_the_supervisor_swings_up": "sim"},
 }
 TESTS = Path(__file__).parent
