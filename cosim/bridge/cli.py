@@ -61,7 +61,9 @@ def register(sub) -> None:
     e = sub.add_parser("emulate", help="emulate a rig: the plant FMU behind the bridge's UDP protocol",
                        description="Serve the plant FMU, stepped at 2 ms on the wall clock, as a rig on UDP: "
                                    "encoder counts out, voltage in (held between commands), 0 V when no command "
-                                   "arrives within the watchdog timeout. Prints its last received voltage on exit.")
+                                   "arrives within the watchdog timeout; each new session starts from the plant's "
+                                   "initial state (--keep-state: from where the last one left it). Prints its last "
+                                   "received voltage on exit.")
     e.add_argument("--listen", default="udp://127.0.0.1:5005", metavar="udp://HOST:PORT",
                    help="address to listen on (default udp://127.0.0.1:5005; port 0 = any free port, printed)")
     e.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --listen address")
