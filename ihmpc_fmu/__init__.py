@@ -1,17 +1,27 @@
 """IHMPC controller library (pure Python, no FMI): OPOM model, Problem 1 QP, Kalman filter, LQR baseline,
-and the output type every controller block returns.
+the controller blocks and the output type every controller block returns.
+
+The blocks (:func:`make_block` by name, ``"ihmpc"``, ``"ihmpc-hard"``, ``"lqmpc"``, ``"lqr"``):
+:class:`PendulumController` (swing-up supervisor + balance law, what the FMUs run),
+:class:`IHMPCBalance`, :class:`LQMPCBalance`, :class:`LQRBalance`; :func:`balance_law` one balance law.
 
 The names below load their module on first use (PEP 562), so that a process which needs one small
 module of the package (``ihmpc_fmu.outputs``: the mode codes) does not import scipy and the QP solvers."""
+
+from __future__ import annotations
 
 import importlib
 
 _HOME = {"LQRBalance": "baseline", "KalmanFilter": "estimator", "OPOM": "opom", "ControllerOutput": "outputs",
          "Tuning": "tuning", **dict.fromkeys(("FALLBACK", "IHMPC", "INFEASIBLE", "MAX_ITER", "NUMERICS", "SOLVED",
-                                              "Solution"), "ihmpc")}
+                                              "Solution"), "ihmpc"),
+         "PendulumController": "controller", "IHMPCBalance": "controller", "LQMPCBalance": "lqmpc",
+         **dict.fromkeys(("make_block", "balance_law", "BLOCK_NAMES", "BALANCE_LAWS", "ControllerBlock",
+                          "BalanceLaw"), "blocks")}
 
 __all__ = ["OPOM", "Tuning", "IHMPC", "Solution", "KalmanFilter", "LQRBalance", "ControllerOutput",
-           "SOLVED", "MAX_ITER", "INFEASIBLE", "NUMERICS", "FALLBACK"]
+           "SOLVED", "MAX_ITER", "INFEASIBLE", "NUMERICS", "FALLBACK", "PendulumController", "IHMPCBalance",
+           "LQMPCBalance", "make_block", "balance_law", "BLOCK_NAMES", "BALANCE_LAWS", "ControllerBlock", "BalanceLaw"]
 
 
 def __getattr__(name: str):
@@ -22,5 +32,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def __dir__():
+def __dir__() -> list[str]:
     return sorted(set(globals()) | set(__all__))

@@ -45,3 +45,7 @@ def __getattr__(name: str):  # PEP 562: a name loads its module on first use (``
         globals()[name] = value
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+from .._callable import make_callable  # noqa: E402  (after the lazy names)
+
+make_callable(__name__, "bench")  # cosim.bench(...) is cosim.api.bench(...)

@@ -61,7 +61,9 @@ def register(sub) -> None:
     e = sub.add_parser("emulate", help="emulate a rig: the plant FMU behind the bridge's UDP protocol",
                        description="Serve the plant FMU, stepped at 2 ms on the wall clock, as a rig on UDP: "
                                    "encoder counts out, voltage in (held between commands), 0 V when no command "
-                                   "arrives within the watchdog timeout. Prints its last received voltage on exit.")
+                                   "arrives within the watchdog timeout; each new session starts from the plant's "
+                                   "initial state (--keep-state: from where the last one left it). Prints its last "
+                                   "received voltage on exit.")
     e.add_argument("--listen", default="udp://127.0.0.1:5005", metavar="udp://HOST:PORT",
                    help="address to listen on (default udp://127.0.0.1:5005; port 0 = any free port, printed)")
     e.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --listen address")
@@ -86,6 +88,9 @@ def register(sub) -> None:
     e.add_argument("--status", metavar="FILE", help="write a JSON status (counters, last voltage) here, "
                                                     "every 0.5 s and on exit")
     e.add_argument("--priority", type=int, metavar="PRIO", help="try SCHED_FIFO at this priority (1-99)")
+    e.add_argument("--keep-state", action="store_true",
+                   help="a new session goes on from the pendulum's state at the end of the last one (default: each "
+                        "session after the first resets the plant to its initial state)")
     add_fmu_options(e, set_option=False, controller=False)
     e.set_defaults(func=_emulate)
 
@@ -139,7 +144,8 @@ def run_emulator(args) -> int:
     check_plant_values(params, lambda k: f"--set {k}")
     emu = Emulator(fmu, host, port, parameters=params, encoder=enc, step=args.step, watchdog=args.watchdog,
                    max_age=args.max_age, v_max=rig.v_max if args.v_max is None else args.v_max,
-                   session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr)
+                   session_timeout=args.session_timeout, status_path=args.status, log=sys.stderr,
+                   keep_state=args.keep_state)
     for sig in STOP_SIGNALS:
         signal.signal(sig, emu.request_stop)
     if getattr(args, "stop", None) is not None and args.stop():  # a signal while the plant was loading

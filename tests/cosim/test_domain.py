@@ -9,7 +9,6 @@ import math
 
 import numpy as np
 import pytest
-from test_sweep import dask_cluster  # noqa: F401 - the fixture: a scheduler and two workers, separate processes
 
 from cosim.cli import main
 from cosim.errors import UserError
