@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from . import snapshot_check as check
+from .fixed_order import rowsum
 from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit
 from .outputs import BALANCE, FAULT, ControllerOutput
 from .supervisor import VelocityEstimator
@@ -120,5 +121,5 @@ class LQRBalance:
             return ControllerOutput(Vm=self.u, mode=BALANCE, fault=f"{reason}: input held")
         e = np.array([theta - theta_ref, alpha, self.vel_theta.update(theta, elapsed),
                       self.vel_alpha.update(alpha, elapsed)])
-        self.u = float(np.clip(-float(self.K[0] @ e), -self.v_max, self.v_max))
+        self.u = float(np.clip(-float(rowsum(self.K, e)[0]), -self.v_max, self.v_max))  # fixed order: as lqr_law.c
         return ControllerOutput(Vm=self.u, mode=BALANCE)

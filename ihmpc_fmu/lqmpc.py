@@ -19,7 +19,8 @@ import numpy as np
 import scipy.linalg
 
 from . import snapshot_check as check
-from .ihmpc import DAQP_OPTIMAL, DAQP_SETTINGS, FALLBACK, INFEASIBLE, MAX_ITER, NUMERICS, SOLVED
+from .fixed_order import active_set_gain, rowsum
+from .ihmpc import DAQP_OPTIMAL, DAQP_SETTINGS, FALLBACK, INFEASIBLE, LAM_ZERO, MAX_ITER, NUMERICS, SOLVED
 from .measurement import MAX_BAD_SAMPLES, MeasurementBounds, MeasurementGate, bad_sample_limit, ramp_to_zero
 from .outputs import BALANCE, FAULT, QP_NOT_RUN, ControllerOutput
 from .supervisor import wrap_angle
@@ -43,6 +44,12 @@ def _weight(name: str, value, n: int, definite: bool) -> np.ndarray:
     if low < 0 or (definite and low <= 0):
         raise ValueError(f"{name} must be positive {'definite' if definite else 'semi-definite'}, got {value!r}")
     return M
+
+
+def _root(M: np.ndarray) -> np.ndarray:
+    """A factor S of the symmetric positive semi-definite ``M``: ``S' S = M`` (to round-off)."""
+    w, V = np.linalg.eigh(M)
+    return np.sqrt(np.maximum(w, 0.0))[:, None] * V.T
 
 
 def _positive(name: str, value, unit: str) -> float:
@@ -81,7 +88,10 @@ class LQMPCBalance:
     ``Q = Ce' Qy Ce`` and ``P`` the DARE solution of ``(Ae, Be, Q, R)`` (``self.P``, 5 x 5): without
     active constraints the first move is the infinite-horizon LQR's.  Condensed once:
     ``J = dv' H dv + 2 (F xi0)' dv + xi0' M xi0`` over ``dv`` (N,), with the rows
-    ``-u_max <= u(k-1) + sum_{i<=j} du_i <= u_max``.
+    ``-u_max <= u(k-1) + sum_{i<=j} du_i <= u_max``.  As the IHMPC's, the QP is solved in fixed-order
+    arithmetic (``ihmpc_fmu.fixed_order``) so that the native runtime repeats it bit for bit: the
+    unconstrained optimum when it meets every row, else the optimum on DAQP's active set; ``J`` is
+    ``|Lr dv + Kr xi0|^2`` (``self.cost_map`` = ``[Lr Kr]``, a factor of the cost's matrix).
 
     The Kalman filter (current estimate): ``L = S C' (C S C' + Rk)^-1`` (``self.L``, 4 x 2) with
     ``S`` the filter DARE's solution (``self.S``); correct ``z(k|k) = z(k|k-1) + L (y - C z(k|k-1))``,
@@ -142,6 +152,21 @@ class LQMPCBalance:
         self.F = Gam.T @ W @ Phi  # (N, 5)
         self.M = Phi.T @ W @ Phi  # (5, 5)
         self._sums = np.tril(np.ones((N, N)))  # u(k+j) - u(k-1) = sum_{i<=j} du_i
+        # fixed-order data: [f; d0; G d0] = Mz xi0 (f the linear term, d0 = -H^-1 f the unconstrained
+        # optimum, G = [I; sums] the rows), P^-1 G' and G P^-1 G' for the active-set gains (P = H)
+        G = np.vstack([np.eye(N), self._sums])
+        Gz = -np.linalg.solve(self.H, self.F)
+        self._Mz = np.ascontiguousarray(np.vstack([self.F, Gz, G @ Gz]))
+        Hinv = np.linalg.inv(self.H)
+        self._PG = np.ascontiguousarray(0.5 * (Hinv + Hinv.T) @ G.T)
+        GPG = G @ self._PG
+        self._GPG = np.ascontiguousarray(0.5 * (GPG + GPG.T))
+        self._G = np.ascontiguousarray(G)
+        self._gains = {}
+        # the cost as a sum of squares: r = [Qy^1/2 Ce xi_j (j < N); P^1/2 xi_N; R^1/2 dv] = [Lr Kr] [dv; xi0]
+        Wf = scipy.linalg.block_diag(*([_root(self.Qy) @ Ce] * (N - 1) + [_root(self.P)]))
+        self.cost_map = np.ascontiguousarray(np.block([[Wf @ Gam, Wf @ Phi],
+                                                       [math.sqrt(self.R) * np.eye(N), np.zeros((N, 5))]]))
 
         self._daqp = daqp.Model()
         self._daqp.settings = DAQP_SETTINGS
@@ -173,7 +198,7 @@ class LQMPCBalance:
 
     def _predict_held(self) -> None:
         if self.z is not None:
-            self.z = self.Ad @ self.z + self.Bd[:, 0] * self.u
+            self.z = rowsum(self.Ad, self.z) + self.Bd[:, 0] * self.u
 
     def snapshot(self) -> dict:
         return {"u": self.u, "z": None if self.z is None else self.z.copy(), "law_gate": self.gate.snapshot(),
@@ -192,27 +217,56 @@ class LQMPCBalance:
 
     # ---------------------------------------------------------------- step
     def moves(self, xi0: np.ndarray) -> tuple[np.ndarray, float, int, int]:
-        """(dv (N,) V, cost J, qp_status, iterations) of the QP at extended state ``xi0`` (5,)."""
+        """(dv (N,) V, cost J, qp_status, iterations) of the QP at extended state ``xi0`` (5,).
+
+        Fixed-order arithmetic (the native runtime, ``native/c/lqmpc_law.c``, repeats it bit for bit):
+        the unconstrained optimum when it meets every row (DAQP not called), else DAQP (cold) for the
+        active set and the optimum on it from the unconstrained one, one refinement step."""
         N, u_prev = self.horizon, float(xi0[4])
-        f = self.F @ xi0
-        lo_u, hi_u = np.full(N, -self.u_max - u_prev), np.full(N, self.u_max - u_prev)
-        box = np.full(N, self.du_max)
-        flag = self._daqp.update(f=2.0 * f, bupper=np.concatenate([np.minimum(box, hi_u[0]), hi_u]),
-                                 blower=np.concatenate([np.maximum(-box, lo_u[0]), lo_u]),
-                                 sense=np.zeros(2 * N, dtype=np.intc))
-        iterations = 0
-        if flag >= 0:
-            dv, _, flag, info = self._daqp.solve()
-            iterations = int(info["iterations"])
-        if flag not in DAQP_OPTIMAL or not np.isfinite(dv).all():
-            dv = np.zeros(N)
-            target = min(self.u_max, max(-self.u_max, u_prev))
-            dv[0] = min(self.du_max, max(-self.du_max, target - u_prev))
-            status = _DAQP_FLAGS.get(flag, NUMERICS) | FALLBACK
-        else:
-            status = SOLVED
-        cost = float(dv @ self.H @ dv + 2.0 * f @ dv + xi0 @ self.M @ xi0)
-        return dv, cost, status, iterations
+        cz = rowsum(self._Mz, xi0)
+        f, d0, g0 = cz[:N], cz[N:2 * N], cz[2 * N:]
+        lo_u, hi_u = -self.u_max - u_prev, self.u_max - u_prev
+        lo = np.concatenate([np.full(N, max(-self.du_max, lo_u)), np.full(N, lo_u)])
+        hi = np.concatenate([np.full(N, min(self.du_max, hi_u)), np.full(N, hi_u)])
+        dv, status, iterations = d0, SOLVED, 0
+        if not ((g0 >= lo).all() and (g0 <= hi).all()):
+            dv = None
+            flag = self._daqp.update(f=2.0 * f, bupper=hi, blower=lo, sense=np.zeros(2 * N, dtype=np.intc))
+            if flag >= 0:
+                x, _, flag, info = self._daqp.solve()
+                iterations = int(info["iterations"])
+                if flag in DAQP_OPTIMAL and np.isfinite(x).all():
+                    dv = self._on_active_set(info["lam"], x, d0, lo, hi)
+            if dv is None:
+                dv = np.zeros(N)
+                target = min(self.u_max, max(-self.u_max, u_prev))
+                dv[0] = min(self.du_max, max(-self.du_max, target - u_prev))
+                status = _DAQP_FLAGS.get(flag, NUMERICS) | FALLBACK
+        r = rowsum(self.cost_map, np.concatenate([dv, xi0]))
+        return dv, float((r * r).sum()), status, iterations
+
+    def _on_active_set(self, lam, x, d0, lo, hi) -> np.ndarray:
+        """The optimum on DAQP's active set (multipliers ``lam``) from ``d0``, DAQP's ``x`` if the rows are
+        dependent; clipped to the move box (round-off)."""
+        idx = np.flatnonzero((lam > LAM_ZERO) | (lam < -LAM_ZERO))
+        dv = d0.copy()
+        if idx.size:
+            key = idx.tobytes()
+            if key not in self._gains:
+                if len(self._gains) >= 4096:
+                    self._gains.clear()
+                W = active_set_gain(self._PG, self._GPG, idx)
+                self._gains[key] = None if W is None else (W, np.ascontiguousarray(self._G[idx]))
+            gain = self._gains[key]
+            if gain is None:
+                dv = x.copy()
+            else:
+                W, GA = gain
+                bA = np.where(lam[idx] > 0, hi[idx], lo[idx])
+                dv = d0 + rowsum(W, bA - rowsum(GA, d0))
+                dv = dv + rowsum(W, bA - rowsum(GA, dv))
+        N = self.horizon
+        return np.clip(dv, lo[:N], hi[:N])
 
     def step(self, theta: float, alpha: float, theta_ref: float = 0.0, timings: dict | None = None) -> ControllerOutput:
         """Voltage (``.Vm``, V) for measured ``theta``, ``alpha`` (rad) and arm set point ``theta_ref`` (rad).
@@ -234,13 +288,13 @@ class LQMPCBalance:
         y = np.array([theta, wrap_angle(alpha)])
         if self.z is None:
             self.z = np.array([y[0], y[1], 0.0, 0.0])
-        z = self.z + self.L @ (y - self.C @ self.z)
+        z = self.z + rowsum(self.L, y - rowsum(self.C, self.z))  # fixed order: the native runtime repeats it
         xi0 = np.concatenate([z - np.array([theta_ref, 0.0, 0.0, 0.0]), [self.u]])
         t1 = time.perf_counter()
         dv, cost, status, iterations = self.moves(xi0)
         t2 = time.perf_counter()
         self.u += float(dv[0])
-        self.z = self.Ad @ z + self.Bd[:, 0] * self.u
+        self.z = rowsum(self.Ad, z) + self.Bd[:, 0] * self.u
         if timings is not None:
             timings["estimator"], timings["qp"] = (t1 - t0) + (time.perf_counter() - t2), t2 - t1
         return ControllerOutput(Vm=self.u, mode=BALANCE, cost=cost, qp_status=status, qp_iterations=iterations,

@@ -13,7 +13,7 @@ from pathlib import Path
 C_DIR = Path(__file__).parent / "c"
 DAQP_DIR = C_DIR / "daqp"
 #: the runtime's own sources (DAQP's are daqp_sources())
-RUNTIME_SOURCES = ("ihmpc_runtime.c", "ihmpc_qp.c", "ihmpc_data.c")
+RUNTIME_SOURCES = ("ihmpc_runtime.c", "ihmpc_qp.c", "ihmpc_data.c", "balance_laws.c", "lqmpc_law.c", "lqr_law.c")
 #: DAQP's flags as the daqp 0.11.0 wheel builds it (its setup.py), so that both solve alike
 DAQP_FLAGS = ("-O3", "-DPROFILING", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math")
 #: the runtime's: -O3 vectorizes rowsum_t's loops over rows (no sum reordered: no -ffast-math); no fused

@@ -26,6 +26,10 @@ initialization; everything else is structural (``gate``: the ``MeasurementBounds
 ``travel`` ([theta_max, number of travel points]) is there only with an arm-travel limit
 (``Tuning.theta_max`` finite), ``move`` ([move_time, acc_min, acc_max, rate]) only with shaped
 set-point steps (``Tuning.move_time`` > 0).
+``law`` (absent: 0) is the balance law: 0 the IHMPC, 1 the LQ-MPC + Kalman filter (``lq_*`` entries,
+:func:`lqmpc_arrays`), 2 the LQR (``lqr_*``, :func:`lqr_arrays`); a baseline's design carries the IHMPC
+design of the same tuning too (the supervisor and its data are the IHMPC runtime's; the law replaces its
+balance step), and takes its limits from the settings as ``ihmpc_fmu.blocks.law_limits`` does.
 ``A B C Qbar``, the ``tuning_*`` weights and ``model_params`` record what the design was made from;
 the runtime does not read them.
 """
@@ -38,8 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..controller import PendulumController
+from ..baseline import LQRBalance
+from ..controller import IHMPCBalance, PendulumController
 from ..ihmpc import DAQP_SETTINGS
+from ..lqmpc import LQMPCBalance
 
 MAGIC = b"IHMPCDAT"
 VERSION = 1
@@ -53,17 +59,47 @@ SWING_FIELDS = ("mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref", "ca
 DIM_FIELDS = ("nx", "ny", "nu", "m", "nst", "nun", "ni", "nc", "horizon")
 #: order of the values in the ``model_params`` entry (PendulumParameters fields; informational)
 PARAMETER_FIELDS = ("Rm", "kt", "km", "Kg", "eta_g", "eta_m", "Jeq", "Beq", "mp", "Lp", "r", "g")
+#: the ``law`` entry's codes (ihmpc_runtime.h IHMPC_LAW_*)
+LAW_CODES = {"ihmpc": 0, "lqmpc": 1, "lqr": 2}
+#: the longest LQ-MPC horizon the runtime takes (LQMPC_MAX_N of c/lqmpc_law.h; LQMPCBalance's own bound)
+LQMPC_MAX_N = 200
+
+
+def lqmpc_arrays(law: LQMPCBalance) -> dict:
+    """The LQ-MPC's constants (``c/lqmpc_law.c``): its model, filter gain and fixed-order QP data."""
+    return {"lq_dims": [law.horizon], "lq_Ad": law.Ad, "lq_Bd": law.Bd, "lq_C": law.C, "lq_L": law.L,
+            "lq_Mz": law._Mz, "lq_PG": law._PG, "lq_GPG": law._GPG, "lq_G": law._G, "lq_H2": 2.0 * law.H,
+            "lq_sums": law._sums, "lq_cost": law.cost_map}
+
+
+def lqr_arrays(law: LQRBalance) -> dict:
+    """The LQR's constants (``c/lqr_law.c``): its gain and its velocity filters' coefficient."""
+    return {"lqr_K": law.K, "lqr_vel": [law.vel_theta.k]}
+
+
+def _law_arrays(c: PendulumController) -> tuple[IHMPCBalance, dict]:
+    """(the IHMPC whose design the runtime carries, the law's entries) of ``c``."""
+    law = c.law
+    if isinstance(law, IHMPCBalance):
+        return law, {}
+    if not isinstance(law, (LQMPCBalance, LQRBalance)):
+        raise ValueError(f"the native runtime runs the IHMPC, LQ-MPC and LQR balance laws, not {type(law).__name__}")
+    ihmpc = IHMPCBalance(c.params, c.tuning)
+    if isinstance(law, LQMPCBalance):
+        return ihmpc, {"law": [LAW_CODES["lqmpc"]], **lqmpc_arrays(law)}
+    return ihmpc, {"law": [LAW_CODES["lqr"]], **lqr_arrays(law)}
 
 
 def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
     """Every constant of ``controller`` the runtime needs, as named 2-D float arrays."""
     c = controller
-    mpc, kf, md = c.mpc, c.kf, c.model
+    ih, law_entries = _law_arrays(c)
+    mpc, kf, md = ih.mpc, ih.kf, ih.model
     if mpc.terminal != "slacked":
         raise ValueError("the native runtime solves the slacked Problem 1 only (terminal='slacked')")
     if (md.nu, md.ny, md.nun, md.ni) != (1, 2, 2, 1):
         raise ValueError(f"the native runtime is for the rotary pendulum (nu 1, ny 2, nun 2, ni 1), got {md}")
-    horizon = c._handover.shape[1] // md.ny
+    horizon = ih._handover.shape[1] // md.ny
     p, s, t = c.params, c.swing, c.tuning
     dims = (md.nx, md.ny, md.nu, mpc.m, md.nst, md.nun, md.ni, mpc._nc, horizon)
     arrays = {
@@ -74,7 +110,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "kf_correct": kf.correct_matrix, "kf_predict": kf.predict_matrix,
         "qp_H": mpc._P, "qp_A": mpc._A_gen, "qp_Mz": mpc._Mz, "qp_Mdu": mpc._M2,
         "qp_G": mpc._G2, "qp_PG": mpc._PG, "qp_GPG": mpc._GPG,
-        "ho_Ad": c._Ad, "ho_Bd": c._Bd, "ho_map": c._handover,
+        "ho_Ad": ih._Ad, "ho_Bd": ih._Bd, "ho_map": ih._handover,
         "model": [p.a, p.b, p.c, p.d, p.e, p.f],
         "limits": [t.u_min[0], t.u_max[0], t.du_max[0]],
         "swing": [getattr(s, f) for f in SWING_FIELDS],
@@ -84,6 +120,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
         "io_delay": [t.io_delay],
         **({"travel": [mpc.theta_max, mpc._nt]} if mpc._nt else {}),
         **({"move": [t.move_time, *t.move_acc, t.move_rate]} if t.move_time > 0 else {}),
+        **law_entries,
         # what the design was made from (the runtime does not read these): for modelDescription and reports
         "tuning_Qy": mpc.Qy, "tuning_R": mpc.R, "tuning_Sy": mpc.Sy, "tuning_Sun": mpc.Sun, "tuning_Si": mpc.Si,
         "tuning_Qk": kf.Qk if kf.Qk.shape == (md.nx, md.nx) else kf.Qk[0, 0] * np.eye(md.nx),

@@ -54,10 +54,6 @@ def _controller(structural: dict):
     values = {**table, **structural}
     if values["balance"] not in BALANCE_LAWS:
         raise ValueError(f"parameter 'balance' = {values['balance']!r} must be one of {', '.join(BALANCE_LAWS)}")
-    if values["balance"] != "ihmpc":
-        raise ValueError(f"parameter 'balance' = {values['balance']!r}: the native {FMU_NAME} runs the IHMPC "
-                         "balance law only, in every variant; the baselines run in IHMPCControllerPy.fmu "
-                         "(cosim run, sweep, bridge: --controller python)")
     return I.make_controller(values, set(structural)), values
 
 

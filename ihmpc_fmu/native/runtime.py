@@ -33,7 +33,7 @@ class State(ct.Structure):
                 ("E_last_deficit", ct.c_double), ("E_armed", ct.c_int), ("last", Output), ("gate_has_good", ct.c_int),
                 ("gate_bad", ct.c_int), ("gate_theta", ct.c_double), ("gate_alpha", ct.c_double),
                 ("move_started", ct.c_int), ("move_r", ct.c_double), ("move_v", ct.c_double),
-                ("move_goal", ct.c_double), ("move_a", ct.c_double)]
+                ("move_goal", ct.c_double), ("move_a", ct.c_double), ("law_z", ct.c_double * 4)]
 
 
 class NativeError(RuntimeError):

@@ -6,6 +6,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "balance_laws.h"
 #include "ihmpc_qp.h"
 
 #define INF_BOUND 1e30       /* an infinite input limit in the QP (DAQP_INF), as ihmpc_fmu.ihmpc._BIG */
@@ -25,6 +26,7 @@ struct ihmpc_runtime {
     double k_vel;
     double move_time, move_acc_min, move_acc_max, move_rate; /* the set point's moves; move_time 0: none */
     ihmpc_qp q;
+    ihmpc_law* law;  /* a baseline balance law, NULL: the IHMPC's (balance_laws.h) */
     ihmpc_state* st; /* &own, or the caller's (ihmpc_attach_state) */
     ihmpc_state own;
     double* block; /* one allocation for every array */
@@ -281,13 +283,23 @@ const ihmpc_output* ihmpc_step(ihmpc_runtime* rt, double theta, double alpha, do
         out.fault = (!finite || before != IHMPC_FAULT) ? IHMPC_FAULT_LATCHED : st->last.fault;
     } else if (!finite) {
         out.fault = reason;
-        if (before == IHMPC_BALANCE) kalman_predict(rt, apply_move(rt, 0.0)); /* open-loop prediction, input held */
+        if (before == IHMPC_BALANCE && rt->law) rt->law->coast(rt->law, st);
+        else if (before == IHMPC_BALANCE) kalman_predict(rt, apply_move(rt, 0.0)); /* open loop, input held */
     } else if (st->mode == IHMPC_SWING_UP) {
         double E_target = energy_target(rt, zs[1], zs[3]);
         double target = swing_up_voltage(rt, zs[0] - theta_ref, zs[1], zs[2], zs[3], E_target);
         if (!isfinite(target)) target = st->u; /* not with gated samples; never let a clamp turn NaN into a bound */
         target = clamp(target, s->u_min, s->u_max);
         st->u += clamp(target - st->u, -du_max, du_max);
+    } else if (rt->law) { /* a baseline balance law, handed the state at the first balance sample */
+        if (before != IHMPC_BALANCE || !st->started_balance) {
+            double z[4] = {theta, alpha_w, theta_dot, alpha_dot};
+            rt->law->hand_over(rt->law, st, z);
+            st->started_balance = 1;
+            elapsed = 1; /* the law's gate starts at this sample */
+        }
+        tq = ihmpc_now();
+        rt->law->step(rt->law, st, theta, alpha_w, theta_ref, elapsed, &out);
     } else {
         if (before != IHMPC_BALANCE || !st->started_balance) {
             double z[4] = {theta, alpha_w, theta_dot, alpha_dot};
@@ -542,6 +554,10 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
         free(rt);
         return NULL;
     }
+    if (ihmpc_law_create(d, &s, rt->dt, io_delay, &rt->law, err, errlen) < 0) {
+        ihmpc_free(rt);
+        return NULL;
+    }
     rt->st = &rt->own;
     ihmpc_reset(rt);
     return rt;
@@ -549,6 +565,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
 
 void ihmpc_free(ihmpc_runtime* rt) {
     if (!rt) return;
+    if (rt->law) rt->law->free(rt->law);
     ihmpc_qp_free(&rt->q);
     free(rt->block);
     free(rt);

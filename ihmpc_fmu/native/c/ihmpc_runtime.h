@@ -29,6 +29,10 @@ extern "C" {
 #define IHMPC_FAULT_IMPLAUSIBLE 3 /* out of range, or a jump no pendulum makes: input held */
 #define IHMPC_FAULT_CLAMPED 4     /* set point beyond theta_max: clamped to it (the input is not held) */
 
+#define IHMPC_LAW_IHMPC 0 /* the balance law (design entry 'law'): Problem 1 (default) */
+#define IHMPC_LAW_LQMPC 1 /* the LQ-MPC + Kalman filter (balance_laws.h) */
+#define IHMPC_LAW_LQR 2   /* the LQR (balance_laws.h) */
+
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32
 #define IHMPC_MAX_NC 128
@@ -76,6 +80,7 @@ typedef struct {
     double gate_theta, gate_alpha; /* the last good sample, rad */
     int move_started; /* the set point's move (ihmpc_fmu.reference.MoveShaper): reference, its rate, goal, acceleration */
     double move_r, move_v, move_goal, move_a;
+    double law_z[4]; /* a baseline law's state (balance_laws.h): the LQ-MPC's Kalman prediction, the LQR's filters */
 } ihmpc_state;
 
 typedef struct ihmpc_runtime ihmpc_runtime;

@@ -192,6 +192,16 @@ int ihmpc_check_fmu_state(const IHMPCModel *m, const ihmpc_settings *s, int mode
         (!st->gate_has_good && (st->gate_theta != 0.0 || st->gate_alpha != 0.0)))
         return bad(msg, n, "gate_theta", "/ 'gate_alpha' rad (the gate's last good sample) are not finite "
                    "within 1e9, or not 0 without one", st->gate_theta);
+    /* a baseline balance law's state (balance_laws.h): finite and bounded; 0 under the IHMPC */
+    int lrows = 0, lcols = 0;
+    const double *law = ihmpc_data_get(m->data, "law", &lrows, &lcols);
+    const int baseline = law && lrows * lcols == 1 && law[0] != IHMPC_LAW_IHMPC;
+    for (int i = 0; i < 4; i++) {
+        snprintf(field, sizeof field, "law_z[%d]", i);
+        if (baseline ? !bounded(st->law_z[i]) : st->law_z[i] != 0.0)
+            return bad(msg, n, field, baseline ? "(the balance law's estimate) is not finite within 1e9"
+                                               : "is not 0 (the IHMPC balance law has no such state)", st->law_z[i]);
+    }
     /* DAQP's warm start: a constraint state of its row (DAQP_ACTIVE 1, | DAQP_LOWER 2), at most nv active */
     int active = 0;
     for (int i = 0; i < IHMPC_MAX_NC; i++) {

@@ -1,5 +1,5 @@
-"""The controller FMUs' ``balance`` parameter: the Python FMU swaps the balance law under the same
-supervisor; the native FMU runs the IHMPC only and refuses the baselines, saying what to use."""
+"""The controller FMUs' ``balance`` parameter: both FMUs swap the balance law under the same supervisor,
+the native one bit for bit with the Python one."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import pytest
 from fmpy import read_model_description
 
 from cosim import api
-from cosim.cli import main
 
 
 @pytest.mark.parametrize("law", ["lqmpc", "lqr"])
@@ -26,13 +25,20 @@ def test_the_python_fmu_balances_with_a_baseline(fmus, law):
         assert np.max(np.abs(np.diff(res["Vm"]))) <= 1.0 + 1e-9 and np.all(res["cost"] > 0)
 
 
-def test_both_fmus_declare_balance_and_the_native_one_refuses_a_baseline(fmus, capsys):
+@pytest.mark.parametrize("law", ["lqmpc", "lqr"])
+def test_the_native_fmu_runs_a_baseline_bit_for_bit_with_the_python_fmu(fmus, law):
+    """paper (swing-up from hanging, catch, balance): every sample's Vm, mode and QP report equal."""
+    runs = [api.run("paper", overrides=[f"controller.balance={law}", "scenario.duration=3"], fmu_dir=fmus["dir"],
+                    auto_build=False, controller=which, figures=False)[0] for which in ("native", "python")]
+    native, python = runs
+    assert native.error is None and python.error is None and native.n_rows == python.n_rows == 1500
+    assert set(np.unique(python["mode"])) == {0, 1}  # swing-up, then the catch
+    for key in ("Vm", "mode", "qp_status", "qp_iterations", "cost"):
+        np.testing.assert_array_equal(native[key], python[key], err_msg=key)
+
+
+def test_both_fmus_declare_balance(fmus):
     for key, structural in (("controller", True), ("controller_py", False)):
         var = {v.name: v for v in read_model_description(str(fmus[key])).modelVariables}["balance"]
         assert var.type == "String" and var.start == "ihmpc" and var.causality == "parameter"
         assert ("structural" in var.description) == structural, key
-    code = main(["run", "balance", "--fmu-dir", str(fmus["dir"]), "--no-build", "--set", "controller.balance=lqmpc",
-                 "--set", "scenario.duration=0.1"])
-    err = capsys.readouterr().err
-    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
-    assert "'balance' = 'lqmpc'" in err and "IHMPCControllerPy.fmu (cosim run, sweep, bridge: --controller" in err
