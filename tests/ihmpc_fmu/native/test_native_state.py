@@ -173,3 +173,34 @@ def test_the_header_is_what_tests_edit(native_dir):
     assert blob[:4] == b"TSKF" and int.from_bytes(blob[4:8], "little") == len(blob) - STATE_HEADER
     assert inst.md.guid.encode() in blob[:STATE_HEADER]
     inst.free()
+
+
+def test_a_baseline_laws_state_restores_and_a_forged_one_is_refused(pair, at, fmus, tmp_path):
+    """The LQ-MPC's Kalman prediction (law_z) travels in the state and repeats the run; a non-finite or huge one
+    is refused by name, and under the IHMPC (which has none) anything but 0 is."""
+    from ihmpc_fmu.native.fmu import variant
+    from ihmpc_fmu.native.runtime import State
+
+    law_z = at["move_a"] + State.law_z.offset - State.move_a.offset
+    inst, twin = pair
+    refused(inst, twin, edited(saved(inst), law_z, "<d", 0.5), "'law_z[0]' = 0.5 is not 0 (the IHMPC")
+    lq = tmp_path / "lqmpc"
+    unzip(variant(fmus["dir"], {"balance": "lqmpc"}), lq)  # the variant cosim runs build (cached by design key)
+    a, b = balancing(lq), balancing(lq)
+    try:
+        blob = saved(a)
+        assert all(v != 0.0 for v in struct.unpack_from("<4d", blob, law_z))
+        t0, first = a.t, run(a, 30)
+        state = a.fmu.deSerializeFMUstate(blob)
+        a.fmu.setFMUstate(state)
+        a.fmu.freeFMUstate(state)
+        a.t = t0
+        assert run(a, 30) == first
+        a.fmu.setFMUstate(state := b.fmu.getFMUstate())
+        b.fmu.freeFMUstate(state)
+        a.t = b.t
+        refused(a, b, edited(saved(a), law_z + 8, "<d", float("nan")), "'law_z[1]' = nan (the balance law's")
+        refused(a, b, edited(saved(a), law_z + 24, "<d", 1e12), "'law_z[3]' = 1000000000000")
+    finally:
+        a.free()
+        b.free()
