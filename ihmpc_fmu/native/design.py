@@ -61,6 +61,9 @@ DIM_FIELDS = ("nx", "ny", "nu", "m", "nst", "nun", "ni", "nc", "horizon")
 PARAMETER_FIELDS = ("Rm", "kt", "km", "Kg", "eta_g", "eta_m", "Jeq", "Beq", "mp", "Lp", "r", "g")
 #: the ``law`` entry's codes (ihmpc_runtime.h IHMPC_LAW_*)
 LAW_CODES = {"ihmpc": 0, "lqmpc": 1, "lqr": 2}
+#: the runtime's size caps (ihmpc_runtime.h IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY): every documented
+#: value fits (m <= 100: nc <= 212; io_delay <= 32); a design beyond them is refused before the run
+MAX_NX, MAX_NC, MAX_DELAY = 32, 256, 32
 #: the longest LQ-MPC horizon the runtime takes (LQMPC_MAX_N of c/lqmpc_law.h; LQMPCBalance's own bound)
 LQMPC_MAX_N = 200
 
@@ -75,6 +78,20 @@ def lqmpc_arrays(law: LQMPCBalance) -> dict:
 def lqr_arrays(law: LQRBalance) -> dict:
     """The LQR's constants (``c/lqr_law.c``): its gain and its velocity filters' coefficient."""
     return {"lqr_K": law.K, "lqr_vel": [law.vel_theta.k]}
+
+
+def check_sizes(nx: int, m: int, nc: int, io_delay: int, horizon: int | None = None) -> None:
+    """ValueError naming the parameter when a design is larger than the runtime takes (it would refuse it at
+    initialization)."""
+    if nc > MAX_NC:
+        raise ValueError(f"parameter 'm' = {m}: the native runtime takes QPs of up to {MAX_NC} rows, this one has "
+                         f"{nc} (nc = 2 m - 1, + 1 + 2 per travel point)")
+    if nx > MAX_NX:
+        raise ValueError(f"parameter 'realization': an OPOM of order {nx}, the native runtime takes up to {MAX_NX}")
+    if io_delay > MAX_DELAY:
+        raise ValueError(f"parameter 'io_delay' = {io_delay}: the native runtime takes up to {MAX_DELAY} samples")
+    if horizon is not None and not 1 <= horizon <= LQMPC_MAX_N:
+        raise ValueError(f"LQ-MPC horizon = {horizon}: the native runtime takes 1..{LQMPC_MAX_N}")
 
 
 def _law_arrays(c: PendulumController) -> tuple[IHMPCBalance, dict]:
@@ -102,6 +119,7 @@ def design_arrays(controller: PendulumController) -> dict[str, np.ndarray]:
     horizon = ih._handover.shape[1] // md.ny
     p, s, t = c.params, c.swing, c.tuning
     dims = (md.nx, md.ny, md.nu, mpc.m, md.nst, md.nun, md.ni, mpc._nc, horizon)
+    check_sizes(md.nx, mpc.m, mpc._nc, c.tuning.io_delay, c.law.horizon if isinstance(c.law, LQMPCBalance) else None)
     arrays = {
         "dims": dims,
         "dt": [md.dt],

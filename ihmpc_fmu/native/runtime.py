@@ -5,7 +5,7 @@ from __future__ import annotations
 import ctypes as ct
 from pathlib import Path
 
-MAX_NX, MAX_NC, MAX_DELAY = 32, 128, 32  # IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY of ihmpc_runtime.h
+MAX_NX, MAX_NC, MAX_DELAY = 32, 256, 32  # IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY of ihmpc_runtime.h
 
 SETTING_FIELDS = ("u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref",
                   "E_raise_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")

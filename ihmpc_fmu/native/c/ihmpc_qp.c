@@ -70,13 +70,14 @@ static uint64_t mix(uint64_t h) { /* splitmix64's finalizer */
 }
 
 /* the cached gain of the active rows idx (k of them, bits `mask`), computed on the first sample with them */
-static const ihmpc_gain* gain_of(ihmpc_qp* q, const int* idx, int k, const uint64_t mask[2]) {
+static const ihmpc_gain* gain_of(ihmpc_qp* q, const int* idx, int k, const uint64_t mask[IHMPC_MASK_WORDS]) {
     const int nv = q->nv;
-    ihmpc_gain* g = &q->gains[mix(mask[0] ^ mix(mask[1])) % IHMPC_GAIN_SLOTS];
-    if (g->k == k && g->mask[0] == mask[0] && g->mask[1] == mask[1]) return g;
+    uint64_t h = 0;
+    for (int w = 0; w < IHMPC_MASK_WORDS; w++) h = mix(h ^ mask[w]);
+    ihmpc_gain* g = &q->gains[h % IHMPC_GAIN_SLOTS];
+    if (g->k == k && memcmp(g->mask, mask, sizeof g->mask) == 0) return g;
     g->k = k;
-    g->mask[0] = mask[0];
-    g->mask[1] = mask[1];
+    memcpy(g->mask, mask, sizeof g->mask);
     g->dependent = k > nv || active_set_gain(q, idx, k, q->W) < 0;
     if (g->dependent) return g;
     transpose(q->W, nv, k, g->Wt, nv);
@@ -89,7 +90,7 @@ static const ihmpc_gain* gain_of(ihmpc_qp* q, const int* idx, int k, const uint6
 static void active_set_moves(ihmpc_qp* q, const int* sense) {
     const int nv = q->nv;
     int idx[IHMPC_MAX_NC], k = 0;
-    uint64_t mask[2] = {0, 0};
+    uint64_t mask[IHMPC_MASK_WORDS] = {0};
     for (int i = 0; i < q->nc; i++)
         if (sense[i]) {
             idx[k++] = i;
@@ -120,7 +121,7 @@ static int daqp_status(int flag) {
 /* slacks (Eqs. 8-10) = SD du + SZ z and cost J = |Lw du + KZ z|^2 at the moves q->dv, as IHMPC.solve */
 static void slacks_and_cost(ihmpc_qp* q, const double* cz, ihmpc_output* out) {
     const int nv = q->nv;
-    double sr[256]; /* [SD du; Lw du] */
+    double sr[IHMPC_MAX_SR]; /* [SD du; Lw du] */
     const double *sz = cz + nv, *kz = cz + nv + q->ns;
     rowsum_t(q->Mdut, q->ns + q->nr, q->dv, sr, q->ns + q->nr, nv);
     double sl[5];
@@ -130,7 +131,7 @@ static void slacks_and_cost(ihmpc_qp* q, const double* cz, ihmpc_output* out) {
     out->delta_un[0] = sl[2];
     out->delta_un[1] = sl[3];
     out->delta_i[0] = sl[4];
-    double rr[256];
+    double rr[IHMPC_MAX_SR];
     for (int i = 0; i < q->nr; i++) {
         double r = sr[q->ns + i] + kz[i];
         rr[i] = r * r;
@@ -147,7 +148,7 @@ void ihmpc_qp_solve(ihmpc_qp* q, const double* x, double u, double theta_ref, in
     z[q->nx] = theta_ref;
     z[q->nx + 1] = 0.0;
     const int nmz = nv + q->ns + q->nr + nv + nc + q->nt; /* rows of Mz: [c; slacks; residual; d0; G d0; travel] */
-    double cz[512];
+    double cz[IHMPC_MAX_MZ];
     rowsum_t(q->Mzt + nv, nmz, z, cz + nv, nmz - nv, nz); /* c only when DAQP runs */
     /* rows (14): the moves' box, u(k) folded into the box of du(k), then u(k+j) - u_prev */
     double du_max = q->du_max, lo_u = q->umin_qp - u, hi_u = q->umax_qp - u;

@@ -9,10 +9,12 @@
 #include "api.h"
 #include "ihmpc_runtime.h"
 
+#define IHMPC_MASK_WORDS (IHMPC_MAX_NC / 64)
+
 /* active_set_gain of one active set, kept for the next samples with the same set (a pure function of the
  * set: caching changes no result) */
 typedef struct {
-    uint64_t mask[2]; /* the active rows as bits (nc <= 128) */
+    uint64_t mask[IHMPC_MASK_WORDS]; /* the active rows as bits (nc <= IHMPC_MAX_NC) */
     int k;            /* number of active rows; -1: empty slot */
     int dependent;    /* the rows are dependent: DAQP's own answer is taken */
     double *Wt, *GAt; /* W' (k x nv) and G_A' (nv x k), as rowsum_t reads them */

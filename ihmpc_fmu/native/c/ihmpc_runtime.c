@@ -444,7 +444,7 @@ ihmpc_runtime* ihmpc_create(const ihmpc_data* d, const ihmpc_settings* settings,
     int nv = m + ne, nz = nx + ny, ns = ny + nun + ni, nr = m * ny + nst + nv + ns;
     if (nu != 1 || ny != 2 || nun != 2 || ni != 1 || nx < 1 || nx > IHMPC_MAX_NX || m < 1 ||
         nc != 2 * m - 1 + ne + 2 * nt || nc > IHMPC_MAX_NC || horizon < 1 || 2 * horizon > 256 ||
-        nv + ns + nr + nv + nc + nt > 512 || ns + nr > 256) {
+        nv + ns + nr + nv + nc + nt > IHMPC_MAX_MZ || ns + nr > IHMPC_MAX_SR) {
         snprintf(err, errlen, "design dims nx %d ny %d nu %d m %d nun %d ni %d nc %d (travel points %d) are not a "
                  "pendulum design (nu 1, ny 2, nun 2, ni 1, nx <= %d, nc = 2 m - 1 (+ 1 + 2 points) <= %d)", nx, ny,
                  nu, m, nun, ni, nc, nt, IHMPC_MAX_NX, IHMPC_MAX_NC);

@@ -35,7 +35,9 @@ extern "C" {
 
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32
-#define IHMPC_MAX_NC 128
+#define IHMPC_MAX_NC 256   /* QP rows: nc = 2 m - 1 (+ 1 + 2 travel points): m = 100 (Tuning's M_MAX) takes 212 */
+#define IHMPC_MAX_MZ 1024  /* rows of the per-sample product qp_Mz: 735 at m = 100 */
+#define IHMPC_MAX_SR 512   /* slacks + cost residual rows (ns + nr): 315 at m = 100 */
 #define IHMPC_MAX_DELAY 32 /* io_delay, samples (ihmpc_fmu.tuning.IO_DELAY_MAX) */
 
 /* Per-sample values: defaults from the design data, overridable at initialization (SI units). */
