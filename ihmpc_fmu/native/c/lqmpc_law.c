@@ -251,9 +251,11 @@ ihmpc_law* lqmpc_law_create(const ihmpc_data* d, double du_max, double u_max, ch
         total += (size_t)r * c;
     }
     /* work: cz f2 lo hi xsol lam dv xv r bA corr S Lc Sinv W y GA scratch */
-    const size_t nr = 3 * (size_t)N + 3, kmax = nc;
-    size_t work = 4 * (size_t)N + N + nc + nc + N + nc + N + (N + 5) + nr + kmax + N + 3 * kmax * kmax +
-                  (size_t)N * kmax + kmax + kmax * N + (nr > N + 5 ? nr : N + 5) + kmax;
+    const size_t n = (size_t)N, nr = 3 * n + 3, kmax = nc, ncol = n + 5, big = nr > ncol ? nr : ncol;
+    const size_t len[] = {4 * n, n, kmax, kmax, n, kmax, n, ncol, nr > kmax ? nr : kmax, kmax, n, kmax * kmax,
+                          kmax * kmax, kmax * kmax, n * kmax, kmax, kmax * n, big + kmax};
+    size_t work = 0;
+    for (size_t k = 0; k < sizeof len / sizeof len[0]; k++) work += len[k];
     lqmpc_law* q = calloc(1, sizeof *q);
     if (!q || !(q->block = malloc((total + work) * sizeof(double))) || !(q->idx = calloc(nc, sizeof(int))) ||
         !(q->qsense = calloc(nc, sizeof(int)))) {
@@ -265,15 +267,13 @@ ihmpc_law* lqmpc_law_create(const ihmpc_data* d, double du_max, double u_max, ch
     double* p = q->block;
     double** dst[N_WANT] = {&q->Ad, &q->Bd, &q->C, &q->L, &q->Mz, &q->PG, &q->GPG, &q->G, &q->H2, &q->sums, &q->cost};
     for (int k = 0; k < N_WANT; k++) {
-        size_t n = (size_t)want[k].rows * want[k].cols;
-        memcpy(p, src[k], n * sizeof(double));
+        size_t count = (size_t)want[k].rows * want[k].cols;
+        memcpy(p, src[k], count * sizeof(double));
         *dst[k] = p;
-        p += n;
+        p += count;
     }
     double** arr[] = {&q->cz, &q->f2, &q->lo, &q->hi, &q->xsol, &q->lam, &q->dv, &q->xv, &q->r, &q->bA, &q->corr,
                       &q->S, &q->Lc, &q->Sinv, &q->W, &q->y, &q->GA, &q->scratch};
-    size_t len[] = {4 * (size_t)N, N, nc, nc, N, nc, N, N + 5, nr > kmax ? nr : kmax, kmax, N, kmax * kmax,
-                    kmax * kmax, kmax * kmax, (size_t)N * kmax, kmax, kmax * N, (nr > N + 5 ? nr : N + 5) + kmax};
     for (size_t k = 0; k < sizeof arr / sizeof arr[0]; k++) {
         *arr[k] = p;
         p += len[k];
@@ -303,7 +303,7 @@ ihmpc_law* lqmpc_law_create(const ihmpc_data* d, double du_max, double u_max, ch
     c_float setup_time = 0;
     if (setup_daqp_main(&q->qp, &q->work, &setup_time, 0) < 0) {
         snprintf(err, errlen, "DAQP refused the LQ-MPC's QP: lq_H2 is not positive definite");
-        lq_free(&q->base);
+        free(q->idx), free(q->qsense), free(q->block), free(q); /* as the IHMPC's: DAQP's own left to it */
         return NULL;
     }
     q->base.hand_over = lq_hand_over;
