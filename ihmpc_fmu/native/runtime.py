@@ -5,7 +5,7 @@ from __future__ import annotations
 import ctypes as ct
 from pathlib import Path
 
-MAX_NX, MAX_NC, MAX_DELAY = 32, 128, 32  # IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY of ihmpc_runtime.h
+MAX_NX, MAX_NC, MAX_DELAY = 32, 256, 32  # IHMPC_MAX_NX, IHMPC_MAX_NC, IHMPC_MAX_DELAY of ihmpc_runtime.h
 
 SETTING_FIELDS = ("u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_max", "E_ref",
                   "E_raise_max", "catch_angle", "catch_rate", "fall_angle", "velocity_cutoff")
@@ -33,7 +33,7 @@ class State(ct.Structure):
                 ("E_last_deficit", ct.c_double), ("E_armed", ct.c_int), ("last", Output), ("gate_has_good", ct.c_int),
                 ("gate_bad", ct.c_int), ("gate_theta", ct.c_double), ("gate_alpha", ct.c_double),
                 ("move_started", ct.c_int), ("move_r", ct.c_double), ("move_v", ct.c_double),
-                ("move_goal", ct.c_double), ("move_a", ct.c_double)]
+                ("move_goal", ct.c_double), ("move_a", ct.c_double), ("law_z", ct.c_double * 4)]
 
 
 class NativeError(RuntimeError):

@@ -29,9 +29,15 @@ extern "C" {
 #define IHMPC_FAULT_IMPLAUSIBLE 3 /* out of range, or a jump no pendulum makes: input held */
 #define IHMPC_FAULT_CLAMPED 4     /* set point beyond theta_max: clamped to it (the input is not held) */
 
+#define IHMPC_LAW_IHMPC 0 /* the balance law (design entry 'law'): Problem 1 (default) */
+#define IHMPC_LAW_LQMPC 1 /* the LQ-MPC + Kalman filter (balance_laws.h) */
+#define IHMPC_LAW_LQR 2   /* the LQR (balance_laws.h) */
+
 /* sizes of the copyable state: the runtime refuses design data larger than these */
 #define IHMPC_MAX_NX 32
-#define IHMPC_MAX_NC 128
+#define IHMPC_MAX_NC 256   /* QP rows: nc = 2 m - 1 (+ 1 + 2 travel points): m = 100 (Tuning's M_MAX) takes 212 */
+#define IHMPC_MAX_MZ 1024  /* rows of the per-sample product qp_Mz: 735 at m = 100 */
+#define IHMPC_MAX_SR 512   /* slacks + cost residual rows (ns + nr): 315 at m = 100 */
 #define IHMPC_MAX_DELAY 32 /* io_delay, samples (ihmpc_fmu.tuning.IO_DELAY_MAX) */
 #define IHMPC_MAX_BAD_SAMPLES 1000000 /* max_bad_samples (ihmpc_fmu.measurement.MAX_BAD_SAMPLES_LIMIT) */
 #define GATE_BAD_WEIGHT 4 /* a bad sample adds this to the fault count (ihmpc_fmu.measurement.BAD_WEIGHT) */
@@ -79,6 +85,7 @@ typedef struct {
     double gate_theta, gate_alpha; /* the last good sample, rad */
     int move_started; /* the set point's move (ihmpc_fmu.reference.MoveShaper): reference, its rate, goal, acceleration */
     double move_r, move_v, move_goal, move_a;
+    double law_z[4]; /* a baseline law's state (balance_laws.h): the LQ-MPC's Kalman prediction, the LQR's filters */
 } ihmpc_state;
 
 typedef struct ihmpc_runtime ihmpc_runtime;
