@@ -1,4 +1,4 @@
-"""The IHMPC against its baselines on the same plants and the same test, in one run (issue 11).
+"""The IHMPC against its baselines on the same plants and the same test, in one run.
 
     python benchmarks/compare_controllers.py [--out docs/studies] [--plant nominal|mismatch|both]
 

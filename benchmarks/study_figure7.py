@@ -1,6 +1,6 @@
 """The chapter's Figure 7 (sensitivity to the control horizon m) on our model, without FMUs.
 
-    python benchmarks/study_figure7.py [--out docs/studies] [--workers N]
+    python benchmarks/study_figure7.py [--out docs/studies] [--workers N] [--replot]
 
 Every run is ``cosim.closed_loop.simulate`` (the in-process loop): ``PendulumController`` started
 in balance mode against ``plant_fmu.model`` (SRV02 + ROTPEN, dt = 2 ms), released at alpha = 3 deg,
@@ -174,49 +174,66 @@ def answer(rows) -> list[str]:
 
 
 def figure(data: dict, path: Path) -> None:
-    import matplotlib
+    """figure7.png from figure7.json's runs (``--replot`` redraws it without running)."""
+    from matplotlib.lines import Line2D
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from cosim.figstyle import WIDTH, figure_style, save
 
     rows = data["runs"]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for plant, style in zip(PLANTS, ("-o", "--s"), strict=True):
-        ok = [r for r in _select(rows, tuning="default", plant=plant) if not r["fell"]]
-        ms = [r["m"] for r in ok]
-        axes[0].plot(ms, [r["alpha_p2p_deg"] for r in ok], style, label=f"Tuning(), {plant}: p2p settled")
-        axes[0].plot(ms, [r["alpha_max_all_deg"] for r in ok], style, alpha=0.5,
-                     label=f"Tuning(), {plant}: max |alpha|")
-        axes[1].plot(ms, [r["energy"] for r in ok], style, label=f"Tuning(), {plant}")
-    twin = axes[0].twinx()
-    claim = np.abs(np.array(HORIZONS) - 9.0)
-    twin.plot(HORIZONS, claim, ":", color="grey", label="chapter (qualitative: falls to m = 9, rises beyond)")
-    twin.set_yticks([])
-    twin.legend(loc="lower right", fontsize=7)
-    for real, marker in zip(REALIZATIONS, ("x", "+"), strict=True):
-        for plant in PLANTS:
-            rr = _select(rows, tuning="paper", realization=real, plant=plant)
-            axes[2].plot([r["m"] for r in rr], [r["fall_time"] if r["fell"] else np.nan for r in rr], marker,
-                         ms=8, label=f"paper, {real}, {plant}")
-    axes[0].set(xlabel="m", ylabel="alpha (deg)", title="pendulum oscillation")
-    axes[1].set(xlabel="m", ylabel="sum Vm^2 dt (V^2 s)", title="control energy")
-    axes[2].axhline(START, color="grey", lw=0.8, ls=":", label="square wave starts")
-    axes[2].set(xlabel="m", ylabel="fall time (s)", title="Tuning.paper() as printed: fall time", ylim=(0, 2 * START))
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    with figure_style() as plt:
+        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(WIDTH, 6.6), layout="constrained")
+        handles = []
+        for plant, color in zip(PLANTS, ("tab:blue", "tab:orange"), strict=True):
+            ok = [r for r in _select(rows, tuning="default", plant=plant) if not r["fell"]]
+            ms = [r["m"] for r in ok]
+            handles += axes[0].plot(ms, [r["alpha_p2p_deg"] for r in ok], "-o", color=color, ms=3.5,
+                                    label=rf"Tuning(), {plant}: $\alpha$ peak to peak, settled")
+            handles += axes[0].plot(ms, [r["alpha_max_all_deg"] for r in ok], "--s", color=color, ms=3.5, alpha=0.7,
+                                    label=rf"Tuning(), {plant}: max $|\alpha|$, transients included")
+            axes[1].plot(ms, [r["energy"] for r in ok], "-o", color=color, ms=3.5)
+        for ax in axes[:2]:
+            ax.axvline(9, color="0.4", ls=":", lw=1.0)
+        handles.append(Line2D([], [], color="0.4", ls=":", lw=1.0,
+                              label="m = 9: the chapter's least oscillation (qualitative, no numbers)"))
+        markers = {("output", "nominal"): ("x", -0.18), ("output", "rig_like"): ("+", -0.06),
+                   ("residue", "nominal"): ("1", 0.06), ("residue", "rig_like"): ("2", 0.18)}
+        for real in REALIZATIONS:
+            for plant in PLANTS:
+                rr = [r for r in _select(rows, tuning="paper", realization=real, plant=plant) if r["fell"]]
+                marker, dx = markers.get((real, plant), ("o", 0.0))
+                if rr:
+                    handles += axes[2].plot([r["m"] + dx for r in rr], [r["fall_time"] for r in rr], marker, ms=7,
+                                            mew=1.4, ls="", label=f"Tuning.paper(), {real} realization, {plant}: fell")
+        start = axes[2].axhline(START, color="0.5", lw=0.8, ls="--", label="the square wave starts")
+        handles.append(start)
+        axes[0].set_ylabel(r"$\alpha$ (deg)")
+        axes[0].set_title("pendulum oscillation with the shipped tuning", loc="left", fontsize=8)
+        axes[1].set_ylabel(r"$\sum V_m^2\,\Delta t$ (V$^2$ s)")
+        axes[1].set_title("control energy with the shipped tuning", loc="left", fontsize=8)
+        axes[2].set_ylabel("fall time (s)")
+        axes[2].set_ylim(0, 2 * START)
+        axes[2].set_title("the chapter's tuning as printed: when it fell (markers offset around each m)",
+                          loc="left", fontsize=8)
+        axes[2].set_xlabel("control horizon m (samples of 2 ms)")
+        axes[2].set_xticks(sorted({r["m"] for r in rows}))
+        fig.suptitle("Figure 7 on our model: sensitivity to the control horizon m (in-process loop, 12 s runs)")
+        fig.legend(handles=handles, loc="outside lower center", ncol=2, frameon=False, fontsize=7)
+        save(fig, path)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="docs/studies", help="folder for figure7.json, .md, .png")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--replot", action="store_true", help="redraw figure7.png and figure7.md from OUT/figure7.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        data = json.loads((out / "figure7.json").read_text())
+        (out / "figure7.md").write_text(markdown(data))
+        figure(data, out / "figure7.png")
+        return 0
     with ProcessPoolExecutor(max(1, args.workers)) as pool:
         rows = list(pool.map(run, cases()))
     data = dict(setup=SETUP, chapter=CHAPTER, runs=rows, answer=answer(rows))

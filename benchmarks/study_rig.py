@@ -1,4 +1,4 @@
-"""Rig-grade study of the IHMPC (issue 11): the arm's creep under friction and the voltage chatter.
+"""Rig-grade study of the IHMPC: the arm's creep under friction and the voltage chatter.
 
     python benchmarks/study_rig.py [--out docs/studies] [--workers N] [--report]
 
@@ -50,7 +50,7 @@ BALANCE_DURATION, BALANCE_FROM = 10.0, 5.0
 RIG = Mismatch.rig_like(P, noise_seed=1)
 SEEDS = (0, 1, 2)
 FALL = math.radians(45.0)
-#: the issue's peer, a condensed LQ-MPC + steady-state Kalman filter (issue 11's table)
+#: the practitioner's peer, a condensed LQ-MPC + steady-state Kalman filter (the baselines' table)
 PEER = {"nominal": dict(alpha_max=1.89, iae=360.0, level_end=(0.07, 0.60)),
         "full": dict(alpha_max=1.95, iae=358.0, level_end=(0.3, 0.8))}
 #: this study was made at m = 9 with steps as they are (the default then); docs/studies/moves.md has m = 20
@@ -206,7 +206,7 @@ def targets(results: dict) -> list[str]:
     runs = {r["label"]: r for r in results["runs"]}
     before, after = runs["before (R 0.098, Qd 0)"], runs["after: Tuning()"]
     peer, paper = results["peer"], results["paper"]
-    rows = ["## Targets (issue 11)", "", "| case | target | before | after | met |", "|---|---|---|---|---|"]
+    rows = ["## Targets (rig grade)", "", "| case | target | before | after | met |", "|---|---|---|---|---|"]
 
     def row(case, target, b, a, ok):
         rows.append(f"| {case} | {target} | {b} | {a} | {'yes' if ok else 'no'} |")

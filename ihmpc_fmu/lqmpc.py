@@ -1,6 +1,6 @@
 """The practitioner's peer of the IHMPC: a condensed LQ-MPC with a steady-state Kalman filter.
 
-Written the way it is usually written for the rotary pendulum (issue 11's baseline): the 4-state
+Written the way it is usually written for the rotary pendulum (the practitioner's baseline): the 4-state
 linearization ``p.linearization()`` discretized with a zero-order hold at ``dt``, extended with the
 last input so that the decision variable is the move ``du``; the output weight ``Qy`` on
 ``[theta - theta_ref, alpha]``, the move weight ``R``, a Riccati terminal cost (the DARE of the

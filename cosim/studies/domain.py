@@ -1,5 +1,5 @@
 """The domain of attraction in balance mode: from which initial pendulum states each controller
-catches and holds the pendulum, under which input limits (issue 12).
+catches and holds the pendulum, under which input limits.
 
 Each point is one run of :func:`cosim.closed_loop.simulate` on the nominal plant (SRV02 + ROTPEN,
 no mismatch, no noise: deterministic) from ``x0 = (0, alpha0, 0, alpha_dot0)``, the controller in

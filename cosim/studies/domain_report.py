@@ -11,10 +11,15 @@
 ``domain.md``
     The table of areas (deg x rad/s), rows controller x u limit, columns du limit.
 ``domain.png``
-    The regions overlaid at the main limits (|du| <= 1 V, |u| <= 12 V if studied), areas in the
-    legend, the points where the hard variant's first QP had no solution hatched.
+    The regions at the main limits (|du| <= 1 V, |u| <= 12 V if studied) as outlines, the
+    slacked IHMPC's filled and on top, areas in the legend, the points where the hard variant's
+    first QP had no solution hatched.
 ``domain_limits.png``
-    The same for every pair of limits: rows u limit, columns du limit.
+    The same for every pair of limits: rows u limit, columns du limit, the areas and the grid
+    size in each panel's title.
+
+:func:`replot` draws both figures again from ``domain.json`` and ``domain.csv``
+(``python -m cosim.studies.domain_report FOLDER``).
 """
 
 from __future__ import annotations
@@ -99,6 +104,12 @@ def markdown(s: DomainSettings, found: list[dict]) -> str:
 
 
 # ---------------------------------------------------------------- figures
+#: drawing order, bottom first: the headline region (the slacked IHMPC) is drawn last, on top
+DRAW_ORDER = ("ihmpc-hard", "lqr", "lqmpc", "ihmpc")
+LINESTYLES = {"ihmpc": "-", "ihmpc-hard": "-", "lqr": "--", "lqmpc": "-."}
+SHORT = {"ihmpc": "IHMPC", "ihmpc-hard": "hard", "lqr": "LQR", "lqmpc": "LQ-MPC"}
+
+
 def _padded(mask: np.ndarray):
     """The grid one cell wider on every side, the mask 0 there: a region's edge lies half a cell
     outside its outer points, so a full mask draws the whole rectangle."""
@@ -110,74 +121,120 @@ def _padded(mask: np.ndarray):
 
 
 def _panel(ax, s: DomainSettings, rows, found, du, u, small: bool) -> list:
+    """One pair of limits: each controller's region as an outline (the slacked IHMPC's also
+    filled, drawn on top), the points where the hard variant's first QP had no solution hatched,
+    the +-hold-angle lines; returns the legend handles."""
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = []
-    for c in s.controllers:
+    handles = {}
+    order = [c for c in DRAW_ORDER if c in s.controllers] + [c for c in s.controllers if c not in DRAW_ORDER]
+    for c in order:
         d = du if BLOCKS[c].rate_limited else None
         held, failed = masks(s, rows, c, d, u)
         a = _area_of(found, c, du, u)
         color = COLORS.get(c, "tab:gray")
-        if held.any():
-            x, y, z = _padded(held)
-            ax.contourf(x, y, z, levels=[0.5, 1.5], colors=[color], alpha=0.3)
-            ax.contour(x, y, z, levels=[0.5], colors=[color], linewidths=1.2)
-        text = f"{a['area']:.0f}" if small else f"{a['area']:.1f} deg·rad/s"
-        handles.append(Patch(facecolor=color, edgecolor=color, alpha=0.4, label=f"{BLOCKS[c].label}: {text}"))
+        ls = LINESTYLES.get(c, "-")
+        lw = 1.8 if c == "ihmpc" else 1.3
         if failed.any():
             x, y, z = _padded(failed)
-            ax.contourf(x, y, z, levels=[0.5, 1.5], colors="none", hatches=["//"])
+            ax.contourf(x, y, z, levels=[0.5, 1.5], colors="none", hatches=["//"], zorder=1)
             n = f"{a['first_qp_failed']}/{a['points']}"
-            label = f"{c}: first QP infeasible" if small else f"{BLOCKS[c].label}: first QP infeasible ({n} points)"
-            handles.append(Patch(facecolor="none", edgecolor="0.65", hatch="//", label=label))
+            handles[c + ":failed"] = Patch(facecolor="none", edgecolor="0.75", hatch="//",
+                                           label=f"{BLOCKS[c].label}: first QP infeasible ({n} points)")
+        if held.any():
+            x, y, z = _padded(held)
+            if c == "ihmpc":
+                ax.contourf(x, y, z, levels=[0.5, 1.5], colors=[color], alpha=0.18, zorder=2)
+            ax.contour(x, y, z, levels=[0.5], colors=[color], linewidths=lw, linestyles=[ls], zorder=3)
+        label = f"{BLOCKS[c].label}: {a['area']:.1f} deg x rad/s held"
+        handles[c] = (Patch(facecolor=color, edgecolor=color, alpha=0.35, lw=lw, label=label) if c == "ihmpc"
+                      else Line2D([], [], color=color, ls=ls, lw=lw, label=label))
+    hold = math.degrees(HOLD_ANGLE)
     for side in (-1, 1):
-        ax.axvline(side * math.degrees(HOLD_ANGLE), color="0.5", linestyle="--", linewidth=0.8)
+        ax.axvline(side * hold, color="0.45", linestyle=(0, (4, 3)), linewidth=0.7, zorder=1)
+    handles["hold"] = Line2D([], [], color="0.45", ls=(0, (4, 3)), lw=0.7,
+                             label=rf"$|\alpha_0|$ = {hold:g} deg: a run that reaches it has fallen")
     ax.set_xlim(*ALPHA0_RANGE_DEG)
     ax.set_ylim(*ALPHA_DOT0_RANGE)
     ax.grid(alpha=0.3)
-    return handles
+    keys = [c for c in s.controllers if c in handles] + [k for k in handles if k.endswith(":failed")] + ["hold"]
+    return [handles[k] for k in keys]
+
+
+def _fmt_area(a: float) -> str:
+    return f"{a:.0f}" if a >= 10 else f"{a:.1f}"
 
 
 def draw_figures(out: Path, s: DomainSettings, rows: list[dict], found: list[dict]) -> list[Path]:
-    import matplotlib
+    from ..figstyle import WIDTH, figure_style, save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    plt.rcParams["hatch.color"] = "0.65"
-    plt.rcParams["hatch.linewidth"] = 0.6
     du, u = s.main()
-    fig, ax = plt.subplots(figsize=(7.5, 5.2))
-    handles = _panel(ax, s, rows, found, du, u, small=False)
-    ax.set_xlabel("alpha0 (deg)")
-    ax.set_ylabel("alpha_dot0 (rad/s)")
-    n = s.grid_size(du, u)
-    ax.set_title(f"Caught and held for {s.duration:g} s in balance mode, |du| <= {du:g} V, |u| <= {u:g} V "
-                 f"({n} x {n} points)", fontsize=10)
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=8)
-    fig.tight_layout()
-    paths = [out / "domain.png"]
-    fig.savefig(paths[0], dpi=90)
-    plt.close(fig)
+    paths = []
+    with figure_style() as plt:
+        fig, ax = plt.subplots(figsize=(WIDTH, 5.4), layout="constrained")
+        handles = _panel(ax, s, rows, found, du, u, small=False)
+        ax.set_xlabel(r"initial pendulum angle $\alpha_0$ (deg)")
+        ax.set_ylabel(r"initial pendulum rate $\dot\alpha_0$ (rad/s)")
+        n = s.grid_size(du, u)
+        ax.set_title(f"Domain of attraction: caught and held {s.duration:g} s in balance mode\n"
+                     f"|du| <= {du:g} V, |u| <= {u:g} V, {n} x {n} initial states, nominal plant")
+        fig.legend(handles=handles, loc="outside lower center", ncol=2, frameon=False)
+        paths.append(save(fig, out / "domain.png"))
 
-    nr, nc = len(s.u_max), len(s.du_max)
-    fig, axes = plt.subplots(nr, nc, figsize=(3.4 * nc, 2.7 * nr + 0.6), sharex=True, sharey=True, squeeze=False)
-    for r, uu in enumerate(s.u_max):
-        for k, dd in enumerate(s.du_max):
-            ax = axes[r, k]
-            handles = _panel(ax, s, rows, found, dd, uu, small=True)
-            ax.set_title(f"|du| <= {dd:g} V, |u| <= {uu:g} V", fontsize=9)
-            ax.legend(handles=handles, loc="upper right", fontsize=6, framealpha=0.8, handlelength=1.0)
-            if r == nr - 1:
-                ax.set_xlabel("alpha0 (deg)")
-            if k == 0:
-                ax.set_ylabel("alpha_dot0 (rad/s)")
-    fig.suptitle("Area held (deg x rad/s) against the input limits", fontsize=10)
-    fig.tight_layout()
-    paths.append(out / "domain_limits.png")
-    fig.savefig(paths[1], dpi=72)
-    plt.close(fig)
+        nr, nc = len(s.u_max), len(s.du_max)
+        fig, axes = plt.subplots(nr, nc, figsize=(WIDTH, 2.3 * nr + 1.6), sharex=True, sharey=True, squeeze=False,
+                                 layout="constrained")
+        for r, uu in enumerate(s.u_max):
+            for k, dd in enumerate(s.du_max):
+                ax = axes[r, k]
+                handles = _panel(ax, s, rows, found, dd, uu, small=True)
+                n = s.grid_size(dd, uu)
+                held = " ".join(f"{SHORT.get(c, c)} {_fmt_area(_area_of(found, c, dd, uu)['area'])}"
+                                for c in s.controllers)
+                ax.set_title(f"|du| <= {dd:g} V, |u| <= {uu:g} V ({n} x {n})\n{held}", fontsize=7.5)
+                ax.set_xticks([-20, 0, 20])
+                ax.set_yticks([-5, 0, 5])
+                ax.tick_params(labelsize=7)
+                if r == nr - 1:
+                    ax.set_xlabel(r"$\alpha_0$ (deg)")
+                if k == 0:
+                    ax.set_ylabel(r"$\dot\alpha_0$ (rad/s)")
+        for h in handles:  # the areas are in each panel's title
+            h.set_label(h.get_label().split(":")[0] if "held" in h.get_label() else h.get_label().split(" (")[0])
+        fig.suptitle("Area held (deg x rad/s, in each panel's title) against the input limits; "
+                     "grid points per axis in brackets", fontsize=9)
+        fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False, fontsize=7)
+        paths.append(save(fig, out / "domain_limits.png"))
     return paths
+
+
+def replot(folder: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Draw ``domain.png`` and ``domain_limits.png`` again from a study's ``domain.json`` and
+    ``domain.csv`` (into ``out``, default the same folder), without running anything."""
+    import json
+
+    folder = Path(folder)
+    meta = json.loads((folder / "domain.json").read_text())
+    st = meta["settings"]
+    s = DomainSettings(size=st["size"], du_max=tuple(st["du_max"]), u_max=tuple(st["u_max"]),
+                       controllers=tuple(st["controllers"]), duration=st["duration"], limits_size=st.get("limits_size"))
+    rows = read_table(folder / "domain.csv")
+    return draw_figures(Path(out or folder), s, rows, areas(s, rows))
+
+
+def read_table(path: str | Path) -> list[dict]:
+    """``domain.csv`` back as the rows of :func:`table`."""
+    def num(v):
+        return None if v == "" else float(v)
+
+    with open(path, newline="") as f:
+        return [{"controller": r["controller"], "du_max": num(r["du_max"]), "u_max": float(r["u_max"]),
+                 "alpha0_deg": float(r["alpha0_deg"]), "alpha_dot0": float(r["alpha_dot0"]),
+                 "held": r["held"] == "1", "left_time": num(r["left_time"]), "end_alpha_deg": num(r["end_alpha_deg"]),
+                 "peak_u": num(r["peak_u"]), "first_qp_status": int(float(r["first_qp_status"])),
+                 "first_qp_failed": r["first_qp_failed"] == "1", "error": r["error"] or None}
+                for r in csv.DictReader(f)]
 
 
 # ---------------------------------------------------------------- all files
@@ -220,3 +277,10 @@ def write(out: Path, s: DomainSettings, tasks: list[dict], records: dict[str, di
         "tasks": len(tasks), "tasks_infra": sum(1 for r in records.values() if r.get("infra")),
         "wall_time_s": wall_time, "files": [p.name for p in files]})
     return found, files
+
+
+if __name__ == "__main__":
+    import sys
+
+    print("wrote " + ", ".join(str(p) for p in replot(sys.argv[1] if len(sys.argv) > 1 else "docs/studies",
+                                                      sys.argv[2] if len(sys.argv) > 2 else None)))

@@ -6,11 +6,11 @@
     catch, transients included), of the arm (RMS of theta - theta_ref) and the control energy
     (sum Vm^2 dt) against ``controller.m`` (or the first numeric grid parameter); one line per
     value of the other grid parameters (e.g. ``controller.tuning``), mean over the random samples.
-    A point where every sample fell has no steady state: it is a red x at the bottom, labelled
-    with the time of the fall.
+    A point where every sample fell has no steady state: its fall time (median over its samples)
+    is in a panel of its own at the bottom.
 ``robustness.png``
     For each ``--random`` parameter: the pendulum oscillation of each sample against the drawn
-    value (fallen samples as red x at the top), and a histogram of the oscillation of the samples
+    value (fallen samples as red x on a strip above the axes), and a histogram of the oscillation of the samples
     that stayed up, with the fell fraction in the title.
 
 ``robustness_map.png``
@@ -22,6 +22,7 @@
     colour scale per row (:func:`map_grids`; cells of runs that fell or failed are grey).
 
 Points whose run failed (an ``error``) are left out of all of them: they are failures, not falls.
+:func:`replot` draws them again from a sweep's folder (``python -m cosim.sweep.plots FOLDER``).
 """
 
 from __future__ import annotations
@@ -105,7 +106,9 @@ def _cell_text(metric: str, value: float, kept: float) -> str:
 def _write_map(plt, data: dict, out_dir: Path, title: str) -> Path:
     keys = list(data["columns"])
     xs, ys = data["xs"], data["ys"]
-    size = (1.6 + (0.6 * len(xs) + 1.2) * len(keys), 1.6 + (0.34 * len(ys) + 0.6) * len(MAP_ROWS))
+    from ..figstyle import WIDTH, save
+
+    size = (max(WIDTH, 1.6 + (0.6 * len(xs) + 1.2) * len(keys)), 1.6 + (0.34 * len(ys) + 0.6) * len(MAP_ROWS))
     fig, axs = plt.subplots(len(MAP_ROWS), len(keys), figsize=size, squeeze=False, layout="constrained")
     readable = len(xs) <= 12 and len(ys) <= 12
     for ri, (metric, label) in enumerate(MAP_ROWS):
@@ -132,23 +135,168 @@ def _write_map(plt, data: dict, out_dir: Path, title: str) -> Path:
             if ri == 0 and data["categorical"]:
                 ax.set_title(_label(data["categorical"], key), fontsize=9)
             if ri == len(MAP_ROWS) - 1:
-                ax.set_xlabel(data["x"], fontsize=8)
+                ax.set_xlabel(param_label(data["x"]), fontsize=8)
             if ci == 0:
-                ax.set_ylabel(data["y"], fontsize=8)
+                ax.set_ylabel(param_label(data["y"]), fontsize=8)
+            ax.grid(False)
         fig.colorbar(im, ax=list(axs[ri, :]), fraction=0.04, pad=0.02).set_label(label, fontsize=7)
     fig.suptitle(f"robustness map - {title}", fontsize=10)
-    path = out_dir / "robustness_map.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save(fig, out_dir / "robustness_map.png")
+
+
+def param_label(name: str) -> str:
+    """``instance.variable`` with its unit from the FMUs' variable tables: ``plant.tau_coulomb
+    (N.m)``; the name alone where no unit is known."""
+    inst, _, var = name.rpartition(".")
+    unit = None
+    try:
+        if inst == "plant":
+            from plant_fmu.build import VARIABLES
+
+            unit = next((v.unit for v in VARIABLES if v.name == var), None)
+        elif inst == "controller":
+            from ihmpc_fmu.fmu.variables import variables
+
+            unit = next((v.unit for v in variables() if v.name == var), None)
+    except ImportError:  # pragma: no cover - the FMU packages are part of the project
+        unit = None
+    if name == "controller.m":
+        return "control horizon m (samples)"
+    return f"{name} ({unit})" if unit and unit != "1" else name
+
+
+FIG7_PANELS = (("alpha_max_all_deg", r"max $|\alpha|$ (deg)", "pendulum: max |alpha| after catch + settle"),
+               ("alpha_rms_deg", r"$\alpha$ RMS (deg)", "pendulum: RMS over the settled windows"),
+               ("theta_err_rms_deg", r"$\theta-\theta_{ref}$ RMS (deg)", "arm: RMS over the settled windows"),
+               ("energy", r"$\sum V_m^2\,\Delta t$ (V$^2$ s)", "control energy after the catch"))
+
+
+def _figure7(plt, rows: list[dict], names: list[str], xname: str, out_dir: Path, title: str) -> Path:
+    """Figure 7: one line per value of the other grid parameters (mean over the random samples,
+    the spread as error bars); where every sample of a point fell, its fall time in a panel of
+    its own (no steady state to show above)."""
+    from matplotlib.ticker import MaxNLocator
+
+    from ..figstyle import WIDTH, save
+
+    others = [n for n in names if n != xname]
+    falls = any(r.get("fell") for r in rows)
+    npan = len(FIG7_PANELS) + (1 if falls else 0)
+    fig, axs = plt.subplots(npan, 1, sharex=True, figsize=(WIDTH, 1.55 * npan + 1.3), layout="constrained")
+    handles = {}
+    all_x = sorted({_num(r[xname]) for r in rows})
+    for gi, key in enumerate(_groups(rows, others)):
+        color = f"C{gi % 10}"
+        sel = [r for r in rows if tuple(r.get(o) for o in others) == key]
+        xs = sorted({_num(r[xname]) for r in sel})
+        for ax, (metric, _ylabel, _note) in zip(axs, FIG7_PANELS, strict=False):
+            ys, es = [], []
+            for x in xs:
+                up = [_num(r.get(metric)) for r in sel if _num(r[xname]) == x and not r.get("fell")]
+                up = [v for v in up if math.isfinite(v)]
+                ys.append(np.mean(up) if up else math.nan)
+                es.append(np.std(up) if len(up) > 1 else 0.0)
+            if not np.any(np.isfinite(ys)):
+                continue  # nothing stayed up in this group: it is only in the fall panel
+            if any(e > 0 for e in es):
+                art = ax.errorbar(xs, ys, yerr=es, fmt="-o", color=color, ms=3.5, lw=1, capsize=2)
+            else:
+                art = ax.plot(xs, ys, "-o", color=color, ms=3.5, lw=1)[0]
+            handles.setdefault(("up", key), (art, _label(others, key)))
+        if falls:
+            fx, ft = [], []
+            for x in xs:
+                at = [r for r in sel if _num(r[xname]) == x]
+                down = [_num(r.get("fall_time")) for r in at if r.get("fell")]
+                down = [v for v in down if math.isfinite(v)]
+                if down:
+                    fx.append(x)
+                    ft.append(float(np.median(down)))
+            if fx:
+                art = axs[-1].plot(fx, ft, "x", color=color, ms=6, mew=1.8)[0]
+                handles.setdefault(("fell", key), (art, f"fell: {_label(others, key)} (median fall time)"))
+    for ax, (_m, ylabel, note) in zip(axs, FIG7_PANELS, strict=False):
+        ax.set_ylabel(ylabel)
+        ax.set_title(note, fontsize=7.5, loc="left", color="0.3", pad=2)
+    if falls:
+        axs[-1].set_ylabel("fall time (s)")
+        axs[-1].set_ylim(bottom=0)
+        axs[-1].set_title("points where every run fell (no steady state above)", fontsize=7.5, loc="left",
+                          color="0.3", pad=2)
+    axs[-1].set_xlabel(param_label(xname))
+    axs[-1].xaxis.set_major_locator(MaxNLocator(integer=True) if all(float(x).is_integer() for x in all_x)
+                                    else MaxNLocator())
+    if len(all_x) <= 16:
+        axs[-1].set_xticks(all_x)
+    fig.suptitle(f"Figure 7: sensitivity analysis on {param_label(xname)}\n{title}")
+    fig.legend([h for h, _ in handles.values()], [lab for _, lab in handles.values()], loc="outside lower center",
+               ncol=min(3, max(1, len(handles))), frameon=False)
+    return save(fig, out_dir / "figure7.png")
+
+
+def _robustness(plt, rows: list[dict], names: list[str], random: list[str], failed: int, out_dir: Path,
+                title: str) -> Path:
+    """For each --random parameter the settled alpha RMS of every sample against the drawn value
+    (fallen samples as red x on a strip above the axes), and a histogram of the samples that
+    stayed up."""
+    from matplotlib.lines import Line2D
+
+    from ..figstyle import WIDTH, save
+
+    metric = "alpha_rms_deg"
+    npan = len(random) + 1
+    ncol = min(3, npan)
+    nrow = -(-npan // ncol)
+    fig, grid_axs = plt.subplots(nrow, ncol, figsize=(WIDTH, 2.6 * nrow + 1.2), squeeze=False, layout="constrained")
+    flat = list(grid_axs.ravel())
+    for ax in flat[npan:]:
+        ax.set_visible(False)
+    axs = flat[:npan]
+    keys = _groups(rows, names)
+    handles = {}
+    any_fell = False
+    every = [v for v in (_num(r.get(metric)) for r in rows if not r.get("fell")) if math.isfinite(v)]
+    bins = np.histogram_bin_edges(every, bins=min(30, max(5, len(every) // 3))) if every else 10  # shared by the groups
+    for gi, key in enumerate(keys):
+        sel = [r for r in rows if tuple(r.get(o) for o in names) == key]
+        color = f"C{gi % 10}"
+        label = _label(names, key) if names else "samples"
+        for ax, rn in zip(axs, random, strict=False):
+            up = [r for r in sel if not r.get("fell")]
+            down = [r for r in sel if r.get("fell")]
+            art = ax.plot([_num(r[rn]) for r in up], [_num(r.get(metric)) for r in up], "o", ms=3, color=color,
+                          alpha=0.75)[0]
+            handles.setdefault(key, (art, label))
+            if down:
+                any_fell = True
+                ax.plot([_num(r[rn]) for r in down], [1.04] * len(down), "x", color="tab:red", ms=5, clip_on=False,
+                        transform=ax.get_xaxis_transform())
+        vals = [_num(r.get(metric)) for r in sel if not r.get("fell")]
+        vals = [v for v in vals if math.isfinite(v)]
+        if vals:
+            axs[-1].hist(vals, bins=bins, color=color, alpha=0.6)
+    for ax, rn in zip(axs, random, strict=False):
+        ax.set_xlabel(param_label(rn))
+        ax.set_ylabel(r"$\alpha$ RMS, settled (deg)")
+    fell = sum(1 for r in rows if r.get("fell"))
+    axs[-1].set_xlabel(r"$\alpha$ RMS, settled (deg)")
+    axs[-1].set_ylabel("samples (count)")
+    axs[-1].set_title(f"fell: {fell}/{len(rows)} ({100.0 * fell / len(rows):.0f} %)"
+                      + (f"; {failed} failed, not shown" if failed else ""), fontsize=8)
+    legend = list(handles.values())
+    if any_fell:
+        legend.append((Line2D([], [], ls="", marker="x", color="tab:red"), "fell (above the axes)"))
+    fig.suptitle(f"Mismatch robustness: pendulum oscillation against each drawn parameter\n{title}")
+    fig.legend([h for h, _ in legend], [lab for _, lab in legend], loc="outside lower center",
+               ncol=min(4, len(legend)), frameon=False)
+    return save(fig, out_dir / "robustness.png")
 
 
 def write_sweep_figures(rows: list[dict], names: list[str], random: list[str], out_dir: str | Path,
                         title: str = "") -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """``figure7.png`` (a numeric grid parameter), ``robustness.png`` (``--random`` parameters),
+    ``robustness_map.png`` (two numeric grid parameters) from the rows of ``sweep.csv``."""
+    from ..figstyle import figure_style
 
     out_dir = Path(out_dir)
     files: list[Path] = []
@@ -159,107 +307,33 @@ def write_sweep_figures(rows: list[dict], names: list[str], random: list[str], o
     numeric = [n for n in names if all(isinstance(r.get(n), int | float) and not isinstance(r.get(n), bool)
                                        for r in rows)]
     xname = "controller.m" if "controller.m" in numeric else (numeric[0] if numeric else None)
-    if xname is not None:
-        others = [n for n in names if n != xname]
-        panels = [("alpha_max_all_deg", None, r"max $|\alpha|$ (deg)",
-                   "pendulum: max |alpha| after catch + settle, transients included"),
-                  ("alpha_rms_deg", None, r"$\alpha$ RMS (deg)", "pendulum: RMS over the settled windows"),
-                  ("theta_err_rms_deg", None, r"$\theta-\theta_{ref}$ RMS (deg)", "arm: RMS over the settled windows"),
-                  ("energy", None, r"$\sum V_m^2\,\Delta t$ (V$^2$ s)", "control energy after the catch")]
-        fig, axs = plt.subplots(len(panels), 1, sharex=True, figsize=(7.5, 10))
-        for gi, key in enumerate(_groups(rows, others)):
-            color = f"C{gi % 10}"
-            sel = [r for r in rows if tuple(r.get(o) for o in others) == key]
-            xs = sorted({_num(r[xname]) for r in sel})
-            for ax, (main, second, _ylabel, _note) in zip(axs, panels, strict=True):
-                for metric, style in ((main, "-o"), (second, "--s")):
-                    if metric is None:
-                        continue
-                    ys, es, fell_x, fell_t = [], [], [], []
-                    for x in xs:
-                        at = [r for r in sel if _num(r[xname]) == x]
-                        up = [_num(r.get(metric)) for r in at if not r.get("fell")]
-                        up = [v for v in up if math.isfinite(v)]
-                        ys.append(np.mean(up) if up else math.nan)
-                        es.append(np.std(up) if len(up) > 1 else 0.0)
-                        if all(r.get("fell") for r in at):
-                            fell_x.append(x)
-                            ft = [_num(r.get("fall_time")) for r in at]
-                            fell_t.append(np.nanmedian(ft) if np.any(np.isfinite(ft)) else math.nan)
-                    lab = _label(others, key) if metric == main else None
-                    if any(e > 0 for e in es):
-                        ax.errorbar(xs, ys, yerr=es, fmt=style, color=color, ms=4, lw=1, capsize=2, label=lab)
-                    else:
-                        ax.plot(xs, ys, style, color=color, ms=4, lw=1, label=lab)
-                    if fell_x and metric == main:
-                        ax.plot(fell_x, [0.80 - 0.08 * gi] * len(fell_x), "x", color="tab:red", ms=7, mew=2,
-                                transform=ax.get_xaxis_transform(),
-                                label=f"fell ({_label(others, key)})" if ax is axs[0] else None)
-                        if ax is axs[0]:
-                            for x, ft in zip(fell_x, fell_t, strict=True):
-                                if math.isfinite(ft):
-                                    ax.annotate(f"{ft:.2f} s", (x, 0.80 - 0.08 * gi),
-                                                xycoords=("data", "axes fraction"), textcoords="offset points",
-                                                xytext=(4, 2), fontsize=6, color="tab:red")
-        for ax, (_m, _s, ylabel, note) in zip(axs, panels, strict=True):
-            ax.set_ylabel(ylabel)
-            ax.grid(True, lw=0.3)
-            ax.text(0.99, 0.97, note, transform=ax.transAxes, ha="right", va="top", fontsize=7, color="0.35")
-        handles, labels = axs[0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="upper center", ncol=min(4, max(1, len(labels))), fontsize=7,
-                   bbox_to_anchor=(0.5, 0.965), frameon=False)
-        axs[-1].set_xlabel(xname + (" (control horizon)" if xname == "controller.m" else ""))
-        fig.suptitle(f"Figure 7: sensitivity analysis on {xname} - {title}", fontsize=10, y=0.995)
-        fig.tight_layout(rect=(0, 0, 1, 0.95))
-        files.append(out_dir / "figure7.png")
-        fig.savefig(files[-1], dpi=110)
-        plt.close(fig)
-
-    if random:
-        metric = "alpha_rms_deg"
-        npan = len(random) + 1
-        ncol = min(3, npan)
-        nrow = -(-npan // ncol)
-        fig, grid_axs = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 3.4 * nrow), squeeze=False)
-        flat = list(grid_axs.ravel())
-        for ax in flat[npan:]:
-            ax.set_visible(False)
-        axs = flat[:npan]
-        keys = _groups(rows, names)
-        for gi, key in enumerate(keys):
-            sel = [r for r in rows if tuple(r.get(o) for o in names) == key]
-            color = f"C{gi % 10}"
-            for ax, rn in zip(axs, random, strict=False):
-                up = [r for r in sel if not r.get("fell")]
-                down = [r for r in sel if r.get("fell")]
-                ax.plot([_num(r[rn]) for r in up], [_num(r.get(metric)) for r in up], "o", ms=3, color=color,
-                        alpha=0.7, label=_label(names, key) if len(keys) > 1 else None)
-                if down:
-                    ax.plot([_num(r[rn]) for r in down], [0.95] * len(down), "x", color="tab:red", ms=6,
-                            transform=ax.get_xaxis_transform(), label="fell" if gi == 0 else None)
-            vals = [_num(r.get(metric)) for r in sel if not r.get("fell")]
-            vals = [v for v in vals if math.isfinite(v)]
-            if vals:
-                axs[-1].hist(vals, bins=min(30, max(5, len(vals) // 3)), color=color, alpha=0.6,
-                             label=_label(names, key) if len(keys) > 1 else None)
-        for ax, rn in zip(axs, random, strict=False):
-            ax.set_xlabel(rn)
-            ax.set_ylabel(r"$\alpha$ RMS, settled (deg)")
-            ax.grid(True, lw=0.3)
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=7)
-        fell = sum(1 for r in rows if r.get("fell"))
-        axs[-1].set_xlabel(r"$\alpha$ RMS, settled (deg)")
-        axs[-1].set_ylabel("samples")
-        axs[-1].set_title(f"fell: {fell}/{len(rows)} ({100.0 * fell / len(rows):.0f} %)"
-                          + (f"; {failed} failed, not shown" if failed else ""), fontsize=9)
-        fig.suptitle(f"mismatch robustness - {title}", fontsize=10)
-        fig.tight_layout()
-        files.append(out_dir / "robustness.png")
-        fig.savefig(files[-1], dpi=110)
-        plt.close(fig)
-
-    data = map_grids(rows, names)
-    if data is not None:
-        files.append(_write_map(plt, data, out_dir, title))
+    with figure_style() as plt:
+        if xname is not None:
+            files.append(_figure7(plt, rows, names, xname, out_dir, title))
+        if random:
+            files.append(_robustness(plt, rows, names, random, failed, out_dir, title))
+        data = map_grids(rows, names)
+        if data is not None:
+            files.append(_write_map(plt, data, out_dir, title))
     return files
+
+
+def replot(folder: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Draw a sweep's figures again from its ``sweep.csv`` and ``sweep.json`` (into ``out``,
+    default the same folder), without running anything."""
+    import json
+
+    from .storage import read_sweep_csv
+
+    folder = Path(folder)
+    manifest = json.loads((folder / "sweep.json").read_text())
+    names = [n for n, _ in manifest.get("grid", [])]
+    random = [n for n, _ in manifest.get("random", [])]
+    title = f"{manifest.get('scenario', '')} scenario"
+    return write_sweep_figures(read_sweep_csv(folder / "sweep.csv"), names, random, Path(out or folder), title=title)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print("wrote " + ", ".join(str(p) for p in replot(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None)))

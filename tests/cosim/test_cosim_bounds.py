@@ -1,4 +1,4 @@
-"""Bounds checked before any work, and bad input as one line with exit code 2 (issue 10, section 4):
+"""Bounds checked before any work, and bad input as one line with exit code 2:
 sizes, time settings, physics and tuning, summary settings, paths, options."""
 
 from __future__ import annotations

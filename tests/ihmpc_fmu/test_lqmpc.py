@@ -1,4 +1,4 @@
-"""The LQ-MPC + Kalman baseline (issue 11's peer): its QP, filter, limits and failure policy."""
+"""The LQ-MPC + Kalman baseline (the practitioner's peer): its QP, filter, limits and failure policy."""
 
 from __future__ import annotations
 

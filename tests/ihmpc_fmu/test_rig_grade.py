@@ -1,4 +1,4 @@
-"""Issue 11's rig-grade targets for Tuning(): the arm reaches each level under friction and a dead
+"""The rig-grade targets for Tuning(): the arm reaches each level under friction and a dead
 zone, and the voltage does not chatter in balance (docs/studies/rig_grade.md)."""
 
 import math

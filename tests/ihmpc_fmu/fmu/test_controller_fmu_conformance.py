@@ -1,4 +1,4 @@
-"""IHMPCControllerPy.fmu against FMI 2.0 rules a host relies on (issue 10, section 3): instantiation
+"""IHMPCControllerPy.fmu against FMI 2.0 rules a host relies on : instantiation
 arguments, doStep arguments and times, what may be set when, recovery after fmi2Error, strings."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Python hosts exit cleanly after using IHMPCControllerPy.fmu (issue 10: "corrupted double-linked list",
+"""Python hosts exit cleanly after using IHMPCControllerPy.fmu (once: "corrupted double-linked list",
 exit 134, in 12 of 50 runs; measured here 15 of 100 without the shim's exit handler, 0 of 100 with it;
 the rate depends on the heap layout, so the second test makes the fault deterministic).
 
