@@ -260,20 +260,20 @@ FINDINGS = """## What causes what
 
 
 def plot(res: dict, path: Path) -> None:
-    import matplotlib
+    from cosim.figstyle import WIDTH, use_style
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = use_style()
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(WIDTH, 3.4))
     for n, style in (("before", ":"), ("after", "-"), ("lqmpc", "--")):
         tr = res["waves"][n]["60"].get("trace")
         if tr:
-            a1.plot(tr["t"], tr["theta"], style, label=n)
+            a1.plot(tr["t"], tr["theta"], style, label={"before": "m = 9, steps (before)", "after": "Tuning()",
+                                                        "lqmpc": "LQ-MPC + Kalman"}[n])
     tr = res["waves"]["after"]["60"].get("trace")
     if tr:
         a1.plot(tr["t"], tr["ref"], "k", lw=0.6, label="set point")
-    a1.set(xlabel="t, s", ylabel="theta, deg", title="+-60 deg square wave, full mismatch")
+    a1.set(xlabel="time (s)", ylabel=r"arm angle $\theta$ (deg)", title="+-60 deg square wave, full mismatch")
     for k, mk in zip(PULSE_LIMITS, ("o-", "s--"), strict=True):
         xs = [float(s) for s in res["pulses"][k]]
         ys = [res["pulses"][k][s]["theta_max"] for s in res["pulses"][k]]
@@ -281,8 +281,9 @@ def plot(res: dict, path: Path) -> None:
         fallen = [(x, y) for x, y, s in zip(xs, ys, res["pulses"][k], strict=True) if res["pulses"][k][s]["fell"]]
         if fallen:
             a2.plot(*zip(*fallen, strict=True), "rx", ms=10, label=f"{k}: fell")
-    a2.axhline(60.0, color="k", lw=0.6)
-    a2.set(xlabel="20 ms pulse on the pendulum, N.m", ylabel="max |theta|, deg", title="arm travel after a pulse")
+    a2.axhline(60.0, color="k", lw=0.6, label="theta_max = 60 deg")
+    a2.set(xlabel="20 ms torque pulse on the pendulum (N.m)", ylabel=r"max $|\theta|$ (deg)",
+           title="arm travel after a pulse")
     save_figure(fig, (a1, a2), path)
 
 
@@ -293,9 +294,12 @@ def main(argv=None) -> int:
     ap.add_argument("--report", action="store_true", help="only rewrite OUT/moves.md from OUT/moves.json")
     ap.add_argument("--part", action="append", choices=("wave", "qube", "step", "pulse"),
                     help="rerun only these parts, the others from OUT/moves.json")
+    ap.add_argument("--replot", action="store_true", help="redraw OUT/moves.png and OUT/moves.md from OUT/moves.json")
     args = ap.parse_args(argv)
-    if args.report:
+    if args.report or args.replot:
         res = json.loads((args.out / "moves.json").read_text())
+        if args.replot:
+            plot(res, args.out / "moves.png")
     else:
         todo = [t for t in tasks() if not args.part or t[0] in args.part]
         with ProcessPoolExecutor(args.workers) as ex:

@@ -282,20 +282,20 @@ def report(results: dict) -> str:
 
 
 def plot(path: Path) -> None:
-    import matplotlib
+    from cosim.figstyle import WIDTH, use_style
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = use_style()
 
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(WIDTH, 4.8), sharex=True)
     for label, tuning in (("before (R 0.098, Qd 0)", BEFORE), ("Tuning()", AFTER)):
         ctrl = PendulumController(P, tuning, start_mode=BALANCE)
         r = simulate(P, DURATION, controller=ctrl, x0=X0, theta_ref=square_wave(AMPLITUDE, PERIOD, start=START),
                      mismatch=FULL)
         ax1.plot(r["time"], np.degrees(r["theta_true"] - r["theta_ref"]), lw=0.8, label=label)
         ax2.plot(r["time"], r["Vm"], lw=0.5, label=label)
-    ax1.set(ylabel="theta - ref (deg)", ylim=(-8, 8), title="full mismatch, the issue's test")
-    ax2.set(xlabel="t (s)", ylabel="Vm (V)", ylim=(-3, 3))
+    ax1.set(ylabel=r"$\theta - \theta_{ref}$ (deg)", ylim=(-8, 8),
+            title="full mismatch, +-20 deg square wave of 5 s period")
+    ax2.set(xlabel="time (s)", ylabel=r"$V_m$ (V)", ylim=(-3, 3))
     save_figure(fig, (ax1, ax2), path)
 
 
@@ -304,9 +304,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "studies")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--report", action="store_true", help="only rewrite OUT/rig_grade.md from OUT/rig_grade.json")
+    ap.add_argument("--replot", action="store_true",
+                    help="redraw OUT/rig_grade.png (its two runs, seconds) and OUT/rig_grade.md from the JSON")
     args = ap.parse_args(argv)
-    if args.report:
+    if args.report or args.replot:
         (args.out / "rig_grade.md").write_text(report(json.loads((args.out / "rig_grade.json").read_text())) + "\n")
+        if args.replot:
+            plot(args.out / "rig_grade.png")
         return 0
     with ProcessPoolExecutor(max(1, args.workers)) as pool:
         runs = list(pool.map(evaluate, variants()))

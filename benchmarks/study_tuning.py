@@ -189,36 +189,40 @@ def report(results: dict) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
+    from cosim.figstyle import WIDTH, use_style
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = use_style()
 
     horizon = [r for r in results["runs"] if r["part"] == "horizon"]
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(WIDTH, 3.4))
     for plant, style in (("nominal", "o-"), ("mismatch", "s--")):
         rs = [r for r in horizon if r["tuning"] == "default" and r["plant"] == plant and not r["fell"]]
         m = [r["m"] for r in rs]
         ax1.plot(m, [r["alpha_max"] for r in rs], style, label=f"Tuning(), {plant}")
         ax2.plot(m, [max(r["final_err"]) for r in rs], style, label=f"Tuning(), {plant}")
     fallen = sorted({r["m"] for r in horizon if r["tuning"] == "paper" and r["fell"]})
-    ax1.plot(fallen, [0.0] * len(fallen), "rx", label="Tuning.paper(): fell (table)")
-    ax1.set(xlabel="m", ylabel="|alpha| max after 1 s (deg)", title="pendulum")
-    ax2.set(xlabel="m", ylabel="final arm error, worst half period (deg)", title="arm", yscale="symlog")
-    fig.suptitle("IHMPC tuning study, +-20 deg square wave (benchmarks/study_tuning.py)", fontsize=9)
+    if fallen:  # on the axis: no value to plot, a fall
+        ax1.plot(fallen, [0.0] * len(fallen), "rx", clip_on=False, label="Tuning.paper(): fell at this m")
+    ax1.set(xlabel="control horizon m (samples)", ylabel=r"max $|\alpha|$ after 1 s (deg)", title="pendulum")
+    ax2.set(xlabel="control horizon m (samples)", ylabel="final arm error, worst half period (deg)", title="arm",
+            yscale="symlog")
+    for ax in (ax1, ax2):
+        ax.xaxis.get_major_locator().set_params(integer=True)
+    fig.suptitle("IHMPC tuning study, +-20 deg square wave")
     save_figure(fig, (ax1, ax2), path)
 
 
 def save_figure(fig, axes, path: Path) -> None:
-    """Grid and legend on every axis, then write ``fig`` to ``path`` and close it."""
-    import matplotlib.pyplot as plt
+    """Grid and legend on every axis, then write ``fig`` to ``path`` (the project's figure style,
+    :mod:`cosim.figstyle`) and close it."""
+    from cosim.figstyle import save
 
     for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.grid(True)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None) -> int:
@@ -226,7 +230,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "studies")
     ap.add_argument("--part", action="append", choices=PARTS, help="run only these parts (default: all)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--replot", action="store_true", help="redraw OUT/tuning.png and .md from OUT/tuning.json")
     args = ap.parse_args(argv)
+    if args.replot:
+        results = json.loads((args.out / "tuning.json").read_text())
+        (args.out / "tuning.md").write_text(report(results) + "\n")
+        plot(results, args.out / "tuning.png")
+        return 0
     parts = tuple(args.part or PARTS)
     with ProcessPoolExecutor(max(1, args.workers)) as pool:
         runs = list(pool.map(run, cases(parts)))

@@ -48,6 +48,18 @@ def figure_style():
         yield plt
 
 
+def use_style():
+    """matplotlib.pyplot on the Agg backend with :data:`RC` set for the rest of the process (for
+    scripts that draw one figure and exit); prefer :func:`figure_style` in library code."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update(RC)
+    return plt
+
+
 def save(fig, path: str | Path) -> Path:
     """Save at :data:`DPI` (white background, tight box) and close the figure."""
     import matplotlib.pyplot as plt
