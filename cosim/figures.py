@@ -253,8 +253,26 @@ def _figure6(plt, t, col, mode, dist_events, catch, title: str, realization: str
 
 
 def replot(run_dir: str | Path, out_dir: str | Path | None = None) -> list[Path]:
-    """Draw Figures 4-6 again from a run's folder (``result.csv``, and ``summary.json`` and
-    ``scenario.toml`` when there) into ``out_dir`` (default: the same folder)."""
+    """Draw Figures 4-6 again from a run's folder, without running anything.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        The folder ``cosim run --out`` wrote: ``result.csv``, and ``summary.json`` and
+        ``scenario.toml`` when there (the catch time, the effort box, the kicks, the title).
+    out_dir : str or Path, optional
+        Where to write the PNG files; default ``run_dir``.
+
+    Returns
+    -------
+    list of Path
+        ``figure4_angles.png``, ``figure5_voltage.png``, ``figure6_slacks.png``.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``run_dir`` has no ``result.csv``.
+    """
     from . import scenario as scenario_mod
     from .results import read_csv
 

@@ -210,8 +210,21 @@ def draw_figures(out: Path, s: DomainSettings, rows: list[dict], found: list[dic
 
 
 def replot(folder: str | Path, out: str | Path | None = None) -> list[Path]:
-    """Draw ``domain.png`` and ``domain_limits.png`` again from a study's ``domain.json`` and
-    ``domain.csv`` (into ``out``, default the same folder), without running anything."""
+    """Draw ``domain.png`` and ``domain_limits.png`` again, without running anything.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The folder ``cosim study domain --out`` wrote: ``domain.json`` and ``domain.csv``
+        (``docs/studies`` holds the committed study).
+    out : str or Path, optional
+        Where to write the PNG files; default ``folder``.
+
+    Returns
+    -------
+    list of Path
+        ``domain.png`` and ``domain_limits.png``.
+    """
     import json
 
     folder = Path(folder)

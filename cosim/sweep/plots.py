@@ -319,8 +319,21 @@ def write_sweep_figures(rows: list[dict], names: list[str], random: list[str], o
 
 
 def replot(folder: str | Path, out: str | Path | None = None) -> list[Path]:
-    """Draw a sweep's figures again from its ``sweep.csv`` and ``sweep.json`` (into ``out``,
-    default the same folder), without running anything."""
+    """Draw a sweep's figures again from its saved files, without running anything.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The folder ``cosim sweep --out`` wrote: ``sweep.csv`` and ``sweep.json``.
+    out : str or Path, optional
+        Where to write the PNG files; default ``folder``.
+
+    Returns
+    -------
+    list of Path
+        The figures the sweep's parameters call for: ``figure7.png``, ``robustness.png``,
+        ``robustness_map.png``.
+    """
     import json
 
     from .storage import read_sweep_csv
