@@ -27,14 +27,18 @@ def _inline_code(text: str) -> list[str]:
     return CODE.findall(FENCE.sub("", text))
 
 
-def _path_of(token: str) -> str | None:
-    token = token.strip().split("::")[0].rstrip(".,:;)")
-    token = token.split(" ")[0]
-    if PLACEHOLDER.search(token):
-        return None
-    if token.startswith(REPO_DIRS) or token in REPO_FILES:
-        return token
-    return None
+def _paths_in(token: str) -> list[str]:
+    """The repository paths in a backticked name or command (`python benchmarks/x.py --out D`)."""
+    found = []
+    for word in token.split():
+        word = word.split("::")[0].rstrip(".,:;)")
+        if not PLACEHOLDER.search(word) and (word.startswith(REPO_DIRS) or word in REPO_FILES):
+            found.append(word)
+    return found
+
+
+def _modules_in(text: str) -> list[str]:
+    return re.findall(r"python3? -m ([a-zA-Z_][\w.]*)", text)
 
 
 def _test_file_of(token: str) -> str | None:
@@ -46,11 +50,21 @@ def referenced_paths() -> list[tuple[str, str]]:
     found = []
     for doc in DOCS:
         text = doc.read_text()
-        for token in _inline_code(text):
-            path = _path_of(token)
-            if path:
-                found.append((doc.relative_to(ROOT).as_posix(), path))
+        for token in _inline_code(text) + [body for _, body in FENCE.findall(text)]:
+            found += [(doc.relative_to(ROOT).as_posix(), p) for p in _paths_in(token)]
     return found
+
+
+def test_every_python_module_run_with_dash_m_exists():
+    import importlib.util
+
+    missing = []
+    for doc in DOCS:
+        for module in _modules_in(doc.read_text()):
+            if module in ("venv", "pip", "pytest") or importlib.util.find_spec(module) is not None:
+                continue
+            missing.append(f"{doc.relative_to(ROOT).as_posix()}: python -m {module}")
+    assert not missing, "modules the docs run that do not exist:\n" + "\n".join(missing)
 
 
 def test_every_named_repository_path_exists():
