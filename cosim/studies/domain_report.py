@@ -190,9 +190,9 @@ def draw_figures(out: Path, s: DomainSettings, rows: list[dict], found: list[dic
                 ax = axes[r, k]
                 handles = _panel(ax, s, rows, found, dd, uu, small=True)
                 n = s.grid_size(dd, uu)
-                held = " ".join(f"{SHORT.get(c, c)} {_fmt_area(_area_of(found, c, dd, uu)['area'])}"
-                                for c in s.controllers)
-                ax.set_title(f"|du| <= {dd:g} V, |u| <= {uu:g} V ({n} x {n})\n{held}", fontsize=7.5)
+                held = ", ".join(f"{SHORT.get(c, c)} {_fmt_area(_area_of(found, c, dd, uu)['area'])}"
+                                 for c in s.controllers)
+                ax.set_title(f"|du| <= {dd:g} V, |u| <= {uu:g} V ({n} x {n})\n{held}", fontsize=6.5)
                 ax.set_xticks([-20, 0, 20])
                 ax.set_yticks([-5, 0, 5])
                 ax.tick_params(labelsize=7)
