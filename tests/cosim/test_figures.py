@@ -3,7 +3,7 @@ units on the axes, and every figure redrawn from the data files a run, a sweep o
 
 from __future__ import annotations
 
-import shutil
+import json
 import struct
 from pathlib import Path
 
@@ -54,11 +54,16 @@ def run_columns(n: int = 3000, dt: float = 0.002) -> tuple[dict, dict]:
     return cols, summary
 
 
-def test_figures_4_to_6_share_one_size_and_name_every_mark(tmp_path, captured):
-    from cosim.figures import draw_run_figures
+def test_figures_4_to_6_redrawn_from_a_run_folder_share_one_size_and_name_every_mark(tmp_path, captured):
+    from cosim.figures import replot
 
-    cols, summary = run_columns()
-    files = draw_run_figures(cols, tmp_path, None, summary)
+    cols, summary = run_columns(1000)
+    header = list(cols)
+    np.savetxt(tmp_path / "result.csv", np.column_stack([cols[c] for c in header]), delimiter=",",
+               header=",".join(header), comments="")
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    (tmp_path / "figures").mkdir()
+    files = replot(tmp_path, tmp_path / "figures")
     assert [p.name for p in files] == ["figure4_angles.png", "figure5_voltage.png", "figure6_slacks.png"]
     sizes = {png_size(p) for p in files}
     assert {w for w, _ in sizes} == {round(figstyle.WIDTH * figstyle.DPI)}, sizes
@@ -72,6 +77,8 @@ def test_figures_4_to_6_share_one_size_and_name_every_mark(tmp_path, captured):
     assert any("move limit" in lab for lab in fig5.labels_)
     assert not any(lab.startswith("delta_") for fig in captured for lab in fig.labels_)  # no raw names
     assert any("(deg)" in y for _, y in fig6.axis_labels_) and any("(deg/s)" in y for _, y in fig6.axis_labels_)
+    with pytest.raises(FileNotFoundError, match="no result.csv"):
+        replot(tmp_path / "figures")
 
 
 def test_figure5_box_says_which_windows_it_counts_and_the_whole_run():
@@ -85,30 +92,47 @@ def test_figure5_box_says_which_windows_it_counts_and_the_whole_run():
     assert "whole run: |du| at 1 V in 15 of 22499 moves" in text
 
 
-def test_a_run_is_redrawn_from_its_folder(tmp_path):
-    from cosim.figures import replot
+def test_the_committed_domain_study_reads_back_to_its_areas():
+    """domain_report.replot's input: domain.csv read back gives the areas domain.json recorded."""
+    from cosim.studies.domain import DomainSettings
+    from cosim.studies.domain_report import areas, read_table
 
-    cols, summary = run_columns(500)
-    header = list(cols)
-    np.savetxt(tmp_path / "result.csv", np.column_stack([cols[c] for c in header]), delimiter=",",
-               header=",".join(header), comments="")
-    (tmp_path / "again").mkdir()
-    files = replot(tmp_path, tmp_path / "again")
-    assert [p.name for p in files] == ["figure4_angles.png", "figure5_voltage.png", "figure6_slacks.png"]
-    with pytest.raises(FileNotFoundError, match="no result.csv"):
-        replot(tmp_path / "again")
+    meta = json.loads((ROOT / "docs" / "studies" / "domain.json").read_text())
+    st = meta["settings"]
+    s = DomainSettings(size=st["size"], du_max=tuple(st["du_max"]), u_max=tuple(st["u_max"]),
+                       controllers=tuple(st["controllers"]), duration=st["duration"], limits_size=st["limits_size"])
+    rows = read_table(ROOT / "docs" / "studies" / "domain.csv")
+    assert isinstance(rows[0]["held"], bool) and isinstance(rows[0]["alpha0_deg"], float)
+    again = {(a["controller"], a["du_max"], a["u_max"]): a["area"] for a in areas(s, rows)}
+    recorded = {(a["controller"], a["du_max"], a["u_max"]): a["area"] for a in meta["areas"]}
+    assert again == pytest.approx(recorded)
 
 
-def test_the_domain_figures_are_redrawn_from_the_committed_study(tmp_path):
-    from cosim.studies.domain_report import read_table, replot
+def test_the_domain_figures_are_redrawn_from_a_study_folder(tmp_path, captured):
+    from cosim.studies.domain import ALPHA0_RANGE_DEG, DomainSettings
+    from cosim.studies.domain_report import COLUMNS, replot
 
-    for name in ("domain.json", "domain.csv"):
-        shutil.copy(ROOT / "docs" / "studies" / name, tmp_path / name)
+    s = DomainSettings(size=5, du_max=(1.0,), u_max=(12.0, 5.0), controllers=("ihmpc", "lqr"), duration=1.0,
+                       limits_size=3)
+    lines = [",".join(COLUMNS)]
+    for c, du, u in s.cases():
+        n = s.grid_size(du, u)
+        for ad in s.alpha_dot0(n):
+            for a0 in s.alpha0_deg(n):
+                held = int(abs(a0) < 0.6 * ALPHA0_RANGE_DEG[1])
+                lines.append(f"{c},{'' if du is None else du},{u},{a0},{ad},{held},,,1.0,0,0,")
+    (tmp_path / "domain.csv").write_text("\n".join(lines) + "\n")
+    (tmp_path / "domain.json").write_text(json.dumps({"settings": {
+        "size": 5, "du_max": [1.0], "u_max": [12.0, 5.0], "controllers": ["ihmpc", "lqr"], "duration": 1.0,
+        "limits_size": 3}}))
     files = replot(tmp_path)
     assert [p.name for p in files] == ["domain.png", "domain_limits.png"]
     assert all(png_size(p)[0] == round(figstyle.WIDTH * figstyle.DPI) for p in files)
-    rows = read_table(tmp_path / "domain.csv")
-    assert rows and isinstance(rows[0]["held"], bool) and isinstance(rows[0]["alpha0_deg"], float)
+    main, limits = captured
+    assert any(lab.startswith("IHMPC slacked: ") and "deg x rad/s held" in lab for lab in main.labels_)
+    assert any("20 deg: a run that reaches it has fallen" in lab for lab in main.labels_)  # the dashed lines named
+    titles = [ax.get_title() for ax in limits.axes]
+    assert "(5 x 5)" in titles[0] and "(3 x 3)" in titles[1]  # each panel says its grid
 
 
 def sweep_rows() -> list[dict]:
