@@ -2,7 +2,8 @@
 and ``figure6_slacks.png``, from its recorded columns and its summary (:mod:`cosim.results`).
 
 :func:`replot` draws them again from a run's folder (``result.csv``, ``summary.json``,
-``scenario.toml``) without running anything: ``python -m cosim.figures RUN_DIR``.
+``scenario.toml``) without running anything; ``python -m cosim.figures FOLDER`` redraws the
+figures of a run, a sweep or a domain study (:func:`replot_folder`).
 """
 
 from __future__ import annotations
@@ -286,17 +287,36 @@ def replot(run_dir: str | Path, out_dir: str | Path | None = None) -> list[Path]
     return draw_run_figures(read_csv(csv), out_dir or run_dir, scn, summary)
 
 
+def replot_folder(folder: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Redraw the figures of whatever ``folder`` holds: a run (``result.csv``), a sweep
+    (``sweep.json``) or a domain study (``domain.json``)."""
+    folder = Path(folder)
+    if (folder / "result.csv").is_file():
+        return replot(folder, out)
+    if (folder / "sweep.json").is_file():
+        from .sweep.plots import replot as replot_sweep
+
+        return replot_sweep(folder, out)
+    if (folder / "domain.json").is_file():
+        from .studies.domain_report import replot as replot_domain
+
+        return replot_domain(folder, out)
+    raise FileNotFoundError(f"{folder}: no result.csv, sweep.json or domain.json to plot (the folder of a "
+                            "`cosim run`, `cosim sweep` or `cosim study domain`)")
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m cosim.figures",
-                                 description="draw Figures 4-6 again from a run's folder (result.csv, summary.json)")
-    ap.add_argument("run_dir", help="the folder `cosim run --out` wrote")
-    ap.add_argument("--out", help="folder for the PNGs (default: RUN_DIR)")
+                                 description="draw the figures again from a run's, a sweep's or a domain study's "
+                                             "folder, without running anything")
+    ap.add_argument("folder", help="the folder `cosim run`, `cosim sweep` or `cosim study domain` wrote (--out)")
+    ap.add_argument("--out", help="folder for the PNGs (default: FOLDER)")
     args = ap.parse_args(argv)
     try:
-        files = replot(args.run_dir, args.out)
-    except (OSError, ValueError) as e:
+        files = replot_folder(args.folder, args.out)
+    except (OSError, ValueError, KeyError) as e:
         print(f"python -m cosim.figures: {e}", file=sys.stderr)
         return 2
     print("wrote " + ", ".join(str(p) for p in files))

@@ -55,7 +55,7 @@ def run_columns(n: int = 3000, dt: float = 0.002) -> tuple[dict, dict]:
 
 
 def test_figures_4_to_6_redrawn_from_a_run_folder_share_one_size_and_name_every_mark(tmp_path, captured):
-    from cosim.figures import replot
+    from cosim.figures import replot, replot_folder
 
     cols, summary = run_columns(1000)
     header = list(cols)
@@ -63,7 +63,7 @@ def test_figures_4_to_6_redrawn_from_a_run_folder_share_one_size_and_name_every_
                header=",".join(header), comments="")
     (tmp_path / "summary.json").write_text(json.dumps(summary))
     (tmp_path / "figures").mkdir()
-    files = replot(tmp_path, tmp_path / "figures")
+    files = replot_folder(tmp_path, tmp_path / "figures")  # what `python -m cosim.figures` calls
     assert [p.name for p in files] == ["figure4_angles.png", "figure5_voltage.png", "figure6_slacks.png"]
     sizes = {png_size(p) for p in files}
     assert {w for w, _ in sizes} == {round(figstyle.WIDTH * figstyle.DPI)}, sizes
@@ -79,6 +79,8 @@ def test_figures_4_to_6_redrawn_from_a_run_folder_share_one_size_and_name_every_
     assert any("(deg)" in y for _, y in fig6.axis_labels_) and any("(deg/s)" in y for _, y in fig6.axis_labels_)
     with pytest.raises(FileNotFoundError, match="no result.csv"):
         replot(tmp_path / "figures")
+    with pytest.raises(FileNotFoundError, match="no result.csv, sweep.json or domain.json to plot"):
+        replot_folder(tmp_path / "figures")
 
 
 def test_figure5_box_says_which_windows_it_counts_and_the_whole_run():
