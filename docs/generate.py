@@ -91,8 +91,18 @@ def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser
 def cli_page() -> str:
     from cosim.cli import parser
 
+    before = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = "100"  # the help text's width, the same on every machine
-    top = parser()
+    try:
+        return _cli_page(parser())
+    finally:
+        if before is None:
+            os.environ.pop("COLUMNS", None)
+        else:
+            os.environ["COLUMNS"] = before
+
+
+def _cli_page(top: argparse.ArgumentParser) -> str:
     out = [HEADER + "# Command line: `cosim`", "",
            "Every command and option, as `cosim COMMAND --help` prints them.  Exit codes: 0 done, 1 a failed "
            "run or build, 2 bad input (one line naming the cause), 130 stopped by SIGINT/SIGTERM; the bridge "
