@@ -20,6 +20,12 @@ on both presets.  Beyond the target: the QUBE-Servo 2 preset over the same draws
 parameters scaled; Python loop, delay 0 and 1 sample), where 1e-2 N.m of Coulomb friction is 2 V
 of its motor.
 
+The QUBE-Servo 2's settled voltage (``qube_voltage``): its +-20 deg square wave (rig-like: 2048-count
+encoders + 2e-3 N.m Coulomb + 0.05 V dead zone; period 5 s from 1 s, 20 s, balance mode from alpha =
+0.05 rad, as ``benchmarks/study_moves.py``) and its balance at theta_ref = 0 (5-10 s) over the move
+weight R (the knob), beside the LQ-MPC; and at the shipped R the plant's mismatch taken apart (no
+friction and dead zone; friction and dead zone without quantization and noise; nominal).
+
 Writes ``OUT/robust.json`` (every run) and ``OUT/robust.md`` (the tables, generated from the JSON).
 """
 
@@ -148,7 +154,61 @@ def evaluate(fmu_dir="build") -> dict:
     swing = [{"preset": pr, "declared": d, "real": r, **delay_swing(pr, d, r)}
              for pr in SWING_PRESETS for d, r in SWING_DELAYS]
     qube = {f"delay {d}": [qube_draw(p, d) for p in plants] for d in (0, 1)}
-    return {"setup": SETUP, "draws": plants, "runs": runs, "delay": delay, "delay_swing": swing, "qube": qube}
+    return {"setup": SETUP, "draws": plants, "runs": runs, "delay": delay, "delay_swing": swing, "qube": qube,
+            "qube_voltage": qube_voltage()}
+
+
+QUBE = PendulumParameters.preset("qube-servo2")
+QUBE_RIG = Mismatch.rig_like(QUBE).replace(tau_coulomb=2e-3, V_deadzone=0.05)
+#: the knob of the QUBE's voltage trade-off: the move weight R (1/V^2)
+QUBE_R_SWEEP = (10.0, 20.0, 40.0, 80.0, 160.0)
+#: at the shipped R, the QUBE's rig-like mismatch taken apart
+QUBE_PARTS = {"rig-like": QUBE_RIG, "rig-like, Coulomb 1e-3 N.m": QUBE_RIG.replace(tau_coulomb=1e-3),
+              "rig-like, Coulomb 0.5e-3 N.m": QUBE_RIG.replace(tau_coulomb=5e-4),
+              "no friction, no dead zone": Mismatch.rig_like(QUBE),
+              "friction and dead zone only": Mismatch(tau_coulomb=2e-3, V_deadzone=0.05), "nominal": Mismatch()}
+
+
+def qube_wave(R: float | None, mismatch: Mismatch = QUBE_RIG, law: str = "ihmpc") -> dict:
+    """The QUBE's +-20 deg square wave (period 5 s from 1 s, 20 s) and its balance at 0 (10 s, figures over
+    5-10 s) with move weight ``R`` (None: the preset's); ``law`` "lqmpc": the LQ-MPC + KF, same limits."""
+    from ihmpc_fmu.blocks import balance_law
+
+    t = Tuning.preset("qube-servo2") if R is None else Tuning.preset("qube-servo2").replace(R=R)
+    out = {"R": float(t.R[0, 0])}
+    wave = square_wave(math.radians(20.0), 5.0, start=1.0)
+    for part, duration, ref in (("wave", 20.0, wave), ("balance", 10.0, 0.0)):
+        block = balance_law(law, QUBE, t) if law != "ihmpc" else None
+        c = PendulumController(QUBE, t, start_mode=BALANCE, balance=block)
+        r = simulate(QUBE, duration, controller=c, x0=X0, mismatch=mismatch, theta_ref=ref, stop_angle=FALL)
+        time = r["time"]
+        if len(time) < round(duration / t.dt):
+            out[part] = {"fell": float(time[-1])}
+            continue
+        w = time >= 5.0
+        err = np.abs(r["theta_true"] - r["theta_ref"])
+        row = {"fell": None, "du_at_limit": float(np.mean(np.abs(r["du"][w]) >= 0.999 * float(t.du_max[0])))}
+        if part == "wave":  # settled = the last second of each level (study_moves' figure)
+            level = np.floor((time - 1.0) / 2.5)
+            settled = w & (((time - 1.0) % 2.5) >= 1.5)
+            within = [float(np.std(r["Vm"][settled & (level == k)])) for k in np.unique(level[settled])]
+            means = [float(np.mean(r["Vm"][settled & (level == k)])) for k in np.unique(level[settled])]
+            ends = np.degrees(level_end_errors(time, r["theta_true"], r["theta_ref"], start=1.0)[:-1])
+            row.update(vm_std_settled=float(np.std(r["Vm"][settled])), vm_std_within=float(np.mean(within)),
+                       vm_mean_abs=float(np.mean(np.abs(means))), level_end=[float(ends.min()), float(ends.max())],
+                       iae=float(np.degrees(np.sum(err) * t.dt)),
+                       alpha_max=float(np.degrees(np.max(np.abs(r["alpha_true"][time >= 1.0])))))
+        else:
+            row.update(vm_std=float(np.std(r["Vm"][w])), arm=float(np.degrees(np.mean(err[w]))),
+                       moving=float(np.mean(np.abs(np.diff(r["theta_true"])[w[1:]]) > 1e-3 * t.dt)))
+        out[part] = row
+    return out
+
+
+def qube_voltage() -> dict:
+    """The QUBE's settled voltage over the move weight R, the LQ-MPC's, and the mismatch taken apart."""
+    return {"R": [qube_wave(R) for R in QUBE_R_SWEEP], "lqmpc": qube_wave(None, law="lqmpc"),
+            "parts": {name: qube_wave(None, mm) for name, mm in QUBE_PARTS.items()}}
 
 
 
@@ -216,7 +276,37 @@ def report(results: dict) -> str:
             ct = "never" if row["catch_time"] is None else f"{row['catch_time']:.3f}"
             fell = "yes" if row["fell"] else "no"
             lines.append(f"| {row['preset']} | {row['declared']} / {row['real']} | {ct} | {fell} |")
+    if "qube_voltage" in results:
+        lines += qube_voltage_report(results["qube_voltage"])
     return "\n".join(lines) + "\n"
+
+
+def _qube_row(label: str, r: dict) -> str:
+    w, b = r["wave"], r["balance"]
+    if w["fell"] or b["fell"]:
+        return f"| {label} | falls | | | | | | |"
+    return (f"| {label} | {w['vm_std_settled']:.2f} | {w['vm_std_within']:.2f} | {w['vm_mean_abs']:.2f} | "
+            f"{100 * w['du_at_limit']:.1f} % | {w['level_end'][0]:.2f}-{w['level_end'][1]:.2f} | {w['iae']:.0f} | "
+            f"{b['vm_std']:.2f} V, {b['arm']:.2f} deg, {100 * b['moving']:.0f} % |")
+
+
+def qube_voltage_report(q: dict) -> list[str]:
+    head = ["| {} | settled Vm std, V | within a level, V | \\|level mean\\|, V | \\|du\\| at limit | level end, deg | "
+            "IAE, deg s | balance at 0: Vm std, mean \\|theta\\|, arm moving |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["", "## The QUBE-Servo 2's settled voltage", "",
+             "+-20 deg square wave, period 5 s from 1 s, 20 s, rig-like (2048-count encoders and half a count of "
+             "noise, 2e-3 N.m Coulomb, 0.05 V dead zone), balance mode from alpha = 0.05 rad "
+             "(`benchmarks/study_moves.py`'s run).  Settled = the last second of each level after 5 s, pooled "
+             "(the figure of the target); within a "
+             "level = the mean of each level's own std; level mean = the mean |Vm| of each level's settled second.  "
+             "Balance at theta_ref = 0, 10 s, figures over 5-10 s (arm moving: |theta_dot| > 1e-3 rad/s).", "",
+             "Over the move weight R (`Tuning.preset(\"qube-servo2\").replace(R=...)`), and the LQ-MPC + KF (same "
+             "limits):", "", head[0].format("R"), head[1]]
+    lines += [_qube_row(f"{r['R']:g}", r) for r in q["R"]]
+    lines += [_qube_row("LQ-MPC", q["lqmpc"]), "", "At the shipped R, the mismatch taken apart:", "",
+              head[0].format("plant"), head[1]]
+    lines += [_qube_row(name, r) for name, r in q["parts"].items()]
+    return lines
 
 
 def main(argv=None) -> int:
@@ -224,11 +314,17 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/studies")
     ap.add_argument("--fmu-dir", default="build")
     ap.add_argument("--report", action="store_true", help="only regenerate robust.md from robust.json")
+    ap.add_argument("--part", choices=("all", "qube_voltage"), default="all",
+                    help="qube_voltage: only rerun the QUBE voltage rows (the rest is kept from robust.json)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.report:
         results = json.loads((out / "robust.json").read_text())
+    elif args.part == "qube_voltage":
+        results = json.loads((out / "robust.json").read_text())
+        results["qube_voltage"] = qube_voltage()
+        (out / "robust.json").write_text(json.dumps(results, indent=1))
     else:
         results = evaluate(args.fmu_dir)
         (out / "robust.json").write_text(json.dumps(results, indent=1))

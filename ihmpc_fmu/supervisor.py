@@ -94,8 +94,10 @@ class SwingUpSettings:
             return cls()
         if name == "qube-servo2":
             # Light, direct-drive pendulum: a faster, gentler pump and the QUBE's +-10 V; E_ref and
-            # E_raise_max are 0.05 d and 0.3 d, as on the SRV02.
-            return cls(mu=1000.0, acc_max=50.0, k_theta=20.0, k_theta_dot=3.0, v_max=6.0, E_ref=7.6e-4,
+            # E_raise_max are 0.05 d and 0.3 d, as on the SRV02.  v_max 8 V (of its 10): 1e-2 N.m of
+            # Coulomb friction takes 2 V of its motor, and with 6 V the pump stalled 72 deg short on
+            # such a rig in Jacobi order (docs/studies/robust.md)
+            return cls(mu=1000.0, acc_max=50.0, k_theta=20.0, k_theta_dot=3.0, v_max=8.0, E_ref=7.6e-4,
                        E_raise_max=4.6e-3)
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PendulumParameters.PRESETS)}")
 

@@ -56,6 +56,13 @@ _DEFAULT_M = 20
 _DEFAULT_MOVE_TIME = 1.6
 _DEFAULT_MOVE_ACC = (0.5, 6.0)
 _DEFAULT_MOVE_RATE = 4.0
+#: move weight R of the QUBE-Servo 2 preset, 1/V^2: R = 1 put |du| at its 1 V limit in 28 % of the samples
+#: (one count of its 2048-count alpha encoder moves the input by most of du_max), R = 10 in 0.2 %; R = 40
+#: also takes its settled Vm std from 0.59 to 0.49 V (balance 0.62 to 0.52 V) with the arm within 0.41 deg
+#: at the level ends.  Higher R buys little: what remains is the stick-slip of its 2e-3 N.m Coulomb
+#: friction (0.45 V to break away, with the dead zone; 0.47 V of Vm std without any quantization or
+#: noise), and the arm error grows (docs/studies/robust.md, benchmarks/study_robust.py)
+QUBE_R = 40.0
 #: arm travel limit of each preset, rad (``Tuning.theta_max``):
 #: SRV02 + ROTPEN: a quarter turn either way; the ROTPEN encoder's cable winds around the SRV02 as the
 #: arm turns (the bridge's default --theta-limit is 90 deg too), and the shipped swing-up and catch stay
@@ -257,13 +264,12 @@ class Tuning:
     def preset(cls, name: str = "srv02-rotpen") -> Tuning:
         """The shipped tuning of a rig preset (``PendulumParameters.PRESETS``): ``Tuning()`` with the rig's
         amplifier limit as the input limit and its arm travel (``TRAVEL``) as ``theta_max``; on the
-        QUBE-Servo 2 also R = 10 (its 2048-count encoders and
-        direct-drive motor: with R = 1 one count on alpha moves the input by its full 1 V move limit, |du|
-        at the limit in 28 % of the samples; figures in ``docs/studies/moves.md``)."""
+        QUBE-Servo 2 also R = ``QUBE_R`` (its 2048-count encoders and direct-drive motor: with R = 1 one
+        count on alpha moves the input by its full 1 V move limit)."""
         from plant_fmu.parameters import PendulumParameters
 
         v_max = PendulumParameters.preset(name).v_max  # the unknown-preset error names the presets
-        extra = {"R": 10.0} if name == "qube-servo2" else {}
+        extra = {"R": QUBE_R} if name == "qube-servo2" else {}
         return cls(u_min=-v_max, u_max=v_max, theta_max=TRAVEL[name], **extra)
 
     @property

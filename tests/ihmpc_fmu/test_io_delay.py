@@ -68,6 +68,21 @@ def test_swing_up_catches_through_a_declared_delay(preset):
     assert np.degrees(np.max(np.abs(alpha[k + 1000:]))) < 3.0
 
 
+def test_the_qube_swings_up_a_heavy_friction_rig_in_jacobi_order():
+    """The QUBE preset's hardest of the 30 rig draws (docs/studies/robust.md): 9.8e-3 N.m of Coulomb friction
+    (2 V of its motor), 0.087 V dead zone, mp x0.98, Lp x0.94, one sample of undeclared delay (a parallel
+    master).  With 6 V to swing with the pump stalled 72 deg short; with the preset's 8 V it is caught at
+    4.1 s (measured) and held."""
+    p = PendulumParameters.preset("qube-servo2")
+    mismatch = Mismatch.rig_like(p, noise_seed=1).replace(tau_coulomb=9.841e-3, V_deadzone=0.08698,
+                                                         scales={"mp": 0.9839, "Lp": 0.9412})
+    r = simulate(p, 6.0, controller=PendulumController(p), delay=1, mismatch=mismatch)
+    k = int(np.argmax(r["mode"] == BALANCE))
+    assert r["mode"][k] == BALANCE and r["time"][k] < 5.0
+    assert np.all(r["mode"][k:] == BALANCE)
+    assert np.max(np.abs(r["Vm"])) <= 10.0
+
+
 def test_ten_samples_undeclared_are_never_caught():
     r = simulate(P, 8.0, controller=PendulumController(P), delay=10, mismatch=Mismatch.rig_like(P, noise_seed=1))
     assert np.all(r["mode"] == SWING_UP)

@@ -68,9 +68,10 @@ def test_a_set_point_beyond_the_travel_is_clamped_and_said_so():
 
 def test_the_qube_does_not_chatter_and_beats_the_lq_mpc_on_the_arm():
     """QUBE-Servo 2 rig-like (2048 counts, 2e-3 N.m Coulomb, 0.05 V dead zone), +-20 deg wave, 8.6 s: |du| at
-    its limit in <= 1 % of the samples after 5 s (measured 0.3 %; before 28 %); the arm error at each level's
-    end within the LQ-MPC's (its worst 2.49 deg; measured 0.19-0.27).  The Vm std after 5 s is 0.63 V
-    (before 0.93 V), not the 0.3 V aimed at: docs/studies/moves.md."""
+    its limit in <= 1 % of the samples after 5 s (measured 0 %; R = 1: 28 %); the arm error at each level's
+    end within the LQ-MPC's (its worst 2.49 deg; measured 0.07-0.26).  The Vm std after 5 s is 0.54 V
+    (R = 10: 0.63 V, R = 1: 0.93 V), not the 0.3 V aimed at: the stick-slip of the Coulomb friction,
+    docs/studies/robust.md."""
     mismatch = Mismatch.rig_like(QUBE).replace(tau_coulomb=2e-3, V_deadzone=0.05)
     t = Tuning.preset("qube-servo2")
     assert t.u_max[0] == 10.0 and PendulumController(QUBE).tuning.u_max[0] == 10.0
@@ -78,13 +79,13 @@ def test_the_qube_does_not_chatter_and_beats_the_lq_mpc_on_the_arm():
     w = r["time"] >= 5.0
     assert np.mean(np.abs(r["du"][w]) >= 0.999) <= 0.01
     assert np.max(ends) <= 2.49
-    assert np.std(r["Vm"][w]) < 0.8
+    assert np.std(r["Vm"][w]) < 0.6
 
 
 def test_presets_default_to_the_rigs_amplifier_and_travel():
     srv, qube = Tuning.preset("srv02-rotpen"), Tuning.preset("qube-servo2")
     assert (srv.u_min[0], srv.u_max[0], srv.theta_max) == (-12.0, 12.0, pytest.approx(90 * DEG))
-    assert (qube.u_min[0], qube.u_max[0], qube.theta_max, qube.R[0, 0]) == (-10.0, 10.0, math.inf, 10.0)
+    assert (qube.u_min[0], qube.u_max[0], qube.theta_max, qube.R[0, 0]) == (-10.0, 10.0, math.inf, 40.0)
     assert PendulumController(P).tuning.theta_max == srv.theta_max
     assert PendulumController(P.replace(name="custom")).tuning.theta_max == math.inf  # Tuning()
     with pytest.raises(ValueError, match="unknown preset 'qube'"):
