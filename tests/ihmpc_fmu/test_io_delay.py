@@ -38,6 +38,8 @@ def test_five_samples_declared_balance_without_a_limit_cycle():
 
 
 def test_five_samples_declared_reach_every_level_on_the_full_mismatch():
+    """+-20 deg square wave, 5 samples declared and real: every level reached within 1 deg, and the set-point
+    changes do not ride the 1 V move limit (|du| at it in <= 1 % of the samples; measured 0 %, 9.5 % at m = 9)."""
     c = PendulumController(P, Tuning(io_delay=5), start_mode=BALANCE)
     r = simulate(P, 11.0, controller=c, x0=X0, mismatch=FULL, delay=5, stop_angle=math.radians(45.0),
                  theta_ref=square_wave(math.radians(20.0), 5.0, start=1.0))
@@ -45,6 +47,7 @@ def test_five_samples_declared_reach_every_level_on_the_full_mismatch():
     ends = level_end_errors(r["time"], r["theta_true"], r["theta_ref"], start=1.0)[:-1]
     assert len(ends) == 3 and np.degrees(np.max(ends)) <= 1.0
     assert np.degrees(np.max(np.abs(r["alpha_true"][r["time"] > 1.0]))) < 3.0
+    assert np.mean(np.abs(r["du"][r["time"] >= 1.0]) >= 0.999) <= 0.01
 
 
 def test_ten_samples_declared_stay_balanced():
