@@ -278,7 +278,49 @@ def report(results: dict) -> str:
             lines.append(f"| {row['preset']} | {row['declared']} / {row['real']} | {ct} | {fell} |")
     if "qube_voltage" in results:
         lines += qube_voltage_report(results["qube_voltage"])
+    lines += targets_report(results)
     return "\n".join(lines) + "\n"
+
+
+def _holds(ok: bool) -> str:
+    return "holds" if ok else "**does not hold**"
+
+
+def targets_report(results: dict) -> list[str]:
+    """The issue's targets this study measures, each with its figure and whether it holds."""
+    lines = ["", "## The targets", "", "| target | measured | |", "|---|---|---|"]
+    for order in ORDERS:
+        t = tally(results["runs"][f"after/{order}"])
+        span = "-" if t["catch_max"] is None else f"{t['catch_min']:.2f}-{t['catch_max']:.2f} s"
+        lines.append(f"| swing-up, 30 rig draws, {order}: 30 of 30 caught within {CATCH_BY:g} s, none falls | "
+                     f"{t['caught']} of {t['of']}, {t['fell']} fell, {span} | {_holds(t['caught'] == t['of'])} |")
+    for key, rows in results.get("qube", {}).items():
+        t = tally(rows)
+        lines.append(f"| QUBE-Servo 2, the same draws, {key.split()[1]} sample(s) of delay (beyond the target) | "
+                     f"{t['caught']} of {t['of']}, {t['fell']} fell | {_holds(t['caught'] == t['of'])} |")
+    for row in results.get("delay", []):
+        b, q = row["balance"], row["square"]
+        if (row["declared"], row["real"]) == (5, 5):
+            ok = not b["fell"] and not q["fell"] and max(b["du_at_limit"], q["du_at_limit"]) <= 0.01 \
+                and q["level_end"] <= 1.0
+            lines.append(f"| io_delay 5 with 5 real: balanced, \\|du\\| at limit <= 1 %, arm error <= 1 deg | "
+                         f"balance {100 * b['du_at_limit']:.1f} %, square wave {100 * q['du_at_limit']:.1f} %, "
+                         f"worst level end {q['level_end']:.2f} deg | {_holds(ok)} |")
+        if (row["declared"], row["real"]) == (10, 10):
+            ok = not b["fell"] and not q["fell"]
+            lines.append(f"| io_delay 10 with 10 real: balanced | balance and square wave: "
+                         f"{'balanced' if ok else 'falls'} | {_holds(ok)} |")
+    if "qube_voltage" in results:
+        q = results["qube_voltage"]
+        shipped, lq = q["parts"]["rig-like"]["wave"], q["lqmpc"]["wave"]
+        lines += [f"| QUBE-Servo 2 rig-like: \\|du\\| at limit <= 1 % after 5 s | "
+                  f"{100 * shipped['du_at_limit']:.1f} % | {_holds(shipped['du_at_limit'] <= 0.01)} |",
+                  f"| QUBE-Servo 2 rig-like: settled Vm std <= 0.3 V | {shipped['vm_std_settled']:.2f} V | "
+                  f"{_holds(shipped['vm_std_settled'] <= 0.3)} |",
+                  f"| QUBE-Servo 2 rig-like: arm error <= the LQ-MPC's | level ends {shipped['level_end'][0]:.2f}-"
+                  f"{shipped['level_end'][1]:.2f} deg, LQ-MPC {lq['level_end'][0]:.2f}-{lq['level_end'][1]:.2f} | "
+                  f"{_holds(shipped['level_end'][1] <= lq['level_end'][1])} |"]
+    return lines
 
 
 def _qube_row(label: str, r: dict) -> str:
@@ -306,7 +348,22 @@ def qube_voltage_report(q: dict) -> list[str]:
     lines += [_qube_row("LQ-MPC", q["lqmpc"]), "", "At the shipped R, the mismatch taken apart:", "",
               head[0].format("plant"), head[1]]
     lines += [_qube_row(name, r) for name, r in q["parts"].items()]
+    lines += ["", QUBE_FINDINGS]
     return lines
+
+
+QUBE_FINDINGS = """What holds the settled voltage up is the QUBE's Coulomb friction, not its encoder.  2e-3 N.m is
+0.4 V of its direct-drive motor (kt / Rm = 5e-3 N.m/V), 0.45 V with the dead zone, before the arm moves
+at all.  An inverted pendulum cannot be balanced with its arm at rest, so the arm slides, or sticks and
+slips, in most samples, and in every sample it moves the voltage is beyond 0.45 V: without quantization
+and noise the loop is deterministic and still leaves 0.46 V (the arm creeping onto each level against the
+friction: the level's mean voltage), and 0.47 V in balance.  The quantization and noise alone leave what
+the move weight R can take away (the std within a level falls from 0.50 V at R = 10 to 0.21 V at 160);
+over R the pooled settled std levels off at 0.48 V while the arm error in balance grows (0.22 to 0.50
+deg).  The preset takes R = 40: |du| never at its limit, the settled std 0.49 V against the LQ-MPC's 0.92
+V, the arm error within its.  0.3 V on this plant would need a law that holds the arm still most of the
+time (pulses or dither about the stiction), which Problem 1's linear model cannot plan; with less
+friction (0.5e-3 N.m) the preset gets there."""
 
 
 def main(argv=None) -> int:
