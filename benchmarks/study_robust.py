@@ -32,6 +32,7 @@ Writes ``OUT/robust.json`` (every run) and ``OUT/robust.md`` (the tables, genera
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
 import sys
@@ -143,19 +144,47 @@ def qube_draw(plant: dict, delay: int) -> dict:
     return {"catch_time": float(r["time"][k]), "fell": bool(not bal[k:].all())}
 
 
-def evaluate(fmu_dir="build") -> dict:
+def evaluate_part(part: str, fmu_dir="build") -> dict:
+    """The entries of ``robust.json`` one part makes: "pumps" (every pump, both orders, native FMUs),
+    "after" (the shipped pump only), "delay" (the declared delay's rows), "qube" (the QUBE's draws),
+    "qube_voltage"."""
     plants = draws()
-    runs = {}
-    for pump, ctrl in PUMPS.items():
-        for order in ORDERS:
-            runs[f"{pump}/{order}"] = [swing_run(p, order, ctrl, fmu_dir) for p in plants]
-    delay = [{"declared": d, "real": r, "balance": delay_balance(d, r), "square": delay_square(d, r)}
-             for d, r in DELAYS]
-    swing = [{"preset": pr, "declared": d, "real": r, **delay_swing(pr, d, r)}
-             for pr in SWING_PRESETS for d, r in SWING_DELAYS]
-    qube = {f"delay {d}": [qube_draw(p, d) for p in plants] for d in (0, 1)}
-    return {"setup": SETUP, "draws": plants, "runs": runs, "delay": delay, "delay_swing": swing, "qube": qube,
-            "qube_voltage": qube_voltage()}
+    if part in ("pumps", "after"):
+        pumps = PUMPS if part == "pumps" else {"after": PUMPS["after"]}
+        return {"runs": {f"{pump}/{order}": [swing_run(p, order, ctrl, fmu_dir) for p in plants]
+                         for pump, ctrl in pumps.items() for order in ORDERS}}
+    if part == "delay":
+        delay = [{"declared": d, "real": r, "balance": delay_balance(d, r), "square": delay_square(d, r)}
+                 for d, r in DELAYS]
+        swing = [{"preset": pr, "declared": d, "real": r, **delay_swing(pr, d, r)}
+                 for pr in SWING_PRESETS for d, r in SWING_DELAYS]
+        return {"delay": delay, "delay_swing": swing}
+    if part == "qube":
+        return {"qube": {f"delay {d}": [qube_draw(p, d) for p in plants] for d in (0, 1)}}
+    if part == "qube_voltage":
+        return {"qube_voltage": qube_voltage()}
+    raise ValueError(f"unknown part {part!r}; choose one of {', '.join(PARTS)}")
+
+
+PARTS = ("pumps", "after", "delay", "qube", "qube_voltage")
+
+
+def merge(results: dict, part: str, entries: dict) -> dict:
+    """``entries`` of ``part`` into ``results`` (runs merged per key), with the control horizon they were made at."""
+    for key, value in entries.items():
+        if key == "runs":
+            results.setdefault("runs", {}).update(value)
+        else:
+            results[key] = value
+    m = Tuning().m
+    made = results.setdefault("made_at_m", {})
+    for key in entries.get("runs", {}):
+        made[f"runs {key}"] = m
+    for key in entries:
+        if key != "runs":
+            made[key] = m
+    results.update(setup=SETUP, draws=draws())
+    return results
 
 
 QUBE = PendulumParameters.preset("qube-servo2")
@@ -235,7 +264,10 @@ def report(results: dict) -> str:
         t = tally(rows)
         span = "-" if t["catch_min"] is None else f"{t['catch_min']:.2f}-{t['catch_max']:.2f}"
         arm = "-" if t["arm_median"] is None else f"{t['arm_median']:.1f} / {t['arm_max']:.1f}"
-        lines.append(f"| {pump} | {order} | {t['caught']} of {t['of']} | {t['never']} | {t['fell']} | {span} | {arm} |")
+        m = results.get("made_at_m", {}).get(f"runs {key}", 9)
+        label = pump if m == Tuning().m else f"{pump} (m = {m}, an earlier run)"
+        lines.append(f"| {label} | {order} | {t['caught']} of {t['of']} | {t['never']} | {t['fell']} | {span} | "
+                     f"{arm} |")
     lines += ["", "Draws the pump before missed (pendulum mass and length scales):", ""]
     for key in ("before/gauss-seidel", "before/jacobi"):
         missed = [d for d, r in zip(results["draws"], results["runs"][key], strict=True)
@@ -371,20 +403,23 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/studies")
     ap.add_argument("--fmu-dir", default="build")
     ap.add_argument("--report", action="store_true", help="only regenerate robust.md from robust.json")
-    ap.add_argument("--part", choices=("all", "qube_voltage"), default="all",
-                    help="qube_voltage: only rerun the QUBE voltage rows (the rest is kept from robust.json)")
+    ap.add_argument("--part", action="append", choices=("all", *PARTS),
+                    help="rerun only these parts (repeatable; the others are kept from robust.json): pumps (every "
+                         "pump, both orders), after (the shipped pump), delay, qube (its draws), qube_voltage")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    path = out / "robust.json"
     if args.report:
-        results = json.loads((out / "robust.json").read_text())
-    elif args.part == "qube_voltage":
-        results = json.loads((out / "robust.json").read_text())
-        results["qube_voltage"] = qube_voltage()
-        (out / "robust.json").write_text(json.dumps(results, indent=1))
+        results = json.loads(path.read_text())
     else:
-        results = evaluate(args.fmu_dir)
-        (out / "robust.json").write_text(json.dumps(results, indent=1))
+        parts = [p for p in PARTS if p != "after"] if not args.part or "all" in args.part else args.part
+        for part in parts:
+            entries = evaluate_part(part, args.fmu_dir)
+            with open(out / "robust.json.lock", "w") as lock:  # parts run side by side merge one at a time
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                results = merge(json.loads(path.read_text()) if path.exists() else {}, part, entries)
+                path.write_text(json.dumps(results, indent=1))
     (out / "robust.md").write_text(report(results))
     print(report(results))
     return 0
