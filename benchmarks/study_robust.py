@@ -1,6 +1,10 @@
 """Swing-up and catch robustness study: both co-simulation orders, random rig mismatches, a declared delay.
 
-    python benchmarks/study_robust.py [--out docs/studies] [--fmu-dir build] [--report]
+    python benchmarks/study_robust.py [--out docs/studies] [--fmu-dir build] [--report] [--part NAME ...]
+
+``--part`` reruns only some parts (pumps, after, compare, delay, qube, qube_voltage) and merges them
+into ``robust.json``, which records the control horizon each part was made at (``made_at_m``); parts
+can run side by side.  Every part at the shipped tuning takes about 40 min of one core of this 2-core VM.
 
 Every run is ``cosim run paper`` through the native FMUs (``cosim.api.run``, no files written),
 shortened to ``DURATION`` s: swing-up from hanging, catch, balance at theta_ref = 0 (the paper's
@@ -146,11 +150,13 @@ def qube_draw(plant: dict, delay: int) -> dict:
 
 def evaluate_part(part: str, fmu_dir="build") -> dict:
     """The entries of ``robust.json`` one part makes: "pumps" (every pump, both orders, native FMUs),
-    "after" (the shipped pump only), "delay" (the declared delay's rows), "qube" (the QUBE's draws),
+    "after" (the shipped pump only), "compare" (the pumps it is compared with), "delay" (the declared
+    delay's rows), "qube" (the QUBE's draws),
     "qube_voltage"."""
     plants = draws()
-    if part in ("pumps", "after"):
-        pumps = PUMPS if part == "pumps" else {"after": PUMPS["after"]}
+    if part in ("pumps", "after", "compare"):
+        pumps = {"pumps": PUMPS, "after": {"after": PUMPS["after"]},
+                 "compare": {k: v for k, v in PUMPS.items() if k != "after"}}[part]
         return {"runs": {f"{pump}/{order}": [swing_run(p, order, ctrl, fmu_dir) for p in plants]
                          for pump, ctrl in pumps.items() for order in ORDERS}}
     if part == "delay":
@@ -166,7 +172,7 @@ def evaluate_part(part: str, fmu_dir="build") -> dict:
     raise ValueError(f"unknown part {part!r}; choose one of {', '.join(PARTS)}")
 
 
-PARTS = ("pumps", "after", "delay", "qube", "qube_voltage")
+PARTS = ("pumps", "after", "compare", "delay", "qube", "qube_voltage")
 
 
 def merge(results: dict, part: str, entries: dict) -> dict:
@@ -405,7 +411,8 @@ def main(argv=None) -> int:
     ap.add_argument("--report", action="store_true", help="only regenerate robust.md from robust.json")
     ap.add_argument("--part", action="append", choices=("all", *PARTS),
                     help="rerun only these parts (repeatable; the others are kept from robust.json): pumps (every "
-                         "pump, both orders), after (the shipped pump), delay, qube (its draws), qube_voltage")
+                         "pump, both orders), after (the shipped pump), compare (the others), delay, qube (its "
+                         "draws), qube_voltage")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -413,7 +420,8 @@ def main(argv=None) -> int:
     if args.report:
         results = json.loads(path.read_text())
     else:
-        parts = [p for p in PARTS if p != "after"] if not args.part or "all" in args.part else args.part
+        every = [p for p in PARTS if p not in ("after", "compare")]
+        parts = every if not args.part or "all" in args.part else args.part
         for part in parts:
             entries = evaluate_part(part, args.fmu_dir)
             with open(out / "robust.json.lock", "w") as lock:  # parts run side by side merge one at a time
