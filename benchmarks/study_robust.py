@@ -424,7 +424,7 @@ def main(argv=None) -> int:
         parts = every if not args.part or "all" in args.part else args.part
         for part in parts:
             entries = evaluate_part(part, args.fmu_dir)
-            with open(out / "robust.json.lock", "w") as lock:  # parts run side by side merge one at a time
+            with open(path, "a") as lock:  # parts run side by side merge one at a time (an advisory lock)
                 fcntl.flock(lock, fcntl.LOCK_EX)
                 results = merge(json.loads(path.read_text()) if path.exists() else {}, part, entries)
                 path.write_text(json.dumps(results, indent=1))
