@@ -265,7 +265,7 @@ def report(results: dict) -> str:
              f"| pump | order | caught within {CATCH_BY:g} s and held | never caught | fell | catch times (s) | "
              "\\|theta\\| in the second after the catch, median / max (deg) |",
              "|---|---|---|---|---|---|---|"]
-    for key, rows in results["runs"].items():
+    for key, rows in results.get("runs", {}).items():
         pump, order = key.split("/")
         t = tally(rows)
         span = "-" if t["catch_min"] is None else f"{t['catch_min']:.2f}-{t['catch_max']:.2f}"
@@ -275,7 +275,7 @@ def report(results: dict) -> str:
         lines.append(f"| {label} | {order} | {t['caught']} of {t['of']} | {t['never']} | {t['fell']} | {span} | "
                      f"{arm} |")
     lines += ["", "Draws the pump before missed (pendulum mass and length scales):", ""]
-    for key in ("before/gauss-seidel", "before/jacobi"):
+    for key in (k for k in ("before/gauss-seidel", "before/jacobi") if k in results.get("runs", {})):
         missed = [d for d, r in zip(results["draws"], results["runs"][key], strict=True)
                   if r["catch_time"] is None or r["catch_time"] > CATCH_BY or r["fell"]]
         cells = ", ".join(f"mp x{d['mp_scale']:.2f} Lp x{d['Lp_scale']:.2f}" for d in missed[:12])
@@ -327,7 +327,7 @@ def _holds(ok: bool) -> str:
 def targets_report(results: dict) -> list[str]:
     """The issue's targets this study measures, each with its figure and whether it holds."""
     lines = ["", "## The targets", "", "| target | measured | |", "|---|---|---|"]
-    for order in ORDERS:
+    for order in (o for o in ORDERS if f"after/{o}" in results.get("runs", {})):
         t = tally(results["runs"][f"after/{order}"])
         span = "-" if t["catch_max"] is None else f"{t['catch_min']:.2f}-{t['catch_max']:.2f} s"
         lines.append(f"| swing-up, 30 rig draws, {order}: 30 of 30 caught within {CATCH_BY:g} s, none falls | "
@@ -426,7 +426,7 @@ def main(argv=None) -> int:
             entries = evaluate_part(part, args.fmu_dir)
             with open(path, "a") as lock:  # parts run side by side merge one at a time (an advisory lock)
                 fcntl.flock(lock, fcntl.LOCK_EX)
-                results = merge(json.loads(path.read_text()) if path.exists() else {}, part, entries)
+                results = merge(json.loads(path.read_text()) if path.stat().st_size else {}, part, entries)
                 path.write_text(json.dumps(results, indent=1))
     (out / "robust.md").write_text(report(results))
     print(report(results))
