@@ -38,6 +38,8 @@ def test_five_samples_declared_balance_without_a_limit_cycle():
 
 
 def test_five_samples_declared_reach_every_level_on_the_full_mismatch():
+    """+-20 deg square wave, 5 samples declared and real: every level reached within 1 deg, and the set-point
+    changes do not ride the 1 V move limit (|du| at it in <= 1 % of the samples; measured 0 %, 9.5 % at m = 9)."""
     c = PendulumController(P, Tuning(io_delay=5), start_mode=BALANCE)
     r = simulate(P, 11.0, controller=c, x0=X0, mismatch=FULL, delay=5, stop_angle=math.radians(45.0),
                  theta_ref=square_wave(math.radians(20.0), 5.0, start=1.0))
@@ -45,6 +47,7 @@ def test_five_samples_declared_reach_every_level_on_the_full_mismatch():
     ends = level_end_errors(r["time"], r["theta_true"], r["theta_ref"], start=1.0)[:-1]
     assert len(ends) == 3 and np.degrees(np.max(ends)) <= 1.0
     assert np.degrees(np.max(np.abs(r["alpha_true"][r["time"] > 1.0]))) < 3.0
+    assert np.mean(np.abs(r["du"][r["time"] >= 1.0]) >= 0.999) <= 0.01
 
 
 def test_ten_samples_declared_stay_balanced():
@@ -66,6 +69,21 @@ def test_swing_up_catches_through_a_declared_delay(preset):
     assert np.all(r["mode"][k:] == BALANCE)
     alpha = (r["alpha_true"] + math.pi) % (2 * math.pi) - math.pi
     assert np.degrees(np.max(np.abs(alpha[k + 1000:]))) < 3.0
+
+
+def test_the_qube_swings_up_a_heavy_friction_rig_in_jacobi_order():
+    """The QUBE preset's hardest of the 30 rig draws (docs/studies/robust.md): 9.8e-3 N.m of Coulomb friction
+    (2 V of its motor), 0.087 V dead zone, mp x0.98, Lp x0.94, one sample of undeclared delay (a parallel
+    master).  With 6 V to swing with the pump stalled 72 deg short; with the preset's 8 V it is caught at
+    4.1 s (measured) and held."""
+    p = PendulumParameters.preset("qube-servo2")
+    mismatch = Mismatch.rig_like(p, noise_seed=1).replace(tau_coulomb=9.841e-3, V_deadzone=0.08698,
+                                                         scales={"mp": 0.9839, "Lp": 0.9412})
+    r = simulate(p, 6.0, controller=PendulumController(p), delay=1, mismatch=mismatch)
+    k = int(np.argmax(r["mode"] == BALANCE))
+    assert r["mode"][k] == BALANCE and r["time"][k] < 5.0
+    assert np.all(r["mode"][k:] == BALANCE)
+    assert np.max(np.abs(r["Vm"])) <= 10.0
 
 
 def test_ten_samples_undeclared_are_never_caught():
