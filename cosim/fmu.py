@@ -64,6 +64,22 @@ def coerce(var, value, origin: str):
     raise UserError(f"{where}{var.name!r} has the unsupported type {t}")
 
 
+def is_built_value(var) -> bool:
+    """A structural value: a ``calculatedParameter`` that carries its start (the value the FMU was
+    built with; the project's native controller declares its structural tuning so)."""
+    return var.causality == "calculatedParameter" and var.start is not None
+
+
+def check_built_value(var, value, origin: str, label: str) -> None:
+    """``value`` for the structural ``var`` must be the one it was built with (a variant carries its
+    structural values: nothing is set then); another is a UserError saying how to build it."""
+    v = coerce(var, value, origin)
+    if v != coerce(var, var.start, f"{label}: start of {var.name!r}"):
+        where = f"{origin}: " if origin else ""
+        raise UserError(f"{where}{var.name!r} = {v!r} cannot be set: it is structural in {label}, built with "
+                        f"{var.start!r} (another value is another build; its description says how)")
+
+
 # fmpy's logger proxy (which formats the variadic message) keeps ONE Python logger per process:
 # the last one registered with addLoggerProxy.  Our logger routes by instance name and lives for
 # the whole process; it is registered again at every instantiation, so that another fmpy user in
@@ -288,7 +304,12 @@ class FMUComponent:
         self._call("fmi2SetupExperiment", self.fmu.setupExperiment, None, start, stop)
 
     def set_value(self, name: str, value, origin: str = "") -> None:
-        """Set a start value / parameter / input (converted to the variable's type)."""
+        """Set a start value / parameter / input (converted to the variable's type); a structural value
+        is checked against the one the FMU was built with, not set."""
+        var = self.variable(name)
+        if is_built_value(var):
+            check_built_value(var, value, origin, self.label)
+            return
         var = self.check(name, ("parameter", "input"), "a parameter or an input")
         v = coerce(var, value, origin)
         vr = [var.valueReference]

@@ -35,7 +35,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 
 from .errors import UserError
-from .fmu import coerce
+from .fmu import check_built_value, coerce, is_built_value
 from .fmu_file import read_fmu_description
 
 NS = {
@@ -43,6 +43,7 @@ NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
 for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
@@ -123,7 +124,17 @@ def export_ssp(scn, fmu_paths: dict[str, Path], out: str | Path) -> tuple[Path, 
             v = variables[name].get(pname)
             if v is None:
                 raise UserError(f"{p.origin}: {fmu_paths[name].name} has no variable {pname!r}")
-            params.append((pname, v.type, coerce(v, p.value, p.origin)))
+            if is_built_value(v):  # structural: the (variant) FMU carries it
+                check_built_value(v, p.value, p.origin, fmu_paths[name].name)
+                continue
+            value = coerce(v, p.value, p.origin)
+            if v.type == "String" and value == v.start:
+                continue  # the FMU's own start value: no binding (OMSimulator takes no String binding)
+            if v.type == "String":
+                notes.append(f"{name}.{pname} = {value!r} is a String binding: libcosim and ecos apply it, "
+                             "OMSimulator rejects it and fmpy.ssp cannot set it (the native controller carries "
+                             "its String values in a variant instead)")
+            params.append((pname, v.type, value))
         for vname, (v, value) in constants[name].items():
             params.append((vname, v.type, value))
         if params:
@@ -140,12 +151,36 @@ def export_ssp(scn, fmu_paths: dict[str, Path], out: str | Path) -> tuple[Path, 
         (se, sc), (ee, ec) = src.split(".", 1), dst.split(".", 1)
         ET.SubElement(conns, _q("ssd:Connection"), {"startElement": se, "startConnector": sc,
                                                      "endElement": ee, "endConnector": ec})
+    # OMSimulator makes a weakly coupled (co-simulation) system of a fixed-step master only from its
+    # own annotation; without it: "[NewSystem] internal error"
+    oms = ET.SubElement(ET.SubElement(ET.SubElement(ET.SubElement(system, _q("ssd:Annotations")), _q("ssc:Annotation"),
+                                                    {"type": "org.openmodelica"}), _q("oms:Annotations")),
+                        _q("oms:SimulationInformation"))
+    ET.SubElement(oms, _q("oms:FixedStepMaster"), {"description": "oms-ma", "stepSize": repr(scn.step),
+                                                   "absoluteTolerance": "0.0001", "relativeTolerance": "0.0001"})
+    used = sorted({c.find(_q("ssc:Real")).get("unit") for c in root.iter(_q("ssd:Connector"))
+                   if c.find(_q("ssc:Real")) is not None and c.find(_q("ssc:Real")).get("unit")})
+    if used:  # every unit a connector names is defined (SSP 1.0, ssc:TUnits), as its FMU defines it
+        defined = {u.name: u.baseUnit for md in mds.values() for u in md.unitDefinitions}
+        units = ET.SubElement(root, _q("ssd:Units"))
+        for unit in used:
+            base = defined.get(unit)
+            attrs = {}
+            for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
+                if base is not None and getattr(base, k):
+                    attrs[k] = str(getattr(base, k))
+            if base is not None and base.factor != 1.0:
+                attrs["factor"] = repr(float(base.factor))
+            if base is not None and base.offset != 0.0:
+                attrs["offset"] = repr(float(base.offset))
+            ET.SubElement(ET.SubElement(units, _q("ssc:Unit"), {"name": unit}), _q("ssc:BaseUnit"), attrs)
     de = ET.SubElement(root, _q("ssd:DefaultExperiment"),
                        {"startTime": repr(scn.start), "stopTime": repr(scn.start + scn.duration)})
     ann = ET.SubElement(ET.SubElement(de, _q("ssd:Annotations")), _q("ssc:Annotation"),
                         {"type": "com.opensimulationplatform"})
     alg = ET.SubElement(ann, _q("osp:Algorithm"))
-    ET.SubElement(alg, _q("osp:FixedStepAlgorithm"), {"baseStepSize": repr(scn.step)})
+    # numWorkerThreads = 0: libcosim steps the FMUs in its own thread (a worker pool costs ~13 us a step here)
+    ET.SubElement(alg, _q("osp:FixedStepAlgorithm"), {"baseStepSize": repr(scn.step), "numWorkerThreads": "0"})
     ET.indent(root)
     xml = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
@@ -167,6 +202,10 @@ def export_ssp(scn, fmu_paths: dict[str, Path], out: str | Path) -> tuple[Path, 
         except OSError:
             pass
         raise UserError(f"cannot write {out}: {e.strerror or e}") from None
+    if any(inst.parameters for inst in scn.instances.values()) or any(constants.values()):
+        notes.append(f"the bindings form the parameter set {scn.name!r}: ecos applies it only by that name "
+                     f"(ecos simulate --parameterSet {scn.name}; ecospy: init(parameter_set={scn.name!r})), "
+                     "fmpy.ssp only as simulate_ssp(parameter_set=...) (cosim.ssp.simulate_fmpy)")
     if scn.order != "jacobi":
         notes.append("SSP engines step all FMUs in parallel (Jacobi); compare with `cosim run --order jacobi`")
     return out, notes
@@ -231,19 +270,87 @@ def fmpy_parameter_set(ssp: str | Path):
     return out, skipped
 
 
-def simulate_fmpy(ssp: str | Path, stop_time: float, step: float = 0.002):
-    """Simulate the SSP with ``fmpy.ssp.simulation.simulate_ssp`` (its bindings applied)."""
-    from fmpy.ssp.simulation import simulate_ssp
+def simulate_fmpy(ssp: str | Path, stop_time: float, step: float = 0.002, initial_outputs: bool = True):
+    """Simulate the SSP with ``fmpy.ssp.simulation.simulate_ssp`` (its bindings applied).
+
+    fmpy.ssp starts every connector at 0, so the controller's first sample would see theta = alpha =
+    0 (upright) from a hanging pendulum, catch, and fault on the jump to pi that follows.  With
+    ``initial_outputs`` the connections carry the FMUs' outputs after initialization into the first
+    step (as libcosim, ecos and OMSimulator do): fmpy.ssp's ``do_step`` is wrapped for this run."""
+    import fmpy.ssp.simulation as fs
 
     pset, _skipped = fmpy_parameter_set(ssp)
-    return simulate_ssp(str(ssp), stop_time=stop_time, step_size=step, parameter_set=pset)
+    if not initial_outputs:
+        return fs.simulate_ssp(str(ssp), stop_time=stop_time, step_size=step, parameter_set=pset)
+    with zipfile.ZipFile(ssp) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+    links = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+             for c in root.iter(_q("ssd:Connection"))]
+    made, started = {}, []
+    original_instantiate, original_step = fs.instantiate_fmu, fs.do_step
+
+    def instantiate(component, *args, **kwargs):
+        original_instantiate(component, *args, **kwargs)
+        made[component.name] = component
+
+    def do_step(component, time, step_size):
+        if not started:  # before the first step: every output, then along the connections
+            started.append(time)
+            ports = {(c.name, k.name): k for c in made.values() for k in c.connectors}
+            for (comp, name), port in ports.items():
+                if port.kind == "output":
+                    port.value = fs.get_value(made[comp], name)
+            for se, sc, ee, ec in links:
+                ports[(ee, ec)].value = ports[(se, sc)].value
+        original_step(component, time, step_size)
+
+    fs.instantiate_fmu, fs.do_step = instantiate, do_step
+    try:
+        return fs.simulate_ssp(str(ssp), stop_time=stop_time, step_size=step, parameter_set=pset)
+    finally:
+        fs.instantiate_fmu, fs.do_step = original_instantiate, original_step
 
 
-def _libcosim_main(argv=None) -> int:
-    """``python -m cosim.ssp SSP STOP OUT.npz inst.var ...``: run the SSP in libcosim with the
-    algorithm of its DefaultExperiment and save each variable after every step (and the times)."""
+def _main(argv=None) -> int:
+    """``python -m cosim.ssp [--ecos PARAMETER_SET] SSP STOP OUT.npz inst.var ...``: run the SSP in
+    libcosim (default) or ecos and save each variable after every step (and the times)."""
     args = list(sys.argv[1:] if argv is None else argv)
-    ssp, stop, out, refs = args[0], float(args[1]), args[2], args[3:]
+    if args and args[0] == "--ecos":
+        return _ecos_main(args[1], args[2], float(args[3]), args[4], args[5:])
+    return _libcosim_main(args[0], float(args[1]), args[2], args[3:])
+
+
+def _ecos_main(parameter_set: str, ssp: str, stop: float, out: str, refs: list[str]) -> int:
+    """ecos (ecospy) on the SSP with its bindings applied: ecos applies a parameter set only by name."""
+    import xml.etree.ElementTree as XET
+
+    from ecospy import EcosSimulation
+
+    with zipfile.ZipFile(ssp) as z:
+        root = XET.fromstring(z.read("SystemStructure.ssd"))
+    step = float(root.find(f".//{_q('osp:FixedStepAlgorithm')}").get("baseStepSize"))
+    sim = EcosSimulation(ssp_path=str(Path(ssp).resolve()), step_size=step)
+    sim.init(parameter_set=parameter_set or None)
+    types = {}
+    for ref in refs:
+        inst, name = ref.split(".", 1)
+        try:
+            sim.get_real(f"{inst}::{name}")
+            types[ref] = sim.get_real
+        except Exception:  # noqa: BLE001 - not a Real: an Integer
+            types[ref] = sim.get_integer
+    rows, times = [], []
+    for _k in range(int(round(stop / step))):
+        sim.step()
+        times.append(sim.get_time())
+        rows.append([float(types[ref](f"{ref.replace('.', '::', 1)}")) for ref in refs])
+    sim.terminate()
+    np.savez(out, time=np.array(times), data=np.array(rows).reshape(len(rows), len(refs)), refs=np.array(refs))
+    return 0
+
+
+def _libcosim_main(ssp: str, stop: float, out: str, refs: list[str]) -> int:
+    """libcosim with the algorithm of the SSP's DefaultExperiment."""
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimObserver import CosimObserver
@@ -296,5 +403,22 @@ def run_libcosim(ssp: str | Path, stop: float, refs: list[str], out: str | Path,
     return d["time"], {ref: d["data"][:, j] for j, ref in enumerate(refs)}
 
 
+def run_ecos(ssp: str | Path, stop: float, refs: list[str], out: str | Path, parameter_set: str | None = None,
+             timeout: float = 600.0):
+    """Run the SSP in ecos (ecospy) in a subprocess with its parameter set ``parameter_set`` (default:
+    the one the export wrote, named after the SSD); returns (time, {ref: values}) after each step."""
+    import subprocess
+
+    if parameter_set is None:
+        with zipfile.ZipFile(ssp) as z:
+            parameter_set = ET.fromstring(z.read("SystemStructure.ssd")).get("name")
+    r = subprocess.run([sys.executable, "-m", "cosim.ssp", "--ecos", parameter_set, str(ssp), repr(float(stop)),
+                        str(out), *refs], capture_output=True, text=True, env=python_fmu_host_env(), timeout=timeout)
+    if r.returncode != 0:
+        raise RuntimeError(f"ecos run failed (exit {r.returncode}): {r.stderr.strip()[-2000:]}")
+    d = np.load(out)
+    return d["time"], {ref: d["data"][:, j] for j, ref in enumerate(refs)}
+
+
 if __name__ == "__main__":
-    sys.exit(_libcosim_main())
+    sys.exit(_main())

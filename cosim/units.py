@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmu import FMUComponent, coerce
+from .fmu import FMUComponent, check_built_value, coerce, is_built_value
 
 
 class Unit:
@@ -90,7 +90,11 @@ class FMUUnit(Unit):
         self.comp.check(var, ("output",), "an output")
 
     def check_parameter(self, var: str, value, origin: str):
-        v = self.comp.check(var, ("parameter", "input"), "a parameter (or an input start value)")
+        v = self.comp.variable(var)
+        if is_built_value(v):  # a variant's structural value: the one it was built with
+            check_built_value(v, value, origin, self.comp.label)
+        else:
+            v = self.comp.check(var, ("parameter", "input"), "a parameter (or an input start value)")
         return coerce(v, value, origin)
 
     def bind(self, inputs: list[str], outputs: list[str]) -> None:

@@ -62,7 +62,7 @@ def _variables() -> tuple[Var, ...]:
         Var("alpha_dot0", "Real", "parameter", 0.0, "rad/s", "initial pendulum angular velocity"),
     ]
     for name, (lo, hi, lo_in, hi_in, unit, meaning) in PHYSICAL.items():
-        unit = None if unit == "-" else unit
+        unit = "1" if unit == "-" else unit  # dimensionless: every Real has a unit
         v.append(Var(name, "Real", "parameter", float(getattr(p, name)), unit, meaning, lo, hi, lo_in, hi_in))
     nonneg = dict(lo=0.0, lo_incl=True)
     # a measurement noise std above 1 rad (57 deg) no longer describes an encoder; the bound also keeps
@@ -86,7 +86,7 @@ def _variables() -> tuple[Var, ...]:
         Var("noise_seed", "Integer", "parameter", 0, None, "seed of the measurement noise", **nonneg),
     ]
     for name in PHYSICAL:
-        v.append(Var(f"{name}_scale", "Real", "parameter", 1.0, None,
+        v.append(Var(f"{name}_scale", "Real", "parameter", 1.0, "1",
                      f"mismatch: the plant's {name} is {name} * {name}_scale", 0.0, math.inf))
     v.append(Var("substeps", "Integer", "parameter", DEFAULT_SUBSTEPS, None,
                  "classical RK4 steps of h/substeps per communication step h (4 at 2 ms: ~1e-11 rad)",

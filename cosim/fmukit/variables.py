@@ -37,6 +37,10 @@ UNITS = {
     "1/s2": dict(s=-2),
     "1/rad2": dict(rad=-2),
     "1/V2": dict(kg=-2, m=-4, s=6, A=2),
+    "V2": dict(kg=2, m=4, s=-6, A=-2),
+    "rad2/s2": dict(rad=2, s=-2),
+    "s2/rad2": dict(rad=-2, s=2),
+    "1": {},  # dimensionless (ratios, scale factors, the weighted cost)
 }
 
 
@@ -45,7 +49,8 @@ class Var:
     """A model variable.  ``field``: its member in the model's C struct (default: ``name``).
 
     ``tunable``: a parameter that may be set in step mode too.  ``structural``: fixed when the FMU
-    was built (shown with its built value; setting another value is an error)."""
+    was built (declare it a ``calculatedParameter``: tools show it read-only with its built value as
+    start; setting another value is an error).  ``discrete``: an output held between samples."""
 
     name: str
     type: str  # Real | Integer | String
@@ -60,6 +65,7 @@ class Var:
     tunable: bool = False
     structural: bool = False
     field: str | None = None
+    discrete: bool = False
 
     def __post_init__(self):
         if self.type not in TYPES:
@@ -76,13 +82,14 @@ class Var:
     @property
     def variability(self) -> str:
         if self.causality in ("input", "output"):
-            return "continuous" if self.type == "Real" else "discrete"
+            return "continuous" if self.type == "Real" and not self.discrete else "discrete"
         return "tunable" if self.tunable else "fixed"
 
     @property
     def initial(self) -> str | None:
-        return {"output": "calculated", "parameter": "exact", "calculatedParameter": "calculated",
-                "local": "calculated"}.get(self.causality)
+        if self.causality == "calculatedParameter":  # with a start value: the built one, shown by tools
+            return "calculated" if self.start is None else "approx"
+        return {"output": "calculated", "parameter": "exact", "local": "calculated"}.get(self.causality)
 
     def range_text(self) -> str:
         left = "[" if self.lo_incl else "("
@@ -108,6 +115,10 @@ def c_double(x: float) -> str:
 
 def c_string(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _c_unit(unit: str | None) -> str:
+    return "-" if unit in (None, "1") else unit  # for messages: "-" for a dimensionless value
 
 
 def variables_c(variables, *, prefix: str, struct: str, header: str, guid: str, member: str = "") -> str:
@@ -138,7 +149,7 @@ def variables_c(variables, *, prefix: str, struct: str, header: str, guid: str, 
         lines.append(
             f'    /* {i:3d} */ {{"{v.name}", {typ[v.type]}, {caus[v.causality]}, {var[v.variability]}, '
             f"offsetof({struct}, {member}{v.c_field}), {start}, {start_s}, {c_double(v.lo)}, {c_double(v.hi)}, "
-            f'{int(v.lo_incl)}, {int(v.hi_incl)}, {int(v.structural)}, "{v.unit or "-"}"}},'
+            f'{int(v.lo_incl)}, {int(v.hi_incl)}, {int(v.structural)}, "{_c_unit(v.unit)}"}},'
         )
     lines += ["};", f"const unsigned {prefix}_n_variables = {len(variables)};", ""]
     return "\n".join(lines)
@@ -181,12 +192,13 @@ LOG_CATEGORIES = {"logEvents": "initialization, reset; the model's warnings (alw
 def model_description(variables, *, identifier: str, guid: str, description: str, sources,
                       generation_tool: str, step_size: float, stop_time: float = 10.0,
                       can_get_and_set_state: bool = True, co_simulation: dict | None = None,
-                      log_categories: dict | None = None) -> str:
+                      log_categories: dict | None = None, structural_note: str = "") -> str:
     """modelDescription.xml (FMI 2.0 co-simulation) for ``variables`` (value reference = index).
 
     ``co_simulation``: attributes of ``<CoSimulation>`` other than the defaults of a native FMU
     built by fmukit; ``log_categories``: name -> description (default :data:`LOG_CATEGORIES`);
-    no ``sources``: no ``<SourceFiles>``."""
+    no ``sources``: no ``<SourceFiles>``; ``structural_note``: appended to a structural value's
+    description, ``{name}`` replaced by its name (how to build another value)."""
     check_table(variables)
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0",
@@ -201,7 +213,7 @@ def model_description(variables, *, identifier: str, guid: str, description: str
     cs = ET.SubElement(root, "CoSimulation", {
         "modelIdentifier": identifier,
         "needsExecutionTool": "false",
-        "canHandleVariableCommunicationStepSize": "true",
+        "canHandleVariableCommunicationStepSize": "true",  # a sampled model says false (co_simulation)
         "canInterpolateInputs": "false",
         "maxOutputDerivativeOrder": "0",
         "canRunAsynchronuously": "false",
@@ -230,10 +242,11 @@ def model_description(variables, *, identifier: str, guid: str, description: str
     mvs = ET.SubElement(root, "ModelVariables")
     for i, v in enumerate(variables):
         desc = v.description
-        if v.causality == "parameter" and v.type != "String" and (v.lo > -math.inf or v.hi < math.inf):
+        ranged = v.lo > -math.inf or v.hi < math.inf
+        if (v.causality == "parameter" or v.structural) and v.type != "String" and ranged:
             desc += f"; allowed {v.range_text()}"
         if v.structural:
-            desc += "; structural: fixed when this FMU was built"
+            desc += f"; structural: fixed when this FMU was built{structural_note.format(name=v.name)}"
         attrs = {"name": v.name, "valueReference": str(i), "description": desc, "causality": v.causality,
                  "variability": v.variability}
         if v.initial:

@@ -24,6 +24,7 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import time
 import uuid
 import xml.etree.ElementTree as ET
 import zipfile
@@ -104,9 +105,20 @@ def _model_description(fmu: Path, stage: Path):
     key = hashlib.sha256((_source_hash(stage) + text("{}")).encode()).hexdigest()
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
     members["modelDescription.xml"] = text(guid).encode()
-    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+    write_members(fmu, members)
+
+
+def write_members(path: Path, members: dict[str, bytes]) -> None:
+    """The zip ``path`` of ``members`` (name -> bytes): the binaries with mode 0755 (a host that
+    unpacks with modes, or runs a helper program, needs the run bit), the rest 0644."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
         for name, data in members.items():
-            z.writestr(name, data)
+            info = zipfile.ZipInfo(name, date_time=time.localtime()[:6])
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.create_system = 3  # Unix: the mode below is read
+            mode = 0o755 if name.startswith("binaries/") and not name.endswith("/") else 0o644
+            info.external_attr = (0o100000 | mode) << 16
+            z.writestr(info, data)
 
 
 def _libpython() -> str:
@@ -168,9 +180,7 @@ def _add_shim(fmu: Path):
         members[f"sources/{name}"] = (headers / name).read_bytes()
     members["sources/README.txt"] = SOURCES_NOTE.encode()
     part = fmu.with_suffix(".fmu.part")
-    with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, data in members.items():
-            z.writestr(name, data)
+    write_members(part, members)
     part.replace(fmu)
 
 

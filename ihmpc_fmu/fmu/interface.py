@@ -33,10 +33,10 @@ OUTPUTS = (
     ("mode", "Integer", "", "0 swing-up, 1 balance (IHMPC), 2 fault"),
     ("delta_y_theta", "Real", "rad", "slack of Eq. 8, theta channel"),
     ("delta_y_alpha", "Real", "rad", "slack of Eq. 8, alpha channel"),
-    ("delta_un_1", "Real", "", "slack of Eq. 9, unstable state of theta"),
-    ("delta_un_2", "Real", "", "slack of Eq. 9, unstable state of alpha"),
+    ("delta_un_1", "Real", "rad", "slack of Eq. 9, unstable state of theta"),
+    ("delta_un_2", "Real", "rad", "slack of Eq. 9, unstable state of alpha"),
     ("delta_i", "Real", "rad/s", "slack of Eq. 10, integrating state of theta"),
-    ("cost", "Real", "", "Problem 1 objective at the optimum"),
+    ("cost", "Real", "1", "Problem 1 objective at the optimum"),
     ("qp_status", "Integer", "", "0 solved, -1 no QP this sample, > 0 solver failure (fallback move)"),
     ("qp_iterations", "Integer", "", "QP solver iterations"),
     ("solve_time", "Real", "s", "QP solve wall time"),
@@ -49,21 +49,22 @@ _TUNING_SCALARS = {
     "Qy_theta": ("output weight on theta", "1/rad2"),
     "Qy_alpha": ("output weight on alpha", "1/rad2"),
     "R": ("move weight", "1/V2"),
-    "Sy_theta": ("weight of delta_y, theta", ""),
-    "Sy_alpha": ("weight of delta_y, alpha", ""),
-    "Sun_1": ("weight of delta_un, theta's copy", ""),
-    "Sun_2": ("weight of delta_un, alpha's copy", ""),
-    "Si": ("weight of delta_i", ""),
+    "Sy_theta": ("weight of delta_y, theta", "1/rad2"),
+    "Sy_alpha": ("weight of delta_y, alpha", "1/rad2"),
+    "Sun_1": ("weight of delta_un, theta's copy", "1/rad2"),
+    "Sun_2": ("weight of delta_un, alpha's copy", "1/rad2"),
+    "Si": ("weight of delta_i", "s2/rad2"),
     "u_min": ("lower voltage limit", "V"),
     "u_max": ("upper voltage limit", "V"),
     "du_max": ("move limit per sample", "V"),
 }
 N_STATES, N_OUTPUTS = 9, 2  # the pendulum's OPOM (seed Eqs. 4-5) and its measurements
 for _i in range(N_STATES):
-    _TUNING_SCALARS[f"Qk[{_i + 1}]"] = (f"Kalman process noise, diagonal entry {_i + 1} (order s st un i)", "")
+    _TUNING_SCALARS[f"Qk[{_i + 1}]"] = (f"Kalman process noise, diagonal entry {_i + 1} (order s st un i)",
+                                        "rad2/s2" if _i == N_STATES - 1 else "rad2")  # x_i: rad/s
 for _i in range(N_OUTPUTS):
     _TUNING_SCALARS[f"Rk[{_i + 1}]"] = (f"Kalman measurement noise, diagonal entry {_i + 1} (theta, alpha)", "rad2")
-_TUNING_SCALARS["Qd"] = ("Kalman process noise on the input, V^2 (adds B Qd B' to Qk; 0 = none)", "")
+_TUNING_SCALARS["Qd"] = ("Kalman process noise on the input (adds B Qd B' to Qk; 0 = none)", "V2")
 _TUNING_SCALARS["io_delay"] = ("samples between an output and the plant's use of it, accounted for by the design "
                                "(1 for a parallel, Jacobi master)", "")
 _TUNING_SCALARS["theta_max"] = ("arm travel limit |theta| <= theta_max (soft; set points clamped); 0 = none", "rad")

@@ -24,7 +24,8 @@
  *   the C++ object left behind is a few hundred bytes);
  * - passes the inner instance's log messages to the host: Python errors reach the host even with
  *   debug logging off (pythonfmu drops every message then), '%' in a Python message is no longer
- *   read as a format directive, and pythonfmu's fmi2Fatal messages are logged as fmi2Error;
+ *   read as a format directive, and pythonfmu's fmi2Fatal messages are logged as fmi2Error, except
+ *   its "Fatal py exception encountered ... unknown error" after a message of the slave's own;
  * - when the process has no Python (a C or C++ host), loads the build machine's libpython
  *   (RTLD_GLOBAL), sets PYTHONHOME / PYTHONPATH from resources/python_runtime.txt, each only if
  *   the user has not set it, and starts the interpreter (never finalized: see prepare_python).
@@ -95,6 +96,7 @@ typedef struct {
     fmi2Boolean logging_on;         /* the host's debug logging */
     const char *poisoned;           /* NULL, or the function whose Python error made the instance unusable */
     int inner_failed;               /* the inner instance had a Python error: never call it again */
+    int error_logged;               /* the slave logged an error in the current call (see shim_logger) */
     fmi2Boolean visible;
     char location[PATH_MAX + 8];    /* file://<resources folder>, as given to the inner instance */
     char name[];                    /* the instance name, for the logger */
@@ -123,6 +125,9 @@ static void shim_log(fmi2CallbackLogger logger, fmi2ComponentEnvironment env, co
     host_log(logger, env, name, status, "logStatusError", message);
 }
 
+/* how pythonfmu's handle_py_exception begins the message of an exception it turns into fmi2Fatal */
+#define PYTHONFMU_FATAL "Fatal py exception encountered"
+
 /* The inner instance's logger.  The inner instance always has debug logging on, so that its errors
  * reach the host even when the host turned logging off; the shim filters instead: with the host's
  * logging off only warnings and errors pass.  pythonfmu passes its (Python) message as the format
@@ -133,6 +138,14 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Statu
 {
     Shim *s = (Shim *)env;
     if (!s || s->magic != SHIM_MAGIC || !message) return;
+    if (strncmp(message, PYTHONFMU_FATAL, sizeof PYTHONFMU_FATAL - 1) == 0) {
+        /* pythonfmu's wrapper of the exception the slave raised after logging its own message: it adds
+           nothing but "unknown error" then, so it is left out; without a message of the slave's it is
+           the only word of the failure and passes */
+        if (s->error_logged) return;
+    } else if (status >= fmi2Error) {
+        s->error_logged = 1;
+    }
     if (status == fmi2Fatal) status = fmi2Error;
     if (!s->logging_on && status < fmi2Warning) return;
     if (!category || !*category) category = status >= fmi2Error ? "logStatusError" : "logAll";
@@ -175,6 +188,7 @@ static fmi2Status missing(Shim *s, const char *function)
 
 static fmi2Status checked(Shim *s, const char *function, fmi2Status status)
 {
+    s->error_logged = 0; /* the call is over */
     if (status == fmi2Fatal) {
         poison(s, function);
         return fmi2Error;

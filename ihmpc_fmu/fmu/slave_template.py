@@ -28,6 +28,9 @@ _TIME_REL_TOL, _TIME_STEP_TOL = 1e-9, 1e-6
 # A step that a master computes as the difference of two communication points carries their
 # round-off, a few ulp of t: |h - Ts| <= max(1e-9 Ts, 64 ulp(t)).
 _STEP_REL_TOL, _STEP_ULPS = 1e-9, 64
+# A step of at most this fraction of Ts reaches no sample (OMSimulator's leftover of ~1e-13 s before its
+# stop time): the outputs are held, as the native FMU does.
+_SLIVER = 1e-6
 _STATE_MAGIC = "IHMPCControllerPy-state-1"  # first word of a serialized state; the CRC-32 of the rest follows
 _PHASE_NAMES = {"instantiated": "instantiated", "init": "initialization mode", "step": "step mode",
                 "terminated": "terminated"}
@@ -192,6 +195,9 @@ class IHMPCControllerPy(Fmi2Slave):
             self._error(f"IHMPCControllerPy: doStep at t = {current_time:g} s before initialization succeeded"
                         + (f" ({self._failed})" if self._failed else ""))
         Ts, t = self._ctrl.tuning.dt, self._t
+        if step_size <= _SLIVER * Ts and abs(current_time - t) <= _TIME_REL_TOL * max(1.0, abs(t)):
+            self._t = current_time + step_size  # a master's leftover before its stop time: no sample, held
+            return True
         step_tol = max(_STEP_REL_TOL * Ts, _STEP_ULPS * math.ulp(max(1.0, abs(t))))
         if not abs(step_size - Ts) <= step_tol:
             self._error(f"IHMPCControllerPy: doStep of {step_size!r} s at t = {current_time!r} s; the controller "

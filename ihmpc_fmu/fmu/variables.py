@@ -10,6 +10,7 @@ import math
 
 from cosim.fmukit import Var
 
+from ..blocks import BALANCE_LAWS
 from ..tuning import IO_DELAY_MAX
 from . import interface as I
 
@@ -31,8 +32,25 @@ def _field(name: str) -> str:
     return name.replace("[", "_").replace("]", "")
 
 
-def _unit(unit: str) -> str | None:
-    return None if unit in ("", "-") else unit
+def _unit(unit: str, typ: str = "Real") -> str | None:
+    if typ != "Real":
+        return None  # FMI 2.0 gives Integer and String no unit
+    return "1" if unit in ("", "-") else unit
+
+
+#: the units that differ in the residue realization, where x_st, x_un and x_i are in units of the input
+#: (V; ihmpc_fmu.opom): the slacks of Eqs. 9-10, their weights and the Kalman entries of those states
+RESIDUE_UNITS = {"delta_un_1": "V", "delta_un_2": "V", "delta_i": "V", "Sun_1": "1/V2", "Sun_2": "1/V2",
+                 "Si": "1/V2", **{f"Qk[{i}]": "V2" for i in range(3, I.N_STATES + 1)}}
+
+#: what each balance law is, for the ``balance`` parameter's description
+LAW_TEXT = {"ihmpc": "ihmpc (Problem 1)", "lqmpc": "lqmpc (LQ-MPC + Kalman)", "lqr": "lqr"}
+
+#: held between samples: every controller output (a sampled controller's outputs change only at doStep)
+HELD = {name for name, *_ in I.OUTPUTS}
+
+#: appended to a structural value's description (the native FMU's): how another value is had
+VARIANT_NOTE = "; another value is another build: cosim build --set controller.{name}=VALUE"
 
 
 def default_values() -> dict:
@@ -40,19 +58,36 @@ def default_values() -> dict:
     return {name: start for name, _type, start, _unit, _desc in I.parameter_table()}
 
 
-def variables(built: dict | None = None, structural=()) -> list[Var]:
+def _describe(name: str, desc: str, balance_laws, residue_known: bool) -> str:
+    if name == "balance":
+        laws = [LAW_TEXT.get(law, law) for law in balance_laws]
+        return "balance law after the catch: " + (laws[0] if len(laws) == 1 else
+                                                  ", ".join(laws[:-1]) + " or " + laws[-1])
+    if name in RESIDUE_UNITS and not residue_known:
+        return f"{desc} (unit {RESIDUE_UNITS[name]} with realization = residue)"
+    return desc
+
+
+def variables(built: dict | None = None, structural=(), balance_laws=BALANCE_LAWS) -> list[Var]:
     """Inputs, outputs, then the parameters (start values ``built``, default the shipped ones);
-    the parameters named in ``structural`` are fixed by the build (the native FMU's)."""
+    the parameters named in ``structural`` are fixed by the build (the native FMU's): declared
+    ``calculatedParameter`` with their built value, so tools show them read-only.  ``balance_laws``:
+    the values of ``balance`` this FMU runs.  With a structural ``realization`` the units are its own."""
     built = default_values() if built is None else built
     structural = set(structural)
+    residue_known = "realization" in structural
+    units = RESIDUE_UNITS if residue_known and built["realization"] == "residue" else {}
     rows: list[Var] = []
     for name, unit, desc in I.INPUTS:
         rows.append(Var(name, "Real", "input", 0.0, _unit(unit), desc))
     for name, typ, unit, desc in I.OUTPUTS:
-        rows.append(Var(name, typ, "output", None, _unit(unit), desc))
+        rows.append(Var(name, typ, "output", None, _unit(units.get(name, unit), typ),
+                        _describe(name, desc, balance_laws, residue_known), discrete=name in HELD))
     for name, typ, _start, unit, desc in I.parameter_table():
         value = {"Integer": int, "Real": float, "String": str}[typ](built[name])
         lo, hi, lo_in, hi_in = _RANGES.get(name, (-math.inf, math.inf, False, False))
-        rows.append(Var(name, typ, "parameter", value, _unit(unit), desc, lo, hi, lo_in, hi_in,
-                        structural=name in structural, field=_field(name)))
+        fixed = name in structural
+        rows.append(Var(name, typ, "calculatedParameter" if fixed else "parameter", value,
+                        _unit(units.get(name, unit), typ), _describe(name, desc, balance_laws, residue_known),
+                        lo, hi, lo_in, hi_in, structural=fixed, field=_field(name)))
     return rows

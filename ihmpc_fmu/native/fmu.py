@@ -23,9 +23,9 @@ from cosim.fmukit.build import KIT_DIR
 
 from ..blocks import BALANCE_LAWS
 from ..fmu import interface as I
-from ..fmu.variables import variables
+from ..fmu.variables import VARIANT_NOTE, variables
+from . import NATIVE_BALANCE_LAWS, design
 from . import build as runtime_build
-from . import design
 
 MODEL_IDENTIFIER = "IHMPCController"
 FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
@@ -54,10 +54,10 @@ def _controller(structural: dict):
     values = {**table, **structural}
     if values["balance"] not in BALANCE_LAWS:
         raise ValueError(f"parameter 'balance' = {values['balance']!r} must be one of {', '.join(BALANCE_LAWS)}")
-    if values["balance"] != "ihmpc":
-        raise ValueError(f"parameter 'balance' = {values['balance']!r}: the native {FMU_NAME} runs the IHMPC "
-                         "balance law only, in every variant; the baselines run in IHMPCControllerPy.fmu "
-                         "(cosim run, sweep, bridge: --controller python)")
+    if values["balance"] not in NATIVE_BALANCE_LAWS:
+        raise ValueError(f"parameter 'balance' = {values['balance']!r}: the native {FMU_NAME} runs "
+                         f"{', '.join(NATIVE_BALANCE_LAWS)} only, in every variant; the others run in "
+                         "IHMPCControllerPy.fmu (cosim run, sweep, bridge: --controller python)")
     return I.make_controller(values, set(structural)), values
 
 
@@ -129,7 +129,7 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     built.update(settable)
     key = _key(data, built)
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
-    table = variables(built, structural=[n for n in built if n not in SETTABLE])
+    table = variables(built, structural=[n for n in built if n not in SETTABLE], balance_laws=NATIVE_BALANCE_LAWS)
     generated = {
         "ihmpc_variables.c": fmukit.variables_c(table, prefix="ihmpc", struct="IHMPCModel", header="ihmpc_fmu_model.h",
                                                 guid=guid, member="v."),
@@ -148,7 +148,10 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
             f"m = {built['m']}, tuning {built['tuning']}, preset {built['preset']}; design key {key[:16]}")
     md = fmukit.model_description(table, identifier=MODEL_IDENTIFIER, guid=guid, description=desc,
                                   sources=["fmi2_glue.c", *(p.name for p in sources), "ihmpc_variables.c"],
-                                  generation_tool="ihmpc_fmu.native.fmu", step_size=float(built["Ts"]))
+                                  generation_tool="ihmpc_fmu.native.fmu", step_size=float(built["Ts"]),
+                                  structural_note=VARIANT_NOTE,
+                                  # one doStep is one sample of Ts (a leftover sliver at the end is held)
+                                  co_simulation={"canHandleVariableCommunicationStepSize": "false"})
     fmu = kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description=md, sources=sources, headers=headers,
                         generated=generated, resources={DESIGN_FILE: data}, flags=flags,
                         extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})

@@ -18,7 +18,7 @@ import pytest
 from cosim import scenario as scenario_mod
 from cosim.cli import main
 from cosim.runner import run_scenario
-from cosim.ssp import NS, fmpy_parameter_set, python_fmu_host_env, run_libcosim, simulate_fmpy, ssp_equivalent
+from cosim.ssp import NS, fmpy_parameter_set, python_fmu_host_env, run_ecos, run_libcosim, simulate_fmpy, ssp_equivalent
 
 DURATION = 3.0  # s simulated in the libcosim / fmpy runs (balance scenario, set point held at 0)
 REFS = ["plant.theta_true", "plant.alpha_true", "plant.theta", "plant.alpha", "controller.Vm", "controller.mode",
@@ -52,7 +52,7 @@ def test_archive_layout_and_annotation(ssp):
     ann = de.find(f"{q['ssd']}Annotations/{q['ssc']}Annotation")
     assert ann.get("type") == "com.opensimulationplatform"
     fs = ann.find(f"{q['osp']}Algorithm/{q['osp']}FixedStepAlgorithm")
-    assert float(fs.get("baseStepSize")) == 0.002
+    assert float(fs.get("baseStepSize")) == 0.002 and fs.get("numWorkerThreads") == "0"
     comps = {c.get("name"): c for c in root.iter(f"{q['ssd']}Component")}
     assert comps["plant"].get("source") == "resources/RotaryPendulum.fmu"
     conns = {(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
@@ -63,8 +63,40 @@ def test_archive_layout_and_annotation(ssp):
     assert params["counts_alpha"].tag == q["ssv"] + "Integer" and params["counts_alpha"].get("value") == "4096"
     assert float(params["alpha0"].get("value")) == pytest.approx(np.radians(3.0))
     cparams = {p.get("name"): p[0] for p in comps["controller"].iter(f"{q['ssv']}Parameter")}
-    assert cparams["start_mode"].get("value") == "1" and cparams["preset"].get("value") == "srv02-rotpen"
+    assert cparams["start_mode"].get("value") == "1"
+    assert "preset" not in cparams  # structural in the native FMU: the FMU (a variant) carries it
+    assert not list(root.iter(f"{q['ssv']}String"))  # OMSimulator rejects String bindings
     assert float(cparams["theta_ref"].get("value")) == 0.0  # the square wave's start value, held constant
+
+
+def test_ssd_carries_omsimulators_annotation_and_defines_its_units(ssp):
+    """OMSimulator builds a fixed-step (weakly coupled) system only from its own annotation on the
+    system; every unit a connector names is defined in ssd:Units as the FMU defines it."""
+    with zipfile.ZipFile(ssp) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+    q = {k: f"{{{v}}}" for k, v in NS.items()}
+    ann = root.find(f"{q['ssd']}System/{q['ssd']}Annotations/{q['ssc']}Annotation")
+    assert ann.get("type") == "org.openmodelica"
+    master = ann.find(f"{q['oms']}Annotations/{q['oms']}SimulationInformation/{q['oms']}FixedStepMaster")
+    assert master.get("description") == "oms-ma" and float(master.get("stepSize")) == 0.002
+    used = {r.get("unit") for r in root.iter(f"{q['ssc']}Real") if r.get("unit")}
+    defined = {u.get("name"): u.find(f"{q['ssc']}BaseUnit").attrib for u in root.iter(f"{q['ssc']}Unit")}
+    assert used == set(defined) and {"V", "rad", "rad/s", "s", "1"} <= used
+    assert defined["V"] == {"kg": "1", "m": "2", "s": "-3", "A": "-1"} and defined["1"] == {}
+    # pugixml (OMSimulator) matches these names with their prefixes, as written
+    text = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    assert "<oms:FixedStepMaster " in text and "<ssc:Annotation " in text
+
+
+def test_a_structural_value_other_than_the_fmus_is_refused(fmus, tmp_path):
+    """The SSP's controller is the FMU given: a structural value it was not built with cannot be bound."""
+    from cosim.errors import UserError
+    from cosim.ssp import export_ssp
+
+    scn = scenario_mod.load("balance", ["controller.m=7"])
+    with pytest.raises(UserError, match=r"'m' = 7 cannot be set: it is structural in IHMPCController.fmu, built "
+                                        r"with '\d+'"):
+        export_ssp(scn, {"controller": fmus["controller"], "plant": fmus["plant"]}, tmp_path / "m7.ssp")
 
 
 def test_ssd_is_schema_valid_for_fmpy(ssp):
@@ -73,7 +105,7 @@ def test_ssd_is_schema_valid_for_fmpy(ssp):
     ssd = read_ssd(str(ssp), validate=True)
     assert {c.name for c in ssd.system.elements} == {"controller", "plant"}
     pset, skipped = fmpy_parameter_set(ssp)
-    assert skipped == ["controller.preset"]
+    assert skipped == []
     assert {p.name for p in pset.parameters} >= {"plant.alpha0", "controller.start_mode", "plant.noise_seed"}
 
 
@@ -126,6 +158,35 @@ def test_fmpy_ssp_simulates_the_ssp(ssp):
     assert np.all(np.isfinite(alpha)) and np.max(np.abs(np.degrees(alpha))) < 5.5  # from 3 deg: 5.02 at m = 20
     assert np.max(np.abs(np.degrees(alpha[r["time"] > 1.0]))) < 1.0
     assert np.all(r["controller.mode"] == 1)
+
+
+def test_ecos_runs_the_ssp_with_its_parameter_set_as_libcosim_does(ssp, libcosim_run, tmp_path):
+    """ecos (a parallel engine like libcosim) on the SSP, its bindings applied by the parameter set's
+    name (ecos applies none otherwise): libcosim's controller outputs and measurements sample for
+    sample; the plant's true state within round-off (ecos's steps differ from 0.002 s in the last
+    bits: 3e-8 rad after 3 s)."""
+    pytest.importorskip("ecospy", reason="ecospy (the ecos engine) is not installed")
+    t, v = run_ecos(ssp, DURATION, REFS, tmp_path / "ecos.npz")
+    lt, lv = libcosim_run
+    assert t.size == lt.size and np.allclose(t, lt, atol=1e-9, rtol=0)  # ecos: t += h
+    for ref in REFS:
+        exact = ref.startswith("controller.") or ref in ("plant.theta", "plant.alpha")  # quantized
+        assert np.max(np.abs(v[ref] - lv[ref])) <= (0.0 if exact else 1e-6), ref
+    assert np.all(v["controller.mode"] == 1)
+
+
+def test_fmpy_ssp_swings_up_from_the_fmus_initial_outputs(fmus, tmp_path):
+    """fmpy.ssp starts every connector at 0: the controller's first sample sees the hanging pendulum
+    upright, catches, and faults on the jump to pi.  simulate_fmpy carries the FMUs' outputs after
+    initialization into the first step (as the other engines do): the swing-up and catch of paper."""
+    path = tmp_path / "paper.ssp"
+    assert main(["ssp", "--scenario", "paper", "--out", str(path), "--fmu-dir", str(fmus["dir"]),
+                 "--set", "scenario.duration=2.5"]) == 0
+    plain = simulate_fmpy(path, 0.1, initial_outputs=False)["controller.mode"]
+    assert plain[0] == 1 and plain[-1] == 2  # the zero connector "caught", then the fault
+    mode = simulate_fmpy(path, 2.5)["controller.mode"]
+    k = int(np.argmax(mode == 1))
+    assert mode[0] == 0 and mode[k] == 1 and 1.0 < k * 0.002 < 2.0 and np.all(mode[k:] == 1)
 
 
 def test_libcosim_fails_without_the_osp_annotation(ssp, tmp_path):

@@ -399,7 +399,10 @@ static void refresh(Instance *inst)
 static fmi2Status check_set(Instance *inst, const char *fn, const FKVariable *v)
 {
     int mode = inst->mode;
-    if (v->causality == FK_OUTPUT || v->causality == FK_CALCULATED)
+    /* a structural value is a calculatedParameter (tools show it read-only); setting the value it was
+       built with is accepted (a master that sets every value of a variant), another one is refused by
+       the setter with the variant command */
+    if (v->causality == FK_OUTPUT || (v->causality == FK_CALCULATED && !v->structural))
         return fail(inst, 0, "%s: '%s' is %s and cannot be set", fn, v->name,
                     v->causality == FK_OUTPUT ? "an output" : "a calculated parameter");
     if (mode == FK_MODE_TERMINATED || mode == FK_MODE_ERROR)

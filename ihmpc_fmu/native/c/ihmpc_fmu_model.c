@@ -119,11 +119,17 @@ static int initialize(void *mm, double start_time, char *msg, size_t n)
     return 0;
 }
 
+#define IHMPC_SLIVER 1e-6 /* of Ts: the longest leftover step taken as no sample */
+
 static int step(void *mm, double t, double h, char *msg, size_t n)
 {
     IHMPCModel *m = (IHMPCModel *)mm;
+    /* a sliver far shorter than a sample (a master's leftover step before its stop time, ~1e-13 s in
+       OMSimulator) reaches no sample: the outputs are held */
+    if (h <= IHMPC_SLIVER * m->v.Ts) return 0;
     if (!(fabs(h - m->v.Ts) <= 1e-6 * m->v.Ts)) {
-        snprintf(msg, n, "communicationStepSize = %.17g s: each doStep is one sample of Ts = %g s", h, m->v.Ts);
+        snprintf(msg, n, "communicationStepSize = %.17g s: each doStep is one sample of Ts = %g s (or a leftover "
+                 "of at most %g s, held)", h, m->v.Ts, IHMPC_SLIVER * m->v.Ts);
         return -1;
     }
     const int before = m->rs.mode, before_fault = m->rs.last.fault;

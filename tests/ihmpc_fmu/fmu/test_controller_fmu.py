@@ -206,7 +206,10 @@ def _declared(fmu_or_dir):
 
 
 def test_both_controller_fmus_declare_the_one_variable_table(controller_fmu, native_fmu):
-    from ihmpc_fmu.fmu.variables import BUNDLE_PATH, variables
+    """Same names, value references, units and variability; the native FMU's structural values are
+    calculatedParameters with their built value (tools show them read-only) and the variant command."""
+    from ihmpc_fmu.fmu.variables import BUNDLE_PATH, RESIDUE_UNITS, variables
+    from ihmpc_fmu.native import NATIVE_BALANCE_LAWS
     from ihmpc_fmu.native.fmu import SETTABLE
 
     py, nat = _declared(controller_fmu), _declared(native_fmu)
@@ -214,12 +217,23 @@ def test_both_controller_fmus_declare_the_one_variable_table(controller_fmu, nat
     assert [row[:2] for row in py] == [(v.name, i) for i, v in enumerate([*table, BUNDLE_PATH])]
     assert [row[:2] for row in nat] == [(v.name, i) for i, v in enumerate(table)]
     for p, n, v in zip(py, nat, table, strict=False):
-        assert p[2:6] == n[2:6] and (p[2], p[3], p[5]) == (v.causality, v.variability, v.unit), v.name
+        assert (p[3], p[5]) == (n[3], n[5]) == (v.variability, v.unit), v.name
+        assert p[2] == v.causality, v.name
         assert p[6] == n[6] or v.name not in SETTABLE, v.name  # the shipped design: the same start values
+        # the Python FMU's realization is settable: its descriptions name the other realization's units
+        py_desc = p[7].removesuffix(f" (unit {RESIDUE_UNITS.get(v.name)} with realization = residue)")
         if v.name in SETTABLE or v.causality != "parameter":
-            assert p[7] == n[7], v.name
+            assert p[2:7] == n[2:7] and py_desc == n[7], v.name
         else:
-            assert n[7] == p[7] + "; structural: fixed when this FMU was built", v.name
+            assert (n[2], n[4]) == ("calculatedParameter", "approx") and n[6] is not None, v.name
+            note = (f"; structural: fixed when this FMU was built; another value is another build: "
+                    f"cosim build --set controller.{v.name}=VALUE")
+            assert n[7].endswith(note) and (n[7] == py_desc + note or v.name == "balance"), v.name
+    from ihmpc_fmu.blocks import BALANCE_LAWS
+
+    offered = {r[0]: r[7] for r in nat}["balance"].split(";")[0]
+    assert [law for law in BALANCE_LAWS if law in offered] == list(NATIVE_BALANCE_LAWS)  # only what it runs
+    assert all(law in {r[0]: r[7] for r in py}["balance"] for law in BALANCE_LAWS)  # the Python FMU runs all
     assert dict((r[0], r[5]) for r in py)["Vm"] == "V" and py[-1][:5] == ("bundle_path", len(table), "local",
                                                                          "fixed", "calculated")
 

@@ -29,7 +29,9 @@ def test_the_python_fmu_balances_with_a_baseline(fmus, law):
 def test_both_fmus_declare_balance_and_the_native_one_refuses_a_baseline(fmus, capsys):
     for key, structural in (("controller", True), ("controller_py", False)):
         var = {v.name: v for v in read_model_description(str(fmus[key])).modelVariables}["balance"]
-        assert var.type == "String" and var.start == "ihmpc" and var.causality == "parameter"
+        # structural in the native FMU: a calculatedParameter, read-only in a tool
+        assert var.type == "String" and var.start == "ihmpc"
+        assert var.causality == ("calculatedParameter" if structural else "parameter"), key
         assert ("structural" in var.description) == structural, key
     code = main(["run", "balance", "--fmu-dir", str(fmus["dir"]), "--no-build", "--set", "controller.balance=lqmpc",
                  "--set", "scenario.duration=0.1"])

@@ -53,7 +53,10 @@ def test_same_variables_as_the_python_fmu(native_dir, controller_unzipped):
     assert set(nat) == set(py)
     for name, v in nat.items():
         w = py[name]
-        assert (v.type, v.causality, v.unit) == (w.type, w.causality, w.unit), name
+        assert (v.type, v.unit, v.variability) == (w.type, w.unit, w.variability), name
+        # structural in the native FMU: a calculatedParameter, shown read-only with its built value
+        assert v.causality == (w.causality if name in SETTABLE or w.causality != "parameter"
+                               else "calculatedParameter"), name
     assert nat["m"].start == "20" and "structural" in nat["m"].description
     assert float(nat["theta_max"].start) == pytest.approx(math.pi / 2) and "structural" in nat["theta_max"].description
     assert nat["u_max"].description == py["u_max"].description
