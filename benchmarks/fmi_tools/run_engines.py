@@ -67,15 +67,37 @@ def run_omsimulator(exe: str, ssp: Path, stop: float, out: Path):
     (work / "log.txt").write_text(log + "\n")
     if r.returncode != 0 or not result.is_file():
         raise RuntimeError(f"OMSimulator exit {r.returncode}: {log[-1500:]}")
-    with open(result) as f:
-        rows = list(csv.reader(f))
-    head = rows[0]
-    col = {h.rsplit(".", 2)[-2] + "." + h.rsplit(".", 1)[-1]: i for i, h in enumerate(head) if h.count(".") >= 1}
-    data = np.array([[float(x) for x in row] for row in rows[1:]])
-    t = data[:, 0]
-    keep = t > 0  # the row at t = 0 is the initial values
+    t, mode, alpha = _oms_columns(result)
     errors = [line for line in log.splitlines() if "error" in line.lower()]
-    return t[keep], data[keep, col["controller.mode"]], data[keep, col["plant.alpha_true"]], errors, " ".join(cmd)
+    return t, mode, alpha, errors, " ".join(cmd)
+
+
+def run_omsimulator_fmus(exe: str, fmu_dir: Path, controller: str, stop: float, out: Path):
+    """Both FMUs loaded and connected by hand (omsimulator_fmus.lua), their own start values."""
+    work = out / f"oms_fmus_{Path(controller).stem}"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    for name in ("RotaryPendulum.fmu", controller):
+        (work / name).symlink_to((fmu_dir / name).resolve())
+    script = Path(__file__).with_name("omsimulator_fmus.lua")
+    env = {**os.environ, "CONTROLLER": controller, "STOP": repr(stop), "RESULT": "result.csv"}
+    r = subprocess.run([exe, str(script)], capture_output=True, text=True, timeout=3600, cwd=work, env=env)
+    log = (r.stdout + r.stderr).strip()
+    (work / "log.txt").write_text(log + "\n")
+    if r.returncode != 0 or not (work / "result.csv").is_file():
+        raise RuntimeError(f"OMSimulator exit {r.returncode}: {log[-1500:]}")
+    t, mode, alpha = _oms_columns(work / "result.csv")
+    errors = [line for line in log.splitlines() if "error" in line.lower()]
+    return t, mode, alpha, errors, f"cd {work} && CONTROLLER={controller} STOP={stop!r} {exe} {script}"
+
+
+def _oms_columns(path: Path):
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    col = {".".join(h.strip().split(".")[-2:]): i for i, h in enumerate(rows[0])}
+    data = np.array([[float(x) for x in row] for row in rows[1:]])
+    keep = data[:, 0] > 0  # the row at t = 0 holds the initial values
+    return data[keep, 0], data[keep, col["controller.mode"]], data[keep, col["plant.alpha_true"]]
 
 
 def _picked(t, values):
@@ -135,6 +157,18 @@ def main(argv=None) -> int:
                 row["errors_logged"], row["command"] = got[3], got[4]
             report[name][engine] = row
             print(f"{name} / {engine}: {row}")
+    if os.access(args.omsimulator, os.X_OK):  # both FMUs by hand: their start values (swing-up from hanging)
+        report["fmus_by_hand_23s"] = {}
+        for controller in ("IHMPCController.fmu", "IHMPCControllerPy.fmu"):
+            try:
+                got = run_omsimulator_fmus(args.omsimulator, fmu_dir, controller, 23.0, out)
+            except Exception as e:  # noqa: BLE001
+                report["fmus_by_hand_23s"][controller] = {"failed": str(e)[-800:]}
+                continue
+            row = figures(*got[:3], start_mode=0)
+            row["errors_logged"], row["command"] = got[3], got[4]
+            report["fmus_by_hand_23s"][controller] = row
+            print(f"OMSimulator, FMUs by hand / {controller}: {row}")
     (out / "engines.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {out / 'engines.json'} (machine shared with other jobs: wall times are not speed figures)")
     return 0
