@@ -192,13 +192,16 @@ LOG_CATEGORIES = {"logEvents": "initialization, reset; the model's warnings (alw
 def model_description(variables, *, identifier: str, guid: str, description: str, sources,
                       generation_tool: str, step_size: float, stop_time: float = 10.0,
                       can_get_and_set_state: bool = True, co_simulation: dict | None = None,
-                      log_categories: dict | None = None, structural_note: str = "") -> str:
+                      log_categories: dict | None = None, structural_note: str = "",
+                      initial_dependencies: dict | None = None) -> str:
     """modelDescription.xml (FMI 2.0 co-simulation) for ``variables`` (value reference = index).
 
     ``co_simulation``: attributes of ``<CoSimulation>`` other than the defaults of a native FMU
     built by fmukit; ``log_categories``: name -> description (default :data:`LOG_CATEGORIES`);
     no ``sources``: no ``<SourceFiles>``; ``structural_note``: appended to a structural value's
-    description, ``{name}`` replaced by its name (how to build another value)."""
+    description, ``{name}`` replaced by its name (how to build another value); ``initial_dependencies``:
+    initial unknown -> the names of the variables it depends on (a name not in it: on every input
+    and parameter, no ``dependencies`` attribute)."""
     check_table(variables)
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0",
@@ -268,8 +271,12 @@ def model_description(variables, *, identifier: str, guid: str, description: str
         if v.causality == "output":
             ET.SubElement(outs, "Unknown", {"index": str(i + 1), "dependencies": ""})
     init = ET.SubElement(ms, "InitialUnknowns")
+    index = {v.name: i for i, v in enumerate(variables)}
     for i, v in enumerate(variables):
         if v.causality in ("output", "calculatedParameter"):
-            ET.SubElement(init, "Unknown", {"index": str(i + 1)})
+            attrs = {"index": str(i + 1)}
+            if initial_dependencies is not None and v.name in initial_dependencies:
+                attrs["dependencies"] = " ".join(str(index[n] + 1) for n in initial_dependencies[v.name])
+            ET.SubElement(init, "Unknown", attrs)
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"

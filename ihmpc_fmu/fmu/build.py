@@ -84,7 +84,7 @@ def _model_description(fmu: Path, stage: Path):
     reference); the GUID is a hash of the bundled code and the description."""
     from pythonfmu.fmi2slave import Fmi2Slave
 
-    from .variables import BUNDLE_PATH, variables
+    from .variables import BUNDLE_PATH, initial_dependencies, variables
 
     table = [*variables(), BUNDLE_PATH]
     with zipfile.ZipFile(fmu) as z:
@@ -99,6 +99,7 @@ def _model_description(fmu: Path, stage: Path):
             table, identifier=MODEL_IDENTIFIER, guid=guid, sources=[], generation_tool="ihmpc_fmu.fmu.build",
             description="Stabilizing infinite-horizon MPC (IHMPC) with swing-up for a rotary inverted pendulum "
                         "(pythonfmu)", step_size=0.002, log_categories=Fmi2Slave.log_categories,
+            initial_dependencies=initial_dependencies(table),
             co_simulation={"needsExecutionTool": "true", "canHandleVariableCommunicationStepSize": "false",
                            "canNotUseMemoryManagementFunctions": "true"})
 

@@ -49,6 +49,14 @@ LAW_TEXT = {"ihmpc": "ihmpc (Problem 1)", "lqmpc": "lqmpc (LQ-MPC + Kalman)", "l
 #: held between samples: every controller output (a sampled controller's outputs change only at doStep)
 HELD = {name for name, *_ in I.OUTPUTS}
 
+def initial_dependencies(table) -> dict[str, list[str]]:
+    """What the controllers' initial unknowns depend on: the outputs start idle (Vm 0 V, no QP, the
+    slacks 0), ``mode`` is ``start_mode``; a structural value is a constant.  No input: no loop
+    through the plant at initialization."""
+    return {v.name: (["start_mode"] if v.name == "mode" else []) for v in table
+            if v.causality in ("output", "calculatedParameter")}
+
+
 #: appended to a structural value's description (the native FMU's): how another value is had
 VARIANT_NOTE = "; another value is another build: cosim build --set controller.{name}=VALUE"
 

@@ -23,7 +23,7 @@ from cosim.fmukit.build import KIT_DIR
 
 from ..blocks import BALANCE_LAWS
 from ..fmu import interface as I
-from ..fmu.variables import VARIANT_NOTE, variables
+from ..fmu.variables import VARIANT_NOTE, initial_dependencies, variables
 from . import NATIVE_BALANCE_LAWS, design
 from . import build as runtime_build
 
@@ -149,7 +149,7 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     md = fmukit.model_description(table, identifier=MODEL_IDENTIFIER, guid=guid, description=desc,
                                   sources=["fmi2_glue.c", *(p.name for p in sources), "ihmpc_variables.c"],
                                   generation_tool="ihmpc_fmu.native.fmu", step_size=float(built["Ts"]),
-                                  structural_note=VARIANT_NOTE,
+                                  structural_note=VARIANT_NOTE, initial_dependencies=initial_dependencies(table),
                                   # one doStep is one sample of Ts (a leftover sliver at the end is held)
                                   co_simulation={"canHandleVariableCommunicationStepSize": "false"})
     fmu = kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description=md, sources=sources, headers=headers,
