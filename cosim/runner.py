@@ -173,7 +173,7 @@ def check_parameters(scn, variables: dict[str, dict], seen: set | None = None) -
     initialization (:func:`check_physics`).  ``seen`` (kept across calls by the caller): the
     values of an instance already checked there are not checked again.  Returns instance ->
     {name: value}; bad input is a UserError naming where the value came from."""
-    from .fmu import check_built_value, coerce, is_built_value
+    from .fmu import coerce, is_built_value
 
     values: dict[str, dict] = {}
     for name, md in variables.items():
@@ -183,9 +183,10 @@ def check_parameters(scn, variables: dict[str, dict], seen: set | None = None) -
             v = md.get(k)
             if v is None:
                 raise UserError(f"{p.origin}: {inst.fmu} has no variable {k!r}{did_you_mean(k, md)}")
-            if is_built_value(v):  # a variant's structural value: the one it was built with
-                check_built_value(v, p.value, p.origin, f"{name} ({inst.fmu})")
-            elif v.causality not in ("parameter", "input"):
+            # a structural value (a calculatedParameter with its built value) selects the native
+            # controller's variant (resolve_fmus): its type is checked here, and the FMU that runs
+            # (cosim.fmu.FMUComponent.set_value) checks it is the value it was built with
+            if not is_built_value(v) and v.causality not in ("parameter", "input"):
                 raise UserError(f"{p.origin}: {name}.{k} is {v.causality}, not a parameter")
             given[k] = coerce(v, p.value, p.origin)
     for name, given in values.items():
