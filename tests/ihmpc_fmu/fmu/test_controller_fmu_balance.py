@@ -40,5 +40,7 @@ def test_the_native_fmu_runs_a_baseline_bit_for_bit_with_the_python_fmu(fmus, la
 def test_both_fmus_declare_balance(fmus):
     for key, structural in (("controller", True), ("controller_py", False)):
         var = {v.name: v for v in read_model_description(str(fmus[key])).modelVariables}["balance"]
-        assert var.type == "String" and var.start == "ihmpc" and var.causality == "parameter"
+        # structural in the native FMU: a calculatedParameter, read-only in a tool
+        assert var.type == "String" and var.start == "ihmpc"
+        assert var.causality == ("calculatedParameter" if structural else "parameter"), key
         assert ("structural" in var.description) == structural, key
