@@ -37,7 +37,7 @@ REPORTS = ("ERROR: AddressSanitizer", "ERROR: LeakSanitizer", "runtime error:", 
 
 
 def compiler() -> str:
-    from cosim.fmukit.build import find_compiler
+    from fmukit.build import find_compiler
 
     return find_compiler()
 
@@ -74,7 +74,7 @@ def sanitized_fmu(fmu: Path, identifier: str, cc: str, work: Path, out_dir: Path
 
 
 def host(name: str, cc: str, work: Path, includes=()) -> Path:
-    from cosim.fmukit.build import fmi_header_dir
+    from fmukit.build import fmi_header_dir
 
     exe = work / name
     run([cc, "-std=c99", *SAN, "-D_POSIX_C_SOURCE=200809L", "-I", str(C_HOST), "-I", str(fmi_header_dir()),

@@ -4,7 +4,7 @@
 it in one line and exits with code 2.  ``SimulationError``: an FMU (or a plant backend) failed
 while the system was being initialized or stepped; it names the instance, the call or variable
 and the simulated time, and the CLI exits with code 1 after writing the results recorded so far.
-``BuildError`` (:mod:`cosim.fmukit`'s, the one of every builder): an FMU could not be built (no
+``BuildError`` (:mod:`fmukit`'s, the one of every builder): an FMU could not be built (no
 compiler, a compiler error: its message); exit code 1.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import difflib
 
-from .fmukit.build import BuildError
+from fmukit.build import BuildError
 
 __all__ = ["BuildError", "SimulationError", "UserError", "did_you_mean"]
 

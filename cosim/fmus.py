@@ -43,7 +43,7 @@ def controller_variant(fmu_dir: str | Path, structural: dict) -> Path | None:
         return None
     return native.variant(fmu_dir, structural)
 _BUILD_CODE = """import sys
-from cosim.fmukit import BuildError
+from fmukit import BuildError
 from {module} import build_fmu
 try:
     print(build_fmu(sys.argv[1]{platforms}))
@@ -55,7 +55,7 @@ except BuildError as e:
 def build_platforms(requested: list[str] | None) -> list[str]:
     """The platforms ``cosim build`` compiles the native FMUs for: ``requested`` (each one's compiler
     must be here), else this machine's and win64 when MinGW-w64 is installed (a note when not)."""
-    from .fmukit import build as kit
+    from fmukit import build as kit
 
     try:
         wanted = kit.targets(requested or [kit.host_target().name, kit.WIN64.name])
@@ -153,7 +153,7 @@ def sources_of(fmu_name: str) -> tuple[Path, ...]:
 def _fmu_code() -> list[Path]:
     """Every file that may go into one of the project's FMUs (a superset of each sources_of)."""
     here = Path(__file__).parent
-    dirs = (here / "fmukit", here.parent / "ihmpc_fmu", here.parent / "plant_fmu")
+    dirs = (here.parent / "fmukit", here.parent / "ihmpc_fmu", here.parent / "plant_fmu")
     return [here / "__init__.py", *(f for d in dirs for f in d.rglob("*") if f.suffix in (".py", ".c", ".h"))]
 
 

@@ -3,7 +3,7 @@
 ``build_fmu(out_dir="build")`` generates the variable table (``rp_variables.c``) and
 ``modelDescription.xml`` from :data:`VARIABLES` (so names, units, starts and ranges cannot
 drift between the two), compiles the model (``plant_fmu/c/pendulum.c``) with the project's generic
-FMI 2.0 glue (:mod:`cosim.fmukit`) into ``binaries/<platform>/RotaryPendulum.<so|dylib|dll>``, ships the
+FMI 2.0 glue (:mod:`fmukit`) into ``binaries/<platform>/RotaryPendulum.<so|dylib|dll>``, ships the
 sources (with a ``buildDescription.xml``) and zips everything into ``OUT/RotaryPendulum.fmu``.
 
 Command line: ``python -m plant_fmu.build [--out DIR] [--platform linux64|win64 ...]``.
@@ -19,11 +19,11 @@ import pathlib
 import sys
 import uuid
 
-from cosim import fmukit
-from cosim.fmukit import BuildError, Var
-from cosim.fmukit.build import FMI_HEADERS, KIT_DIR, find_compiler
-from cosim.fmukit.build import fmi_header_dir as _fmi_header_dir
-from cosim.fmukit.variables import c_double
+import fmukit
+from fmukit import BuildError, Var
+from fmukit.build import FMI_HEADERS, KIT_DIR, find_compiler
+from fmukit.build import fmi_header_dir as _fmi_header_dir
+from fmukit.variables import c_double
 
 from .parameters import PHYSICAL, PendulumParameters
 

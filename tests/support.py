@@ -150,7 +150,7 @@ def mock_scenario(tmp_path: Path, f: dict, *, duration=1.0, order="gauss-seidel"
 def build_state_fuzz(native_dir: Path, plant_dir: Path, out: Path, flags: tuple = ()) -> Path:
     """Compile tests/c_host/state_fuzz.c against the unzipped native FMUs' sources (their headers give
     the state's field offsets) into ``out``."""
-    from cosim.fmukit.build import find_compiler
+    from fmukit.build import find_compiler
 
     exe = Path(out) / "state_fuzz"
     r = subprocess.run([find_compiler(), "-std=c99", "-O1", "-g", "-D_POSIX_C_SOURCE=200809L", *flags,

@@ -1,6 +1,7 @@
-"""The shape of the product code: no import cycle among the modules of cosim, ihmpc_fmu and
-plant_fmu (imports inside functions included, read with ast by ihmpc_fmu/fmu/bundle.py); the
-controller library needs nothing of the co-simulation master; the CLI is a layer over cosim.api."""
+"""The shape of the product code: no import cycle among the modules of fmukit, plant_fmu,
+ihmpc_fmu and cosim (imports inside functions included, read with ast by ihmpc_fmu/fmu/bundle.py)
+nor among the packages, which are layered; the controller library needs nothing of the
+co-simulation master; the CLI is a layer over cosim.api."""
 
 from __future__ import annotations
 
@@ -61,20 +62,39 @@ def test_no_import_cycle_in_the_product_code():
     assert cycles(import_graph()) == []
 
 
+#: the packages each product package may import: the FMI kit nothing, the FMUs' libraries the kit
+#: (the controller also the plant, for its model), the master everything
+ALLOWED = {"fmukit": set(), "plant_fmu": {"fmukit"}, "ihmpc_fmu": {"fmukit", "plant_fmu"},
+           "cosim": {"fmukit", "plant_fmu", "ihmpc_fmu"}}
+
+
+def package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Package -> the other packages its modules import."""
+    out: dict[str, set[str]] = {}
+    for m, deps in graph.items():
+        pkg = m.split(".")[0]
+        out.setdefault(pkg, set()).update({d.split(".")[0] for d in deps} - {pkg})
+    return out
+
+
+def test_the_package_graph_is_layered_without_a_cycle():
+    packages = package_graph(import_graph())
+    assert set(packages) == set(ALLOWED) == set(PACKAGES)
+    for pkg, deps in packages.items():
+        assert deps <= ALLOWED[pkg], f"{pkg} imports {sorted(deps - ALLOWED[pkg])}"
+    assert cycles(packages) == []
+    assert "fmukit" in packages["plant_fmu"] and "fmukit" in packages["ihmpc_fmu"]
+    assert cycles(package_graph({"a.x": {"b.y"}, "b.y": {"a.z"}, "a.z": set()})) == [["a", "b"]]
+
+
 def test_the_controller_library_does_not_import_the_master():
-    """ihmpc_fmu imports of cosim only the FMU kit (cosim.fmukit, to build its native FMU), and the
-    kit imports nothing else of the product; cosim/__init__ (run on the way) imports nothing."""
+    """The controller's algorithms import nothing of the FMI kit or the master: only its FMU
+    adapters (ihmpc_fmu.fmu, ihmpc_fmu.native) use fmukit; cosim/__init__ imports nothing."""
     graph = import_graph()
-    for m in graph:
-        if m.startswith("ihmpc_fmu"):
-            assert {d for d in graph[m] if d.split(".")[0] == "cosim"} <= {"cosim.fmukit", "cosim.fmukit.build",
-                                                                          "cosim.fmukit.variables"}, m
-        if m.startswith("cosim.fmukit"):
-            assert all(d.startswith("cosim.fmukit") for d in graph[m]), m
     assert graph["cosim"] == set()
     adapters = ("ihmpc_fmu.fmu", "ihmpc_fmu.native")
     algorithms = [m for m in graph if m.startswith("ihmpc_fmu") and not m.startswith(adapters)]
-    assert algorithms and all(not any(d.startswith("cosim") for d in graph[m]) for m in algorithms)
+    assert algorithms and all(not any(d.startswith(("cosim", "fmukit")) for d in graph[m]) for m in algorithms)
 
 
 def test_the_cli_only_parses_and_calls_the_api():

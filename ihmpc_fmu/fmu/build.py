@@ -29,9 +29,9 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from cosim import fmukit
-from cosim.fmukit import BuildError
-from cosim.fmukit.build import FMI_HEADERS, find_compiler, fmi_header_dir
+import fmukit
+from fmukit import BuildError
+from fmukit.build import FMI_HEADERS, find_compiler, fmi_header_dir
 
 from . import bundle
 

@@ -12,7 +12,7 @@ import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("cosim", "ihmpc_fmu", "plant_fmu")
+PACKAGES = ("fmukit", "plant_fmu", "ihmpc_fmu", "cosim")
 
 
 def module_file(name: str, root: Path = ROOT) -> Path | None:

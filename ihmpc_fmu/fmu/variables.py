@@ -1,14 +1,14 @@
 """The one variable table of both controller FMUs, ``IHMPCController.fmu`` (native) and
 ``IHMPCControllerPy.fmu`` (pythonfmu): names, types, causality, variability, units, descriptions,
 start values, in value-reference order.  It generates both FMUs' ``modelDescription.xml`` (and the
-native one's C table) through :mod:`cosim.fmukit`; the pythonfmu slave registers the same rows from
+native one's C table) through :mod:`fmukit`; the pythonfmu slave registers the same rows from
 :mod:`.interface`, in the same order, so its value references are the table's indices."""
 
 from __future__ import annotations
 
 import math
 
-from cosim.fmukit import Var
+from fmukit import Var
 
 from ..tuning import IO_DELAY_MAX
 from . import interface as I

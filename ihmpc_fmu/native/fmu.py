@@ -4,7 +4,7 @@
 parameters (:func:`ihmpc_fmu.fmu.interface.make_controller`), writes its design data
 (:mod:`.design`) into ``resources/``, generates the variable table (the one of both controller
 FMUs, :mod:`ihmpc_fmu.fmu.variables`; structural values shown as built) and compiles the runtime,
-DAQP and the generic FMI 2.0 glue (:mod:`cosim.fmukit`) with the system compiler.  The FMU needs nothing at run time
+DAQP and the generic FMI 2.0 glue (:mod:`fmukit`) with the system compiler.  The FMU needs nothing at run time
 beyond libc and libm.
 
 A variant (another m, weights, model, preset, tuning) is another build; its GUID and
@@ -18,8 +18,8 @@ import tempfile
 import uuid
 from pathlib import Path
 
-from cosim import fmukit
-from cosim.fmukit.build import KIT_DIR
+import fmukit
+from fmukit.build import KIT_DIR
 
 from ..blocks import BALANCE_LAWS
 from ..fmu import interface as I
@@ -122,7 +122,7 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     """Build the native controller FMU for parameter ``overrides`` (structural ones make a variant;
     settable ones become its start values) into ``out_dir/name`` (default IHMPCController.fmu), for
     ``platforms`` (default this machine's; ``win64`` cross-compiles with MinGW-w64)."""
-    from cosim.fmukit import build as kit
+    from fmukit import build as kit
 
     structural, settable = split_overrides(dict(overrides or {}))
     built, data = _design(structural)

@@ -70,9 +70,9 @@ def test_stale_note_watches_every_file_that_goes_into_an_fmu():
             "ihmpc_fmu/fmu/shim.c", "ihmpc_fmu/controller.py", "ihmpc_fmu/fmu/build.py"} <= python
     assert not {"plant_fmu/model.py", "ihmpc_fmu/closed_loop.py", "ihmpc_fmu/native/fmu.py"} & python
     assert {"plant_fmu/parameters.py", "ihmpc_fmu/native/c/ihmpc_runtime.c", "ihmpc_fmu/native/c/daqp/src/daqp.c",
-            "ihmpc_fmu/fmu/variables.py", "cosim/fmukit/c/fmi2_glue.c", "cosim/fmukit/variables.py"} <= native
+            "ihmpc_fmu/fmu/variables.py", "fmukit/c/fmi2_glue.c", "fmukit/variables.py"} <= native
     assert {"plant_fmu/c/pendulum.c", "plant_fmu/parameters.py", "plant_fmu/build.py",
-            "cosim/fmukit/c/fmi2_glue.c"} <= plant
+            "fmukit/c/fmi2_glue.c"} <= plant
     assert not any(f.startswith("ihmpc_fmu/") for f in plant)
 
 

@@ -1,5 +1,5 @@
 /* IHMPCController.fmu, native: the controller runtime (ihmpc_runtime.h) as a model of the generic
- * FMI 2.0 glue (cosim/fmukit).  The design (OPOM, condensed QP, Kalman gain, ...) is data, read from
+ * FMI 2.0 glue (fmukit).  The design (OPOM, condensed QP, Kalman gain, ...) is data, read from
  * resources/ihmpc_design.bin at instantiation; the variables are the table generated into
  * ihmpc_variables.h by ihmpc_fmu/native/fmu.py.  Structural values (m, weights, model, preset,
  * tuning, terminal) are fixed in a given build; limits, swing-up and catch settings, start_mode

@@ -15,7 +15,7 @@ from fmpy import read_model_description
 from support import C_HOST
 
 from cosim import scenario as scenario_mod
-from cosim.fmukit.build import find_compiler, fmi_header_dir
+from fmukit.build import find_compiler, fmi_header_dir
 from ihmpc_fmu.native.fmu import SETTABLE, build_native_fmu, design_key
 from plant_fmu.build import VR as PVR
 

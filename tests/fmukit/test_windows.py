@@ -21,7 +21,7 @@ from fmi_host import unzip
 from fmpy import read_model_description
 from support import C_HOST
 
-from cosim.fmukit import build as kit
+from fmukit import build as kit
 from ihmpc_fmu.native.fmu import build_native_fmu
 from plant_fmu.build import VR as PVR
 from plant_fmu.build import build_fmu as build_plant

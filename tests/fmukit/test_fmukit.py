@@ -1,4 +1,4 @@
-"""The generic FMI 2.0 glue and the variable table (cosim.fmukit), exercised through the plant FMU,
+"""The generic FMI 2.0 glue and the variable table (fmukit), exercised through the plant FMU,
 which is nothing but pendulum.c and its table over the glue."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import subprocess
 import pytest
 from fmi_host import Instance, fails, resign_state, unzip
 
-from cosim.fmukit import Var, model_description, variables_c
-from cosim.fmukit.build import find_compiler, fmi_header_dir
+from fmukit import Var, model_description, variables_c
+from fmukit.build import find_compiler, fmi_header_dir
 
 
 @pytest.fixture(scope="module")

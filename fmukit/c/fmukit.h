@@ -1,7 +1,7 @@
 /* fmukit: a generic FMI 2.0 co-simulation glue (fmi2_glue.c) over a model described by a variable
  * table and a few hooks, in the manner of the Modelica Reference-FMUs.  A model is one C file that
  * defines its struct, its hooks and an FKModel; its variable table is generated from the Python
- * table (cosim/fmukit/variables.py), which also writes modelDescription.xml, so the two cannot drift.
+ * table (fmukit/variables.py), which also writes modelDescription.xml, so the two cannot drift.
  *
  * Compile the glue once per model with -DFK_MODEL=<the model's FKModel> and, to link several FMUs
  * into one binary, -DFMI2_FUNCTION_PREFIX=<modelIdentifier>_ (FMI 2.0 standard, section 2.1.1).
