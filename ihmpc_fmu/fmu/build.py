@@ -166,6 +166,7 @@ def _add_shim(fmu: Path):
     members["sources/shim_guid.h"] = guid_header
     for name in FMI_HEADERS:
         members[f"sources/{name}"] = (headers / name).read_bytes()
+    members["sources/FMI2_LICENSE.txt"] = (headers / "LICENSE.txt").read_bytes()
     members["sources/README.txt"] = SOURCES_NOTE.encode()
     part = fmu.with_suffix(".fmu.part")
     with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
