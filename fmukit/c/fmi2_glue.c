@@ -17,7 +17,10 @@
 #include "fk_model.h" /* generated per FMU: #define FK_MODEL <modelIdentifier>_model */
 #endif
 extern const FKModel FK_MODEL;
-#define MODEL (&FK_MODEL)
+/* FK_MODEL with the GUID and start values of its start_file, once read (load_starts) */
+static FKModel loaded_model;
+static int starts_loaded;
+#define MODEL (starts_loaded ? &loaded_model : &FK_MODEL)
 
 #define MSG_LEN 1024
 #define STATE_MAGIC 0x464B5354u /* "FKST" */
@@ -217,6 +220,169 @@ static char *resource_path(const fmi2CallbackFunctions *cb, const char *uri)
     return out;
 }
 
+/* resource_path's answer, kept in *out for the instance (NULL: none). */
+static const char *resource_dir_of(const fmi2CallbackFunctions *cb, const char *uri, char **out)
+{
+    *out = resource_path(cb, uri);
+    return *out;
+}
+
+/* ------------------------------------------------------------------ start values from resources/
+ * A model with a start_file takes its GUID and start values from resources/<start_file> (written by
+ * fmukit/starts.py), so one compiled binary serves every variant of its table.  Layout, little-endian:
+ * "FKSTART1", u32 number of variables, u16 length + GUID, then per variable: u8 type (FKType), u16
+ * length + name, and the start value (Real, Integer: 8-byte IEEE double; String: u16 length + bytes).
+ * The names and types must be the compiled table's.  A binary image serves one GUID per process. */
+typedef struct {
+    const unsigned char *p, *end;
+} Reader;
+
+static int take(Reader *r, size_t n, const unsigned char **out)
+{
+    if ((size_t)(r->end - r->p) < n) return -1;
+    *out = r->p;
+    r->p += n;
+    return 0;
+}
+
+static int take_uint(Reader *r, size_t n, uint64_t *v)
+{
+    const unsigned char *b;
+    if (take(r, n, &b) != 0) return -1;
+    *v = 0;
+    for (size_t i = n; i-- > 0;) *v = (*v << 8) | b[i];
+    return 0;
+}
+
+static int take_text(Reader *r, const unsigned char **s, size_t *len)
+{
+    uint64_t n;
+    if (take_uint(r, 2, &n) != 0 || take(r, (size_t)n, s) != 0) return -1;
+    *len = (size_t)n;
+    return 0;
+}
+
+static unsigned char *read_file(const char *path, size_t *size)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f) return NULL;
+    unsigned char *buf = NULL;
+    long n = -1;
+    if (fseek(f, 0, SEEK_END) == 0 && (n = ftell(f)) >= 0 && n <= (1L << 24) && fseek(f, 0, SEEK_SET) == 0) {
+        buf = (unsigned char *)malloc((size_t)n + 1);
+        if (buf && fread(buf, 1, (size_t)n, f) != (size_t)n) {
+            free(buf);
+            buf = NULL;
+        }
+    }
+    fclose(f);
+    *size = n < 0 ? 0 : (size_t)n;
+    return buf;
+}
+
+/* The table of `buf` (a start file) into vars (a copy of the compiled table) and *guid (both allocated
+ * by the caller's free()), or -1 with the cause in msg. */
+static int parse_starts(const unsigned char *buf, size_t size, FKVariable *vars, char **guid, char *msg, size_t n)
+{
+    const char *file = FK_MODEL.start_file;
+    Reader r = {buf, buf + size};
+    const unsigned char *b, *s;
+    uint64_t count, type;
+    size_t len;
+    if (take(&r, 8, &b) != 0 || memcmp(b, "FKSTART1", 8) != 0) {
+        snprintf(msg, n, "resources/%s is not a start-value table (no FKSTART1 header)", file);
+        return -1;
+    }
+    if (take_uint(&r, 4, &count) != 0 || count != FK_MODEL.n_variables) {
+        snprintf(msg, n, "resources/%s has %llu variables, this binary's table %u (another build of %s)", file,
+                 (unsigned long long)count, FK_MODEL.n_variables, FK_MODEL.identifier);
+        return -1;
+    }
+    if (take_text(&r, &s, &len) != 0 || len == 0 || len >= STATE_GUID_MAX) {
+        snprintf(msg, n, "resources/%s: no GUID (or one longer than %d bytes)", file, STATE_GUID_MAX - 1);
+        return -1;
+    }
+    *guid = (char *)malloc(len + 1);
+    char *strings = NULL;
+    if (!*guid) return snprintf(msg, n, "out of memory"), -1;
+    memcpy(*guid, s, len);
+    (*guid)[len] = 0;
+    for (unsigned i = 0; i < FK_MODEL.n_variables; i++) {
+        FKVariable *v = &vars[i];
+        if (take_uint(&r, 1, &type) != 0 || take_text(&r, &s, &len) != 0) break;
+        if ((int)type != (int)v->type || strlen(v->name) != len || memcmp(v->name, s, len) != 0) {
+            snprintf(msg, n, "resources/%s: variable %u is '%.*s' (%s) there, '%s' in this binary (another "
+                     "build of %s)", file, i, (int)len, (const char *)s, type == FK_REAL ? "Real" :
+                     type == FK_INTEGER ? "Integer" : "String", v->name, FK_MODEL.identifier);
+            return -1;
+        }
+        if (v->type == FK_STRING) {
+            if (take_text(&r, &s, &len) != 0 || len >= FK_STRING_MAX || !(strings = (char *)malloc(len + 1))) break;
+            memcpy(strings, s, len);
+            strings[len] = 0;
+            v->start_s = strings; /* kept for the process's life, as the table */
+        } else {
+            uint64_t bits;
+            if (take_uint(&r, 8, &bits) != 0) break;
+            memcpy(&v->start, &bits, sizeof v->start);
+        }
+        if (i + 1 == FK_MODEL.n_variables && r.p == r.end) return 0;
+    }
+    if (FK_MODEL.n_variables == 0 && r.p == r.end) return 0;
+    snprintf(msg, n, "resources/%s is truncated or has trailing bytes", file);
+    return -1;
+}
+
+/* Read the start file once per process (0, nothing to do without one); -1 with the cause in msg. */
+static int load_starts(const char *resource_dir, char *msg, size_t n)
+{
+    if (!FK_MODEL.start_file) return 0;
+    if (!resource_dir) {
+        snprintf(msg, n, "fmuResourceLocation must be a file: URI of the FMU's resources folder (it holds %s)",
+                 FK_MODEL.start_file);
+        return -1;
+    }
+    size_t plen = strlen(resource_dir) + strlen(FK_MODEL.start_file) + 2, size = 0;
+    char *path = (char *)malloc(plen);
+    if (!path) return snprintf(msg, n, "out of memory"), -1;
+    snprintf(path, plen, "%s/%s", resource_dir, FK_MODEL.start_file);
+    unsigned char *buf = read_file(path, &size);
+    free(path);
+    if (!buf) {
+        snprintf(msg, n, "cannot read resources/%s from %s", FK_MODEL.start_file, resource_dir);
+        return -1;
+    }
+    FKVariable *vars = (FKVariable *)malloc(sizeof(FKVariable) * (FK_MODEL.n_variables ? FK_MODEL.n_variables : 1));
+    char *guid = NULL;
+    int rc = -1;
+    if (!vars) {
+        snprintf(msg, n, "out of memory");
+    } else {
+        memcpy(vars, FK_MODEL.variables, sizeof(FKVariable) * FK_MODEL.n_variables);
+        rc = parse_starts(buf, size, vars, &guid, msg, n);
+    }
+    free(buf);
+    if (rc == 0 && starts_loaded) {
+        if (strcmp(guid, loaded_model.guid) != 0) {
+            snprintf(msg, n, "resources/%s is of the FMU with GUID '%s', while this binary already serves the one "
+                     "with GUID '%s' in this process (load each variant from its own folder)", FK_MODEL.start_file,
+                     guid, loaded_model.guid);
+            rc = -1;
+        }
+        rc = rc == 0 ? 1 : rc; /* the same table again: keep the loaded one */
+    }
+    if (rc != 0) { /* the start strings of a discarded table leak: a few bytes, on an error or a reload */
+        free(vars);
+        free(guid);
+        return rc < 0 ? -1 : 0;
+    }
+    loaded_model = FK_MODEL;
+    loaded_model.guid = guid;
+    loaded_model.variables = vars;
+    starts_loaded = 1;
+    return 0;
+}
+
 /* ------------------------------------------------------------------ inquiry, creation */
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -261,6 +427,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     (void)visible;
     Instance tmp;
     char msg[MSG_LEN];
+    char *rdir = NULL;
     memset(&tmp, 0, sizeof tmp);
     if (functions) tmp.cb = *functions;
     tmp.instanceName = (char *)(instanceName && instanceName[0] ? instanceName : MODEL->identifier);
@@ -273,17 +440,26 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
              (int)fmuType);
         return NULL;
     }
+    if (load_starts(resource_dir_of(functions, fmuResourceLocation, &rdir), msg, sizeof msg) != 0) {
+        free_mem(functions, rdir);
+        fail(&tmp, 0, "fmi2Instantiate: %s (fmuResourceLocation '%s')", msg,
+             fmuResourceLocation ? fmuResourceLocation : "(null)");
+        return NULL;
+    }
     if (!fmuGUID || strcmp(fmuGUID, MODEL->guid) != 0) {
-        fail(&tmp, 0, "fmi2Instantiate: GUID '%s' does not match this binary's '%s'", fmuGUID ? fmuGUID : "(null)",
-             MODEL->guid);
+        free_mem(functions, rdir);
+        fail(&tmp, 0, "fmi2Instantiate: GUID '%s' does not match this FMU's '%s'%s", fmuGUID ? fmuGUID : "(null)",
+             MODEL->guid, FK_MODEL.start_file ? " (of its resources)" : " (of its binary)");
         return NULL;
     }
     Instance *inst = (Instance *)alloc_mem(functions, sizeof(Instance));
     if (!inst) {
+        free_mem(functions, rdir);
         fail(&tmp, 0, "fmi2Instantiate: out of memory");
         return NULL;
     }
     inst->cb = tmp.cb;
+    inst->resource_dir = rdir;
     size_t len = strlen(instanceName) + 1;
     inst->instanceName = (char *)alloc_mem(functions, len);
     inst->m = (char *)alloc_mem(functions, MODEL->size);
@@ -293,7 +469,6 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     memcpy(inst->instanceName, instanceName, len);
-    inst->resource_dir = resource_path(functions, fmuResourceLocation);
     inst->loggingOn = loggingOn;
     inst->logEvents = inst->logError = fmi2True;
     inst->mode = FK_MODE_INSTANTIATED;

@@ -59,6 +59,9 @@ typedef struct {
     /* after fmi2SetFMUstate copied a state in (mode: the FKMode it was saved in) */
     int (*restored)(void *m, int mode, char *msg, size_t n);
     void (*free_instance)(void *m);  /* release what instantiate took (NULL: nothing) */
+    /* a file in resources/ with the FMU's GUID and start values (fmukit/starts.py), read at instantiation,
+       so that one binary serves every variant of the table; NULL: the compiled GUID and start values */
+    const char *start_file;
 } FKModel;
 
 /* Is v in the range (lo_incl: [lo, else (lo; hi_incl likewise)?  NaN and inf never are. */

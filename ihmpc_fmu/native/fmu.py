@@ -2,18 +2,19 @@
 
 ``build_native_fmu(out_dir, overrides)`` makes the controller the Python FMU would make for the same
 parameters (:func:`ihmpc_fmu.fmu.interface.make_controller`), writes its design data
-(:mod:`.design`) into ``resources/``, generates the variable table (the one of both controller
-FMUs, :mod:`ihmpc_fmu.fmu.variables`; structural values shown as built) and compiles the runtime,
-DAQP and the generic FMI 2.0 glue (:mod:`fmukit`) with the system compiler.  The FMU needs nothing at run time
-beyond libc and libm.
-
-A variant (another m, weights, model, preset, tuning) is another build; its GUID and
-:func:`design_key` are a hash of the design, so variants can be cached by it.
+(:mod:`.design`) into ``resources/`` with its GUID and start values (:mod:`fmukit.starts`; structural
+values shown as built) and packs them with the one controller binary per platform (the runtime, DAQP
+and the generic FMI 2.0 glue of :mod:`fmukit`), which serves every design: a variant (another m,
+weights, model, preset, tuning) is data, assembled without a compiler.  The FMU needs nothing at
+run time beyond libc and libm.  Its GUID and :func:`design_key` are a hash of the design, so
+variants can be cached by it.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import os
 import tempfile
 import uuid
 from pathlib import Path
@@ -30,6 +31,7 @@ from . import design
 MODEL_IDENTIFIER = "IHMPCController"
 FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
 DESIGN_FILE = "ihmpc_design.bin"
+START_FILE = "ihmpc_starts.bin"  # the GUID and start values (fmukit.starts): one binary, every design
 C_DIR = Path(__file__).with_name("c")
 MODEL_SOURCES = ("ihmpc_fmu_model.c", "ihmpc_state_check.c")
 MODEL_HEADERS = ("ihmpc_fmu_model.h",)
@@ -117,24 +119,18 @@ def _all_sources() -> list[Path]:
     return files
 
 
-def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = None,
-                     name: str | None = None, platforms=None) -> Path:
-    """Build the native controller FMU for parameter ``overrides`` (structural ones make a variant;
-    settable ones become its start values) into ``out_dir/name`` (default IHMPCController.fmu), for
-    ``platforms`` (default this machine's; ``win64`` cross-compiles with MinGW-w64)."""
+def _binary_fmu(table) -> fmukit.NativeFMU:
+    """The controller FMU as its binary is compiled: the variable table with the shipped design's
+    start values and GUID (a variant's come from resources/, fmukit.starts)."""
     from fmukit import build as kit
 
-    structural, settable = split_overrides(dict(overrides or {}))
-    built, data = _design(structural)
-    built.update(settable)
-    key = _key(data, built)
-    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
-    table = variables(built, structural=[n for n in built if n not in SETTABLE])
+    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:binary")) + "}"
     generated = {
         "ihmpc_variables.c": fmukit.variables_c(table, prefix="ihmpc", struct="IHMPCModel", header="ihmpc_fmu_model.h",
                                                 guid=guid, member="v."),
         "ihmpc_variables.h": fmukit.variables_h(table, prefix="ihmpc", struct="IHMPCVariables",
-                                                defines={"IHMPC_DESIGN_FILE": f'"{DESIGN_FILE}"'}),
+                                                defines={"IHMPC_DESIGN_FILE": f'"{DESIGN_FILE}"',
+                                                         "IHMPC_START_FILE": f'"{START_FILE}"'}),
     }
     daqp = runtime_build.daqp_sources()
     sources = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)] + daqp
@@ -144,15 +140,81 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     # multiply-add, no builtin pow): ihmpc_fmu/native/build.py
     flags.update({n: tuple(f for f in runtime_build.RUNTIME_FLAGS if f not in ("-Wall", "-Wextra"))
                   for n in runtime_build.RUNTIME_SOURCES})
+    return kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description="", sources=sources, headers=headers,
+                         generated=generated, flags=flags,
+                         extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})
+
+
+@functools.cache
+def _binary_table():
+    built, _data = _design({})
+    return variables(built, structural=[n for n in built if n not in SETTABLE])
+
+
+def binaries(platforms=None) -> dict[str, bytes]:
+    """The one controller binary per platform (names, default this machine's) that serves every
+    design: platform -> the shared library's bytes, compiled once per version of its sources."""
+    from fmukit import build as kit
+
+    fmu = _binary_fmu(_binary_table())
+    h = hashlib.sha256()
+    for path in _all_sources():
+        h.update(path.name.encode() + path.read_bytes())
+    for name, text in sorted(fmu.generated.items()):
+        h.update(name.encode() + text.encode())
+    h.update(repr(sorted(fmu.flags.items())).encode())
+    folder = binary_store() / f"{MODEL_IDENTIFIER}-{h.hexdigest()[:16]}"
+    out = {}
+    for target in kit.targets(platforms):
+        lib = folder / target.name / f"{MODEL_IDENTIFIER}{target.suffix}"
+        if not lib.is_file():
+            import sys
+
+            print(f"ihmpc_fmu: compiling the {MODEL_IDENTIFIER} binary for {target.name} (once) ...", file=sys.stderr)
+            data = kit.compile_binaries(fmu, [target.name])[target.name]
+            lib.parent.mkdir(parents=True, exist_ok=True)
+            part = lib.with_name(f"{lib.name}.{os.getpid()}.part")
+            part.write_bytes(data)
+            part.replace(lib)  # atomic: another process may compile the same binary
+        out[target.name] = lib.read_bytes()
+    return out
+
+
+def binary_store() -> Path:
+    """Where the compiled controller binaries are kept: ``$COSIM_CACHE_DIR`` (default
+    ``~/.cache/ihmpc-pendulum``)/fmu-binaries."""
+    env = os.environ.get("COSIM_CACHE_DIR")
+    return (Path(env) if env else Path.home() / ".cache" / "ihmpc-pendulum") / "fmu-binaries"
+
+
+def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = None,
+                     name: str | None = None, platforms=None) -> Path:
+    """The native controller FMU for parameter ``overrides`` (structural ones make a variant;
+    settable ones become its start values) in ``out_dir/name`` (default IHMPCController.fmu), for
+    ``platforms`` (default this machine's; ``win64``: the MinGW-w64 DLL).  Assembled, not compiled:
+    the one binary per platform (:func:`binaries`), this design's data and its start values."""
+    from fmukit import build as kit
+    from fmukit.starts import same_but_starts, start_data
+
+    structural, settable = split_overrides(dict(overrides or {}))
+    built, data = _design(structural)
+    built.update(settable)
+    key = _key(data, built)
+    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
+    table = variables(built, structural=[n for n in built if n not in SETTABLE])
+    binary_fmu = _binary_fmu(_binary_table())
+    differs = same_but_starts(table, _binary_table())
+    if differs:  # the table's layout is the same for every design; a change here needs a new binary
+        raise kit.BuildError(f"{FMU_NAME}: this design's variable table is not the binary's ({differs})")
+    sources = [*binary_fmu.sources]
     desc = (f"Stabilizing infinite-horizon MPC (IHMPC, the chapter's Problem 1) for the rotary pendulum, native: "
             f"m = {built['m']}, tuning {built['tuning']}, preset {built['preset']}; design key {key[:16]}")
     md = fmukit.model_description(table, identifier=MODEL_IDENTIFIER, guid=guid, description=desc,
                                   sources=["fmi2_glue.c", *(p.name for p in sources), "ihmpc_variables.c"],
                                   generation_tool="ihmpc_fmu.native.fmu", step_size=float(built["Ts"]))
-    fmu = kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description=md, sources=sources, headers=headers,
-                        generated=generated, resources={DESIGN_FILE: data}, flags=flags,
-                        extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})
-    path = kit.build_native(fmu, out_dir, platforms)
+    binary_fmu.model_description = md
+    binary_fmu.resources = {DESIGN_FILE: data, START_FILE: start_data(table, guid)}
+    path = kit.build_native(binary_fmu, out_dir, binaries=binaries(platforms))
     if name and name != path.name:
         target = path.with_name(name)
         path.replace(target)

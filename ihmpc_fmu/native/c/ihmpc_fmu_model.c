@@ -186,4 +186,5 @@ const FKModel IHMPCController_model = {
     .check_state = check_state,
     .restored = restored,
     .free_instance = free_instance,
+    .start_file = IHMPC_START_FILE, /* the GUID and start values: one binary serves every design */
 };
