@@ -25,7 +25,7 @@ import numpy as np
 from cosim.closed_loop import simulate
 from cosim.signals import square_wave
 from ihmpc_fmu.controller import PendulumController
-from ihmpc_fmu.native.build import TIME_DAQP, build_shared_library
+from ihmpc_fmu.native.build import runtime_library
 from ihmpc_fmu.native.design import write_design
 from ihmpc_fmu.native.runtime import NativeController, load_library
 from ihmpc_fmu.outputs import BALANCE
@@ -90,9 +90,8 @@ def main(argv=None):
     p = PendulumParameters.preset("srv02-rotpen")
     with tempfile.TemporaryDirectory() as tmp:
         design = write_design(Path(tmp) / "ihmpc.dat", PendulumController(p))
-        ctrl = NativeController(load_library(build_shared_library(Path(tmp) / "fmu")), design)
-        probed = NativeController(load_library(build_shared_library(Path(tmp) / "probed", extra_flags=(TIME_DAQP,))),
-                                  design)
+        ctrl = NativeController(load_library(runtime_library()), design)
+        probed = NativeController(load_library(runtime_library(timed=True)), design)
         seq = record(p, args.duration)
         t, vm, mode = timed_passes(ctrl, seq, args.repeat)
         t["daqp"] = timed_passes(probed, seq, args.repeat)[0]["daqp"]

@@ -6,29 +6,20 @@ this module hands the same arrays and the FMUs' own FMI functions (``fmi2SetReal
 :data:`CHUNK` steps.  Between chunks Python polls the stop request and reports progress.  A failing
 call is reported by the FMU's instance as in the Python loop (same call name, variable and time).
 
-The library is compiled once per source version with the system C compiler (``$CC``, else ``cc``)
-into ``$COSIM_CACHE_DIR`` (default ``~/.cache/ihmpc-pendulum``); when there is no compiler the master
-steps in Python and says so in ``Result.loop``.
+The library is compiled once, when the project is installed (CMakeLists.txt); a missing one is an
+install error (:mod:`fmukit.installed`), not a silent fall back to the Python loop.
 """
 
 from __future__ import annotations
 
 import ctypes as ct
 import functools
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
 from .errors import SimulationError
 from .units import FMUUnit
 
-SOURCE = Path(__file__).with_name("c") / "master_loop.c"
-FLAGS = ("-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off")
 CHUNK = 256  #: steps per call into C; the stop request is polled between calls
 ML_REAL, ML_INT = 0, 1
 ML_OK, ML_SET, ML_STEP, ML_GET, ML_NONFINITE = 0, 1, 2, 3, 4
@@ -63,45 +54,23 @@ class _Status(Exception):
         self.status = status
 
 
-def cache_dir() -> Path:
-    env = os.environ.get("COSIM_CACHE_DIR")
-    return Path(env) if env else Path.home() / ".cache" / "ihmpc-pendulum"
+def _load() -> ct.CDLL:
+    from fmukit import installed
 
-
-def _compile() -> ct.CDLL | str:
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if not cc:
-        return "no C compiler (set CC, or install gcc)"
-    code = SOURCE.read_bytes()
-    key = hashlib.sha256(code + " ".join((cc, *FLAGS)).encode()).hexdigest()[:16]
-    folder = cache_dir()
-    lib = folder / f"master_loop-{key}.so"
-    if not lib.is_file():
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
-            os.close(fd)
-            out = subprocess.run([cc, *FLAGS, str(SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True)
-            if out.returncode != 0:
-                os.unlink(tmp)
-                first = (out.stderr.strip().splitlines() or ["no message"])[0]
-                return f"{cc} could not compile {SOURCE.name}: {first}"
-            os.replace(tmp, lib)  # atomic: another process may be compiling the same file
-        except OSError as e:
-            return f"cannot write the compiled loop into {folder}: {e.strerror or e}"
+    lib = installed.path("master_loop.so")
     try:
         dll = ct.CDLL(str(lib))
     except OSError as e:
-        return f"cannot load {lib}: {e}"
+        raise installed.BuildError(f"cannot load {lib}: {e}; {installed.REINSTALL}") from None
     dll.ml_run.argtypes = [ct.POINTER(_Plan), ct.c_int64, ct.c_int64]
     dll.ml_run.restype = ct.c_int64
     return dll
 
 
 @functools.cache
-def library() -> ct.CDLL | str:
-    """The compiled loop, or why there is none (compiled once per process)."""
-    return _compile()
+def library() -> ct.CDLL:
+    """The compiled loop (loaded once per process); a BuildError naming the fix when it is not installed."""
+    return _load()
 
 
 def unavailable(units, clock, observers) -> str:
@@ -113,8 +82,8 @@ def unavailable(units, clock, observers) -> str:
     for u in units:
         if type(u) is not FMUUnit:
             return f"{u.name} is not an FMU"
-    lib = library()
-    return lib if isinstance(lib, str) else ""
+    library()  # not installed: an install error, never a silent run of the Python loop
+    return ""
 
 
 def _ptr(a: np.ndarray, ctype):

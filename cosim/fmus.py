@@ -5,9 +5,10 @@ and the Python controller (pythonfmu: the reference, for users who change the al
 Building the Python one imports its slave script, and loading it later in the same process would
 bind to that already-imported module.  So every build runs in a fresh ``python`` subprocess, and
 the master process never imports a slave script.  A native controller with other structural
-values (m, weights, model) is a *variant*, built on demand and cached by its design's hash
-(:func:`controller_variant`).  The native FMUs carry this machine's binary and, from ``cosim build``,
-a win64 DLL cross-compiled with MinGW-w64 (:func:`build_platforms`); variants only this machine's.
+values (m, weights, model) is a *variant*, assembled on demand from the one controller binary and
+its design data (no compiler) and cached by its design's hash (:func:`controller_variant`).  The
+native FMUs carry the binaries built at install: this machine's and, from ``cosim build``, the
+win64 DLL when MinGW-w64 was there (:func:`build_platforms`); variants only this machine's.
 """
 
 from __future__ import annotations
@@ -53,21 +54,23 @@ except BuildError as e:
 
 
 def build_platforms(requested: list[str] | None) -> list[str]:
-    """The platforms ``cosim build`` compiles the native FMUs for: ``requested`` (each one's compiler
-    must be here), else this machine's and win64 when MinGW-w64 is installed (a note when not)."""
+    """The platforms ``cosim build`` packs the native FMUs for: ``requested`` (each one's binary must
+    have been built at install), else every platform built at install (this machine's, and win64
+    when MinGW-w64 was there; a note when not)."""
     from fmukit import build as kit
+    from fmukit import installed
 
     try:
-        wanted = kit.targets(requested or [kit.host_target().name, kit.WIN64.name])
-        if requested:
-            for target in wanted:
-                target.find_compiler()
+        wanted = kit.targets(requested or installed.platforms() or None)
+        built = installed.platforms()
+        for target in wanted:
+            if target.name not in built:
+                installed.binaries("RotaryPendulum", [target.name])  # raises, naming the fix
     except kit.BuildError as e:
         raise UserError(f"--platform: {e}") from None
-    if not requested and not kit.WIN64.available():
-        print(f"cosim build: note: no {kit.WIN64.compiler} found, so the FMUs carry {wanted[0].name} only "
-              f"(install {kit.WIN64.packages} for win64)", file=sys.stderr)
-        wanted = wanted[:1]
+    if not requested and kit.WIN64.name not in built:
+        print(f"cosim build: note: the install built no win64 binaries (no {kit.WIN64.compiler} then), so the "
+              f"FMUs carry {wanted[0].name} only (install {kit.WIN64.packages}, then reinstall)", file=sys.stderr)
     return [t.name for t in wanted]
 
 

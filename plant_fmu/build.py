@@ -1,10 +1,11 @@
 """Build ``RotaryPendulum.fmu``: a native FMI 2.0 co-simulation FMU of seed Eq. 1 (C, no Python).
 
-``build_fmu(out_dir="build")`` generates the variable table (``rp_variables.c``) and
-``modelDescription.xml`` from :data:`VARIABLES` (so names, units, starts and ranges cannot
-drift between the two), compiles the model (``plant_fmu/c/pendulum.c``) with the project's generic
-FMI 2.0 glue (:mod:`fmukit`) into ``binaries/<platform>/RotaryPendulum.<so|dylib|dll>``, ships the
-sources (with a ``buildDescription.xml``) and zips everything into ``OUT/RotaryPendulum.fmu``.
+``build_fmu(out_dir="build")`` writes ``modelDescription.xml`` and the start-value table
+(``resources/rp_starts.bin``: GUID and start values, :mod:`fmukit.starts`) from :data:`VARIABLES`
+and packs them with the binary compiled at install (``binaries/<platform>/RotaryPendulum.<so|dll>``:
+the model ``plant_fmu/c/pendulum.c``, the generic FMI 2.0 glue of :mod:`fmukit` and the C table
+``c/generated/rp_variables.c``, generated from the same :data:`VARIABLES` by ``python -m cosim.generate``),
+the sources (with a ``buildDescription.xml``) into ``OUT/RotaryPendulum.fmu``.  Nothing is compiled.
 
 Command line: ``python -m plant_fmu.build [--out DIR] [--platform linux64|win64 ...]``.
 """
@@ -41,6 +42,9 @@ C_SOURCES = ("pendulum.c",)
 C_HEADERS = ("pendulum.h",)
 GENERATED_SOURCE = "rp_variables.c"
 GENERATED_HEADER = "rp_variables.h"
+GENERATED_DIR = C_DIR / "generated"  # the C table, checked in (python -m cosim.generate writes it)
+START_FILE = "rp_starts.bin"  # resources/: the GUID and start values (fmukit.starts)
+BINARY_GUID = "{see resources/rp_starts.bin}"  # the compiled table's: the FMU's GUID is data
 # how the shipped sources/*.c build on their own (buildDescription.xml says the same)
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-Wall", "-Wextra")
 
@@ -141,16 +145,25 @@ def _guid() -> str:
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "RotaryPendulum:" + h.hexdigest())) + "}"
 
 
+def generated_sources() -> dict[str, str]:
+    """The generated C files the binary is compiled with (``c/generated/``; GUID and start values
+    are read from resources/ at instantiation, so these change only with the table's layout)."""
+    return {GENERATED_SOURCE: _generated_c(BINARY_GUID),
+            GENERATED_HEADER: fmukit.variables_h(VARIABLES, prefix="rp", defines={"RP_START_FILE": f'"{START_FILE}"'})}
+
+
 def build_fmu(out_dir: str | os.PathLike = "build", platforms=None) -> pathlib.Path:
-    """Compile and package ``RotaryPendulum.fmu`` into ``out_dir`` for ``platforms`` (default this
-    machine's; ``win64`` cross-compiles with MinGW-w64); returns the FMU's path."""
+    """Pack ``RotaryPendulum.fmu`` into ``out_dir`` with the binaries built at install for ``platforms``
+    (default this machine's; ``win64``: built when MinGW-w64 was installed); returns the FMU's path."""
+    from fmukit import installed
+    from fmukit.starts import start_data
+
     guid = _guid()
     fmu = fmukit.NativeFMU(
         identifier=MODEL_IDENTIFIER, model_description=model_description(guid),
         sources=[C_DIR / n for n in C_SOURCES], headers=[C_DIR / n for n in C_HEADERS],
-        generated={GENERATED_SOURCE: _generated_c(guid),
-                   GENERATED_HEADER: fmukit.variables_h(VARIABLES, prefix="rp")})
-    return fmukit.build_native(fmu, out_dir, platforms)
+        generated=generated_sources(), resources={START_FILE: start_data(list(VARIABLES), guid)})
+    return fmukit.build_native(fmu, out_dir, binaries=installed.binaries(MODEL_IDENTIFIER, platforms))
 
 
 def main(argv=None) -> int:

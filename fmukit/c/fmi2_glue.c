@@ -287,7 +287,7 @@ static int parse_starts(const unsigned char *buf, size_t size, FKVariable *vars,
     const char *file = FK_MODEL.start_file;
     Reader r = {buf, buf + size};
     const unsigned char *b, *s;
-    uint64_t count, type;
+    uint64_t count = 0, type = 0;
     size_t len;
     if (take(&r, 8, &b) != 0 || memcmp(b, "FKSTART1", 8) != 0) {
         snprintf(msg, n, "resources/%s is not a start-value table (no FKSTART1 header)", file);

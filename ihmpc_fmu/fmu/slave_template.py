@@ -37,6 +37,20 @@ def _owns(name):
     return name.split(".")[0] in _PACKAGES
 
 
+class _ResourcesFinder:
+    """Finds the project's packages in the FMU's resources folder only."""
+
+    def __init__(self, folder):
+        self.folder = folder
+
+    def find_spec(self, fullname, path=None, target=None):
+        if not _owns(fullname):
+            return None
+        from importlib.machinery import PathFinder
+
+        return PathFinder.find_spec(fullname, [self.folder] if path is None else path)
+
+
 def load_interface(resources):
     """Import ihmpc_fmu.fmu.interface from ``resources`` without touching the host's modules."""
     key = str(Path(resources).resolve())
@@ -46,9 +60,12 @@ def load_interface(resources):
     for n in saved:
         del sys.modules[n]
     sys.path.insert(0, key)
+    own = _ResourcesFinder(key)  # ahead of any finder the host has (an editable install's redirects imports)
+    sys.meta_path.insert(0, own)
     try:
         interface = importlib.import_module("ihmpc_fmu.fmu.interface")
     finally:
+        sys.meta_path.remove(own)
         sys.path.remove(key)
         for n in [n for n in sys.modules if _owns(n)]:
             del sys.modules[n]

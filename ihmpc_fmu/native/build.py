@@ -1,19 +1,19 @@
-"""Build the native runtime (c/ihmpc_runtime.c, c/ihmpc_data.c and the vendored DAQP) as a shared library
-with the system C compiler: ``python -m ihmpc_fmu.native.build [--out DIR]``."""
+"""The native runtime's sources and flags: ``c/*.c`` (the runtime, and the controller FMU's own
+:data:`MODEL_SOURCES`) and the vendored DAQP.  CMakeLists.txt compiles them once, at install, into the
+controller FMU's binary and into the shared library that :mod:`.runtime` loads with ctypes
+(:func:`runtime_library`); the flags here are the ones it uses and the FMU's buildDescription.xml states.
+
+A new runtime file only needs to be dropped into ``c/`` (both builds glob it); an FMI-side file of
+the controller FMU joins :data:`MODEL_SOURCES` (and ``IHMPC_MODEL_SOURCES`` in CMakeLists.txt)."""
 
 from __future__ import annotations
 
-import argparse
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 C_DIR = Path(__file__).parent / "c"
 DAQP_DIR = C_DIR / "daqp"
-#: the runtime's own sources (DAQP's are daqp_sources())
-RUNTIME_SOURCES = ("ihmpc_runtime.c", "ihmpc_qp.c", "ihmpc_data.c")
+#: the controller FMU's own files (the FMI side, over fmukit's glue); every other c/*.c is the runtime
+MODEL_SOURCES = ("ihmpc_fmu_model.c", "ihmpc_state_check.c")
 #: DAQP's flags as the daqp 0.11.0 wheel builds it (its setup.py), so that both solve alike
 DAQP_FLAGS = ("-O3", "-DPROFILING", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math")
 #: the runtime's: -O3 vectorizes rowsum_t's loops over rows (no sum reordered: no -ffast-math); no fused
@@ -23,49 +23,17 @@ RUNTIME_FLAGS = ("-O3", "-std=c99", "-ffp-contract=off", "-fno-builtin", "-Wall"
 TIME_DAQP = "-DIHMPC_TIME_DAQP"
 
 
+def runtime_sources() -> tuple[str, ...]:
+    """The runtime's C files (names in ``c/``), sorted: every ``c/*.c`` but :data:`MODEL_SOURCES`."""
+    return tuple(sorted(p.name for p in C_DIR.glob("*.c") if p.name not in MODEL_SOURCES))
+
+
 def daqp_sources() -> list[Path]:
     return sorted((DAQP_DIR / "src").glob("*.c"))
 
 
-def compiler() -> str:
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-    if not cc:
-        raise RuntimeError("no C compiler found (set CC, or install gcc)")
-    return cc
+def runtime_library(timed: bool = False) -> Path:
+    """The installed shared library of the runtime (``timed``: built with :data:`TIME_DAQP`)."""
+    from fmukit import installed
 
-
-def build_shared_library(out_dir, name: str = "libihmpc_runtime.so", extra_flags: tuple = ()) -> Path:
-    """Compile into ``out_dir``/``name`` (the runtime's sources with ``extra_flags`` too, e.g. TIME_DAQP);
-    raises RuntimeError with the compiler's message on failure."""
-    out_dir = Path(out_dir)
-    obj_dir = out_dir / "obj"
-    obj_dir.mkdir(parents=True, exist_ok=True)
-    cc = compiler()
-    include = ["-I", str(DAQP_DIR / "include"), "-I", str(C_DIR)]
-    objects = []
-    jobs = [(src, DAQP_FLAGS) for src in daqp_sources()] + [(C_DIR / s, (*RUNTIME_FLAGS, *extra_flags))
-                                                                  for s in RUNTIME_SOURCES]
-    for src, flags in jobs:
-        obj = obj_dir / (src.stem + ".o")
-        _run([cc, *flags, "-fPIC", *include, "-c", str(src), "-o", str(obj)])
-        objects.append(str(obj))
-    lib = out_dir / name
-    _run([cc, "-shared", "-o", str(lib), *objects, "-lm"])
-    return lib
-
-
-def _run(cmd):
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"compiler failed ({' '.join(cmd)}):\n{r.stderr}")
-
-
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="build/native")
-    print(build_shared_library(ap.parse_args(argv).out))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    return installed.path(f"libihmpc_runtime{'_timed' if timed else ''}.so")

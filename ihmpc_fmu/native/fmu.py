@@ -12,9 +12,9 @@ variants can be cached by it.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
-import os
 import tempfile
 import uuid
 from pathlib import Path
@@ -32,9 +32,9 @@ MODEL_IDENTIFIER = "IHMPCController"
 FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
 DESIGN_FILE = "ihmpc_design.bin"
 START_FILE = "ihmpc_starts.bin"  # the GUID and start values (fmukit.starts): one binary, every design
+BINARY_GUID = "{see resources/ihmpc_starts.bin}"  # the compiled table's: a design's GUID is data
 C_DIR = Path(__file__).with_name("c")
-MODEL_SOURCES = ("ihmpc_fmu_model.c", "ihmpc_state_check.c")
-MODEL_HEADERS = ("ihmpc_fmu_model.h",)
+GENERATED_DIR = C_DIR / "generated"  # the C table, checked in (python -m cosim.generate writes it)
 
 #: what a native FMU lets a host set before initialization (the rest is structural)
 SETTABLE = ("start_mode", "u_min", "u_max", "du_max", "mu", "acc_max", "k_theta", "k_theta_dot", "v_swing", "E_ref",
@@ -112,36 +112,45 @@ def _key(data: bytes, built: dict) -> str:
 
 
 def _all_sources() -> list[Path]:
-    files = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)]
+    files = [C_DIR / n for n in (*runtime_build.MODEL_SOURCES, *runtime_build.runtime_sources())]
     files += sorted(C_DIR.glob("*.h"))  # the model's header and the runtime's
     files += runtime_build.daqp_sources() + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
     files += [KIT_DIR / n for n in ("fmi2_glue.c", "fmukit.h")]
     return files
 
 
-def _binary_fmu(table) -> fmukit.NativeFMU:
-    """The controller FMU as its binary is compiled: the variable table with the shipped design's
-    start values and GUID (a variant's come from resources/, fmukit.starts)."""
-    from fmukit import build as kit
+def _neutral(v):
+    return dataclasses.replace(v, start="" if v.type == "String" else (None if v.start is None else 0))
 
-    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:binary")) + "}"
-    generated = {
+
+def generated_sources() -> dict[str, str]:
+    """The generated C files the binary is compiled with (``c/generated/``): the variable table with
+    neutral start values and GUID, since a design's come from resources/ (fmukit.starts), so these
+    change only with the table's layout."""
+    table = [_neutral(v) for v in _binary_table()]
+    return {
         "ihmpc_variables.c": fmukit.variables_c(table, prefix="ihmpc", struct="IHMPCModel", header="ihmpc_fmu_model.h",
-                                                guid=guid, member="v."),
+                                                guid=BINARY_GUID, member="v."),
         "ihmpc_variables.h": fmukit.variables_h(table, prefix="ihmpc", struct="IHMPCVariables",
                                                 defines={"IHMPC_DESIGN_FILE": f'"{DESIGN_FILE}"',
                                                          "IHMPC_START_FILE": f'"{START_FILE}"'}),
     }
+
+
+def _binary_fmu() -> fmukit.NativeFMU:
+    """The controller FMU as its binary is compiled (sources, flags; CMakeLists.txt builds it)."""
+    from fmukit import build as kit
+
     daqp = runtime_build.daqp_sources()
-    sources = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)] + daqp
+    sources = [C_DIR / n for n in (*runtime_build.MODEL_SOURCES, *runtime_build.runtime_sources())] + daqp
     headers = sorted(C_DIR.glob("*.h")) + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
     flags = {p.name: (*runtime_build.DAQP_FLAGS, "-D_POSIX_C_SOURCE=200809L") for p in daqp}  # C99 + clock_gettime
     # the runtime repeats the Python controller bit for bit only with its own flags (no fused
     # multiply-add, no builtin pow): ihmpc_fmu/native/build.py
     flags.update({n: tuple(f for f in runtime_build.RUNTIME_FLAGS if f not in ("-Wall", "-Wextra"))
-                  for n in runtime_build.RUNTIME_SOURCES})
+                  for n in runtime_build.runtime_sources()})
     return kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description="", sources=sources, headers=headers,
-                         generated=generated, flags=flags,
+                         generated=generated_sources(), flags=flags,
                          extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})
 
 
@@ -152,39 +161,11 @@ def _binary_table():
 
 
 def binaries(platforms=None) -> dict[str, bytes]:
-    """The one controller binary per platform (names, default this machine's) that serves every
-    design: platform -> the shared library's bytes, compiled once per version of its sources."""
-    from fmukit import build as kit
+    """The one controller binary per platform (names, default this machine's), built at install,
+    that serves every design: platform -> the shared library's bytes."""
+    from fmukit import installed
 
-    fmu = _binary_fmu(_binary_table())
-    h = hashlib.sha256()
-    for path in _all_sources():
-        h.update(path.name.encode() + path.read_bytes())
-    for name, text in sorted(fmu.generated.items()):
-        h.update(name.encode() + text.encode())
-    h.update(repr(sorted(fmu.flags.items())).encode())
-    folder = binary_store() / f"{MODEL_IDENTIFIER}-{h.hexdigest()[:16]}"
-    out = {}
-    for target in kit.targets(platforms):
-        lib = folder / target.name / f"{MODEL_IDENTIFIER}{target.suffix}"
-        if not lib.is_file():
-            import sys
-
-            print(f"ihmpc_fmu: compiling the {MODEL_IDENTIFIER} binary for {target.name} (once) ...", file=sys.stderr)
-            data = kit.compile_binaries(fmu, [target.name])[target.name]
-            lib.parent.mkdir(parents=True, exist_ok=True)
-            part = lib.with_name(f"{lib.name}.{os.getpid()}.part")
-            part.write_bytes(data)
-            part.replace(lib)  # atomic: another process may compile the same binary
-        out[target.name] = lib.read_bytes()
-    return out
-
-
-def binary_store() -> Path:
-    """Where the compiled controller binaries are kept: ``$COSIM_CACHE_DIR`` (default
-    ``~/.cache/ihmpc-pendulum``)/fmu-binaries."""
-    env = os.environ.get("COSIM_CACHE_DIR")
-    return (Path(env) if env else Path.home() / ".cache" / "ihmpc-pendulum") / "fmu-binaries"
+    return installed.binaries(MODEL_IDENTIFIER, platforms)
 
 
 def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = None,
@@ -202,7 +183,7 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     key = _key(data, built)
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
     table = variables(built, structural=[n for n in built if n not in SETTABLE])
-    binary_fmu = _binary_fmu(_binary_table())
+    binary_fmu = _binary_fmu()
     differs = same_but_starts(table, _binary_table())
     if differs:  # the table's layout is the same for every design; a change here needs a new binary
         raise kit.BuildError(f"{FMU_NAME}: this design's variable table is not the binary's ({differs})")

@@ -302,4 +302,5 @@ const FKModel RotaryPendulum_model = {
     .initialize = hook_initialize,
     .step = hook_step,
     .check_state = hook_check_state,
+    .start_file = RP_START_FILE, /* the GUID and start values, from resources/ */
 };

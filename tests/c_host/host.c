@@ -37,7 +37,9 @@ int main(int argc, char **argv)
         outs[nout++] = (fmi2ValueReference)strtoul(tok, NULL, 10);
 
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = fmi2Instantiate("host", fmi2CoSimulation, argv[2], "file:///tmp", &cb, fmi2False, fmi2False);
+    const char *resources = getenv("FMU_RESOURCES"); /* the FMU's resources folder, a file: URI */
+    fmi2Component c = fmi2Instantiate("host", fmi2CoSimulation, argv[2], resources ? resources : "file:///tmp", &cb,
+                                      fmi2False, fmi2False);
     if (!c) return 3;
     CHECK(fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
     CHECK(fmi2EnterInitializationMode(c));

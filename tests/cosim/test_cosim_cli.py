@@ -26,16 +26,17 @@ def test_build_writes_the_three_fmus(fmus):  # the session fixture ran `cosim bu
                 "preset", "start_mode", "m"} <= names, key
 
 
-def test_a_compiler_failure_exits_1_with_the_compilers_message(tmp_path, monkeypatch, capsys):
+def test_a_build_runs_no_compiler(tmp_path, monkeypatch, capsys):
+    """The native binaries were compiled at install: `cosim build` packs them, whatever CC says."""
     cc = tmp_path / "cc"
-    cc.write_text('#!/bin/sh\necho "pendulum.c:1:1: error: the compiler says no" >&2\nexit 1\n')
+    cc.write_text('#!/bin/sh\necho "the compiler says no" >&2\nexit 1\n')
     cc.chmod(0o755)
     monkeypatch.setenv("CC", str(cc))
-    assert main(["build", "--only", "plant", "--out", str(tmp_path / "out")]) == 1
-    err = capsys.readouterr().err
-    assert err.startswith("cosim build: error: compiling RotaryPendulum failed")
-    assert "pendulum.c:1:1: error: the compiler says no" in err and "Traceback" not in err
-    assert not (tmp_path / "out" / "RotaryPendulum.fmu").exists()
+    monkeypatch.setenv("PATH", f"{tmp_path}:{os.environ['PATH']}")
+    for only in ("plant", "native"):
+        assert main(["build", "--only", only, "--platform", "linux64", "--out", str(tmp_path / "out")]) == 0
+    assert "the compiler says no" not in capsys.readouterr().err
+    assert (tmp_path / "out" / "RotaryPendulum.fmu").is_file() and (tmp_path / "out" / "IHMPCController.fmu").is_file()
 
 
 def test_scenarios_lists_the_shipped_ones(capsys):

@@ -107,16 +107,14 @@ def reference(x0, Vm, tau_d=None, p=P):
 
 
 # ------------------------------------------------------------------ build
-def test_build_without_compiler_is_a_clear_error(tmp_path, monkeypatch):
-    from plant_fmu.build import BuildError
-
+def test_build_needs_no_compiler(tmp_path, monkeypatch):
+    """The binary was compiled at install: building the FMU packs it, with no compiler in reach."""
     monkeypatch.setenv("CC", "no-such-compiler-xyz")
-    with pytest.raises(BuildError, match="no C compiler"):
-        build_fmu(tmp_path)
-    monkeypatch.setenv("CC", "false")  # a "compiler" that fails
-    with pytest.raises(BuildError, match="compiling RotaryPendulum failed"):
-        build_fmu(tmp_path)
-    assert not (tmp_path / "RotaryPendulum.fmu").exists()
+    monkeypatch.setenv("PATH", str(tmp_path))
+    path = build_fmu(tmp_path)
+    with zipfile.ZipFile(path) as z:
+        assert {"binaries/linux64/RotaryPendulum.so", "resources/rp_starts.bin", "modelDescription.xml"} <= set(
+            z.namelist())
 
 
 def test_build_cli(tmp_path, capsys):
@@ -564,6 +562,7 @@ def test_c_host_gives_the_same_trajectory(unzipped, guid, tmp_path):
     args = [str(exe), str(lib), guid, str(VR["Vm"]), ",".join(str(VR[n]) for n in OUTPUTS)]
     args += [f"{VR[k]}={v!r}" for k, v in HOST_PARAMS.items()]
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
+    env["FMU_RESOURCES"] = (unzipped / "resources").as_uri()
     res = subprocess.run(args, input="\n".join(repr(v) for v in HOST_INPUT) + "\n", capture_output=True,
                          text=True, env=env, timeout=60)
     assert res.returncode == 0, res.stderr

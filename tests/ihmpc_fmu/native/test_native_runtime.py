@@ -11,7 +11,7 @@ import pytest
 from cosim.closed_loop import simulate
 from cosim.signals import square_wave
 from ihmpc_fmu.controller import PendulumController
-from ihmpc_fmu.native.build import build_shared_library
+from ihmpc_fmu.native.build import runtime_library
 from ihmpc_fmu.native.design import HEADER, pack, write_design
 from ihmpc_fmu.native.runtime import NativeController, NativeError, State, load_data, load_library
 from ihmpc_fmu.outputs import BALANCE, FAULT, SWING_UP
@@ -24,7 +24,7 @@ P = PendulumParameters.preset("srv02-rotpen")
 
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory):
-    return load_library(build_shared_library(tmp_path_factory.mktemp("native")))
+    return load_library(runtime_library())
 
 
 @pytest.fixture(scope="module")
