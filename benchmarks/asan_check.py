@@ -95,8 +95,18 @@ def check(what: str, cmd, env_extra=None, timeout=1800) -> tuple[bool, str]:
 
 MASTER_RUN = """
 import sys
+import ctypes as ct
 import cosim.fastloop as fl
-fl.FLAGS = fl.FLAGS + tuple(sys.argv[2].split())
+
+
+def _load():  # the sanitized build of master_loop.c instead of the installed one
+    dll = ct.CDLL(sys.argv[2])
+    dll.ml_run.argtypes = [ct.POINTER(fl._Plan), ct.c_int64, ct.c_int64]
+    dll.ml_run.restype = ct.c_int64
+    return dll
+
+
+fl._load = _load
 from cosim import api
 res, summary = api.run("paper", fmu_dir=sys.argv[1], auto_build=False, figures=False, out=None)
 assert res.error is None, res.error
@@ -150,10 +160,12 @@ def main(argv=None) -> int:
                               (plant / "resources").as_uri(), str(seed), str(args.cases)]))
     runtimes = [subprocess.run([cc, f"-print-file-name={n}"], capture_output=True, text=True).stdout.strip()
                 for n in ("libasan.so", "libubsan.so")]
+    master_loop = work / "master_loop_asan.so"
+    subprocess.run([cc, "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", *SAN, "-o", str(master_loop),
+                    str(ROOT / "cosim" / "c" / "master_loop.c"), "-lm"], check=True)
     results.append(check("cosim run paper, the master's C loop (master_loop.c) in Python",
-                         [sys.executable, "-c", MASTER_RUN, str(san_dir), " ".join(SAN)],
-                         {"LD_PRELOAD": " ".join(runtimes), "ASAN_OPTIONS": "detect_leaks=0",
-                          "COSIM_CACHE_DIR": str(work / "cache")}))
+                         [sys.executable, "-c", MASTER_RUN, str(san_dir), str(master_loop)],
+                         {"LD_PRELOAD": " ".join(runtimes), "ASAN_OPTIONS": "detect_leaks=0"}))
     failures = [text for ok, text in results if not ok]
     for text in failures:
         print(text)
