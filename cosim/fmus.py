@@ -119,6 +119,8 @@ def build(fmu_name: str, out_dir: str | Path, timeout: float = 600.0, platforms:
     if not os.access(out, os.W_OK):
         raise UserError(f"cannot write into the output folder {out} (read-only or no permission)")
     platforms = list(platforms or []) if fmu_name in NATIVE_FMUS else []
+    if fmu_name == CONTROLLER_PY_FMU:  # the one long build (pythonfmu packs an interpreter's runtime): say so
+        print(f"cosim build: building {fmu_name} (pythonfmu, tens of seconds) ...", file=sys.stderr, flush=True)
     code = _BUILD_CODE.format(module=BUILDERS[fmu_name][0], platforms=", sys.argv[2:]" if platforms else "")
     r = _run_builder([sys.executable, "-c", code, str(out), *platforms], fmu_name, timeout)
     if r.returncode != 0:

@@ -4,6 +4,7 @@ error naming the file, never SIGBUS in the master, `cosim emulate` or a sweep wo
 from __future__ import annotations
 
 import shutil
+import struct
 import subprocess
 import sys
 import zipfile
@@ -24,11 +25,19 @@ print("loaded")
 """
 
 
-def _with_truncated(fmu: Path, member: str, keep: float, out: Path) -> Path:
+def _cut(data: bytes, keep) -> int:
+    """Bytes kept: a fraction of the file, or into a header table wherever the linker put it ("phdr":
+    the program headers, after the ELF header; "shdr": the section headers, after every segment)."""
+    if keep in ("phdr", "shdr"):
+        return struct.unpack_from("<Q", data, 0x20 if keep == "phdr" else 0x28)[0] + 1
+    return int(len(data) * keep)
+
+
+def _with_truncated(fmu: Path, member: str, keep, out: Path) -> Path:
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for name in src.namelist():
             data = src.read(name)
-            dst.writestr(name, data[: int(len(data) * keep)] if name == member else data)
+            dst.writestr(name, data[: _cut(data, keep)] if name == member else data)
     return out
 
 
@@ -46,8 +55,8 @@ def test_complete_and_non_elf_files_pass(plant_fmu, tmp_path):
 
 
 @pytest.mark.parametrize("keep, words", [(0.6, "its loadable segment 2 ends at byte"),
-                                          (0.9, "its section header table ends at byte"),
-                                          (0.01, "its program header table ends at byte"),
+                                          ("shdr", "its section header table ends at byte"),
+                                          ("phdr", "its program header table ends at byte"),
                                           (0.0005, "its ELF header is incomplete")])
 def test_truncated_library_is_named_in_one_line(plant_fmu, tmp_path, keep, words):
     member = "binaries/linux64/RotaryPendulum.so"
