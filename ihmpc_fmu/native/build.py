@@ -28,6 +28,9 @@ def runtime_sources() -> tuple[str, ...]:
     return tuple(sorted(p.name for p in C_DIR.glob("*.c") if p.name not in MODEL_SOURCES))
 
 
+RUNTIME_SOURCES = runtime_sources()  # as of import (the name older callers use)
+
+
 def daqp_sources() -> list[Path]:
     return sorted((DAQP_DIR / "src").glob("*.c"))
 
