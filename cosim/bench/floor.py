@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import tempfile
 import time
@@ -17,19 +16,11 @@ PLANT_VRS = ("Vm", "theta", "alpha", "theta_true", "alpha_true")
 CONTROLLER_VRS = ("theta", "alpha", "Vm")
 
 
-def compile_host(work: Path) -> Path:
-    """``floor_host`` compiled into ``work`` with the system C compiler (RuntimeError: why not)."""
-    from ..fmukit.build import fmi_header_dir
+def host() -> Path:
+    """``floor_host``, compiled at install (:mod:`fmukit.installed`; BuildError when it is missing)."""
+    from fmukit import installed
 
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if not cc:
-        raise RuntimeError("no C compiler for the floor host (set CC, or install gcc)")
-    exe = Path(work) / "floor_host"
-    r = subprocess.run([cc, "-O2", "-std=c99", "-I", str(fmi_header_dir()), str(SOURCE), "-o", str(exe), "-ldl", "-lm"],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"{cc} could not compile {SOURCE.name}: {(r.stderr.strip().splitlines() or ['?'])[0]}")
-    return exe
+    return installed.path("floor_host")
 
 
 def _start_values(scn, prefix: str, inst: str, variables: dict) -> list[str]:
@@ -60,7 +51,7 @@ def floor(spec) -> dict:
 
     scn = ssp_equivalent(scenario_mod.load(spec["scenario"], spec["overrides"]))
     with tempfile.TemporaryDirectory(prefix="cosim_floor_") as tmp:
-        exe = compile_host(Path(tmp))
+        exe = host()
         args = []
         mds = {}
         for inst in ("plant", "controller"):

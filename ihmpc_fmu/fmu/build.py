@@ -30,9 +30,9 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from cosim import fmukit
-from cosim.fmukit import BuildError
-from cosim.fmukit.build import FMI_HEADERS, find_compiler, fmi_header_dir
+import fmukit
+from fmukit import BuildError
+from fmukit.build import FMI_HEADERS, find_compiler, fmi_header_dir
 
 from . import bundle
 
@@ -179,6 +179,7 @@ def _add_shim(fmu: Path):
     members["sources/shim_guid.h"] = guid_header
     for name in FMI_HEADERS:
         members[f"sources/{name}"] = (headers / name).read_bytes()
+    members["sources/FMI2_LICENSE.txt"] = (headers / "LICENSE.txt").read_bytes()
     members["sources/README.txt"] = SOURCES_NOTE.encode()
     part = fmu.with_suffix(".fmu.part")
     write_members(part, members)

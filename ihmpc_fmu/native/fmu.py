@@ -2,24 +2,25 @@
 
 ``build_native_fmu(out_dir, overrides)`` makes the controller the Python FMU would make for the same
 parameters (:func:`ihmpc_fmu.fmu.interface.make_controller`), writes its design data
-(:mod:`.design`) into ``resources/``, generates the variable table (the one of both controller
-FMUs, :mod:`ihmpc_fmu.fmu.variables`; structural values shown as built) and compiles the runtime,
-DAQP and the generic FMI 2.0 glue (:mod:`cosim.fmukit`) with the system compiler.  The FMU needs nothing at run time
-beyond libc and libm.
-
-A variant (another m, weights, model, preset, tuning) is another build; its GUID and
-:func:`design_key` are a hash of the design, so variants can be cached by it.
+(:mod:`.design`) into ``resources/`` with its GUID and start values (:mod:`fmukit.starts`; structural
+values shown as built) and packs them with the one controller binary per platform (the runtime, DAQP
+and the generic FMI 2.0 glue of :mod:`fmukit`), which serves every design: a variant (another m,
+weights, model, preset, tuning) is data, assembled without a compiler.  The FMU needs nothing at
+run time beyond libc and libm.  Its GUID and :func:`design_key` are a hash of the design, so
+variants can be cached by it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
 import tempfile
 import uuid
 from pathlib import Path
 
-from cosim import fmukit
-from cosim.fmukit.build import KIT_DIR
+import fmukit
+from fmukit.build import KIT_DIR
 
 from ..blocks import BALANCE_LAWS
 from ..fmu import interface as I
@@ -30,9 +31,10 @@ from . import build as runtime_build
 MODEL_IDENTIFIER = "IHMPCController"
 FMU_NAME = f"{MODEL_IDENTIFIER}.fmu"
 DESIGN_FILE = "ihmpc_design.bin"
+START_FILE = "ihmpc_starts.bin"  # the GUID and start values (fmukit.starts): one binary, every design
+BINARY_GUID = "{see resources/ihmpc_starts.bin}"  # the compiled table's: a design's GUID is data
 C_DIR = Path(__file__).with_name("c")
-MODEL_SOURCES = ("ihmpc_fmu_model.c", "ihmpc_state_check.c")
-MODEL_HEADERS = ("ihmpc_fmu_model.h",)
+GENERATED_DIR = C_DIR / "generated"  # the C table, checked in (python -m cosim.generate writes it)
 
 from .settable import SETTABLE  # noqa: E402 - what a host may set before initialization (the rest is structural)
 
@@ -108,19 +110,70 @@ def _key(data: bytes, built: dict) -> str:
 
 
 def _all_sources() -> list[Path]:
-    files = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)]
+    files = [C_DIR / n for n in (*runtime_build.MODEL_SOURCES, *runtime_build.runtime_sources())]
     files += sorted(C_DIR.glob("*.h"))  # the model's header and the runtime's
     files += runtime_build.daqp_sources() + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
     files += [KIT_DIR / n for n in ("fmi2_glue.c", "fmukit.h")]
     return files
 
 
+def _neutral(v):
+    return dataclasses.replace(v, start="" if v.type == "String" else (None if v.start is None else 0))
+
+
+def generated_sources() -> dict[str, str]:
+    """The generated C files the binary is compiled with (``c/generated/``): the variable table with
+    neutral start values and GUID, since a design's come from resources/ (fmukit.starts), so these
+    change only with the table's layout."""
+    table = [_neutral(v) for v in _binary_table()]
+    return {
+        "ihmpc_variables.c": fmukit.variables_c(table, prefix="ihmpc", struct="IHMPCModel", header="ihmpc_fmu_model.h",
+                                                guid=BINARY_GUID, member="v."),
+        "ihmpc_variables.h": fmukit.variables_h(table, prefix="ihmpc", struct="IHMPCVariables",
+                                                defines={"IHMPC_DESIGN_FILE": f'"{DESIGN_FILE}"',
+                                                         "IHMPC_START_FILE": f'"{START_FILE}"'}),
+    }
+
+
+def _binary_fmu() -> fmukit.NativeFMU:
+    """The controller FMU as its binary is compiled (sources, flags; CMakeLists.txt builds it)."""
+    from fmukit import build as kit
+
+    daqp = runtime_build.daqp_sources()
+    sources = [C_DIR / n for n in (*runtime_build.MODEL_SOURCES, *runtime_build.runtime_sources())] + daqp
+    headers = sorted(C_DIR.glob("*.h")) + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
+    flags = {p.name: (*runtime_build.DAQP_FLAGS, "-D_POSIX_C_SOURCE=200809L") for p in daqp}  # C99 + clock_gettime
+    # the runtime repeats the Python controller bit for bit only with its own flags (no fused
+    # multiply-add, no builtin pow): ihmpc_fmu/native/build.py
+    flags.update({n: tuple(f for f in runtime_build.RUNTIME_FLAGS if f not in ("-Wall", "-Wextra"))
+                  for n in runtime_build.runtime_sources()})
+    return kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description="", sources=sources, headers=headers,
+                         generated=generated_sources(), flags=flags,
+                         extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})
+
+
+@functools.cache
+def _binary_table():
+    built, _data = _design({})
+    return variables(built, structural=[n for n in built if n not in SETTABLE], balance_laws=NATIVE_BALANCE_LAWS)
+
+
+def binaries(platforms=None) -> dict[str, bytes]:
+    """The one controller binary per platform (names, default this machine's), built at install,
+    that serves every design: platform -> the shared library's bytes."""
+    from fmukit import installed
+
+    return installed.binaries(MODEL_IDENTIFIER, platforms)
+
+
 def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = None,
                      name: str | None = None, platforms=None) -> Path:
-    """Build the native controller FMU for parameter ``overrides`` (structural ones make a variant;
-    settable ones become its start values) into ``out_dir/name`` (default IHMPCController.fmu), for
-    ``platforms`` (default this machine's; ``win64`` cross-compiles with MinGW-w64)."""
-    from cosim.fmukit import build as kit
+    """The native controller FMU for parameter ``overrides`` (structural ones make a variant;
+    settable ones become its start values) in ``out_dir/name`` (default IHMPCController.fmu), for
+    ``platforms`` (default this machine's; ``win64``: the MinGW-w64 DLL).  Assembled, not compiled:
+    the one binary per platform (:func:`binaries`), this design's data and its start values."""
+    from fmukit import build as kit
+    from fmukit.starts import same_but_starts, start_data
 
     structural, settable = split_overrides(dict(overrides or {}))
     built, data = _design(structural)
@@ -128,20 +181,11 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
     key = _key(data, built)
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"{MODEL_IDENTIFIER}:{key}")) + "}"
     table = variables(built, structural=[n for n in built if n not in SETTABLE], balance_laws=NATIVE_BALANCE_LAWS)
-    generated = {
-        "ihmpc_variables.c": fmukit.variables_c(table, prefix="ihmpc", struct="IHMPCModel", header="ihmpc_fmu_model.h",
-                                                guid=guid, member="v."),
-        "ihmpc_variables.h": fmukit.variables_h(table, prefix="ihmpc", struct="IHMPCVariables",
-                                                defines={"IHMPC_DESIGN_FILE": f'"{DESIGN_FILE}"'}),
-    }
-    daqp = runtime_build.daqp_sources()
-    sources = [C_DIR / n for n in (*MODEL_SOURCES, *runtime_build.RUNTIME_SOURCES)] + daqp
-    headers = sorted(C_DIR.glob("*.h")) + sorted((runtime_build.DAQP_DIR / "include").glob("*.h"))
-    flags = {p.name: (*runtime_build.DAQP_FLAGS, "-D_POSIX_C_SOURCE=200809L") for p in daqp}  # C99 + clock_gettime
-    # the runtime repeats the Python controller bit for bit only with its own flags (no fused
-    # multiply-add, no builtin pow): ihmpc_fmu/native/build.py
-    flags.update({n: tuple(f for f in runtime_build.RUNTIME_FLAGS if f not in ("-Wall", "-Wextra"))
-                  for n in runtime_build.RUNTIME_SOURCES})
+    binary_fmu = _binary_fmu()
+    differs = same_but_starts(table, _binary_table())
+    if differs:  # the table's layout is the same for every design; a change here needs a new binary
+        raise kit.BuildError(f"{FMU_NAME}: this design's variable table is not the binary's ({differs})")
+    sources = [*binary_fmu.sources]
     desc = (f"Stabilizing infinite-horizon MPC (IHMPC, the chapter's Problem 1) for the rotary pendulum, native: "
             f"m = {built['m']}, tuning {built['tuning']}, preset {built['preset']}; design key {key[:16]}")
     md = fmukit.model_description(table, identifier=MODEL_IDENTIFIER, guid=guid, description=desc,
@@ -150,10 +194,9 @@ def build_native_fmu(out_dir: str | Path = "build", overrides: dict | None = Non
                                   structural_note=VARIANT_NOTE, initial_dependencies=initial_dependencies(table),
                                   # one doStep is one sample of Ts (a leftover sliver at the end is held)
                                   co_simulation={"canHandleVariableCommunicationStepSize": "false"})
-    fmu = kit.NativeFMU(identifier=MODEL_IDENTIFIER, model_description=md, sources=sources, headers=headers,
-                        generated=generated, resources={DESIGN_FILE: data}, flags=flags,
-                        extra_sources={"DAQP_LICENSE": (runtime_build.DAQP_DIR / "LICENSE").read_bytes()})
-    path = kit.build_native(fmu, out_dir, platforms)
+    binary_fmu.model_description = md
+    binary_fmu.resources = {DESIGN_FILE: data, START_FILE: start_data(table, guid)}
+    path = kit.build_native(binary_fmu, out_dir, binaries=binaries(platforms))
     if name and name != path.name:
         target = path.with_name(name)
         path.replace(target)

@@ -26,18 +26,17 @@ def test_build_writes_the_three_fmus(fmus):  # the session fixture ran `cosim bu
                 "preset", "start_mode", "m"} <= names, key
 
 
-def test_a_compiler_failure_exits_1_with_the_compilers_message(tmp_path, monkeypatch, capsys):
+def test_a_build_runs_no_compiler(tmp_path, monkeypatch, capsys):
+    """The native binaries were compiled at install: `cosim build` packs them, whatever CC says."""
     cc = tmp_path / "cc"
-    cc.write_text('#!/bin/sh\necho "pendulum.c:1:1: error: the compiler says no" >&2\nexit 1\n')
+    cc.write_text('#!/bin/sh\necho "the compiler says no" >&2\nexit 1\n')
     cc.chmod(0o755)
     monkeypatch.setenv("CC", str(cc))
-    assert main(["build", "--only", "plant", "--out", str(tmp_path / "out")]) == 1
-    err = capsys.readouterr().err
-    progress, _, err = err.partition("\n")  # the progress line, then the error
-    assert progress.startswith("cosim build: building RotaryPendulum.fmu (0 of 1 FMUs done; linux64")
-    assert err.startswith("cosim build: error: compiling RotaryPendulum failed")
-    assert "pendulum.c:1:1: error: the compiler says no" in err and "Traceback" not in err
-    assert not (tmp_path / "out" / "RotaryPendulum.fmu").exists()
+    monkeypatch.setenv("PATH", f"{tmp_path}:{os.environ['PATH']}")
+    for only in ("plant", "native"):
+        assert main(["build", "--only", only, "--platform", "linux64", "--out", str(tmp_path / "out")]) == 0
+    assert "the compiler says no" not in capsys.readouterr().err
+    assert (tmp_path / "out" / "RotaryPendulum.fmu").is_file() and (tmp_path / "out" / "IHMPCController.fmu").is_file()
 
 
 def test_scenarios_lists_the_shipped_ones(capsys):
@@ -70,9 +69,9 @@ def test_stale_note_watches_every_file_that_goes_into_an_fmu():
             "ihmpc_fmu/fmu/shim.c", "ihmpc_fmu/controller.py", "ihmpc_fmu/fmu/build.py"} <= python
     assert not {"plant_fmu/model.py", "ihmpc_fmu/closed_loop.py", "ihmpc_fmu/native/fmu.py"} & python
     assert {"plant_fmu/parameters.py", "ihmpc_fmu/native/c/ihmpc_runtime.c", "ihmpc_fmu/native/c/daqp/src/daqp.c",
-            "ihmpc_fmu/fmu/variables.py", "cosim/fmukit/c/fmi2_glue.c", "cosim/fmukit/variables.py"} <= native
+            "ihmpc_fmu/fmu/variables.py", "fmukit/c/fmi2_glue.c", "fmukit/variables.py"} <= native
     assert {"plant_fmu/c/pendulum.c", "plant_fmu/parameters.py", "plant_fmu/build.py",
-            "cosim/fmukit/c/fmi2_glue.c"} <= plant
+            "fmukit/c/fmi2_glue.c"} <= plant
     assert not any(f.startswith("ihmpc_fmu/") for f in plant)
 
 
