@@ -47,6 +47,7 @@ nav:
       - Controller: controller.md
       - Controller FMUs: controller_fmu.md
       - FMI glue: fmukit.md
+      - Native build: build.md
   - Reference:
       - FMU variables: reference/variables.md
       - CLI: reference/cli.md

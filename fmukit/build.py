@@ -257,7 +257,12 @@ def build_native(fmu: NativeFMU, out_dir: str | os.PathLike, platforms=None,
             with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
                 for p in sorted(stage.rglob("*")):
                     if p.is_file():
-                        zf.write(p, p.relative_to(stage).as_posix())
+                        name = p.relative_to(stage).as_posix()
+                        info = zipfile.ZipInfo.from_file(p, name)
+                        info.compress_type = zipfile.ZIP_DEFLATED
+                        mode = 0o755 if name.startswith("binaries/") else 0o644  # a host runs the binaries
+                        info.external_attr = (0o100000 | mode) << 16
+                        zf.writestr(info, p.read_bytes())
             part.replace(path)
         except OSError as e:
             part.unlink(missing_ok=True)

@@ -145,6 +145,8 @@ def test_every_command_of_a_code_block_parses(doc, command, capsys):
     try:
         parser().parse_args(shlex.split(command)[1:])
     except SystemExit as e:
+        if e.code == 0:  # --version, --help: argparse prints and exits 0
+            return
         err = capsys.readouterr().err.strip().splitlines()
         pytest.fail(f"{doc}: `{command}` does not parse: {err[-1] if err else e}")
 

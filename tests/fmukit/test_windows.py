@@ -158,16 +158,18 @@ def test_closed_loop_under_wine_equals_the_linux64_run(loops):
 
 
 def test_cosim_build_without_mingw_builds_this_machines_binary_and_says_so(monkeypatch, capsys):
-    from dataclasses import replace
+    """An install that found no MinGW-w64 built this machine's binaries only: `cosim build` packs those
+    and says so; asking for win64 is an error naming the packages and the reinstall."""
+    from fmukit import installed
 
     from cosim import fmus
     from cosim.errors import UserError
 
-    monkeypatch.setattr(kit, "WIN64", replace(kit.WIN64, compiler="no-such-mingw-gcc"))
+    monkeypatch.setattr(installed, "platforms", lambda: [kit.host_target().name])
     assert fmus.build_platforms(None) == [kit.host_target().name]
-    assert "no no-such-mingw-gcc found, so the FMUs carry" in capsys.readouterr().err
-    with pytest.raises(UserError, match="--platform: no no-such-mingw-gcc found to build win64 binaries; install "
-                                        "Debian's gcc-mingw-w64-x86-64"):
+    assert "the install built no win64 binaries" in capsys.readouterr().err
+    with pytest.raises(UserError, match="--platform: no win64 binary of RotaryPendulum was built at install .*"
+                                        "gcc-mingw-w64-x86-64"):
         fmus.build_platforms(["win64"])
     with pytest.raises(UserError, match="unknown platform 'win32'"):
         fmus.build_platforms(["win32"])
