@@ -160,10 +160,9 @@ def test_closed_loop_under_wine_equals_the_linux64_run(loops):
 def test_cosim_build_without_mingw_builds_this_machines_binary_and_says_so(monkeypatch, capsys):
     """An install that found no MinGW-w64 built this machine's binaries only: `cosim build` packs those
     and says so; asking for win64 is an error naming the packages and the reinstall."""
-    from fmukit import installed
-
     from cosim import fmus
     from cosim.errors import UserError
+    from fmukit import installed
 
     monkeypatch.setattr(installed, "platforms", lambda: [kit.host_target().name])
     assert fmus.build_platforms(None) == [kit.host_target().name]
