@@ -1,7 +1,7 @@
 """A wheel that needs no compiler: build the project's wheel (`pip wheel`, which compiles all the C
 once), install it into a fresh venv, and, with a PATH that has no C compiler and a HOME of its own,
-run `cosim run paper` and `cosim build --set controller.m=12` (timed).  Fails (exit 1) when a step
-fails, a compiler is in reach, the tools write into ~/.cache, or a part was not taken from the wheel.
+run `cosim run paper`, `cosim build --set controller.m=12` (timed) and `cosim build` (all three
+FMUs).  Fails (exit 1) when a step fails, a compiler is in reach, the tools write into ~/.cache, or a part was not taken from the wheel.
 
     python benchmarks/wheel_check.py [--work DIR] [--wheel-dir DIR]
 
@@ -94,12 +94,20 @@ def main(argv=None) -> int:
             with zipfile.ZipFile(cwd / f"variant{i}" / "IHMPCController.fmu") as z:
                 if "resources/ihmpc_starts.bin" not in z.namelist():
                     sys.exit("wheel check: the variant has no start-value table")
+        t = time.perf_counter()
+        run([cosim, "build", "--out", "all"], env=env, cwd=cwd)  # the three FMUs, the Python one's shim included
+        t_all = time.perf_counter() - t
+        missing = [n for n in ("RotaryPendulum.fmu", "IHMPCController.fmu", "IHMPCControllerPy.fmu")
+                   if not (cwd / "all" / n).is_file()]
+        if missing:
+            sys.exit(f"wheel check: cosim build wrote no {missing}")
         if (home / ".cache").exists():
             wrote = sorted(p.name for p in (home / ".cache").iterdir())
             sys.exit(f"wheel check: the tools wrote into ~/.cache: {wrote}")
         print(f"wheel check: OK, {wheel.name}, platforms {where[2]}; no compiler on PATH; "
               f"cosim run paper {t_run:.1f} s (FMUs built there too); cosim build --set controller.m=12 "
-              f"(a variant, whole command) {', '.join(f'{x:.2f}' for x in times)} s")
+              f"(a variant, whole command) {', '.join(f'{x:.2f}' for x in times)} s; "
+              f"cosim build (all three) {t_all:.1f} s")
         return 0
     finally:
         if not args.work:

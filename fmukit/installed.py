@@ -43,7 +43,7 @@ def source_hash(root: Path, files: list[str]) -> str:
 
 
 #: the folders whose C sources the build compiles (CMakeLists.txt globs the same, recursively)
-SOURCE_DIRS = ("fmukit/c", "plant_fmu/c", "ihmpc_fmu/native/c", "cosim/c", "cosim/bench/c")
+SOURCE_DIRS = ("fmukit/c", "plant_fmu/c", "ihmpc_fmu/native/c", "ihmpc_fmu/fmu", "cosim/c", "cosim/bench/c")
 
 
 def native_sources(root: Path) -> list[str]:

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import fmukit
 from fmukit import BuildError
-from fmukit.build import FMI_HEADERS, find_compiler, fmi_header_dir
+from fmukit.build import FMI_HEADERS, fmi_header_dir
 
 from . import bundle
 
@@ -50,7 +50,8 @@ pythonfmu's binary binaries/linux64/{INNER_LIBRARY} (see the comment at the top 
 It is not the model: the controller is Python code in resources/, run by pythonfmu.
 
 Rebuild: cc {" ".join(SHIM_CFLAGS)} -I. -o {MODEL_IDENTIFIER}.so shim.c -ldl
-(the FMI 2.0 headers and shim_guid.h, the GUID of modelDescription.xml, are in this folder).
+(the FMI 2.0 headers are in this folder; the shim reads the GUID of modelDescription.xml from
+resources/shim_guid.txt, so the binary is the same for every build).
 binaries/win64 is pythonfmu's DLL without a shim.
 """
 
@@ -155,28 +156,16 @@ def _add_shim(fmu: Path):
         members = {n: z.read(n) for n in z.namelist()}
     if outer not in members:
         raise BuildError(f"pythonfmu wrote no {outer}")
-    try:
-        cc, headers = find_compiler(), fmi_header_dir()
-    except BuildError as e:
-        raise BuildError(f"cannot compile the FMU's shim: {e}") from e
-    guid_header = f'#define SHIM_GUID "{ET.fromstring(members["modelDescription.xml"]).get("guid")}"\n'.encode()
-    with tempfile.TemporaryDirectory(prefix="ihmpc_shim_") as tmp:
-        lib = Path(tmp) / f"{MODEL_IDENTIFIER}.so"
-        (Path(tmp) / "shim_guid.h").write_bytes(guid_header)
-        cmd = [cc, *SHIM_CFLAGS, "-I", str(headers), "-I", tmp, "-o", str(lib), str(SHIM_SOURCE), "-ldl"]
-        try:
-            res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-        except (OSError, subprocess.TimeoutExpired) as e:
-            raise BuildError(f"could not run the C compiler {cc}: {e}") from e
-        if res.returncode != 0:
-            err = " | ".join(res.stderr.strip().splitlines()[:5])
-            raise BuildError(f"compiling shim.c failed ({' '.join(cmd)}): {err}")
-        shim = lib.read_bytes()
+    from fmukit import installed
+
+    headers = fmi_header_dir()
+    shim = installed.path(f"{MODEL_IDENTIFIER}_shim.so").read_bytes()  # compiled at install (CMakeLists.txt)
+    guid = ET.fromstring(members["modelDescription.xml"]).get("guid")
     members[f"binaries/linux64/{INNER_LIBRARY}"] = members.pop(outer)
     members[outer] = shim
     members["resources/python_runtime.txt"] = python_runtime().encode()
     members["sources/shim.c"] = SHIM_SOURCE.read_bytes()
-    members["sources/shim_guid.h"] = guid_header
+    members["resources/shim_guid.txt"] = f"{guid}\n".encode()
     for name in FMI_HEADERS:
         members[f"sources/{name}"] = (headers / name).read_bytes()
     members["sources/FMI2_LICENSE.txt"] = (headers / "LICENSE.txt").read_bytes()

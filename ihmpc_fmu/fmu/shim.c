@@ -13,7 +13,7 @@
  * - exports every FMI 2.0 function and forwards it to the inner library, which it dlopens from
  *   its own folder (found with dladdr) at the first fmi2Instantiate and keeps loaded;
  * - checks what pythonfmu does not before forwarding: fmuType, GUID (compiled in from
- *   shim_guid.h), that fmuResourceLocation is a file: URI of a folder holding the slave (pythonfmu
+ *   resources/shim_guid.txt, so one binary compiled at install serves every build), that fmuResourceLocation is a file: URI of a folder holding the slave (pythonfmu
  *   segfaults otherwise), finite doStep arguments, valid UTF-8 in fmi2SetString;
  * - maps an inner fmi2Fatal to fmi2Error, logs "IHMPCControllerPy: Python error in <function>;
  *   instance unusable until fmi2Reset or fmi2SetFMUstate" (category logStatusError) and poisons
@@ -37,8 +37,8 @@
  * - releases pythonfmu's interpreter guard from an exit handler that runs before the inner
  *   library's static destructors (see release_python_state).
  *
- * Build: cc -O2 -fPIC -shared -pthread -I<FMI 2.0 headers> -I<folder of shim_guid.h> -o IHMPCControllerPy.so
- *        shim.c -ldl
+ * Build (CMakeLists.txt does, at install): cc -O2 -fPIC -shared -pthread -I<FMI 2.0 headers>
+ *        -o IHMPCControllerPy.so shim.c -ldl
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -53,7 +53,7 @@
 #include <sys/stat.h>
 
 #include "fmi2Functions.h"
-#include "shim_guid.h" /* #define SHIM_GUID "{...}": the GUID of the FMU built with this shim */
+#define SHIM_GUID_FILE "shim_guid.txt" /* in resources/: the GUID of the FMU this shim serves (one binary, any build) */
 
 #ifndef SHIM_INNER_LIBRARY
 #define SHIM_INNER_LIBRARY "IHMPCControllerPy_pythonfmu.so"
@@ -104,6 +104,7 @@ typedef struct {
     int error_logged;               /* the slave logged an error in the current call (see shim_logger) */
     fmi2Boolean visible;
     char location[PATH_MAX + 8];    /* file://<resources folder>, as given to the inner instance */
+    char guid[128];                 /* the FMU's GUID (resources/shim_guid.txt) */
     char name[];                    /* the instance name, for the logger */
 } Shim;
 
@@ -485,6 +486,22 @@ static int resolve_resources(const char *uri, char *out, size_t n, char *err, si
     return 0;
 }
 
+/* The FMU's GUID from <resources>/shim_guid.txt (its first line); 0 on success, else a message in err. */
+static int read_guid(const char *resources, char *out, size_t n, char *err, size_t en)
+{
+    char file[PATH_MAX + 64];
+    snprintf(file, sizeof file, "%s/" SHIM_GUID_FILE, resources);
+    FILE *f = fopen(file, "r");
+    int ok = f && fgets(out, (int)n, f) != NULL;
+    if (f) fclose(f);
+    if (ok) out[strcspn(out, "\r\n")] = '\0';
+    if (!ok || !out[0]) {
+        snprintf(err, en, "IHMPCControllerPy: fmi2Instantiate: cannot read the FMU's GUID from %s", file);
+        return -1;
+    }
+    return 0;
+}
+
 /* ------------------------------------------------------------------ FMI 2.0: common functions */
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
@@ -516,14 +533,19 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         shim_log(logger, env, instanceName, fmi2Error, err);
         return NULL;
     }
-    if (!fmuGUID || strcmp(fmuGUID, SHIM_GUID) != 0) {
-        snprintf(err, sizeof err, "IHMPCControllerPy: fmi2Instantiate: GUID '%s' does not match this binary's '%s'",
-                 fmuGUID ? fmuGUID : "(null)", SHIM_GUID);
+    char guid[128] = "";
+    if (resolve_resources(fmuResourceLocation, resources, sizeof resources, err, sizeof err) != 0 ||
+        read_guid(resources, guid, sizeof guid, err, sizeof err) != 0) {
         shim_log(logger, env, instanceName, fmi2Error, err);
         return NULL;
     }
-    if (resolve_resources(fmuResourceLocation, resources, sizeof resources, err, sizeof err) != 0 ||
-        load_inner(resources, err, sizeof err) != 0) {
+    if (!fmuGUID || strcmp(fmuGUID, guid) != 0) {
+        snprintf(err, sizeof err, "IHMPCControllerPy: fmi2Instantiate: GUID '%s' does not match this FMU's '%s' "
+                 "(resources/" SHIM_GUID_FILE ")", fmuGUID ? fmuGUID : "(null)", guid);
+        shim_log(logger, env, instanceName, fmi2Error, err);
+        return NULL;
+    }
+    if (load_inner(resources, err, sizeof err) != 0) {
         shim_log(logger, env, instanceName, fmi2Error, err);
         return NULL;
     }
@@ -541,6 +563,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     s->env = env;
     s->free_memory = host_memory ? functions->freeMemory : free;
     memcpy(s->name, name, strlen(name) + 1);
+    snprintf(s->guid, sizeof s->guid, "%s", guid);
     s->logging_on = loggingOn;
     s->visible = visible;
     s->to_inner.logger = shim_logger;
@@ -568,7 +591,7 @@ static int renew_inner(Shim *s, const char *function)
 {
     char msg[SHIM_MSG];
     if (!s->inner_failed) return 0;
-    fmi2Component fresh = inner.fmi2Instantiate(s->name, fmi2CoSimulation, SHIM_GUID, s->location, &s->to_inner,
+    fmi2Component fresh = inner.fmi2Instantiate(s->name, fmi2CoSimulation, s->guid, s->location, &s->to_inner,
                                                 s->visible, fmi2True);
     if (!fresh) {
         snprintf(msg, sizeof msg, "IHMPCControllerPy: %s: a new Python instance could not be made (see the messages "

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import xml.etree.ElementTree as ET
+import zipfile
 
 from fmpy import read_model_description
 from support import ROOT
@@ -33,10 +35,14 @@ def test_a_build_runs_no_compiler(tmp_path, monkeypatch, capsys):
     cc.chmod(0o755)
     monkeypatch.setenv("CC", str(cc))
     monkeypatch.setenv("PATH", f"{tmp_path}:{os.environ['PATH']}")
-    for only in ("plant", "native"):
+    for only in ("plant", "native", "python"):
         assert main(["build", "--only", only, "--platform", "linux64", "--out", str(tmp_path / "out")]) == 0
     assert "the compiler says no" not in capsys.readouterr().err
     assert (tmp_path / "out" / "RotaryPendulum.fmu").is_file() and (tmp_path / "out" / "IHMPCController.fmu").is_file()
+    with zipfile.ZipFile(tmp_path / "out" / "IHMPCControllerPy.fmu") as z:  # the shim compiled at install
+        guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
+        assert z.read("resources/shim_guid.txt").decode().strip() == guid
+        assert z.read("binaries/linux64/IHMPCControllerPy.so")[:4] == b"\x7fELF"
 
 
 def test_scenarios_lists_the_shipped_ones(capsys):

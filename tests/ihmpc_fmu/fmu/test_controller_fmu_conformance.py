@@ -87,6 +87,16 @@ def test_wrong_guid_or_model_exchange_is_refused(controller_unzipped, kwargs, wo
     assert words in str(e.value)
 
 
+def test_a_missing_guid_file_is_refused_with_its_path(controller_unzipped, tmp_path):
+    """The shim (one binary, compiled at install) takes the FMU's GUID from resources/shim_guid.txt."""
+    copy = tmp_path / "no_guid"
+    shutil.copytree(controller_unzipped, copy)
+    (copy / "resources" / "shim_guid.txt").unlink()
+    with pytest.raises(RuntimeError, match="returned NULL") as e:
+        Instance(copy, "no-guid", resource_location=(copy / "resources").as_uri().encode())
+    assert f"cannot read the FMU's GUID from {copy.resolve()}/resources/shim_guid.txt" in str(e.value)
+
+
 def test_percent_encoded_resource_location_is_decoded(controller_unzipped, tmp_path, reference_vm):
     spaced = tmp_path / "with space"
     spaced.symlink_to(controller_unzipped, target_is_directory=True)
