@@ -1,7 +1,8 @@
 """A wheel that needs no compiler: build the project's wheel (`pip wheel`, which compiles all the C
 once), install it into a fresh venv, and, with a PATH that has no C compiler and a HOME of its own,
 run `cosim run paper`, `cosim build --set controller.m=12` (timed) and `cosim build` (all three
-FMUs).  Fails (exit 1) when a step fails, a compiler is in reach, the tools write into ~/.cache, or a part was not taken from the wheel.
+FMUs).  Fails (exit 1) when a step fails, a compiler is in reach, the tools write into ~/.cache,
+or a part was not taken from the wheel.
 
     python benchmarks/wheel_check.py [--work DIR] [--wheel-dir DIR]
 
