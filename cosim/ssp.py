@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import sys
 import sysconfig
+import time
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -188,7 +189,10 @@ def export_ssp(scn, fmu_paths: dict[str, Path], out: str | Path) -> tuple[Path, 
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("SystemStructure.ssd", xml)
+            ssd = zipfile.ZipInfo("SystemStructure.ssd", date_time=time.localtime()[:6])
+            ssd.compress_type = zipfile.ZIP_DEFLATED
+            ssd.external_attr = 0o100644 << 16  # a regular file, rw-r--r-- when extracted
+            z.writestr(ssd, xml)
             done = set()
             for name in scn.instances:
                 p = fmu_paths[name]

@@ -86,6 +86,7 @@ def test_ssd_carries_omsimulators_annotation_and_defines_its_units(ssp):
     # pugixml (OMSimulator) matches these names with their prefixes, as written
     text = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
     assert "<oms:FixedStepMaster " in text and "<ssc:Annotation " in text
+    assert zipfile.ZipFile(ssp).getinfo("SystemStructure.ssd").external_attr >> 16 == 0o100644  # extracts rw-r--r--
 
 
 def test_a_structural_value_other_than_the_fmus_is_refused(fmus, tmp_path):
