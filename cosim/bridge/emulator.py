@@ -3,9 +3,12 @@
 The emulated rig behaves like a real one seen from the bridge: encoder counts (arm: 0 at the
 initial arm angle's zero; pendulum: 0 hanging down), a voltage held between commands, an
 amplifier that must be enabled, and a watchdog, armed by the first WRITE of a session: no valid
-WRITE within ``watchdog`` s sets 0 V.  A session is bound to the source (address, port) of the
-ENABLE that opened it: its datagrams from any other source are refused (flag WRONG_SOURCE) and
-counted (``rejected_wrong_source``), never answered with the rig's state, never applied.
+WRITE within ``watchdog`` s sets 0 V, latched: the session's later WRITEs are refused and counted
+(``rejected_expired``; a non-zero one answered with a STATE flagged watchdog expired), and a resent
+ENABLE of the session does not clear it; a new session's ENABLE does.  A session is bound to the
+source (address, port) of the ENABLE that opened it: its datagrams from any other source are refused
+(flag WRONG_SOURCE) and counted (``rejected_wrong_source``), never answered with the rig's state,
+never applied.
 
 Each new session starts from the plant's initial state (``--set alpha0=...``): the plant is reset
 (fmi2Reset) at the ENABLE of every session after the first, unless ``keep_state`` (``--keep-state``:
@@ -123,6 +126,7 @@ class Emulator:
         self.stats = {"datagrams": 0, "reads": 0, "writes": 0, "enables": 0, "disables": 0, "rejected_garbage": 0,
                       "rejected_duplicate": 0, "rejected_out_of_order": 0, "rejected_late": 0,
                       "rejected_foreign": 0, "rejected_wrong_source": 0, "rejected_disabled": 0, "rejected_invalid": 0,
+                      "rejected_expired": 0,
                       "refused_busy": 0, "refused_used_session": 0, "plant_resets": 0,
                       "refused_bad_request": 0, "watchdog_trips": 0, "status_write_failures": 0, "steps": 0,
                       "step_late": 0}
@@ -267,6 +271,10 @@ class Emulator:
             return
         st["enables"] += 1
         self.advance(now)
+        if m.session == self.session and self.watchdog_expired:  # a resent ENABLE does not clear the trip
+            self.last_heard = now
+            self._reply(m.seq, addr)
+            return
         if m.session != self.session:  # a new session: the plant waits for its first WRITE
             self.running = False
             if self.session is not None and not self.keep_state:  # and starts where the first one did
@@ -317,6 +325,12 @@ class Emulator:
             if not self.enabled:
                 st["rejected_disabled"] += 1
                 return
+            self.advance(now)  # the previous voltage acted until now; the watchdog may have expired
+            if self.watchdog_expired:  # latched: 0 V until the session ends and a new ENABLE opens one
+                st["rejected_expired"] += 1
+                if m.value != 0.0:  # (0 V is what the rig applies: nothing to tell)
+                    self._reply(m.seq, addr)
+                return
             if not math.isfinite(m.value):
                 st["rejected_invalid"] += 1
                 return
@@ -325,11 +339,9 @@ class Emulator:
                 st["rejected_late"] += 1  # computed from an older measurement than the last one served
                 return
             st["writes"] += 1
-            self.advance(now)  # the previous voltage acted until now
             self.last_received = m.value
             self.voltage = max(-self.v_max, min(self.v_max, m.value))
             self.last_write = now
-            self.watchdog_expired = False
             if not self.running:  # the session's first WRITE: plant time goes on from where it stopped
                 self.running, self.t_start = True, now - self.t_plant
                 self.next_step = now + self.step

@@ -463,6 +463,50 @@ def test_emulator_sessions_are_single_use_and_start_frozen(plant_fmu, keep_state
         emu.close()
 
 
+def test_emulator_watchdog_trip_is_latched_until_a_new_session(plant_fmu):
+    """Driven through ``handle`` with explicit arrival times: 3 V, no WRITE for 100 ms (watchdog 50 ms):
+    0 V, flag 2; then a fresh 5 V WRITE, a resent ENABLE and a 0 V WRITE change nothing: 0 V stays
+    applied, flag 2 set.  After DISABLE, a new session's ENABLE gives a rig that applies 5 V again."""
+    emu = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05, max_age=0.01)
+    emu.sock = EmulatorSocket(emu.sock, addresses=False)
+    sent, addr, a, b = emu.sock.sent, ("127.0.0.1", 9), 0xA1, 0xB2
+    try:
+        emu.handle(_datagram(P.Msg.ENABLE, a, 1, value=0.05), addr, 10.0)
+        emu.handle(_datagram(P.Msg.READ, a, 2), addr, 10.001)
+        emu.handle(_datagram(P.Msg.WRITE, a, 3, ack=2, value=3.0), addr, 10.002)
+        emu.handle(_datagram(P.Msg.READ, a, 4), addr, 10.102)
+        st = sent[-1]
+        assert st.ack == 4 and st.value == 0.0 and st.flags & P.Flag.WATCHDOG and emu.stats["watchdog_trips"] == 1
+        emu.handle(_datagram(P.Msg.WRITE, a, 5, ack=4, value=5.0), addr, 10.103)  # fresh, answers READ 4
+        st = sent[-1]  # refused, and told so
+        assert st.ack == 5 and st.value == 0.0 and st.flags & P.Flag.WATCHDOG and st.flags & P.Flag.ENABLED
+        emu.handle(_datagram(P.Msg.ENABLE, a, 6, value=0.05), addr, 10.104)  # a resent ENABLE clears nothing
+        assert sent[-1].ack == 6 and sent[-1].flags & P.Flag.WATCHDOG
+        emu.handle(_datagram(P.Msg.READ, a, 7), addr, 10.105)
+        emu.handle(_datagram(P.Msg.WRITE, a, 8, ack=7, value=5.0), addr, 10.106)
+        n_sent = len(sent)
+        emu.handle(_datagram(P.Msg.WRITE, a, 9, ack=7, value=0.0), addr, 10.107)
+        assert len(sent) == n_sent  # a 0 V WRITE: nothing to tell
+        emu.handle(_datagram(P.Msg.READ, a, 10), addr, 10.2)
+        st = sent[-1]
+        assert st.ack == 10 and st.value == 0.0 and st.flags & P.Flag.WATCHDOG
+        assert emu.voltage == 0.0 and float(emu._vin.values[0]) == 0.0 and emu.last_received == 3.0
+        assert emu.stats["rejected_expired"] == 3 and emu.stats["writes"] == 1 and emu.stats["watchdog_trips"] == 1
+        emu.handle(_datagram(P.Msg.DISABLE, a, 11), addr, 10.201)
+        assert not sent[-1].flags & P.Flag.ENABLED
+        # a new session: WRITEs are applied again
+        emu.handle(_datagram(P.Msg.ENABLE, b, 1, value=0.05), addr, 11.0)
+        assert sent[-1].flags & P.Flag.ENABLED and not sent[-1].flags & P.Flag.WATCHDOG
+        emu.handle(_datagram(P.Msg.READ, b, 2), addr, 11.001)
+        emu.handle(_datagram(P.Msg.WRITE, b, 3, ack=2, value=5.0), addr, 11.002)
+        emu.handle(_datagram(P.Msg.READ, b, 4), addr, 11.012)
+        st = sent[-1]
+        assert st.ack == 4 and st.value == 5.0 and not st.flags & P.Flag.WATCHDOG and emu.voltage == 5.0
+        assert emu.stats["writes"] == 2 and emu.stats["rejected_expired"] == 3
+    finally:
+        emu.close()
+
+
 def test_emulator_stall_is_cut_at_the_watchdog_time(plant_fmu):
     """The emulator itself stalls 0.5 s with 2 V held: the plant gets 2 V only until the watchdog time."""
     ref = Emulator(plant_fmu, "127.0.0.1", 0, parameters={"alpha0": 0.05}, watchdog=0.05)
