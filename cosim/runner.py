@@ -147,9 +147,26 @@ def check_plant_values(given: dict, origin) -> None:
             raise UserError(f"{who}: the effective plant.{k} = {base!r} x {scale!r} (the scale): {e}") from None
 
 
+def check_controller_ranges(given: dict, origin) -> None:
+    """Controller parameter ``given`` values (name -> value) against the ranges the controller FMUs
+    declare and check at initialization (:mod:`ihmpc_fmu.fmu.variables`: ``u_max`` in [0, 24] V,
+    ``max_bad_samples`` >= 1, ...); ``origin(name)`` says where a value came from (for the message)."""
+    from ihmpc_fmu.fmu.variables import variables
+
+    for var in variables():
+        value = given.get(var.name)
+        if value is None or isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        if (math.isfinite(var.lo) or math.isfinite(var.hi)) and not _range_ok(
+                float(value), var.lo, var.hi, var.lo_incl, var.hi_incl):
+            raise UserError(f"{origin(var.name)}: controller.{var.name} = {value!r} is outside its allowed range "
+                            f"{var.range_text()}")
+
+
 def _check_controller(given: dict, origin, step: float, step_origin: str) -> None:
     from ihmpc_fmu.fmu.interface import make_controller, parameter_table
 
+    check_controller_ranges(given, origin)
     values = {name: start for name, _type, start, _unit, _desc in parameter_table()}
     values.update(given)
     try:

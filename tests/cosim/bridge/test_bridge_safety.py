@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from support import FakeRig, assert_one_line_error, run_cli
 
 from cosim.bridge.backends import Backend
 from cosim.bridge.hardware import HardwareUnit, SafetyTrip, StopRequested
@@ -434,6 +435,30 @@ def test_bad_controller_parameters_stop_the_bridge_before_the_rig(controller_fmu
     err = capsys.readouterr().err
     assert "m" in err and "controller" in err and err.count("\n") == 1, err
     assert not (tmp_path / "o" / "bridge.csv").exists()
+
+
+@pytest.mark.parametrize(("setting", "needles"), [
+    ("u_max=25", ("controller.u_max = 25", "[0, 24]")),
+    ("u_max=nan", ("controller.u_max = nan", "[0, 24]")),
+    ("max_bad_samples=0", ("controller.max_bad_samples = 0", "[1, 1e+06]")),
+])
+def test_out_of_range_controller_parameters_are_bad_input_before_the_rig(native_fmu, tmp_path, capsys, monkeypatch,
+                                                                         setting, needles):
+    """A value beyond the range the native controller FMU declares (and checks at initialization, which
+    made it a controller failure, exit 1, after the rig was enabled) is bad input: exit 2, one line naming
+    the parameter, its value and its range, and the rig never hears a datagram."""
+    import os
+
+    monkeypatch.setattr(os, "_exit", lambda code: pytest.fail(f"the bridge ran and ended with exit {code}"))
+    rig = FakeRig()
+    try:
+        rc, _, err = run_cli(capsys, "bridge", "--hardware", f"udp://127.0.0.1:{rig.port}", "--fmu", native_fmu,
+                             "--duration", "0.1", "--out", tmp_path / "o", "--set", f"controller.{setting}")
+        assert_one_line_error(rc, err, f"--set controller.{setting}", *needles)
+        assert rig.received == []
+        assert not (tmp_path / "o" / "bridge.csv").exists()
+    finally:
+        rig.close()
 
 
 def test_emulator_refuses_what_it_cannot_serve(controller_fmu, plant_fmu, tmp_path, capsys):
