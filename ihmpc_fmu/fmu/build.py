@@ -186,13 +186,17 @@ def build_in_process(out_dir: Path) -> Path:
         script = Path(tmp) / f"ihmpc_slave_{_source_hash(stage)}.py"
         shutil.copy2(HERE / "slave_template.py", script)
         target = out_dir / FMU_NAME
+        built = Path(tmp) / FMU_NAME  # completed here, then moved whole: a failed build leaves no FMU behind
         FmuBuilder.build_FMU(
-            script, dest=target, project_files=[stage / pkg for pkg in PACKAGES],
+            script, dest=built, project_files=[stage / pkg for pkg in PACKAGES],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             canHandleVariableCommunicationStepSize=False,
         )
-        _model_description(target, stage)
-    _add_shim(target)
+        _model_description(built, stage)
+        _add_shim(built)
+        part = target.with_suffix(".fmu.part")
+        shutil.copyfile(built, part)
+        os.replace(part, target)
     return target
 
 
