@@ -110,8 +110,8 @@ class IHMPCBalance:
             gate = self.gate.checked(snap["law_gate"])
         pending = self.pending
         if "pending" in snap:
-            n = self.tuning.io_delay
-            pending = [] if n == 0 else check.vector(snap["pending"], "pending", n, " V (moves on their way)").tolist()
+            t = self.tuning
+            pending = check.pending_moves(snap["pending"], "pending", t.io_delay, float(t.u_min[0]), float(t.u_max[0]))
         sense = None
         if "qp_sense" in snap:  # the QP's warm start: a restored state then repeats a run bit for bit
             sense = check.warm_start(snap["qp_sense"], "qp_sense", len(self.mpc._sense), self.mpc._P.shape[0])

@@ -54,6 +54,23 @@ def held_input(value, name: str, u_min: float, u_max: float) -> float:
     return u
 
 
+def pending_moves(value, name: str, n: int, u_min: float, u_max: float) -> list[float]:
+    """The ``n`` moves on their way (a declared delay): a list of finite numbers, each within the limits'
+    span (an empty list without a delay), as the native FMU's state check."""
+    if not isinstance(value, list | tuple):
+        raise ValueError(f"snapshot field {name!r} = {value!r} is not a list of {n} moves")
+    x = vector(value, name, n, " V (moves on their way)") if n else np.zeros(0)
+    if len(value) != n:
+        raise ValueError(f"snapshot field {name!r} has {len(value)} moves, expected {n} (io_delay)")
+    lo, hi = min(u_min, 0.0), max(u_max, 0.0)
+    tol = INPUT_TOL * max(1.0, *(abs(v) for v in (lo, hi) if math.isfinite(v)))
+    for i, du in enumerate(x):
+        if not abs(du) <= (hi - lo) + tol:
+            raise ValueError(f"snapshot field {name}[{i}] = {float(du)!r} V (a move on its way) is not within the "
+                             f"limits' span {hi - lo:g} V")
+    return x.tolist()
+
+
 def vector(value, name: str, n: int, what: str = "") -> np.ndarray:
     try:
         x = np.array(value, dtype=float)

@@ -7,6 +7,7 @@ table both FMUs are built from (``variables.py``) is made of these rows.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -18,7 +19,21 @@ from ..controller import PendulumController
 from ..opom import REALIZATIONS
 from ..outputs import BALANCE, SWING_UP, ControllerOutput
 from ..supervisor import SwingUpSettings
-from ..tuning import Tuning
+from ..tuning import IO_DELAY_MAX, Tuning
+
+#: the largest voltage limit an FMU takes, V: beyond any bench amplifier of these rigs (the presets' own
+#: limits are 12 V and 10 V), so that no setting, and no restored state, can command more
+V_LIMIT = 24.0
+
+#: (lo, hi, lo included, hi included) of the parameters both FMUs check (the native one from its C table,
+#: the Python one at set time and in a restored state), beyond what the library checks.  fall_angle < pi:
+#: |alpha| is wrapped to [-pi, pi], so a larger one would never hand balance back to swing-up
+RANGES = {"start_mode": (0, 1, True, True), "max_bad_samples": (1, 1000000, True, True),
+          "io_delay": (0, IO_DELAY_MAX, True, True),
+          "u_min": (-V_LIMIT, 0.0, True, True), "u_max": (0.0, V_LIMIT, True, True),
+          "du_max": (0.0, V_LIMIT, False, True), "v_swing": (0.0, V_LIMIT, False, True),
+          "fall_angle": (0.0, math.pi, False, False)}
+NO_RANGE = (-math.inf, math.inf, False, False)
 
 # (name, unit, description)
 INPUTS = (
@@ -148,9 +163,49 @@ def parameter_table() -> list[tuple[str, str, object, str, str]]:
     return rows
 
 
+def _range_text(lo, hi, lo_in, hi_in) -> str:
+    return f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+
+
+def check_parameter(name: str, value, kind: str) -> None:
+    """A parameter's value of FMI type ``kind``: of its type, finite, within its declared range (RANGES).
+    Raises ValueError naming the parameter, its value and its range."""
+    if kind == "String":
+        if not isinstance(value, str):
+            raise ValueError(f"parameter {name!r} = {value!r} is not a string")
+        return
+    integer = isinstance(value, int) and not isinstance(value, bool)
+    if not (integer or (kind == "Real" and isinstance(value, float))):
+        raise ValueError(f"parameter {name!r} = {value!r} is not {'an integer' if kind == 'Integer' else 'a number'}")
+    lo, hi, lo_in, hi_in = RANGES.get(name, NO_RANGE)
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
+    inside = math.isfinite(v) and (lo <= v if lo_in else lo < v) and (v <= hi if hi_in else v < hi)
+    if not inside:
+        unit = _parameter_kinds_units()[name][1] if name in _parameter_kinds_units() else ""
+        raise ValueError(f"parameter {name!r} = {value!r}{' ' + unit if unit else ''} is outside its allowed range "
+                         f"{_range_text(lo, hi, lo_in, hi_in)}")
+
+
+def check_parameters(values: dict) -> None:
+    """check_parameter of every parameter in ``values`` (name -> value)."""
+    info = _parameter_kinds_units()
+    for name, value in values.items():
+        if name in info:
+            check_parameter(name, value, info[name][0])
+
+
+@functools.cache
+def _parameter_kinds_units() -> dict[str, tuple[str, str]]:
+    return {n: (t, u) for n, t, _s, u, _d in parameter_table()}
+
+
 def make_controller(values: dict, overridden: set[str]) -> PendulumController:
     """The controller for FMU parameter ``values``; only names in ``overridden`` replace the
     defaults of the chosen ``preset`` and ``tuning``.  Raises ValueError naming a bad one."""
+    check_parameters(values)  # the declared ranges (the native FMU checks its C table's)
     preset = values["preset"]
     params = PendulumParameters.preset(preset, **{k: values[k] for k in PHYSICAL if k in overridden})
 

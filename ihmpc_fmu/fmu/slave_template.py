@@ -114,6 +114,8 @@ def _check_state(state, guid, iface, names=None):
     if snap is not None and not isinstance(snap, dict):
         raise ValueError("'_ctrl' is not a controller snapshot")
     iface.check_outputs(values, snap)
+    if phase in ("step", "terminated"):  # past fmi2ExitInitializationMode, as the native FMU's check
+        iface.check_parameters(values)  # the declared ranges fmi2ExitInitializationMode holds a set to
     return values, float(t), phase, overridden, snap
 
 
@@ -292,10 +294,13 @@ class IHMPCControllerPy(Fmi2Slave):
                              "the state is truncated or altered")
         try:
             state = json.loads(payload)
+        except (ValueError, RecursionError) as e:  # RecursionError: nesting deeper than the parser goes
+            raise ValueError(refused + f"'payload': not a JSON document ({type(e).__name__}: {e})") from None
+        try:
             saved_by = state.get("_guid") if isinstance(state, dict) else None
             known = saved_by if saved_by in _MADE["guids"] else " or ".join(sorted(_MADE["guids"]))
             _check_state(state, known, _MADE["iface"])
-        except (TypeError, KeyError, ValueError) as e:
+        except (TypeError, KeyError, ValueError, AttributeError, RecursionError) as e:
             raise ValueError(refused + str(e)) from None
         return state
 
@@ -306,7 +311,7 @@ class IHMPCControllerPy(Fmi2Slave):
             return None
         try:
             return _check_state(state, self._guid, self._iface, {v.name for v in self.vars.values()} - {"bundle_path"})
-        except (TypeError, KeyError, ValueError, AttributeError) as e:
+        except (TypeError, KeyError, ValueError, AttributeError, RecursionError) as e:
             self._refuse(function, e)
             return None
 
@@ -328,7 +333,7 @@ class IHMPCControllerPy(Fmi2Slave):
                 if ctrl is None or self._built_from != params:
                     ctrl = self._iface.make_controller(params, overridden)
                 ctrl.restore(snap)  # checks every field before it takes any
-            except (TypeError, KeyError, ValueError, AttributeError) as e:
+            except (TypeError, KeyError, ValueError, AttributeError, RecursionError) as e:
                 self._refuse("fmi2SetFMUstate", e)
                 return
         for name, value in values.items():

@@ -6,26 +6,16 @@ native one's C table) through :mod:`fmukit`; the pythonfmu slave registers the s
 
 from __future__ import annotations
 
-import math
-
 from fmukit import Var
 
 from ..blocks import BALANCE_LAWS
-from ..tuning import IO_DELAY_MAX
 from . import interface as I
 
 #: the Python FMU's one variable the native one has not: where its code was loaded from
 BUNDLE_PATH = Var("bundle_path", "String", "local", None, None, "folder the controller's Python code is loaded from")
 
-#: the largest voltage limit an FMU takes, V: beyond any bench amplifier of these rigs (the presets' own
-#: limits are 12 V and 10 V), so that no setting, and no restored state, can command more
-V_LIMIT = 24.0
-
-#: the ranges the FMUs check at initialization (and in a restored state), beyond what the library checks
-_RANGES = {"start_mode": (0, 1, True, True), "max_bad_samples": (1, 1000000, True, True),
-           "io_delay": (0, IO_DELAY_MAX, True, True),
-           "u_min": (-V_LIMIT, 0.0, True, True), "u_max": (0.0, V_LIMIT, True, True),
-           "du_max": (0.0, V_LIMIT, False, True), "v_swing": (0.0, V_LIMIT, False, True)}
+#: the largest voltage limit an FMU takes, V (the table's, interface.V_LIMIT)
+V_LIMIT = I.V_LIMIT
 
 
 def _field(name: str) -> str:
@@ -93,7 +83,7 @@ def variables(built: dict | None = None, structural=(), balance_laws=BALANCE_LAW
                         _describe(name, desc, balance_laws, residue_known), discrete=name in HELD))
     for name, typ, _start, unit, desc in I.parameter_table():
         value = {"Integer": int, "Real": float, "String": str}[typ](built[name])
-        lo, hi, lo_in, hi_in = _RANGES.get(name, (-math.inf, math.inf, False, False))
+        lo, hi, lo_in, hi_in = I.RANGES.get(name, I.NO_RANGE)
         fixed = name in structural
         rows.append(Var(name, typ, "calculatedParameter" if fixed else "parameter", value,
                         _unit(units.get(name, unit), typ), _describe(name, desc, balance_laws, residue_known),

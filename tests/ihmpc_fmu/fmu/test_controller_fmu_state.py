@@ -96,9 +96,44 @@ def _set(path, value):
     (("_guid",), "{another}", "'guid': saved by the FMU with GUID '{another}'"),
     (("_t",), float("inf"), "'_t' = inf s is not finite"),
     (("_ctrl", "mode"), 3, "output 'mode' = 1 is not the supervisor's (3)"),
+    # a parameter of a restored state is held to its declared range, as a set one
+    (("u_max",), float("nan"), "parameter 'u_max' = nan V is outside its allowed range [0, 24]"),
+    (("u_max",), 100.0, "parameter 'u_max' = 100.0 V is outside its allowed range [0, 24]"),
+    (("du_max",), 100.0, "parameter 'du_max' = 100.0 V is outside its allowed range (0, 24]"),
+    (("fall_angle",), 4.0, "parameter 'fall_angle' = 4.0 rad is outside its allowed range (0, 3.14159)"),
 ])
 def test_a_bad_field_is_refused_when_deserialized(pair, path, value, named):
     refused(pair, _edit(pair, _set(path, value)), named)
+
+
+def test_a_forged_state_of_wide_limits_is_refused(pair):
+    def wide(s):
+        s["u_max"], s["u_min"], s["du_max"] = 100.0, -100.0, 100.0
+    refused(pair, _edit(pair, wide), "parameter 'u_min' = -100.0 V is outside its allowed range [-24, 0]")
+
+
+def test_a_payload_nested_too_deep_is_refused(pair):
+    payload = b"[" * 100000 + b"]" * 100000
+    blob = f"IHMPCControllerPy-state-1 {zlib.crc32(payload):08x}\n".encode() + payload
+    refused(pair, blob, "'payload': not a JSON document (RecursionError")
+    payload = b"{"
+    blob = f"IHMPCControllerPy-state-1 {zlib.crc32(payload):08x}\n".encode() + payload
+    refused(pair, blob, "'payload': not a JSON document (JSONDecodeError")
+
+
+def _pending(value):
+    def change(s):
+        s["_ctrl"]["pending"] = value
+    return change
+
+
+@pytest.mark.parametrize("value, named", [
+    ("abc", "'pending' = 'abc' is not a list"), (None, "'pending' = None is not a list"),
+    (1e300, "'pending' = 1e+300 is not a list"), ([0.0] * 7, "'pending' has 7 moves, expected"),
+    ([1e300], "pending"), ([float("nan")], "pending"),
+])
+def test_bad_pending_moves_are_refused_when_set(pair, value, named):
+    refused(pair, _edit(pair, _pending(value)), named, at="fmi2SetFMUstate")
 
 
 def _sense(first):
@@ -124,7 +159,6 @@ def _held(value):
     (_sense(None), " active rows, more than the "),
     (_set(("_ctrl", "bad"), -1), "'bad' = -1 (leaky count of bad samples) is not an integer in [0, 20]"),
     # a parameter the state changed without marking it set: the controller is made from it, so checked
-    (_set(("u_max",), float("nan")), "'u_max' = nan must be finite"),
     (_set(("m",), 5), "'qp_sense' (QP warm start) is not"),  # an m = 5 controller cannot take m = 20's warm start
 ])
 def test_a_bad_controller_field_is_refused_when_set(pair, change, named):

@@ -66,7 +66,7 @@ const FKVariable ihmpc_variables[] = {
     /*  57 */ {"E_raise_max", FK_REAL, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.E_raise_max), 0.0, NULL, -INFINITY, INFINITY, 0, 0, 0, "J"},
     /*  58 */ {"catch_angle", FK_REAL, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.catch_angle), 0.0, NULL, -INFINITY, INFINITY, 0, 0, 0, "rad"},
     /*  59 */ {"catch_rate", FK_REAL, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.catch_rate), 0.0, NULL, -INFINITY, INFINITY, 0, 0, 0, "rad/s"},
-    /*  60 */ {"fall_angle", FK_REAL, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.fall_angle), 0.0, NULL, -INFINITY, INFINITY, 0, 0, 0, "rad"},
+    /*  60 */ {"fall_angle", FK_REAL, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.fall_angle), 0.0, NULL, 0.0, 3.141592653589793, 0, 0, 0, "rad"},
     /*  61 */ {"velocity_cutoff", FK_REAL, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.velocity_cutoff), 0.0, NULL, -INFINITY, INFINITY, 0, 0, 0, "rad/s"},
     /*  62 */ {"max_bad_samples", FK_INTEGER, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.max_bad_samples), 0.0, NULL, 1.0, 1000000.0, 1, 1, 0, "-"},
     /*  63 */ {"v_swing", FK_REAL, FK_PARAMETER, FK_FIXED, offsetof(IHMPCModel, v.v_swing), 0.0, NULL, 0.0, 24.0, 0, 1, 0, "V"},
