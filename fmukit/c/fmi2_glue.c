@@ -371,7 +371,10 @@ static int load_starts(const char *resource_dir, char *msg, size_t n)
         }
         rc = rc == 0 ? 1 : rc; /* the same table again: keep the loaded one */
     }
-    if (rc != 0) { /* the start strings of a discarded table leak: a few bytes, on an error or a reload */
+    if (rc != 0) { /* a discarded table (an error, or a reload): its own start strings freed with it */
+        if (vars)
+            for (unsigned i = 0; i < FK_MODEL.n_variables; i++)
+                if (vars[i].start_s != FK_MODEL.variables[i].start_s) free((char *)vars[i].start_s);
         free(vars);
         free(guid);
         return rc < 0 ? -1 : 0;
