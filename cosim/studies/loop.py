@@ -26,9 +26,8 @@ from ..units import FMUUnit
 
 #: balance law (as the studies name it) -> the native controller FMU's structural values for it;
 #: a law not listed runs as a Python block against the native plant (:class:`PlantLoop`): the
-#: hard-terminal IHMPC (the native runtime solves the slacked problem only), and the LQ-MPC and LQR
-#: until the native runtime has them (then: "lqmpc": {"balance": "lqmpc"}, "lqr": {"balance": "lqr"})
-NATIVE_LAWS: dict[str, dict] = {"ihmpc": {}}
+#: hard-terminal IHMPC (the native runtime solves the slacked problem only)
+NATIVE_LAWS: dict[str, dict] = {"ihmpc": {}, "lqmpc": {"balance": "lqmpc"}, "lqr": {"balance": "lqr"}}
 #: the recorded columns (those of ``closed_loop.simulate`` the FMUs give)
 RECORD = {"theta": "plant.theta", "alpha": "plant.alpha", "theta_true": "plant.theta_true",
           "alpha_true": "plant.alpha_true", "Vm": "controller.Vm", "mode": "controller.mode",

@@ -97,19 +97,18 @@ def _native_tasks(fmu_dir, controllers, rows):
 
 
 def test_the_native_fmus_give_the_python_references_outcomes(fmu_dir):
-    """The study on the FMUs (the native IHMPC in the C loop; the LQR, a Python block, against the plant
-    FMU) against ``closed_loop.simulate``: the same outcomes.  The LQR's runs are the same bit for bit
-    (the plant FMU is the Python plant's arithmetic); the C loop's steps are the nanosecond grid's
-    differences, within an ulp of the Python loop's 2 ms, so the IHMPC's runs agree to 1e-9."""
-    for python, native in _native_tasks(fmu_dir, ("ihmpc", "lqr"), rows=(1, 2)):
+    """The study on the FMUs (the native IHMPC, LQ-MPC and LQR in the C loop) against
+    ``closed_loop.simulate``: the same outcomes.  The C loop's steps are the nanosecond grid's
+    differences, within an ulp of the Python loop's 2 ms, so the runs agree to 1e-9."""
+    for python, native in _native_tasks(fmu_dir, ("ihmpc", "lqmpc", "lqr"), rows=(1, 2)):
         ref, fmu = run_task(python)["points"], run_task(native)["points"]
         assert [p["error"] for p in fmu] == [None] * 5
         assert [p["held"] for p in fmu] == [p["held"] for p in ref]
         assert [p["first_qp_status"] for p in fmu] == [p["first_qp_status"] for p in ref]
         for a, b in zip(ref, fmu, strict=True):
             for field in ("left_time", "end_alpha", "peak_u"):
-                if python["controller"] == "lqr" or a[field] is None:
-                    assert b[field] == a[field], (python["id"], field)
+                if a[field] is None:
+                    assert b[field] is None, (python["id"], field)
                 else:
                     assert b[field] == pytest.approx(a[field], abs=1e-9), (python["id"], field)
     [(_python, native)] = _native_tasks(fmu_dir, ("ihmpc",), rows=(2,))
