@@ -30,6 +30,7 @@ each from opening the FMUs to the end of the run (suffix ``_python`` for the Pyt
 how other QP solvers do on its QPs: ``benchmarks/bench_controller_step.py`` and ``benchmarks/bench_solve.py``.
 """
 
+from .._lazy import lazy_names
 from .cli import register
 
 _HOME = {"format_table": ".report", "run_bench": ".run", "TARGETS": ".summary"}
@@ -37,14 +38,7 @@ _HOME = {"format_table": ".report", "run_bench": ".run", "TARGETS": ".summary"}
 __all__ = ["TARGETS", "format_table", "register", "run_bench"]
 
 
-def __getattr__(name: str):  # PEP 562: a name loads its module on first use (``cosim --help`` loads none)
-    import importlib
-
-    if name in _HOME:
-        value = getattr(importlib.import_module(_HOME[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _HOME)  # PEP 562: a name loads its module on first use
 
 from .._callable import make_callable  # noqa: E402  (after the lazy names)
 

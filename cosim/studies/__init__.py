@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+from .._lazy import lazy_names
 from .cli import register
 
 _HOME = {"BLOCKS": ".controllers", "DomainSettings": ".domain", "Outcome": ".domain", "classify": ".domain",
@@ -17,11 +18,4 @@ _HOME = {"BLOCKS": ".controllers", "DomainSettings": ".domain", "Outcome": ".dom
 __all__ = ["BLOCKS", "DomainResult", "DomainSettings", "Outcome", "classify", "register", "run_domain"]
 
 
-def __getattr__(name: str):  # PEP 562: a name loads its module on first use (``cosim --help`` loads none)
-    import importlib
-
-    if name in _HOME:
-        value = getattr(importlib.import_module(_HOME[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _HOME)  # PEP 562: a name loads its module on first use

@@ -27,6 +27,7 @@ fails is recorded with its error; the sweep goes on.
 
 from __future__ import annotations
 
+from .._lazy import lazy_names
 from .cli import register
 
 _HOME = {"SweepResult": ".run", "run_sweep": ".run", "read_sweep_csv": ".storage", "run_point": ".worker",
@@ -36,14 +37,7 @@ __all__ = ["MAX_POINTS", "Dist", "Point", "SweepResult", "make_points", "parse_g
            "read_sweep_csv", "register", "run_point", "run_sweep"]
 
 
-def __getattr__(name: str):  # PEP 562: a name loads its module on first use (``cosim --help`` loads none)
-    import importlib
-
-    if name in _HOME:
-        value = getattr(importlib.import_module(_HOME[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _HOME)  # PEP 562: a name loads its module on first use
 
 from .._callable import make_callable  # noqa: E402  (after the lazy names)
 
